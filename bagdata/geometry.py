@@ -1,0 +1,101 @@
+"""Small pure-math helpers shared across the toolkit (rotations, rigid transforms).
+
+All functions are batched over leading dimensions and work in float32 or float64 torch tensors.
+Frames and units are those of :mod:`bagdata.conventions` (metres, world frame, +Y up).
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def axis_angle_to_matrix(axis_angle: torch.Tensor) -> torch.Tensor:
+    """Exponential map so(3) -> SO(3) (Rodrigues), differentiable everywhere.
+
+    axis_angle: (..., 3) float, radians (direction = axis, norm = angle).
+    Returns (..., 3, 3) rotation matrices.
+    """
+    if axis_angle.shape[-1] != 3:
+        raise ValueError(f"axis_angle must end in 3, got shape {tuple(axis_angle.shape)}")
+    theta2 = (axis_angle * axis_angle).sum(-1, keepdim=True)[..., None]  # (..., 1, 1)
+    theta = torch.sqrt(theta2.clamp_min(1e-24))
+    small = theta2 < 1e-8
+    # sin(t)/t and (1-cos t)/t^2 with Taylor expansions near zero.
+    a = torch.where(small, 1.0 - theta2 / 6.0, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24.0, (1.0 - torch.cos(theta)) / theta2.clamp_min(1e-24))
+    k = skew(axis_angle)
+    eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device).expand_as(k)
+    return eye + a * k + b * (k @ k)
+
+
+def skew(v: torch.Tensor) -> torch.Tensor:
+    """Skew-symmetric matrix of ``v: (..., 3)`` -> ``(..., 3, 3)`` so that ``skew(v) @ u = v x u``."""
+    x, y, z = v.unbind(-1)
+    zero = torch.zeros_like(x)
+    return torch.stack(
+        [torch.stack([zero, -z, y], -1), torch.stack([z, zero, -x], -1), torch.stack([-y, x, zero], -1)],
+        -2,
+    )
+
+
+def matrix_to_axis_angle(rot: torch.Tensor) -> torch.Tensor:
+    """Logarithm SO(3) -> so(3) for angles in [0, pi). rot: (..., 3, 3) -> (..., 3) radians."""
+    cos = ((rot.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0).clamp(-1.0, 1.0)
+    angle = torch.acos(cos)
+    vec = torch.stack(
+        [rot[..., 2, 1] - rot[..., 1, 2], rot[..., 0, 2] - rot[..., 2, 0], rot[..., 1, 0] - rot[..., 0, 1]], -1
+    )
+    sin = torch.sin(angle)
+    scale = torch.where(sin.abs() < 1e-8, 0.5 * torch.ones_like(sin), angle / (2.0 * sin.clamp_min(1e-12)))
+    return vec * scale[..., None]
+
+
+def rotation_angle_deg(rot_a: torch.Tensor, rot_b: torch.Tensor) -> torch.Tensor:
+    """Geodesic angle between rotations, degrees. rot_a, rot_b: (..., 3, 3) -> (...)."""
+    rel = rot_a.transpose(-1, -2) @ rot_b
+    cos = ((rel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0).clamp(-1.0, 1.0)
+    return torch.rad2deg(torch.acos(cos))
+
+
+def rotation_about_point(rot: torch.Tensor, point: torch.Tensor) -> torch.Tensor:
+    """4x4 rigid transform rotating by ``rot: (..., 3, 3)`` about ``point: (..., 3)`` -> (..., 4, 4)."""
+    out = torch.zeros(*rot.shape[:-2], 4, 4, dtype=rot.dtype, device=rot.device)
+    out[..., :3, :3] = rot
+    out[..., :3, 3] = point - (rot @ point[..., None])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def arm_swing_rotation(direction: torch.Tensor, angle_below_deg: torch.Tensor, up: torch.Tensor) -> torch.Tensor:
+    """Rotation that swings an arm in its vertical plane to a given angle below horizontal.
+
+    The arm direction ``d`` splits into its horizontal unit part ``h`` and the vertical; the target is
+    ``cos(a) h - sin(a) up`` with ``a = angle_below_deg``. The rotation is about ``h x (-up)``, so the
+    arm's horizontal heading is kept and the angle between two targets is their angle difference.
+
+    direction: (B, 3) float, the current shoulder->elbow direction (any length).
+    angle_below_deg: (B,) float, degrees below horizontal wanted.
+    up: (3,) float, unit up axis in the same frame.
+    Returns (B, 3, 3) rotations.
+    """
+    d = direction / direction.norm(dim=-1, keepdim=True)
+    vertical = (d @ up)[..., None]
+    h = d - vertical * up
+    h = h / h.norm(dim=-1, keepdim=True)
+    current = torch.rad2deg(torch.asin((-vertical[..., 0]).clamp(-1.0, 1.0)))
+    axis = torch.linalg.cross(h, -up.expand_as(h))
+    axis = axis / axis.norm(dim=-1, keepdim=True)
+    delta = torch.deg2rad(angle_below_deg.to(d.dtype) - current)
+    return axis_angle_to_matrix(axis * delta[..., None])
+
+
+def angle_below_horizontal_deg(direction: torch.Tensor, up: torch.Tensor) -> torch.Tensor:
+    """Angle of ``direction: (..., 3)`` below the horizontal plane of ``up: (3,)``, degrees."""
+    d = direction / direction.norm(dim=-1, keepdim=True)
+    return torch.rad2deg(torch.asin((-(d @ up)).clamp(-1.0, 1.0)))
+
+
+def transform_points(transform: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Apply ``transform: (..., 4, 4)`` to ``points: (..., N, 3)``."""
+    return points @ transform[..., :3, :3].transpose(-1, -2) + transform[..., None, :3, 3]
+
