@@ -171,6 +171,15 @@ def project(points, view: int, resolution: int):
     return col, row, depth
 
 
+def inside_rig_window(points) -> bool:
+    """Whether world points ``(..., 3)`` (metres) lie inside every view's window of the rig.
+
+    The azimuths are multiples of 90 degrees, so a view's horizontal image axis is world x or z.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3) - np.asarray(RIG_CENTER)
+    return bool((np.abs(p) <= RIG_HALF_EXTENT).all())
+
+
 def pixel_rays(view: int, resolution: int) -> tuple[np.ndarray, np.ndarray]:
     """Ray origins and the shared direction through every pixel centre of a view.
 

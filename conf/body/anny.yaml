@@ -1,10 +1,18 @@
-# anny (Apache-2.0 code, CC0 data): the embedded default body. First build ~1-2 min, ~0.9 GB cache.
+# anny (Apache-2.0 code, CC0 data), the embedded default: every phenotype uniform on a range.
+# height 0.6 is about 2.0 m for a male body, the top of the rig window.
 model:
   _target_: bagdata.body.anny_body.AnnyBody
   cache_dir: ~/.cache/bag/anny
 shape_sampler:
-  _target_: bagdata.body.sampling.AnnySimpleShape
-  age_range: [18, 70]
+  _target_: bagdata.body.sampling.PhenotypeUniform
+  _convert_: all
+  ranges:
+    gender: [0.0, 1.0]
+    age: [0.5, 1.0]
+    muscle: [0.0, 1.0]
+    weight: [0.0, 1.0]
+    height: [0.0, 0.6]
+    proportions: [0.0, 1.0]
 pose_sampler:
   _target_: bagdata.body.sampling.ArmLambdaUniform
   low: 0.0
