@@ -1,0 +1,184 @@
+"""Training reader: shard URLs -> batches of tensors. Trainers depend on the shard format only here.
+
+    from bagdata.reader import ReaderOptions, make_loader
+    loader = make_loader("out/build/train-{000000..000009}.tar", ReaderOptions(batch_size=8))
+    for batch in loader:                 # a Batch
+        batch = batch.to(device)
+        batch.rgb, batch.cond, batch.xyz  # see Batch for shapes and ranges
+
+Value ranges follow :mod:`bagdata.conventions`: images are RGB composited on white and mapped to
+[-1, 1]; alphas are [0, 1]; the control tile ``xyz`` stays on [0, 1] (:data:`CONTROL_RANGE`).
+
+Distribution: shards are split across nodes by the torch.distributed rank (``split_by_node``)
+and across DataLoader workers (``split_by_worker``); with ``resample=True`` every worker draws
+shards with replacement forever (use ``epoch_length`` to bound an epoch), the usual setting for
+multi-node training. Build one loader per process and do not hand it to ``accelerator.prepare``
+(that would shard it a second time); move batches with :meth:`Batch.to`.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, fields
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+import webdataset as wds
+
+from bagdata import conventions as C
+from bagdata.shards import FORMAT_VERSION
+
+
+@dataclass(frozen=True)
+class ReaderOptions:
+    """How to read shards.
+
+    batch_size: samples per batch. resolution: pixels per view to resize to (None: as stored;
+    images bilinear, ``xyz`` nearest so it stays exact). cond_resolution: size of ``cond``
+    (None: as stored). shuffle: sample shuffle buffer (0: off). resample: draw shards with
+    replacement, endlessly. epoch_length: batches per epoch (with ``resample``). seed: shuffling
+    seed. split_by_node: split shards by torch.distributed rank. partial: keep a last short batch.
+    """
+
+    batch_size: int = 4
+    resolution: int | None = None
+    cond_resolution: int | None = None
+    shuffle: int = 0
+    resample: bool = False
+    epoch_length: int | None = None
+    seed: int = 0
+    split_by_node: bool = True
+    partial: bool = True
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+        for name in ("resolution", "cond_resolution", "epoch_length"):
+            v = getattr(self, name)
+            if v is not None and v < 1:
+                raise ValueError(f"{name} must be None or >= 1, got {v}")
+        if self.shuffle < 0:
+            raise ValueError(f"shuffle must be >= 0, got {self.shuffle}")
+
+
+@dataclass(frozen=True)
+class Batch:
+    """A batch of B samples (float32, channels first).
+
+    rgb: (B, 3, 2H, 2W) on [-1, 1], the 2x2 tile composited on white.
+    rgb_alpha: (B, 1, 2H, 2W) on [0, 1].
+    cond: (B, 3, Hc, Wc) on [-1, 1], the input image composited on white.
+    cond_alpha: (B, 1, Hc, Wc) on [0, 1].
+    xyz: (B, 4, 2H, 2W) on [0, 1]: canonical XYZ (channels 0-2) and body coverage (channel 3).
+    keys: the samples' ``__key__``; meta: their decoded ``meta.json`` dicts.
+    """
+
+    rgb: torch.Tensor
+    rgb_alpha: torch.Tensor
+    cond: torch.Tensor
+    cond_alpha: torch.Tensor
+    xyz: torch.Tensor
+    keys: tuple[str, ...]
+    meta: tuple[dict, ...]
+
+    def to(self, device, non_blocking: bool = False, dtype: torch.dtype | None = None) -> "Batch":
+        """The batch on ``device`` (tensors only; optionally cast to ``dtype``)."""
+        moved = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, torch.Tensor):
+                v = v.to(device, non_blocking=non_blocking)
+                v = v.to(dtype) if dtype is not None else v
+            moved[f.name] = v
+        return Batch(**moved)
+
+    def __len__(self) -> int:
+        return int(self.rgb.shape[0])
+
+
+def image_to_tensors(rgba: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    """RGBA uint8 ``(H, W, 4)`` -> (RGB composited on white on [-1, 1] ``(3, H, W)``, alpha ``(1, H, W)`` on [0, 1])."""
+    if rgba.dtype != np.uint8 or rgba.ndim != 3 or rgba.shape[2] != 4:
+        raise ValueError(f"expected an (H, W, 4) uint8 RGBA image, got {rgba.dtype} {rgba.shape}")
+    x = torch.from_numpy(np.array(rgba, copy=True)).permute(2, 0, 1).float() / 255.0
+    alpha = x[3:4]
+    bg = torch.tensor(C.BACKGROUND_RGB, dtype=torch.float32)[:, None, None]
+    rgb = x[:3] * alpha + bg * (1.0 - alpha)
+    return rgb * 2.0 - 1.0, alpha
+
+
+def xyz_to_tensor(xyz: np.ndarray) -> torch.Tensor:
+    """Stored xyz ``(2H, 2W, 4)`` float16 -> ``(4, 2H, 2W)`` float32 on [0, 1]."""
+    if xyz.ndim != 3 or xyz.shape[2] != 4:
+        raise ValueError(f"xyz must be (2H, 2W, 4), got {xyz.shape}")
+    return torch.from_numpy(np.asarray(xyz, dtype=np.float32)).permute(2, 0, 1).clamp(0.0, 1.0)
+
+
+def _resize(x: torch.Tensor, size: int | None, mode: str) -> torch.Tensor:
+    if size is None or x.shape[-1] == size:
+        return x
+    kw = {"antialias": True, "align_corners": False} if mode == "bilinear" else {}
+    return F.interpolate(x[None], size=(size, size), mode=mode, **kw)[0]
+
+
+def _resize_tile(x: torch.Tensor, per_view: int | None, mode: str) -> torch.Tensor:
+    """Resize a 2x2 tile view by view so no pixel blends across the view borders."""
+    if per_view is None or x.shape[-1] == 2 * per_view:
+        return x
+    views = C.untile(x.permute(1, 2, 0))  # (4, H, W, C)
+    views = torch.stack([_resize(v.permute(2, 0, 1), per_view, mode) for v in views])
+    return C.tile(views.permute(0, 2, 3, 1)).permute(2, 0, 1)
+
+
+def decode_sample(sample: dict, options: ReaderOptions) -> dict:
+    """One sample as decoded by stock webdataset (``.decode("rgba8")``) -> tensors (see :class:`Batch`)."""
+    key = sample.get("__key__", "?")
+    missing = [k for k in ("cond.png", "rgb.png", "xyz.npz", "meta.json") if k not in sample]
+    if missing:
+        raise ValueError(f"sample {key} lacks {missing} (from {sample.get('__url__', '?')})")
+    meta = sample["meta.json"]
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"sample {key}: format_version {meta.get('format_version')!r}, reader reads {FORMAT_VERSION}")
+    rgb, rgb_alpha = image_to_tensors(sample["rgb.png"])
+    cond, cond_alpha = image_to_tensors(sample["cond.png"])
+    xyz = xyz_to_tensor(sample["xyz.npz"]["xyz"])
+    rgba = _resize_tile(torch.cat([rgb, rgb_alpha]), options.resolution, "bilinear")
+    xyz = _resize_tile(xyz, options.resolution, "nearest")
+    conda = _resize(torch.cat([cond, cond_alpha]), options.cond_resolution, "bilinear")
+    return {"rgb": rgba[:3], "rgb_alpha": rgba[3:], "cond": conda[:3], "cond_alpha": conda[3:], "xyz": xyz,
+            "key": key, "meta": meta}
+
+
+def collate(samples: list[dict]) -> Batch:
+    """Stack decoded samples into a :class:`Batch`."""
+    stack = {k: torch.stack([s[k] for s in samples]) for k in ("rgb", "rgb_alpha", "cond", "cond_alpha", "xyz")}
+    return Batch(**stack, keys=tuple(s["key"] for s in samples), meta=tuple(s["meta"] for s in samples))
+
+
+def make_dataset(urls, options: ReaderOptions) -> wds.WebDataset:
+    """An iterable of :class:`Batch` over shard ``urls`` (brace pattern, list, or ``::``-joined)."""
+    dataset = wds.WebDataset(
+        urls,
+        resampled=options.resample,
+        shardshuffle=False if options.resample or not options.shuffle else max(1, options.shuffle // 8),
+        nodesplitter=wds.split_by_node if options.split_by_node else wds.single_node_only,
+        workersplitter=wds.split_by_worker,
+        seed=options.seed,
+        empty_check=False,
+    )
+    if options.shuffle:
+        dataset = dataset.shuffle(options.shuffle, seed=options.seed)
+    dataset = dataset.decode("rgba8").map(functools.partial(decode_sample, options=options))
+    dataset = dataset.batched(options.batch_size, collation_fn=collate, partial=options.partial)
+    if options.epoch_length is not None:
+        dataset = dataset.with_epoch(options.epoch_length)
+    return dataset
+
+
+def make_loader(urls, options: ReaderOptions, num_workers: int = 0, pin_memory: bool = False) -> wds.WebLoader:
+    """A DataLoader yielding :class:`Batch` (batching happens inside the dataset)."""
+    if num_workers < 0:
+        raise ValueError(f"num_workers must be >= 0, got {num_workers}")
+    return wds.WebLoader(make_dataset(urls, options), batch_size=None, num_workers=num_workers,
+                         pin_memory=pin_memory, persistent_workers=num_workers > 0)

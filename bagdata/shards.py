@@ -1,0 +1,277 @@
+"""The webdataset shard format: the contract between ``bag-build``, the trainers and users.
+
+A shard is a POSIX tar readable by stock ``webdataset`` with its default decoders. Each sample
+is a group of members ``<key>.<ext>`` (the key has no dots):
+
+============  ===================================================================================
+member        content
+============  ===================================================================================
+cond.png      RGBA uint8 (H, W, 4): the single input image (front view of the asset(s)).
+rgb.png       RGBA uint8 (2H, 2W, 4): the 2x2 tile of the asset(s) in the rig's view order
+              (:func:`bagdata.conventions.tile`), white background, alpha = coverage.
+xyz.npz       compressed npz holding one array ``xyz``: float16 (2H, 2W, 4), canonical XYZ in
+              [0, 1] (:data:`~bagdata.conventions.CANONICAL_BOX`) + body coverage in {0, 1}.
+meta.json     :class:`SampleMeta` (body model, shape, pose lambda, assets, seeds, rig, box, version).
+asset.ply     test split only: the rendered asset(s) in the world frame (metres).
+body.ply      test split only: the posed body (skin faces) in the world frame (metres).
+============  ===================================================================================
+
+Shards are named ``{split}-{index:06d}.tar`` and written whole by :func:`write_shard` under a
+temporary name, then renamed atomically, so a shard either exists complete or not at all. Every
+byte is a function of the samples (fixed tar and zip timestamps), so a rerun writes identical files.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import re
+import tarfile
+import zipfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+from PIL import Image
+
+from bagdata import conventions as C
+
+#: Version of this format, stored in every sample's ``meta.json``.
+FORMAT_VERSION = 1
+SPLITS = ("train", "test")
+#: Member extensions of every sample, and the extra ones of test samples.
+SAMPLE_KEYS = ("cond.png", "rgb.png", "xyz.npz", "meta.json")
+TEST_EXTRA_KEYS = ("asset.ply", "body.ply")
+_KEY_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+_SHARD_RE = re.compile(r"^(train|test)-(\d{6})\.tar$")
+_ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+
+def rig_metadata(resolution: int) -> dict:
+    """The rig of :mod:`bagdata.conventions` as stored in ``meta.json`` (resolution = pixels per view)."""
+    return {
+        "projection": "orthographic",
+        "views": list(C.VIEW_NAMES),
+        "azimuths_deg": list(C.VIEW_AZIMUTHS_DEG),
+        "elevation_deg": C.VIEW_ELEVATION_DEG,
+        "tile_positions": [list(p) for p in C.TILE_POSITIONS],
+        "center": list(C.RIG_CENTER),
+        "half_extent": C.RIG_HALF_EXTENT,
+        "resolution": int(resolution),
+    }
+
+
+@dataclass(frozen=True)
+class AssetRef:
+    """One asset of a sample: its library id, category, layer depth and source library."""
+
+    id: str
+    category: str
+    layer: int
+    source: str
+
+
+@dataclass(frozen=True)
+class SampleMeta:
+    """Everything ``meta.json`` holds about one sample."""
+
+    key: str
+    split: str
+    body_model: str
+    shape_labels: tuple[str, ...]
+    shape: tuple[float, ...]
+    arm_lambda: float
+    assets: tuple[AssetRef, ...]
+    seeds: dict  # {"sample": int, "colour": int, "augment": int}
+    resolution: int
+    cond_resolution: int
+    rig: dict = field(default_factory=dict)
+    canonical_box: dict = field(default_factory=lambda: {"lo": list(C.CANONICAL_BOX.lo),
+                                                         "hi": list(C.CANONICAL_BOX.hi)})
+    units: str = C.UNITS
+    format_version: int = FORMAT_VERSION
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["shape_labels"] = list(self.shape_labels)
+        d["shape"] = list(self.shape)
+        d["assets"] = [asdict(a) for a in self.assets]
+        if not d["rig"]:
+            d["rig"] = rig_metadata(self.resolution)
+        return d
+
+    @staticmethod
+    def from_dict(d: dict) -> "SampleMeta":
+        if d.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"meta.json format_version {d.get('format_version')!r} != {FORMAT_VERSION}")
+        return SampleMeta(
+            key=d["key"], split=d["split"], body_model=d["body_model"],
+            shape_labels=tuple(d["shape_labels"]), shape=tuple(float(x) for x in d["shape"]),
+            arm_lambda=float(d["arm_lambda"]), assets=tuple(AssetRef(**a) for a in d["assets"]),
+            seeds=dict(d["seeds"]), resolution=int(d["resolution"]), cond_resolution=int(d["cond_resolution"]),
+            rig=dict(d["rig"]), canonical_box=dict(d["canonical_box"]), units=d["units"],
+            format_version=int(d["format_version"]))
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One rendered sample in memory.
+
+    cond: (Hc, Wc, 4) uint8 RGBA; rgb: (2H, 2W, 4) uint8 RGBA tile; xyz: (2H, 2W, 4) float
+    (canonical XYZ in [0, 1] + coverage); asset_ply / body_ply: PLY bytes (test split) or None.
+    """
+
+    meta: SampleMeta
+    cond: np.ndarray
+    rgb: np.ndarray
+    xyz: np.ndarray
+    asset_ply: bytes | None = None
+    body_ply: bytes | None = None
+
+    @property
+    def key(self) -> str:
+        return self.meta.key
+
+
+def shard_name(split: str, index: int) -> str:
+    """File name of shard ``index`` of a split: ``train-000003.tar``."""
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    if not 0 <= int(index) < 10**6:
+        raise ValueError(f"shard index must be in [0, 1e6), got {index!r}")
+    return f"{split}-{int(index):06d}.tar"
+
+
+def list_shards(out_dir: str | Path, split: str) -> list[Path]:
+    """Complete shards of a split in ``out_dir``, sorted by index (temporary files are ignored)."""
+    out = []
+    for p in sorted(Path(out_dir).glob(f"{split}-*.tar")):
+        m = _SHARD_RE.match(p.name)
+        if m and m.group(1) == split:
+            out.append(p)
+    return out
+
+
+def encode_png(image: np.ndarray) -> bytes:
+    """PNG bytes of an ``(H, W, 4)`` uint8 RGBA image."""
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 4:
+        raise ValueError(f"expected (H, W, 4) uint8 RGBA, got {image.dtype} {image.shape}")
+    buf = io.BytesIO()
+    Image.fromarray(image, "RGBA").save(buf, format="PNG", compress_level=1)
+    return buf.getvalue()
+
+
+def encode_xyz(xyz: np.ndarray) -> bytes:
+    """Compressed npz bytes holding one float16 array ``xyz`` (fixed zip timestamps: deterministic)."""
+    if xyz.ndim != 3 or xyz.shape[2] != 4:
+        raise ValueError(f"xyz must be (2H, 2W, 4), got {xyz.shape}")
+    if not np.isfinite(xyz).all():
+        raise ValueError("xyz holds non-finite values")
+    arr = np.ascontiguousarray(xyz, dtype=np.float16)
+    npy = io.BytesIO()
+    np.lib.format.write_array(npy, arr, allow_pickle=False)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        info = zipfile.ZipInfo("xyz.npy", date_time=_ZIP_EPOCH)
+        info.compress_type = zipfile.ZIP_DEFLATED
+        zf.writestr(info, npy.getvalue(), compresslevel=6)
+    return buf.getvalue()
+
+
+def encode_sample(sample: Sample) -> dict[str, bytes]:
+    """Member bytes of one sample, keyed by extension (``cond.png`` ...); validates the key and split."""
+    key = sample.meta.key
+    if not _KEY_RE.match(key):
+        raise ValueError(f"sample key {key!r} must be non-empty [A-Za-z0-9_-] (no dots)")
+    if sample.meta.split not in SPLITS:
+        raise ValueError(f"sample {key}: split must be one of {SPLITS}, got {sample.meta.split!r}")
+    h2, w2 = sample.rgb.shape[:2]
+    if sample.xyz.shape[:2] != (h2, w2) or h2 != 2 * sample.meta.resolution or w2 != h2:
+        raise ValueError(f"sample {key}: rgb {sample.rgb.shape} / xyz {sample.xyz.shape} must both be "
+                         f"(2R, 2R, 4) for resolution R={sample.meta.resolution}")
+    files = {
+        "cond.png": encode_png(sample.cond),
+        "rgb.png": encode_png(sample.rgb),
+        "xyz.npz": encode_xyz(sample.xyz),
+        "meta.json": json.dumps(sample.meta.to_dict(), sort_keys=True).encode(),
+    }
+    if sample.meta.split == "test":
+        if sample.asset_ply is None or sample.body_ply is None:
+            raise ValueError(f"test sample {key} needs asset_ply and body_ply")
+        files["asset.ply"] = sample.asset_ply
+        files["body.ply"] = sample.body_ply
+    return files
+
+
+def write_shard(path: str | Path, samples: Iterable[Sample | dict[str, bytes]]) -> int:
+    """Write one whole shard atomically; returns the number of samples written.
+
+    ``samples``: :class:`Sample` objects or already-encoded ``{"__key__": ..., ext: bytes}`` dicts.
+    The tar is written to ``<path>.tmp-<pid>`` and renamed onto ``path`` only when complete, so a
+    killed writer never leaves a partial ``.tar``. Duplicate keys raise ``ValueError``.
+    """
+    path = Path(path)
+    if not _SHARD_RE.match(path.name):
+        raise ValueError(f"shard file name {path.name!r} must look like train-000000.tar")
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    seen: set[str] = set()
+    try:
+        with open(tmp, "wb") as fh, tarfile.open(fileobj=fh, mode="w", format=tarfile.USTAR_FORMAT) as tar:
+            for s in samples:
+                if isinstance(s, Sample):
+                    key, files = s.key, encode_sample(s)
+                else:
+                    files = dict(s)
+                    key = files.pop("__key__")
+                if key in seen:
+                    raise ValueError(f"duplicate sample key {key!r} in shard {path.name}")
+                seen.add(key)
+                for ext in sorted(files):
+                    _add_member(tar, f"{key}.{ext}", files[ext])
+            tar.close()
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return len(seen)
+
+
+def remove_stale_temporaries(out_dir: str | Path) -> list[Path]:
+    """Delete ``*.tar.tmp-*`` files left by killed writers; returns what was removed."""
+    removed = []
+    for p in Path(out_dir).glob("*.tar.tmp-*"):
+        p.unlink(missing_ok=True)
+        removed.append(p)
+    return removed
+
+
+def _add_member(tar: tarfile.TarFile, name: str, data: bytes) -> None:
+    info = tarfile.TarInfo(name)
+    info.size = len(data)
+    info.mtime = 0
+    info.mode = 0o644
+    info.uid = info.gid = 0
+    info.uname = info.gname = ""
+    tar.addfile(info, io.BytesIO(data))
+
+
+def decode_xyz(data: bytes) -> np.ndarray:
+    """Inverse of :func:`encode_xyz`: the float16 ``(2H, 2W, 4)`` array."""
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        return z["xyz"]
+
+
+def read_shard(path: str | Path) -> list[dict[str, bytes]]:
+    """All samples of a shard as ``{"__key__": key, ext: bytes}`` dicts in file order (no webdataset)."""
+    samples: dict[str, dict] = {}
+    with tarfile.open(path, "r") as tar:
+        for m in tar:
+            if not m.isfile():
+                continue
+            key, _, ext = m.name.partition(".")
+            samples.setdefault(key, {"__key__": key})[ext] = tar.extractfile(m).read()
+    return list(samples.values())

@@ -1,0 +1,125 @@
+"""Shard format and training reader: stock-webdataset round trip, atomic writes, determinism, splitting."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+import webdataset as wds
+
+from bagdata import shards as S
+from bagdata.reader import Batch, ReaderOptions, image_to_tensors, make_dataset, make_loader
+
+R = 8  # pixels per view
+
+
+def make_sample(i: int, split: str = "train") -> S.Sample:
+    rng = np.random.default_rng(i)
+    meta = S.SampleMeta(key=f"s{i:06d}", split=split, body_model="anny", shape_labels=("height",), shape=(0.5,),
+                        arm_lambda=0.25, assets=(S.AssetRef("tshirt", "top", 2, "builtin"),),
+                        seeds={"sample": i}, resolution=R, cond_resolution=R)
+    xyz = rng.random((2 * R, 2 * R, 4)).astype(np.float32)
+    xyz[..., 3] = xyz[..., 3] > 0.5
+    return S.Sample(meta, cond=rng.integers(0, 256, (R, R, 4), dtype=np.uint8),
+                    rgb=rng.integers(0, 256, (2 * R, 2 * R, 4), dtype=np.uint8), xyz=xyz,
+                    asset_ply=b"ply asset", body_ply=b"ply body")
+
+
+def test_stock_webdataset_reads_documented_keys(tmp_path):
+    samples = [make_sample(i, "test") for i in range(3)]
+    path = tmp_path / S.shard_name("test", 0)
+    assert S.write_shard(path, samples) == 3
+    got = list(wds.WebDataset(str(path), shardshuffle=False).decode("rgba8"))
+    assert [g["__key__"] for g in got] == [s.key for s in samples]
+    for g, s in zip(got, samples):
+        assert set(S.SAMPLE_KEYS + S.TEST_EXTRA_KEYS) <= set(g)
+        assert g["cond.png"].shape == (R, R, 4) and g["cond.png"].dtype == np.uint8
+        assert g["rgb.png"].shape == (2 * R, 2 * R, 4)
+        np.testing.assert_array_equal(g["rgb.png"], s.rgb)  # PNG is lossless
+        xyz = g["xyz.npz"]["xyz"]
+        assert list(g["xyz.npz"]) == ["xyz"] and xyz.dtype == np.float16 and xyz.shape == (2 * R, 2 * R, 4)
+        np.testing.assert_allclose(xyz, s.xyz, atol=5e-4)  # float16 on [0, 1]
+        assert 0.0 <= xyz.min() and xyz.max() <= 1.0
+        meta = S.SampleMeta.from_dict(g["meta.json"])
+        assert meta == S.SampleMeta.from_dict(s.meta.to_dict())
+        assert g["meta.json"]["rig"]["views"] == ["front", "left", "back", "right"]
+        assert g["asset.ply"] == b"ply asset"
+
+
+def test_write_is_atomic_and_deterministic(tmp_path):
+    a, b = tmp_path / "train-000000.tar", tmp_path / "train-000001.tar"
+    S.write_shard(a, [make_sample(i) for i in range(4)])
+    S.write_shard(b, [make_sample(i) for i in range(4)])
+    assert a.read_bytes() == b.read_bytes()  # fixed timestamps: reruns give identical bytes
+    with pytest.raises(ValueError, match="duplicate sample key"):
+        S.write_shard(tmp_path / "train-000002.tar", [make_sample(1), make_sample(1)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["train-000000.tar", "train-000001.tar"]
+    with pytest.raises(ValueError, match="no dots"):
+        bad = make_sample(0)
+        S.encode_sample(S.Sample(S.SampleMeta(**{**bad.meta.__dict__, "key": "a.b"}), bad.cond, bad.rgb, bad.xyz))
+    with pytest.raises(ValueError, match="needs asset_ply"):
+        t = make_sample(0, "test")
+        S.encode_sample(S.Sample(t.meta, t.cond, t.rgb, t.xyz))
+    (tmp_path / "train-000003.tar.tmp-123").write_bytes(b"partial")
+    assert [p.name for p in S.list_shards(tmp_path, "train")] == ["train-000000.tar", "train-000001.tar"]
+    assert len(S.remove_stale_temporaries(tmp_path)) == 1
+
+
+def test_reader_batches_ranges_and_resize(tmp_path):
+    for k in range(2):
+        S.write_shard(tmp_path / S.shard_name("train", k), [make_sample(10 * k + i) for i in range(3)])
+    urls = str(tmp_path / "train-{000000..000001}.tar")
+    batches = list(make_loader(urls, ReaderOptions(batch_size=2)))
+    assert [len(b) for b in batches] == [2, 2, 2]
+    keys = [k for b in batches for k in b.keys]
+    assert sorted(keys) == sorted(f"s{i:06d}" for i in (0, 1, 2, 10, 11, 12))
+    b = batches[0]
+    assert isinstance(b, Batch)
+    assert b.rgb.shape == (2, 3, 2 * R, 2 * R) and b.rgb_alpha.shape == (2, 1, 2 * R, 2 * R)
+    assert b.cond.shape == (2, 3, R, R) and b.xyz.shape == (2, 4, 2 * R, 2 * R)
+    assert b.rgb.min() >= -1 and b.rgb.max() <= 1 and b.xyz.min() >= 0 and b.xyz.max() <= 1
+    ref = make_sample(0)
+    np.testing.assert_allclose(b.xyz[0].permute(1, 2, 0).numpy(), ref.xyz, atol=5e-4)
+    rgb, alpha = image_to_tensors(ref.rgb)  # composited on white: transparent pixels read white
+    a = ref.rgb[..., 3:] / 255.0
+    want = (ref.rgb[..., :3] / 255.0 * a + (1 - a)) * 2 - 1
+    np.testing.assert_allclose(rgb.permute(1, 2, 0).numpy(), want, atol=1e-5)
+    small = next(iter(make_dataset(urls, ReaderOptions(batch_size=1, resolution=4, cond_resolution=4))))
+    assert small.rgb.shape == (1, 3, 8, 8) and small.xyz.shape == (1, 4, 8, 8) and small.cond.shape == (1, 3, 4, 4)
+    # nearest resize keeps xyz values exact stored values (no blending across pixels or views)
+    stored = torch.from_numpy(ref.xyz.astype(np.float16).astype(np.float32))
+    assert set(small.xyz[0, 0].flatten().tolist()) <= set(stored[..., 0].flatten().tolist())
+    assert batches[0].to("cpu", dtype=torch.float16).rgb.dtype == torch.float16
+
+
+def test_reader_node_split_and_resampling(tmp_path, monkeypatch):
+    for k in range(4):
+        S.write_shard(tmp_path / S.shard_name("train", k), [make_sample(10 * k + i) for i in range(2)])
+    urls = str(tmp_path / "train-{000000..000003}.tar")
+    seen = []
+    for rank in range(2):
+        monkeypatch.setenv("RANK", str(rank))
+        monkeypatch.setenv("WORLD_SIZE", "2")
+        seen.append({k for b in make_dataset(urls, ReaderOptions(batch_size=1)) for k in b.keys})
+    assert len(seen[0]) == len(seen[1]) == 4 and not seen[0] & seen[1]
+    monkeypatch.delenv("RANK")
+    monkeypatch.delenv("WORLD_SIZE")
+    ds = make_dataset(urls, ReaderOptions(batch_size=2, resample=True, epoch_length=7, seed=3))
+    assert len(list(ds)) == 7  # endless resampling bounded by the epoch length
+    with pytest.raises(ValueError, match="batch_size"):
+        ReaderOptions(batch_size=0)
+
+
+def test_reader_rejects_other_format_version(tmp_path):
+    s = make_sample(0)
+    files = S.encode_sample(s)
+    meta = json.loads(files["meta.json"])
+    meta["format_version"] = 99
+    files["meta.json"] = json.dumps(meta).encode()
+    S.write_shard(tmp_path / "train-000000.tar", [{"__key__": s.key, **files}])
+    with pytest.raises(ValueError, match="format_version"):
+        list(make_dataset(str(tmp_path / "train-000000.tar"), ReaderOptions(batch_size=1)))
+    assert os.path.getsize(tmp_path / "train-000000.tar") > 0
