@@ -1,0 +1,111 @@
+"""Penetration measurements on visual meshes (Warp kernels): triangle-triangle self-intersections and
+distances to an open layer where it covers a point. Metres, world frame."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from bagdata.penetration.xpbd import covered_distance
+from bagdata.sdf import as_faces, as_points
+
+
+@wp.func
+def _segment_hits_triangle(p: wp.vec3, q: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) -> int:
+    """1 when the segment p-q crosses triangle abc (Moller-Trumbore, both ends inclusive)."""
+    d = q - p
+    e1 = b - a
+    e2 = c - a
+    h = wp.cross(d, e2)
+    det = wp.dot(e1, h)
+    if wp.abs(det) < 1.0e-18:
+        return 0
+    inv = 1.0 / det
+    s = p - a
+    u = inv * wp.dot(s, h)
+    if u < 0.0 or u > 1.0:
+        return 0
+    k = wp.cross(s, e1)
+    v = inv * wp.dot(d, k)
+    if v < 0.0 or u + v > 1.0:
+        return 0
+    t = inv * wp.dot(e2, k)
+    if t < 0.0 or t > 1.0:
+        return 0
+    return 1
+
+
+@wp.kernel
+def _self_intersection_kernel(mesh: wp.uint64, x: wp.array(dtype=wp.vec3), tris: wp.array(dtype=wp.vec3i),
+                              hits: wp.array(dtype=int)):
+    i = wp.tid()
+    ti = tris[i]
+    a = x[ti[0]]
+    b = x[ti[1]]
+    c = x[ti[2]]
+    lo = wp.min(wp.min(a, b), c)
+    hi = wp.max(wp.max(a, b), c)
+    query = wp.mesh_query_aabb(mesh, lo, hi)
+    j = int(0)
+    n = int(0)
+    while wp.mesh_query_aabb_next(query, j):
+        if j <= i:
+            continue
+        tj = tris[j]
+        shared = int(0)
+        for r in range(3):
+            for s in range(3):
+                if ti[r] == tj[s]:
+                    shared = 1
+        if shared == 1:
+            continue
+        d = x[tj[0]]
+        e = x[tj[1]]
+        f = x[tj[2]]
+        hit = (_segment_hits_triangle(a, b, d, e, f) + _segment_hits_triangle(b, c, d, e, f)
+               + _segment_hits_triangle(c, a, d, e, f) + _segment_hits_triangle(d, e, a, b, c)
+               + _segment_hits_triangle(e, f, a, b, c) + _segment_hits_triangle(f, d, a, b, c))
+        if hit > 0:
+            n += 1
+    hits[i] = n
+
+
+def self_intersections(vertices, faces, device: str = "cpu") -> int:
+    """Number of intersecting pairs of triangles that share no vertex.
+
+    vertices: (V, 3) float, metres; faces: (F, 3) int. Coplanar overlaps are not counted.
+    """
+    v = as_points(vertices, "vertices")
+    f = as_faces(faces, v.shape[0])
+    x = wp.array(v.astype(np.float32), dtype=wp.vec3, device=device)
+    idx = wp.array(f.ravel(), dtype=wp.int32, device=device)
+    mesh = wp.Mesh(points=x, indices=idx)
+    tris = wp.array(f, dtype=wp.vec3i, device=device)
+    hits = wp.zeros(f.shape[0], dtype=int, device=device)
+    wp.launch(_self_intersection_kernel, dim=f.shape[0], inputs=[mesh.id, x, tris], outputs=[hits], device=device)
+    return int(hits.numpy().sum())
+
+
+@wp.kernel
+def _covered_kernel(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), band: float, cos_min: float,
+                    out: wp.array(dtype=float)):
+    tid = wp.tid()
+    out[tid] = covered_distance(mesh, points[tid], band, cos_min)[0]
+
+
+def layer_distance(points, layer_vertices, layer_faces, band: float, cos_min: float, device: str = "cpu") -> np.ndarray:
+    """``(N,)`` signed distance of ``points`` to an open layer along its face normal (positive on the
+    side the normals point to, away from the body), ``inf`` where the layer does not cover the point
+    within ``band`` metres (see :func:`bagdata.penetration.xpbd.covered_distance`)."""
+    p = as_points(points, "points")
+    lv = as_points(layer_vertices, "layer vertices")
+    lf = as_faces(layer_faces, lv.shape[0], "layer faces")
+    mesh = wp.Mesh(points=wp.array(lv.astype(np.float32), dtype=wp.vec3, device=device),
+                   indices=wp.array(lf.ravel(), dtype=wp.int32, device=device))
+    out = wp.empty(p.shape[0], dtype=float, device=device)
+    wp.launch(_covered_kernel, dim=p.shape[0], inputs=[mesh.id, wp.array(p.astype(np.float32), dtype=wp.vec3,
+                                                                          device=device), band, cos_min],
+              outputs=[out], device=device)
+    d = out.numpy().astype(np.float64)
+    d[d > 1e29] = np.inf
+    return d

@@ -1,0 +1,209 @@
+"""Penetration removal for an outfit: assets solved inner to outer, each against the body and the
+layers already solved; visual meshes driven from their proxies; a frozen report.
+
+After the proxy drives a visual mesh, visual vertices still inside the body (or under an inner
+layer) by the proxy's interpolation error are projected out along the SDF normal to
+``visual_margin``; the report counts them (``projected``).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from bagdata.penetration import xpbd
+from bagdata.penetration.metrics import layer_distance, self_intersections
+from bagdata.penetration.proxy import ProxyBuilder, orient_away
+from bagdata.penetration.xpbd import XPBDSolver, layer_mesh
+from bagdata.sdf import BodySDF, as_faces, as_points
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LayerInput:
+    """One asset of an outfit: ``name``, visual ``vertices (V, 3)`` metres and ``faces (F, 3)``."""
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+
+
+@dataclass(frozen=True)
+class LayerReport:
+    """Figures of one solved layer (lengths in metres; ``depth`` = how far inside the body, >= 0).
+
+    inside_before / inside_after: fraction of visual vertices inside the body.
+    max_depth_before / max_depth_after: deepest visual vertex inside the body (0 if none).
+    disp_median_clear, disp_p95_clear: displacement of the visual vertices that were not inside
+    the body (nor under an inner layer) before; disp_median_inside: of those that were; disp_max: all.
+    self_intersections_before / after: intersecting triangle pairs of the visual mesh.
+    projected: visual vertices moved by the final projection.
+    iterations, converged: of the XPBD solve; proxy_vertices: proxy size.
+    proxy_seconds, solve_seconds, seconds: proxy build, XPBD solve, whole layer (warm kernels).
+    """
+
+    name: str
+    num_vertices: int
+    proxy_vertices: int
+    inside_before: float
+    inside_after: float
+    max_depth_before: float
+    max_depth_after: float
+    disp_median_clear: float
+    disp_p95_clear: float
+    disp_median_inside: float
+    disp_max: float
+    self_intersections_before: int
+    self_intersections_after: int
+    projected: int
+    iterations: int
+    converged: bool
+    proxy_seconds: float
+    solve_seconds: float
+    seconds: float
+
+
+@dataclass(frozen=True)
+class LayerPairReport:
+    """Inner-layer visual vertices outside an outer layer where it covers them (beyond ``tolerance``)."""
+
+    inner: str
+    outer: str
+    tolerance: float
+    outside_before: int
+    outside_after: int
+    covered: int
+
+
+@dataclass(frozen=True)
+class OutfitResult:
+    """Solved visual meshes (``vertices[k]`` for layer ``k``, faces unchanged) and the report."""
+
+    names: tuple[str, ...]
+    vertices: tuple[np.ndarray, ...]
+    faces: tuple[np.ndarray, ...]
+    layers: tuple[LayerReport, ...]
+    pairs: tuple[LayerPairReport, ...]
+
+
+def compile_kernels(device: str = "cpu") -> float:
+    """Compile (or load from Warp's cache) every kernel of the pipeline; returns the seconds taken."""
+    import bagdata.penetration.metrics as metrics
+    import bagdata.penetration.proxy as proxy
+    import bagdata.sdf as sdf
+
+    t0 = time.perf_counter()
+    for module in (sdf, proxy, xpbd, metrics):
+        wp.load_module(module, device=device)
+    return time.perf_counter() - t0
+
+
+class PenetrationResolver:
+    """Removes asset-body and asset-asset penetration for outfits (built from conf/penetration.yaml).
+
+    proxy: a :class:`ProxyBuilder`; solver: an :class:`XPBDSolver`.
+    visual_margin: margin (metres) of the final visual projection.
+    pair_tolerance: how far (metres) an inner vertex may stick out of a covering outer layer in the report.
+    """
+
+    def __init__(self, proxy: ProxyBuilder, solver: XPBDSolver, visual_margin: float = 0.0005,
+                 pair_tolerance: float = 0.001) -> None:
+        if visual_margin < 0 or pair_tolerance < 0:
+            raise ValueError(f"visual_margin and pair_tolerance must be >= 0, got {visual_margin}, {pair_tolerance}")
+        self.proxy = proxy
+        self.solver = solver
+        self.visual_margin = visual_margin
+        self.pair_tolerance = pair_tolerance
+
+    def resolve(self, body: BodySDF, layers: list[LayerInput]) -> OutfitResult:
+        """Solve ``layers`` (ordered inner to outer) on ``body``."""
+        if not layers:
+            raise ValueError("an outfit needs at least one layer")
+        solved_proxies: list[wp.Mesh] = []
+        solved_visual: list[tuple[np.ndarray, np.ndarray]] = []  # vertices, faces oriented away from the body
+        out_v, out_f, reports = [], [], []
+        for layer in layers:
+            v = as_points(layer.vertices, f"{layer.name} vertices")
+            f = as_faces(layer.faces, v.shape[0], f"{layer.name} faces").astype(np.int64)
+            t0 = time.perf_counter()
+            proxy = self.proxy.build(v, f, body)
+            t1 = time.perf_counter()
+            res = self.solver.solve(proxy.vertices, proxy.faces, body, layers=solved_proxies)
+            driven = proxy.binding.drive(res.vertices, proxy.faces)
+            unchanged = np.abs(res.vertices - proxy.vertices).max(1) < 1e-7
+            still = unchanged[proxy.faces[proxy.binding.face]].all(1)
+            driven[still] = v[still]  # a visual vertex on an untouched proxy triangle keeps its exact place
+            final, projected = self._project(driven, body, solved_visual)
+            seconds = time.perf_counter() - t0
+            reports.append(self._layer_report(layer.name, v, f, final, body, solved_visual, proxy.vertices.shape[0],
+                                              projected, res, t1 - t0, seconds))
+            faces_away = orient_away(final, f, body)
+            solved_visual.append((final, faces_away))
+            solved_proxies.append(layer_mesh(res.vertices, proxy.faces, self.solver.device))
+            out_v.append(final)
+            out_f.append(f)
+        pairs = []
+        for i in range(len(layers)):
+            for j in range(i + 1, len(layers)):
+                pairs.append(self._pair_report(layers[i], layers[j], out_v[i], solved_visual[j]))
+        return OutfitResult(names=tuple(la.name for la in layers), vertices=tuple(out_v), faces=tuple(out_f),
+                            layers=tuple(reports), pairs=tuple(pairs))
+
+    def _project(self, x: np.ndarray, body: BodySDF, inner: list[tuple[np.ndarray, np.ndarray]]):
+        """Push visual vertices inside the body / under inner layers out to ``visual_margin``."""
+        x = x.copy()
+        moved = np.zeros(x.shape[0], dtype=bool)
+        for lv, lf in inner:
+            d = layer_distance(x, lv, lf, self.solver.layer_band, self.solver.layer_cos, self.solver.device)
+            under = d < 0
+            if under.any():
+                from bagdata.penetration.proxy import closest_on_mesh, triangle_frames
+
+                face, _ = closest_on_mesh(lv, lf, x[under], self.solver.device)
+                n = triangle_frames(lv, lf)[face, 2]
+                x[under] += n * (self.visual_margin - d[under])[:, None]
+                moved |= under
+        res = body.query(x)
+        inside = res.sdf < 0
+        x[inside] += res.normal[inside] * (self.visual_margin - res.sdf[inside])[:, None]
+        moved |= inside
+        return x, int(moved.sum())
+
+    def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, res, proxy_s, seconds) -> LayerReport:
+        before = body.query(v).sdf
+        after = body.query(final).sdf
+        clear = before >= 0
+        for lv, lf in inner:
+            clear &= layer_distance(v, lv, lf, self.solver.layer_band, self.solver.layer_cos, self.solver.device) >= 0
+        disp = np.linalg.norm(final - v, axis=1)
+
+        def stat(a, q):
+            return float(np.percentile(a, q)) if a.size else 0.0
+
+        return LayerReport(
+            name=name, num_vertices=int(v.shape[0]), proxy_vertices=int(proxy_n),
+            inside_before=float((before < 0).mean()), inside_after=float((after < 0).mean()),
+            max_depth_before=float(max(0.0, -before.min())), max_depth_after=float(max(0.0, -after.min())),
+            disp_median_clear=stat(disp[clear], 50), disp_p95_clear=stat(disp[clear], 95),
+            disp_median_inside=stat(disp[~clear], 50), disp_max=float(disp.max()),
+            self_intersections_before=self_intersections(v, f, self.solver.device),
+            self_intersections_after=self_intersections(final, f, self.solver.device),
+            projected=projected, iterations=res.iterations, converged=res.converged,
+            proxy_seconds=proxy_s, solve_seconds=res.seconds, seconds=seconds)
+
+    def _pair_report(self, inner: LayerInput, outer: LayerInput, inner_after: np.ndarray,
+                     outer_after: tuple[np.ndarray, np.ndarray]) -> LayerPairReport:
+        band, cos_min, dev = self.solver.layer_band, self.solver.layer_cos, self.solver.device
+        # before: the outer layer as given, oriented like the solved one (same faces)
+        d0 = layer_distance(inner.vertices, outer.vertices, outer_after[1], band, cos_min, dev)
+        d1 = layer_distance(inner_after, outer_after[0], outer_after[1], band, cos_min, dev)
+        tol = self.pair_tolerance
+        return LayerPairReport(inner=inner.name, outer=outer.name, tolerance=tol,
+                               outside_before=int((np.isfinite(d0) & (d0 > tol)).sum()),
+                               outside_after=int((np.isfinite(d1) & (d1 > tol)).sum()),
+                               covered=int(np.isfinite(d1).sum()))

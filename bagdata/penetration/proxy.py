@@ -1,0 +1,270 @@
+"""Single-layer simulation proxy of a wearable asset and the binding that drives its visual mesh.
+
+Steps (:class:`ProxyBuilder`):
+
+1. **Visibility**: keep the visual triangles seen from orthographic cameras in ``num_directions``
+   (>= 26) directions around the body, with the body and the asset itself occluding. A triangle is
+   seen when a ray from its centroid towards a camera hits nothing. A shell with thickness (a
+   marching-cubes asset) keeps only its outer side. Triangles already inside the body are tested
+   with the asset alone occluding (the body would hide them all).
+2. **Remesh** the kept triangles uniformly by Voronoi clustering (ACVD, PyPI ``pyacvd``) to about
+   one vertex per ``target_edge``-sided triangle pair.
+3. **Clean**: drop degenerate faces, faces on non-manifold edges and around non-manifold vertices,
+   then components below ``min_component_fraction`` of the proxy area; orient each face away from
+   the body.
+4. **Bind** every visual vertex to its closest proxy triangle: barycentric anchor plus the offset
+   in that triangle's local frame (:class:`VisualBinding`), so proxy deformation carries over.
+
+All positions are metres in the world frame.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+import warp as wp
+
+from bagdata.sdf import BodySDF, as_faces, as_points
+
+logger = logging.getLogger(__name__)
+
+
+def view_directions(n: int) -> np.ndarray:
+    """``(n, 3)`` unit camera directions (body centre -> camera). ``n = 26``: the 6 faces, 12 edges and
+    8 corners of a cube; otherwise a Fibonacci sphere."""
+    if n < 1:
+        raise ValueError(f"num_directions must be >= 1, got {n}")
+    if n == 26:
+        g = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)],
+                     dtype=np.float64)
+        return g / np.linalg.norm(g, axis=1, keepdims=True)
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    theta = np.pi * (1 + 5**0.5) * i
+    return np.stack([np.cos(theta) * np.sin(phi), np.cos(phi), np.sin(theta) * np.sin(phi)], 1)
+
+
+def visible_faces(vertices: np.ndarray, faces: np.ndarray, occluder_vertices: np.ndarray,
+                  occluder_faces: np.ndarray, directions: np.ndarray, occluded_by_body: np.ndarray | None = None,
+                  eps: float = 1e-5) -> np.ndarray:
+    """``(F,)`` bool: faces whose centroid sees at least one of ``directions`` unoccluded.
+
+    vertices: (V, 3), faces: (F, 3) the asset; occluder_*: the body; directions: (D, 3) unit
+    vectors towards orthographic cameras; occluded_by_body: (F,) bool, which faces the body may
+    occlude (default all; faces already inside the body are tested against the asset alone, or
+    they could never be seen); eps: ray start offset (metres) off the surface.
+    """
+    if occluded_by_body is None:
+        occluded_by_body = np.ones(faces.shape[0], dtype=bool)
+    off = vertices.shape[0]
+    with_body = trimesh.Trimesh(np.concatenate([vertices, occluder_vertices]),
+                                np.concatenate([faces, occluder_faces + off]), process=False)
+    alone = trimesh.Trimesh(vertices, faces, process=False)
+    centroids = vertices[faces].mean(1)
+    seen = np.zeros(faces.shape[0], dtype=bool)
+    for d in directions:
+        for scene, group in ((with_body, occluded_by_body), (alone, ~occluded_by_body)):
+            todo = np.flatnonzero(~seen & group)
+            if todo.size == 0:
+                continue
+            origins = centroids[todo] + eps * d
+            hit = scene.ray.intersects_any(origins, np.broadcast_to(d, origins.shape))
+            seen[todo[~hit]] = True
+    return seen
+
+
+def acvd_remesh(vertices: np.ndarray, faces: np.ndarray, num_clusters: int) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform remesh by ACVD Voronoi clustering (``pyacvd``) into about ``num_clusters`` vertices."""
+    import pyacvd
+    import pyvista as pv
+
+    cells = np.hstack([np.full((faces.shape[0], 1), 3), faces]).astype(np.int64).ravel()
+    mesh = pv.PolyData(vertices.astype(np.float64), cells)
+    clus = pyacvd.Clustering(mesh)
+    subdivisions = 0
+    while clus.mesh.n_points < 3 * num_clusters and subdivisions < 3:
+        clus.subdivide(2)
+        subdivisions += 1
+    clus.cluster(num_clusters)
+    out = clus.create_mesh()
+    tri = out.faces.reshape(-1, 4)[:, 1:]
+    return np.asarray(out.points, dtype=np.float64), np.asarray(tri, dtype=np.int64)
+
+
+def _edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Undirected edges of ``faces``: unique (E, 2) sorted pairs, per-edge face count, and the
+    edge id of each of the 3F face edges."""
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    uniq, inv, counts = np.unique(e, axis=0, return_inverse=True, return_counts=True)
+    return uniq, counts, inv.reshape(-1)
+
+
+def clean_mesh(vertices: np.ndarray, faces: np.ndarray, min_component_fraction: float,
+               min_area: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """Make ``faces`` a manifold surface: drop degenerate faces, faces on edges used by > 2 faces,
+    faces around vertices with > 2 boundary edges (bow ties), and connected components holding less
+    than ``min_component_fraction`` of the total area; unreferenced vertices are removed."""
+    v = vertices
+    f = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    for _ in range(4):
+        area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+        f = f[area > min_area]
+        uniq, counts, inv = _edges(f)
+        bad_face = (counts[inv] > 2).reshape(3, -1).T.any(1)
+        boundary = uniq[counts == 1]
+        nb = np.bincount(boundary.ravel(), minlength=v.shape[0])
+        bad_vert = nb > 2
+        bad_face |= bad_vert[f].any(1)
+        if not bad_face.any():
+            break
+        f = f[~bad_face]
+    mesh = trimesh.Trimesh(v, f, process=False)
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=f.shape[0])
+    area = mesh.area_faces
+    comp_area = np.bincount(labels, weights=area)
+    keep = comp_area[labels] >= min_component_fraction * area.sum()
+    f = f[keep]
+    used = np.unique(f)
+    remap = np.full(v.shape[0], -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    return v[used], remap[f]
+
+
+@wp.kernel
+def _closest_kernel(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), face: wp.array(dtype=int),
+                    bary: wp.array(dtype=wp.vec3)):
+    tid = wp.tid()
+    q = wp.mesh_query_point_no_sign(mesh, points[tid], 1.0e6)
+    if q.result:
+        face[tid] = q.face
+        bary[tid] = wp.vec3(q.u, q.v, 1.0 - q.u - q.v)
+    else:
+        face[tid] = -1
+
+
+def closest_on_mesh(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
+                    device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
+    """Closest triangle ``(N,)`` and its barycentric weights ``(N, 3)`` (on vertices 0, 1, 2) for ``points``."""
+    mesh = wp.Mesh(points=wp.array(vertices.astype(np.float32), dtype=wp.vec3, device=device),
+                   indices=wp.array(faces.astype(np.int32).ravel(), dtype=wp.int32, device=device))
+    p = wp.array(points.astype(np.float32), dtype=wp.vec3, device=device)
+    face = wp.empty(points.shape[0], dtype=int, device=device)
+    bary = wp.empty(points.shape[0], dtype=wp.vec3, device=device)
+    wp.launch(_closest_kernel, dim=points.shape[0], inputs=[mesh.id, p], outputs=[face, bary], device=device)
+    return face.numpy().astype(np.int64), bary.numpy().astype(np.float64)
+
+
+def triangle_frames(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Orthonormal frames ``(F, 3, 3)`` (rows: first edge direction, in-plane normal to it, face normal)."""
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    e1 = b - a
+    n = np.cross(e1, c - a)
+    e1 = e1 / np.maximum(np.linalg.norm(e1, axis=1, keepdims=True), 1e-20)
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
+    return np.stack([e1, np.cross(n, e1), n], 1)
+
+
+@dataclass(frozen=True)
+class VisualBinding:
+    """Each visual vertex follows one proxy triangle.
+
+    face: (V,) int64 proxy triangle; bary: (V, 3) barycentric anchor on it;
+    offset: (V, 3) the vertex minus the anchor in the triangle's frame (:func:`triangle_frames`), metres.
+    """
+
+    face: np.ndarray
+    bary: np.ndarray
+    offset: np.ndarray
+
+    @classmethod
+    def bind(cls, visual_vertices: np.ndarray, proxy_vertices: np.ndarray, proxy_faces: np.ndarray,
+             device: str = "cpu") -> "VisualBinding":
+        face, bary = closest_on_mesh(proxy_vertices, proxy_faces, visual_vertices, device)
+        if (face < 0).any():
+            raise ValueError("some visual vertices found no proxy triangle")
+        anchor = np.einsum("vk,vkc->vc", bary, proxy_vertices[proxy_faces[face]])
+        frames = triangle_frames(proxy_vertices, proxy_faces)[face]
+        offset = np.einsum("vij,vj->vi", frames, visual_vertices - anchor)
+        return cls(face=face, bary=bary, offset=offset)
+
+    def drive(self, proxy_vertices: np.ndarray, proxy_faces: np.ndarray) -> np.ndarray:
+        """Visual vertex positions ``(V, 3)`` for deformed ``proxy_vertices`` (same proxy topology)."""
+        anchor = np.einsum("vk,vkc->vc", self.bary, proxy_vertices[proxy_faces[self.face]])
+        frames = triangle_frames(proxy_vertices, proxy_faces)[self.face]
+        return anchor + np.einsum("vij,vi->vj", frames, self.offset)
+
+
+@dataclass(frozen=True)
+class Proxy:
+    """A single-layer proxy: ``vertices (P, 3)``, ``faces (G, 3)`` oriented away from the body, the
+    ``visible`` mask over the visual faces it was built from, and the visual ``binding``."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    visible: np.ndarray
+    binding: VisualBinding
+
+
+class ProxyBuilder:
+    """Builds :class:`Proxy` meshes (see the module docstring).
+
+    num_directions: camera directions (>= 26 recommended; 26 = cube faces, edges, corners).
+    target_edge: proxy edge length (metres) that sets the ACVD cluster count from the visible area.
+    min_vertices, max_vertices: bounds on the cluster count.
+    min_component_fraction: components below this fraction of the proxy area are dropped.
+    remesh: False keeps the visible visual triangles as the proxy (cleaned, no ACVD).
+    device: Warp device for the binding queries.
+    """
+
+    def __init__(self, num_directions: int = 26, target_edge: float = 0.012, min_vertices: int = 200,
+                 max_vertices: int = 12000, min_component_fraction: float = 0.01, remesh: bool = True,
+                 device: str = "cpu") -> None:
+        if target_edge <= 0 or min_vertices < 4 or max_vertices < min_vertices:
+            raise ValueError(f"bad proxy sizes target_edge={target_edge}, min/max vertices={min_vertices}/{max_vertices}")
+        if not 0 <= min_component_fraction < 1:
+            raise ValueError(f"min_component_fraction must be in [0, 1), got {min_component_fraction}")
+        self.directions = view_directions(num_directions)
+        self.target_edge = target_edge
+        self.min_vertices = min_vertices
+        self.max_vertices = max_vertices
+        self.min_component_fraction = min_component_fraction
+        self.remesh = remesh
+        self.device = device
+
+    def build(self, vertices, faces, body: BodySDF) -> Proxy:
+        """Proxy of the visual mesh ``vertices (V, 3), faces (F, 3)`` worn on ``body``."""
+        v = as_points(vertices, "asset vertices")
+        f = as_faces(faces, v.shape[0], "asset faces").astype(np.int64)
+        outside = body.query(v[f].mean(1)).sdf >= 0
+        visible = visible_faces(v, f, body.vertices, body.faces.astype(np.int64), self.directions, outside)
+        if not visible.any():
+            raise ValueError("no asset triangle is visible from any camera direction")
+        pv_, pf = v, f[visible]
+        if self.remesh:
+            area = trimesh.Trimesh(v, pf, process=False).area
+            n = int(np.clip(area / (0.866 * self.target_edge**2), self.min_vertices, self.max_vertices))
+            used = np.unique(pf)
+            remap = np.full(v.shape[0], -1, dtype=np.int64)
+            remap[used] = np.arange(used.size)
+            pv_, pf = acvd_remesh(v[used], remap[pf], n)
+        pv_, pf = clean_mesh(pv_, pf, self.min_component_fraction)
+        if pf.shape[0] == 0:
+            raise ValueError("the proxy is empty after cleaning")
+        pf = orient_away(pv_, pf, body)
+        binding = VisualBinding.bind(v, pv_, pf, self.device)
+        logger.info("proxy: %d/%d visual faces visible -> %d vertices, %d faces", visible.sum(), f.shape[0],
+                    pv_.shape[0], pf.shape[0])
+        return Proxy(vertices=pv_, faces=pf, visible=visible, binding=binding)
+
+
+def orient_away(vertices: np.ndarray, faces: np.ndarray, body: BodySDF) -> np.ndarray:
+    """Flip the faces whose normal points towards the body (against the body SDF normal at the centroid)."""
+    res = body.query(vertices[faces].mean(1))
+    n = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    flip = np.einsum("ij,ij->i", n, res.normal) < 0
+    out = faces.copy()
+    out[flip] = out[flip][:, [0, 2, 1]]
+    return out

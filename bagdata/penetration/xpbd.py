@@ -1,0 +1,313 @@
+"""Quasi-static XPBD (Macklin et al. 2016) on a proxy mesh: stretch, bending, body and layer
+collision with friction, vertex-vertex self-collision. Hot loops are Warp kernels.
+
+Each iteration is one XPBD substep with its multipliers reset (Macklin et al. 2019, "small steps"):
+
+1. distance constraints on mesh edges (stretch) and on the opposite vertices of each interior edge
+   (bending), ``C = |x_i - x_j| - L``, compliance ``alpha / dt^2``, solved Jacobi-style
+   (corrections averaged per vertex, relaxation ``omega``);
+2. self-collision: vertex pairs found with a ``wp.HashGrid`` closer than ``min(radius, rest distance)``
+   are pushed apart to it (pairs already closer at rest keep their rest distance);
+3. body collision: a vertex with negative body SDF is projected along the SDF normal to the
+   ``thickness`` margin and flagged in contact; flagged vertices are kept at the margin; position-
+   based friction removes the tangential motion of the iteration (static below ``mu_static`` times
+   the projection depth, else scaled by ``mu_kinetic``);
+4. layer collision: the same against already-solved layers (open meshes oriented away from the
+   body) where a vertex lies under a layer triangle (``covered``) within ``layer_band``.
+
+No gravity, zero velocity between iterations; it stops when the largest per-iteration motion is
+below ``tolerance`` and no vertex is inside. The final positions are the new rest state
+(:attr:`SolveResult.vertices`; rest lengths are recomputed from them by the next solve).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from bagdata.sdf import BodySDF, as_faces, as_points
+
+logger = logging.getLogger(__name__)
+
+
+@wp.kernel
+def _rest_length_kernel(x: wp.array(dtype=wp.vec3), pairs: wp.array(dtype=wp.vec2i), rest: wp.array(dtype=float)):
+    tid = wp.tid()
+    p = pairs[tid]
+    rest[tid] = wp.length(x[p[0]] - x[p[1]])
+
+
+@wp.kernel
+def _distance_kernel(x: wp.array(dtype=wp.vec3), pairs: wp.array(dtype=wp.vec2i), rest: wp.array(dtype=float),
+                     alpha: float, dx: wp.array(dtype=wp.vec3), count: wp.array(dtype=float)):
+    tid = wp.tid()
+    p = pairs[tid]
+    d = x[p[0]] - x[p[1]]
+    length = wp.length(d)
+    if length < 1.0e-12:
+        return
+    c = length - rest[tid]
+    if c == 0.0:
+        return
+    dlam = -c / (2.0 + alpha)  # unit inverse masses; one substep, multiplier starts at zero
+    corr = d * (dlam / length)
+    wp.atomic_add(dx, p[0], corr)
+    wp.atomic_sub(dx, p[1], corr)
+    wp.atomic_add(count, p[0], 1.0)
+    wp.atomic_add(count, p[1], 1.0)
+
+
+@wp.kernel
+def _apply_kernel(x: wp.array(dtype=wp.vec3), dx: wp.array(dtype=wp.vec3), count: wp.array(dtype=float),
+                  omega: float):
+    tid = wp.tid()
+    n = count[tid]
+    if n > 0.0:
+        x[tid] = x[tid] + dx[tid] * (omega / n)
+    dx[tid] = wp.vec3(0.0, 0.0, 0.0)
+    count[tid] = 0.0
+
+
+@wp.kernel
+def _self_collision_kernel(grid: wp.uint64, x: wp.array(dtype=wp.vec3), x_rest: wp.array(dtype=wp.vec3),
+                           radius: float, dx: wp.array(dtype=wp.vec3), count: wp.array(dtype=float)):
+    i = wp.tid()
+    xi = x[i]
+    query = wp.hash_grid_query(grid, xi, radius)
+    j = int(0)
+    while wp.hash_grid_query_next(query, j):
+        if j != i:
+            d = xi - x[j]
+            dist = wp.length(d)
+            target = wp.min(radius, wp.length(x_rest[i] - x_rest[j]))
+            if dist < target and dist > 1.0e-12:
+                wp.atomic_add(dx, i, d * (0.5 * (target - dist) / dist))
+                wp.atomic_add(count, i, 1.0)
+
+
+@wp.func
+def _friction(x: wp.vec3, x_prev: wp.vec3, n: wp.vec3, depth: float, mu_s: float, mu_k: float):
+    dp = x - x_prev
+    dt = dp - n * wp.dot(dp, n)
+    lt = wp.length(dt)
+    if lt < mu_s * depth:
+        return x - dt
+    if lt > 1.0e-12:
+        return x - dt * wp.min(mu_k * depth / lt, 1.0)
+    return x
+
+
+@wp.kernel
+def _body_collision_kernel(body: wp.uint64, x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3),
+                           margin: float, mu_s: float, mu_k: float, contact: wp.array(dtype=int),
+                           inside: wp.array(dtype=int)):
+    tid = wp.tid()
+    p = x[tid]
+    q = wp.mesh_query_point_sign_normal(body, p, 1.0e6)
+    if not q.result:
+        return
+    c = wp.mesh_eval_position(body, q.face, q.u, q.v)
+    dist = wp.length(p - c)
+    s = wp.where(q.sign < 0.0, -1.0, 1.0)
+    sdf = s * dist
+    if sdf < 0.0:
+        contact[tid] = 1
+        wp.atomic_add(inside, 0, 1)
+    if contact[tid] == 1 and sdf < margin:
+        n = wp.mesh_eval_face_normal(body, q.face)
+        if dist > 1.0e-7:
+            n = (p - c) * (s / dist)
+        depth = margin - sdf
+        p = p + n * depth
+        x[tid] = _friction(p, x_prev[tid], n, depth, mu_s, mu_k)
+
+
+@wp.func
+def covered_distance(mesh: wp.uint64, p: wp.vec3, band: float, cos_min: float):
+    """Signed distance to an open layer along its face normal where ``p`` lies over or under a
+    face (the offset within ``acos(cos_min)`` of the normal); 1e30 where not covered."""
+    q = wp.mesh_query_point_no_sign(mesh, p, band)
+    if not q.result:
+        return wp.vec4(1.0e30, 0.0, 0.0, 0.0)
+    c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+    n = wp.mesh_eval_face_normal(mesh, q.face)
+    d = p - c
+    dn = wp.dot(d, n)
+    if wp.length(d) > 1.0e-7 and wp.abs(dn) < cos_min * wp.length(d):
+        return wp.vec4(1.0e30, 0.0, 0.0, 0.0)
+    return wp.vec4(dn, n[0], n[1], n[2])
+
+
+@wp.kernel
+def _layer_collision_kernel(layer: wp.uint64, x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3),
+                            margin: float, band: float, cos_min: float, mu_s: float, mu_k: float,
+                            contact: wp.array(dtype=int), inside: wp.array(dtype=int)):
+    tid = wp.tid()
+    r = covered_distance(layer, x[tid], band, cos_min)
+    sdf = r[0]
+    if sdf > 1.0e29:
+        return
+    if sdf < 0.0:
+        contact[tid] = 1
+        wp.atomic_add(inside, 0, 1)
+    if contact[tid] == 1 and sdf < margin:
+        n = wp.vec3(r[1], r[2], r[3])
+        depth = margin - sdf
+        x[tid] = _friction(x[tid] + n * depth, x_prev[tid], n, depth, mu_s, mu_k)
+
+
+def bending_pairs(faces: np.ndarray) -> np.ndarray:
+    """``(B, 2)`` opposite-vertex pairs of the two faces on each interior (2-face) edge."""
+    f = np.asarray(faces, dtype=np.int64)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    opp = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
+    key = np.sort(e, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    k, o = key[order], opp[order]
+    new = np.ones(k.shape[0], dtype=bool)
+    new[1:] = (k[1:] != k[:-1]).any(1)
+    starts = np.flatnonzero(new)
+    runs = np.diff(np.append(starts, k.shape[0]))
+    two = starts[runs == 2]  # edges shared by exactly two faces
+    pairs = np.stack([o[two], o[two + 1]], 1)
+    return pairs[pairs[:, 0] != pairs[:, 1]]
+
+
+def mesh_edges(faces: np.ndarray) -> np.ndarray:
+    """``(E, 2)`` unique undirected edges of ``faces``."""
+    f = np.asarray(faces, dtype=np.int64)
+    return np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """One XPBD solve. vertices: (P, 3) solved positions (the new rest state), metres.
+    iterations: iterations run; converged: stopped on the tolerance with nothing inside;
+    inside_before / inside_after: proxy vertices inside a collider at the first / last iteration;
+    seconds: wall time of the solve (kernels already compiled)."""
+
+    vertices: np.ndarray
+    iterations: int
+    converged: bool
+    inside_before: int
+    inside_after: int
+    seconds: float
+
+
+class XPBDSolver:
+    """Quasi-static XPBD penetration solver (see the module docstring).
+
+    thickness: body-collision margin (metres); layer_margin: margin over solved layers (metres).
+    stretch_compliance, bend_compliance: XPBD compliance (m/N) of edge and bending constraints.
+    dt: the notional substep (s) that scales compliance to ``alpha / dt^2``.
+    omega: Jacobi relaxation in (0, 2). friction_static, friction_kinetic: friction coefficients.
+    self_radius: vertex-vertex self-collision distance (metres); 0 disables self-collision.
+    layer_band: how far (metres) from a solved layer its collision reaches; layer_cos: the covered test.
+    max_iterations, tolerance: stop after this many iterations, or when no vertex moves more than
+        ``tolerance`` metres in an iteration and nothing is inside; check_every: convergence check period.
+    device: Warp device.
+    """
+
+    def __init__(self, thickness: float = 0.002, layer_margin: float = 0.002, stretch_compliance: float = 0.0,
+                 bend_compliance: float = 1e-6, dt: float = 1.0 / 60.0, omega: float = 1.5,
+                 friction_static: float = 0.5, friction_kinetic: float = 0.3, self_radius: float = 0.004,
+                 layer_band: float = 0.05, layer_cos: float = 0.7, max_iterations: int = 400,
+                 tolerance: float = 1e-6, check_every: int = 10, device: str = "cpu") -> None:
+        if thickness < 0 or layer_margin < 0 or self_radius < 0:
+            raise ValueError(f"margins must be >= 0: thickness={thickness}, layer_margin={layer_margin}, "
+                             f"self_radius={self_radius}")
+        if not 0 < omega < 2:
+            raise ValueError(f"omega must lie in (0, 2), got {omega}")
+        if stretch_compliance < 0 or bend_compliance < 0 or dt <= 0:
+            raise ValueError(f"compliance must be >= 0 and dt > 0, got {stretch_compliance}, {bend_compliance}, {dt}")
+        if max_iterations < 1 or check_every < 1 or tolerance <= 0:
+            raise ValueError(f"bad iteration settings {max_iterations}, {check_every}, {tolerance}")
+        self.thickness = thickness
+        self.layer_margin = layer_margin
+        self.alpha_stretch = stretch_compliance / dt**2
+        self.alpha_bend = bend_compliance / dt**2
+        self.omega = omega
+        self.mu_s = friction_static
+        self.mu_k = friction_kinetic
+        self.self_radius = self_radius
+        self.layer_band = layer_band
+        self.layer_cos = layer_cos
+        self.max_iterations = max_iterations
+        self.tolerance = tolerance
+        self.check_every = check_every
+        self.device = device
+
+    def solve(self, vertices, faces, body: BodySDF, layers: list[wp.Mesh] = ()) -> SolveResult:
+        """Solve the proxy ``vertices (P, 3), faces (G, 3)`` against ``body`` and solved ``layers``
+        (``wp.Mesh`` of open surfaces with normals away from the body, see :func:`layer_mesh`).
+        The input positions are the rest state."""
+        x0 = as_points(vertices, "proxy vertices")
+        f = as_faces(faces, x0.shape[0], "proxy faces")
+        dev = self.device
+        t0 = time.perf_counter()
+        n = x0.shape[0]
+        x = wp.array(x0.astype(np.float32), dtype=wp.vec3, device=dev)
+        x_rest = wp.clone(x)
+        x_prev = wp.clone(x)
+        groups = []
+        for pairs, alpha in ((mesh_edges(f), self.alpha_stretch), (bending_pairs(f), self.alpha_bend)):
+            if pairs.shape[0] == 0:
+                continue
+            wp_pairs = wp.array(pairs.astype(np.int32), dtype=wp.vec2i, device=dev)
+            rest = wp.empty(pairs.shape[0], dtype=float, device=dev)
+            wp.launch(_rest_length_kernel, dim=pairs.shape[0], inputs=[x, wp_pairs], outputs=[rest], device=dev)
+            groups.append((wp_pairs, rest, alpha))
+        dx = wp.zeros(n, dtype=wp.vec3, device=dev)
+        count = wp.zeros(n, dtype=float, device=dev)
+        contact = wp.zeros(n, dtype=int, device=dev)
+        inside = wp.zeros(1, dtype=int, device=dev)
+        grid = None
+        if self.self_radius > 0:
+            grid = wp.HashGrid(64, 64, 64, device=dev)
+        inside_before, inside_now, converged, it = -1, -1, False, 0
+        check = x0.astype(np.float32)
+        for it in range(1, self.max_iterations + 1):
+            wp.copy(x_prev, x)
+            for wp_pairs, rest, alpha in groups:
+                wp.launch(_distance_kernel, dim=wp_pairs.shape[0], inputs=[x, wp_pairs, rest, alpha],
+                          outputs=[dx, count], device=dev)
+            wp.launch(_apply_kernel, dim=n, inputs=[x, dx, count, self.omega], device=dev)
+            if grid is not None:
+                grid.build(x, self.self_radius)
+                wp.launch(_self_collision_kernel, dim=n, inputs=[grid.id, x, x_rest, self.self_radius],
+                          outputs=[dx, count], device=dev)
+                wp.launch(_apply_kernel, dim=n, inputs=[x, dx, count, 1.0], device=dev)
+            inside.zero_()
+            wp.launch(_body_collision_kernel, dim=n, inputs=[body.mesh_id, x, x_prev, self.thickness, self.mu_s,
+                                                             self.mu_k], outputs=[contact, inside], device=dev)
+            for layer in layers:
+                wp.launch(_layer_collision_kernel, dim=n,
+                          inputs=[layer.id, x, x_prev, self.layer_margin, self.layer_band, self.layer_cos,
+                                  self.mu_s, self.mu_k], outputs=[contact, inside], device=dev)
+            if it == 1:
+                inside_before = int(inside.numpy()[0])
+            if it % self.check_every == 0 or it == self.max_iterations:
+                inside_now = int(inside.numpy()[0])
+                cur = x.numpy()
+                moved = float(np.abs(cur - check).max()) / self.check_every
+                check = cur
+                if inside_now == 0 and moved < self.tolerance:
+                    converged = True
+                    break
+        out = x.numpy().astype(np.float64)
+        seconds = time.perf_counter() - t0
+        logger.info("xpbd: %d vertices, %d iterations (converged %s), inside %d -> %d, %.2f s", n, it, converged,
+                    inside_before, inside_now, seconds)
+        return SolveResult(vertices=out, iterations=it, converged=converged, inside_before=inside_before,
+                           inside_after=inside_now, seconds=seconds)
+
+
+def layer_mesh(vertices: np.ndarray, faces: np.ndarray, device: str = "cpu") -> wp.Mesh:
+    """A solved layer as a ``wp.Mesh`` collider (faces oriented away from the body)."""
+    pts = wp.array(np.asarray(vertices, dtype=np.float32), dtype=wp.vec3, device=device)
+    idx = wp.array(np.asarray(faces, dtype=np.int32).ravel(), dtype=wp.int32, device=device)
+    return wp.Mesh(points=pts, indices=idx)

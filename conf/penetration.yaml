@@ -1,0 +1,47 @@
+# Asset-body / asset-asset penetration removal (bagdata.penetration) and its benchmark
+# (scripts/bench_penetration.py). Lengths in metres.
+defaults:
+  - body: anny
+  - _self_
+resolver:
+  _target_: bagdata.penetration.outfit.PenetrationResolver
+  visual_margin: 0.0005      # final projection of leftover visual vertices, out to this margin
+  pair_tolerance: 0.001      # report: inner-layer vertices outside a covering outer layer beyond this
+  proxy:
+    _target_: bagdata.penetration.proxy.ProxyBuilder
+    num_directions: 26       # 26 = cube faces, edges, corners; otherwise a Fibonacci sphere
+    target_edge: 0.012       # ACVD proxy edge length
+    min_vertices: 200
+    max_vertices: 12000
+    min_component_fraction: 0.01
+    remesh: true
+    device: cpu
+  solver:
+    _target_: bagdata.penetration.xpbd.XPBDSolver
+    thickness: 0.002         # body-collision margin
+    layer_margin: 0.002      # margin over already-solved layers
+    stretch_compliance: 0.0
+    bend_compliance: 1.0e-6
+    dt: 0.016666666666666666
+    omega: 1.5
+    friction_static: 0.5
+    friction_kinetic: 0.3
+    self_radius: 0.004
+    layer_band: 0.05
+    layer_cos: 0.7
+    max_iterations: 400
+    tolerance: 1.0e-6
+    check_every: 10
+    device: cpu
+bench:
+  assets_dir: ../shared/assets/makehuman   # the CC0 MakeHuman folder (relative to the working directory)
+  assets: [clothes/male_casualsuit01, clothes/female_sportsuit01, clothes/shoes01, hair/short02, hair/bob01]
+  num_bodies: 20
+  seed: 0
+  out_dir: out/penetration
+  picture: true
+hydra:
+  run:
+    dir: ${bench.out_dir}/.hydra
+  job:
+    chdir: false
