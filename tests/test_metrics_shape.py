@@ -1,0 +1,131 @@
+"""Shape and alignment metrics against analytic shapes and a brute-force point-to-triangle oracle."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from bagdata.geometry import axis_angle_to_matrix
+from bagdata.metrics.alignment import AlignmentMetrics
+from bagdata.metrics.shape import ShapeMetrics, SurfaceQuery, TriMesh, sample_surface
+
+
+def _sphere(radius: float, subdivisions: int = 5) -> TriMesh:
+    return TriMesh.from_trimesh(trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius))
+
+
+def _square(rotation_deg: float = 0.0) -> TriMesh:
+    """The square [-1, 1]^2 in the plane z = 0, rotated about the x axis."""
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=np.float64)
+    rot = axis_angle_to_matrix(torch.tensor([math.radians(rotation_deg), 0.0, 0.0], dtype=torch.float64)).numpy()
+    return TriMesh(v @ rot.T, np.array([[0, 1, 2], [0, 2, 3]]))
+
+
+def _closest_on_triangles_bruteforce(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Distance from every point (N, 3) to every triangle (F, 3) x 3 -> min over triangles (N,).
+
+    Ericson, Real-Time Collision Detection 5.1.5 (Voronoi regions), vectorised over N x F.
+    """
+    p = p[:, None]
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
+    bp = p - b
+    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
+    cp = p - c
+    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
+    vc = d1 * d4 - d3 * d2
+    vb = d5 * d2 - d1 * d6
+    va = d3 * d6 - d5 * d4
+    denom = va + vb + vc
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = vb / denom
+        w = vc / denom
+        q = a + v[..., None] * ab + w[..., None] * ac  # interior
+        t_ab = d1 / (d1 - d3)
+        t_ac = d2 / (d2 - d6)
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+    cases = [
+        ((d1 <= 0) & (d2 <= 0), np.broadcast_to(a, q.shape)),
+        ((d3 >= 0) & (d4 <= d3), np.broadcast_to(b, q.shape)),
+        ((d6 >= 0) & (d5 <= d6), np.broadcast_to(c, q.shape)),
+        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + t_ab[..., None] * ab),
+        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + t_ac[..., None] * ac),
+        ((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), b + t_bc[..., None] * (c - b)),
+    ]
+    done = np.zeros(q.shape[:2], dtype=bool)
+    out = q.copy()
+    for cond, value in cases:
+        sel = cond & ~done
+        out[sel] = value[sel]
+        done |= sel
+    return np.linalg.norm(out - p, axis=-1).min(axis=1)
+
+
+def test_concentric_spheres_give_10_cm():
+    scores = ShapeMetrics(num_points=20_000, seed=0)(_sphere(1.1), _sphere(1.0))
+    assert scores.p2s_cm == pytest.approx(10.0, abs=0.1)
+    assert scores.cd_cm == pytest.approx(10.0, abs=0.1)
+    assert scores.nc_pct == pytest.approx(100.0, abs=0.1)
+
+
+def test_identical_meshes_have_full_normal_consistency():
+    mesh = TriMesh.from_trimesh(trimesh.creation.torus(0.5, 0.2))
+    scores = ShapeMetrics(num_points=5_000, seed=1)(mesh, mesh)
+    assert scores.nc_pct == pytest.approx(100.0, abs=1e-3)
+    assert scores.cd_cm < 1e-3 and scores.p2s_cm < 1e-3
+
+
+@pytest.mark.parametrize("angle,nc,cd", [(90.0, 0.0, 50.0), (45.0, 100 * math.cos(math.pi / 4), 50 * math.sin(math.pi / 4))])
+def test_plane_against_its_rotated_copy(angle, nc, cd):
+    """Square vs its copy rotated about x: |n.n'| = cos(angle); distance |y| sin(angle), mean 0.5 sin(angle) m."""
+    scores = ShapeMetrics(num_points=40_000, seed=2)(_square(angle), _square(0.0))
+    assert scores.nc_pct == pytest.approx(nc, abs=1e-3)
+    assert scores.cd_cm == pytest.approx(cd, abs=0.5)  # sampling error of a mean of |y| over 40k points
+    assert scores.p2s_cm == pytest.approx(cd, abs=0.5)
+
+
+def test_fast_point_to_surface_matches_brute_force():
+    rng = np.random.default_rng(0)
+    tm = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    tm.vertices += 0.05 * rng.standard_normal(tm.vertices.shape)  # an irregular, non-convex surface
+    mesh = TriMesh.from_trimesh(tm)
+    points = rng.uniform(-0.9, 0.9, size=(600, 3))
+    fast = SurfaceQuery(mesh).closest(points)
+    a, b, c = (mesh.vertices[mesh.faces[:, i]] for i in range(3))
+    brute = _closest_on_triangles_bruteforce(points, a, b, c)
+    np.testing.assert_allclose(fast.distance, brute, atol=2e-6)
+    # the reported closest point lies on the reported face's plane
+    n = np.cross(b - a, c - a)[fast.face]
+    off = ((fast.point - a[fast.face]) * n).sum(1) / np.linalg.norm(n, axis=1)
+    assert np.abs(off).max() < 1e-5
+
+
+def test_surface_sampling_is_uniform_by_area():
+    mesh = TriMesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [3, 0, 0], [5, 0, 0], [3, 2, 0]], float),
+                   np.array([[0, 1, 2], [3, 4, 5]]))  # areas 0.5 and 2.0
+    s = sample_surface(mesh, 50_000, np.random.default_rng(0))
+    assert (s.face == 1).mean() == pytest.approx(0.8, abs=0.01)
+    np.testing.assert_allclose(s.normals, np.tile([0, 0, 1.0], (50_000, 1)))
+    with pytest.raises(ValueError, match="num_points"):
+        sample_surface(mesh, 0, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="face indices"):
+        TriMesh(mesh.vertices, np.array([[0, 1, 9]]))
+
+
+def test_alignment_inside_fraction_and_depth():
+    body = _sphere(1.0, subdivisions=4)
+    metrics = AlignmentMetrics(sign="winding")
+    outside = metrics(_sphere(1.1, 3), body)
+    assert outside.inside_pct == 0.0 and outside.max_depth_cm == 0.0
+    inner = metrics(_sphere(0.5, 3), body)
+    assert inner.inside_pct == 100.0 and inner.max_depth_cm == pytest.approx(50.0, abs=0.3)
+    # a point cloud-like asset: 3 of 8 vertices inside, the deepest at the centre (1 m)
+    verts = np.array([[0, 0, 0], [0.5, 0, 0], [0, 0.9, 0], [1.5, 0, 0], [0, 2, 0], [0, 0, 3], [2, 2, 2], [-3, 0, 0.]])
+    asset = TriMesh(verts, np.array([[0, 1, 2], [3, 4, 5], [5, 6, 7]]))
+    mixed = metrics(asset, body)
+    assert mixed.inside_pct == pytest.approx(100 * 3 / 8)
+    assert mixed.max_depth_cm == pytest.approx(100.0, abs=0.3)
