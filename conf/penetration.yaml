@@ -29,6 +29,7 @@ resolver:
     self_radius: 0.004
     layer_band: 0.05
     layer_cos: 0.7
+    max_push: 0.001          # most a collision moves a vertex per iteration
     max_iterations: 400
     tolerance: 1.0e-6
     check_every: 10

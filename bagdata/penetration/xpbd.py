@@ -9,8 +9,8 @@ Each iteration is one XPBD substep with its multipliers reset (Macklin et al. 20
 2. self-collision: vertex pairs found with a ``wp.HashGrid`` closer than ``min(radius, rest distance)``
    are pushed apart to it (pairs already closer at rest keep their rest distance);
 3. body collision: a vertex with negative body SDF is projected along the SDF normal to the
-   ``thickness`` margin and flagged in contact; flagged vertices are kept at the margin; position-
-   based friction removes the tangential motion of the iteration (static below ``mu_static`` times
+   ``thickness`` margin (at most ``max_push`` per iteration) and flagged in contact; flagged
+   vertices are kept at the margin; position-based friction removes the tangential motion of the iteration (static below ``mu_static`` times
    the projection depth, else scaled by ``mu_kinetic``);
 4. layer collision: the same against already-solved layers (open meshes oriented away from the
    body) where a vertex lies under a layer triangle (``covered``) within ``layer_band``.
@@ -103,8 +103,8 @@ def _friction(x: wp.vec3, x_prev: wp.vec3, n: wp.vec3, depth: float, mu_s: float
 
 @wp.kernel
 def _body_collision_kernel(body: wp.uint64, x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3),
-                           margin: float, mu_s: float, mu_k: float, contact: wp.array(dtype=int),
-                           inside: wp.array(dtype=int)):
+                           margin: float, max_push: float, mu_s: float, mu_k: float,
+                           contact: wp.array(dtype=int), inside: wp.array(dtype=int)):
     tid = wp.tid()
     p = x[tid]
     q = wp.mesh_query_point_sign_normal(body, p, 1.0e6)
@@ -121,7 +121,7 @@ def _body_collision_kernel(body: wp.uint64, x: wp.array(dtype=wp.vec3), x_prev: 
         n = wp.mesh_eval_face_normal(body, q.face)
         if dist > 1.0e-7:
             n = (p - c) * (s / dist)
-        depth = margin - sdf
+        depth = wp.min(margin - sdf, max_push)
         p = p + n * depth
         x[tid] = _friction(p, x_prev[tid], n, depth, mu_s, mu_k)
 
@@ -144,8 +144,8 @@ def covered_distance(mesh: wp.uint64, p: wp.vec3, band: float, cos_min: float):
 
 @wp.kernel
 def _layer_collision_kernel(layer: wp.uint64, x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3),
-                            margin: float, band: float, cos_min: float, mu_s: float, mu_k: float,
-                            contact: wp.array(dtype=int), inside: wp.array(dtype=int)):
+                            margin: float, max_push: float, band: float, cos_min: float, mu_s: float,
+                            mu_k: float, contact: wp.array(dtype=int), inside: wp.array(dtype=int)):
     tid = wp.tid()
     r = covered_distance(layer, x[tid], band, cos_min)
     sdf = r[0]
@@ -156,7 +156,7 @@ def _layer_collision_kernel(layer: wp.uint64, x: wp.array(dtype=wp.vec3), x_prev
         wp.atomic_add(inside, 0, 1)
     if contact[tid] == 1 and sdf < margin:
         n = wp.vec3(r[1], r[2], r[3])
-        depth = margin - sdf
+        depth = wp.min(margin - sdf, max_push)
         x[tid] = _friction(x[tid] + n * depth, x_prev[tid], n, depth, mu_s, mu_k)
 
 
@@ -207,6 +207,8 @@ class XPBDSolver:
     omega: Jacobi relaxation in (0, 2). friction_static, friction_kinetic: friction coefficients.
     self_radius: vertex-vertex self-collision distance (metres); 0 disables self-collision.
     layer_band: how far (metres) from a solved layer its collision reaches; layer_cos: the covered test.
+    max_push: the most (metres) a collision moves a vertex per iteration, so that deep vertices come
+        out gradually and self-collision can keep them from jumping through the layer above.
     max_iterations, tolerance: stop after this many iterations, or when no vertex moves more than
         ``tolerance`` metres in an iteration and nothing is inside; check_every: convergence check period.
     device: Warp device.
@@ -215,11 +217,14 @@ class XPBDSolver:
     def __init__(self, thickness: float = 0.002, layer_margin: float = 0.002, stretch_compliance: float = 0.0,
                  bend_compliance: float = 1e-6, dt: float = 1.0 / 60.0, omega: float = 1.5,
                  friction_static: float = 0.5, friction_kinetic: float = 0.3, self_radius: float = 0.004,
-                 layer_band: float = 0.05, layer_cos: float = 0.7, max_iterations: int = 400,
+                 layer_band: float = 0.05, layer_cos: float = 0.7, max_push: float = 0.001,
+                 max_iterations: int = 400,
                  tolerance: float = 1e-6, check_every: int = 10, device: str = "cpu") -> None:
         if thickness < 0 or layer_margin < 0 or self_radius < 0:
             raise ValueError(f"margins must be >= 0: thickness={thickness}, layer_margin={layer_margin}, "
                              f"self_radius={self_radius}")
+        if max_push <= 0:
+            raise ValueError(f"max_push must be positive, got {max_push}")
         if not 0 < omega < 2:
             raise ValueError(f"omega must lie in (0, 2), got {omega}")
         if stretch_compliance < 0 or bend_compliance < 0 or dt <= 0:
@@ -236,6 +241,7 @@ class XPBDSolver:
         self.self_radius = self_radius
         self.layer_band = layer_band
         self.layer_cos = layer_cos
+        self.max_push = max_push
         self.max_iterations = max_iterations
         self.tolerance = tolerance
         self.check_every = check_every
@@ -282,11 +288,11 @@ class XPBDSolver:
                           outputs=[dx, count], device=dev)
                 wp.launch(_apply_kernel, dim=n, inputs=[x, dx, count, 1.0], device=dev)
             inside.zero_()
-            wp.launch(_body_collision_kernel, dim=n, inputs=[body.mesh_id, x, x_prev, self.thickness, self.mu_s,
-                                                             self.mu_k], outputs=[contact, inside], device=dev)
+            wp.launch(_body_collision_kernel, dim=n, inputs=[body.mesh_id, x, x_prev, self.thickness, self.max_push,
+                                                             self.mu_s, self.mu_k], outputs=[contact, inside], device=dev)
             for layer in layers:
                 wp.launch(_layer_collision_kernel, dim=n,
-                          inputs=[layer.id, x, x_prev, self.layer_margin, self.layer_band, self.layer_cos,
+                          inputs=[layer.id, x, x_prev, self.layer_margin, self.max_push, self.layer_band, self.layer_cos,
                                   self.mu_s, self.mu_k], outputs=[contact, inside], device=dev)
             if it == 1:
                 inside_before = int(inside.numpy()[0])

@@ -1,0 +1,185 @@
+"""Penetration removal on analytic cases: sphere bodies, shells, sheets; proxy and metric oracles."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from bagdata.penetration.metrics import layer_distance, self_intersections
+from bagdata.penetration.outfit import LayerInput, PenetrationResolver
+from bagdata.penetration.proxy import ProxyBuilder, VisualBinding, clean_mesh, view_directions
+from bagdata.penetration.xpbd import XPBDSolver, bending_pairs, mesh_edges
+from bagdata.sdf import BodySDF, closed_surface_report
+
+R = 0.3
+
+
+@pytest.fixture(scope="module")
+def sphere_body():
+    body = trimesh.creation.icosphere(subdivisions=4, radius=R)
+    return BodySDF(body.vertices, body.faces)
+
+
+def make_resolver(**solver):
+    return PenetrationResolver(ProxyBuilder(target_edge=0.03, min_vertices=100), XPBDSolver(**solver))
+
+
+def radii(v):
+    return np.linalg.norm(v, axis=1)
+
+
+def test_view_directions():
+    d = view_directions(26)
+    assert d.shape == (26, 3) and np.allclose(np.linalg.norm(d, axis=1), 1)
+    assert (d @ d.T - 2 * np.eye(26)).max() < 0.99  # no two alike
+    assert np.abs(d.sum(0)).max() < 1e-12  # symmetric about the body
+    f = view_directions(40)
+    assert f.shape == (40, 3) and abs(f.mean(0)).max() < 0.05
+
+
+def test_shrunk_shell_ends_outside(sphere_body):
+    shell = trimesh.creation.icosphere(subdivisions=4, radius=R - 0.01)
+    out = make_resolver().resolve(sphere_body, [LayerInput("shell", shell.vertices, shell.faces)])
+    rep = out.layers[0]
+    assert rep.inside_before == 1.0 and rep.inside_after == 0.0 and rep.max_depth_after == 0.0
+    assert sphere_body.query(out.vertices[0]).sdf.min() > 0
+    # the shell ends on the body surface plus about the margin, not blown away
+    assert radii(out.vertices[0]).max() < R + 0.005
+    assert rep.self_intersections_after <= rep.self_intersections_before
+    assert rep.converged
+
+
+def test_outside_shell_does_not_move(sphere_body):
+    shell = trimesh.creation.icosphere(subdivisions=3, radius=R + 0.01)
+    out = make_resolver().resolve(sphere_body, [LayerInput("shell", shell.vertices, shell.faces)])
+    assert np.abs(out.vertices[0] - shell.vertices).max() <= 1e-6
+    assert out.layers[0].inside_after == 0.0 and out.layers[0].projected == 0
+
+
+def test_partial_penetration_moves_only_the_dent(sphere_body):
+    shell = trimesh.creation.icosphere(subdivisions=4, radius=R + 0.004)
+    v = shell.vertices.copy()
+    dent = v[:, 1] > 0.27  # a cap pushed 1.5 cm inward
+    v[dent] *= (R - 0.012) / radii(v[dent])[:, None]
+    out = make_resolver().resolve(sphere_body, [LayerInput("dented", v, shell.faces)])
+    rep = out.layers[0]
+    assert rep.inside_before > 0.02 and rep.inside_after == 0.0
+    assert rep.disp_median_clear <= 1e-3
+    assert rep.disp_median_inside > 0.01
+
+
+def test_two_layers_outer_over_inner(sphere_body):
+    inner = trimesh.creation.icosphere(subdivisions=4, radius=R - 0.01)
+    outer = trimesh.creation.icosphere(subdivisions=4, radius=R - 0.003)
+    out = make_resolver().resolve(sphere_body, [LayerInput("inner", inner.vertices, inner.faces),
+                                                LayerInput("outer", outer.vertices, outer.faces)])
+    assert all(rep.inside_after == 0.0 for rep in out.layers)
+    pair = out.pairs[0]
+    assert pair.covered == inner.vertices.shape[0] and pair.outside_after == 0
+    assert radii(out.vertices[1]).min() > radii(out.vertices[0]).max() - 1e-3
+
+
+def test_thick_shell_proxy_is_single_layer(sphere_body):
+    outer = trimesh.creation.icosphere(subdivisions=4, radius=R + 0.03)
+    inner = trimesh.creation.icosphere(subdivisions=4, radius=R + 0.01)
+    v = np.concatenate([outer.vertices, inner.vertices])
+    f = np.concatenate([outer.faces, inner.faces[:, ::-1] + outer.vertices.shape[0]])
+    proxy = ProxyBuilder(target_edge=0.03, min_vertices=100).build(v, f, sphere_body)
+    assert proxy.visible[: outer.faces.shape[0]].all() and not proxy.visible[outer.faces.shape[0]:].any()
+    assert np.abs(radii(proxy.vertices) - (R + 0.03)).max() < 0.004
+    assert closed_surface_report(proxy.faces) == (0, 0)
+    # the binding reproduces every visual vertex, the hidden inner side included
+    np.testing.assert_allclose(proxy.binding.drive(proxy.vertices, proxy.faces), v, atol=1e-9)
+
+
+def test_binding_follows_rigid_motion():
+    rng = np.random.default_rng(0)
+    plane = trimesh.creation.box((0.2, 0.2, 0.01))
+    pts = rng.uniform(-0.1, 0.1, (50, 3))
+    b = VisualBinding.bind(pts, plane.vertices, plane.faces)
+    rot = trimesh.transformations.rotation_matrix(0.7, [1, 2, 3])[:3, :3]
+    moved = b.drive(plane.vertices @ rot.T + 0.5, plane.faces)
+    np.testing.assert_allclose(moved, pts @ rot.T + 0.5, atol=1e-9)
+
+
+def test_clean_mesh_drops_non_manifold_and_tiny():
+    grid = trimesh.creation.box((1, 1, 1)).subdivide().subdivide()
+    v, f = grid.vertices, grid.faces
+    e = f[0, :2]
+    fin = np.array([[e[0], e[1], v.shape[0]]])  # a third face on an edge
+    tiny = np.array([[0, 1, 2]]) + v.shape[0] + 1
+    verts = np.concatenate([v, [[0.0, 0.0, 5.0]], [[9, 9, 9], [9.001, 9, 9], [9, 9.001, 9]]])
+    cv, cf = clean_mesh(verts, np.concatenate([f, fin, tiny]), min_component_fraction=0.01)
+    uniq = np.unique(np.sort(np.concatenate([cf[:, [0, 1]], cf[:, [1, 2]], cf[:, [2, 0]]]), 1), axis=0,
+                     return_counts=True)[1]
+    assert uniq.max() <= 2 and cv[:, 0].max() < 1 and cf.shape[0] < f.shape[0]
+
+
+def test_bending_pairs_naive():
+    m = trimesh.creation.icosphere(1)
+    pairs = {tuple(sorted(p)) for p in bending_pairs(m.faces)}
+    naive = set()
+    for i, j in m.face_adjacency:
+        a, b = set(m.faces[i]), set(m.faces[j])
+        naive.add(tuple(sorted(((a - b) | (b - a)))))
+    assert pairs == naive and mesh_edges(m.faces).shape[0] == m.edges_unique.shape[0]
+
+
+def _naive_self_intersections(v, f):
+    def seg_tri(p, q, a, b, c):
+        n = np.cross(b - a, c - a)
+        dp, dq = np.dot(p - a, n), np.dot(q - a, n)
+        if dp * dq > 0 or dp == dq:
+            return False
+        x = p + (q - p) * (dp / (dp - dq))
+        return all(np.dot(np.cross(y - x0, x - x0), n) >= 0 for x0, y in ((a, b), (b, c), (c, a)))
+
+    count = 0
+    for i in range(len(f)):
+        for j in range(i + 1, len(f)):
+            if set(f[i]) & set(f[j]):
+                continue
+            A, B = v[f[i]], v[f[j]]
+            if any(seg_tri(A[k], A[(k + 1) % 3], *B) for k in range(3)) or any(
+                    seg_tri(B[k], B[(k + 1) % 3], *A) for k in range(3)):
+                count += 1
+    return count
+
+
+def test_self_intersections_brute_force():
+    a = trimesh.creation.icosphere(1, radius=0.1)
+    b = trimesh.creation.icosphere(1, radius=0.1)
+    v = np.concatenate([a.vertices, b.vertices + [0.13, 0.02, 0.01]])
+    f = np.concatenate([a.faces, b.faces + a.vertices.shape[0]])
+    n = self_intersections(v, f)
+    assert n > 0 and n == _naive_self_intersections(v, f)
+    assert self_intersections(a.vertices, a.faces) == 0
+
+
+def test_layer_distance_covered_only():
+    sheet = trimesh.creation.box((0.2, 0.2, 0.002))
+    top = sheet.faces[sheet.face_normals[:, 2] > 0.9]
+    pts = np.array([[0.0, 0.0, 0.011], [0.0, 0.0, -0.009], [0.5, 0.0, 0.001]])
+    d = layer_distance(pts, sheet.vertices, top, band=0.05, cos_min=0.7)
+    np.testing.assert_allclose(d[:2], [0.01, -0.01], atol=1e-6)
+    assert np.isinf(d[2])
+
+
+def test_self_collision_keeps_sheets_apart():
+    big = trimesh.creation.icosphere(subdivisions=5, radius=1.0)
+    body = BodySDF(big.vertices, big.faces)
+    g = np.stack(np.meshgrid(np.linspace(-0.05, 0.05, 11), np.linspace(-0.05, 0.05, 11)), -1).reshape(-1, 2)
+    f = np.array([[i * 11 + j, i * 11 + j + 1, (i + 1) * 11 + j] for i in range(10) for j in range(10)]
+                 + [[i * 11 + j + 1, (i + 1) * 11 + j + 1, (i + 1) * 11 + j] for i in range(10) for j in range(10)])
+    lower = np.c_[g[:, 0], 0.996 * np.ones(len(g)), g[:, 1]]  # 4 mm inside the unit sphere
+    upper = lower + [0.0, 0.005, 0.0]  # 1 mm outside
+    v = np.concatenate([lower, upper])
+    ff = np.concatenate([f, f + len(g)])
+    on = XPBDSolver(self_radius=0.004).solve(v, ff, body)
+    off = XPBDSolver(self_radius=0.0).solve(v, ff, body)
+    gap_on = on.vertices[len(g):, 1] - on.vertices[: len(g), 1]
+    gap_off = off.vertices[len(g):, 1] - off.vertices[: len(g), 1]
+    assert gap_off.min() < 0.002  # without self-collision the sheets close up
+    assert gap_on.min() > 0.0035  # with it they keep about the collision radius
+    assert on.inside_after == 0
