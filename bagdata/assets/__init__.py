@@ -1,0 +1,17 @@
+"""Wearable assets: MakeHuman (.mhclo), generic meshes with a JSON sidecar, built-in garments.
+
+Public API::
+
+    lib = load_library(makehuman_dir=..., generic_dir=..., builtin=BuiltinGarments(...))
+    asset = lib["makehuman/fedora"]          # an Asset (frozen): id, category, z_depth, vertices, ...
+    lib.skipped                              # broken assets: (path, reason)
+
+Move assets onto bodies with :class:`bagdata.retarget.Retargeter`; wear several at once with
+:func:`bagdata.outfit.dress`.
+"""
+
+from bagdata.assets.library import AssetLibrary, SkippedAsset, load_library, resolve_path
+from bagdata.assets.types import CATEGORIES, Asset, AssetError, MhcloBinding
+
+__all__ = ["Asset", "AssetError", "AssetLibrary", "CATEGORIES", "MhcloBinding", "SkippedAsset", "load_library",
+           "resolve_path"]

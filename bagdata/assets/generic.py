@@ -1,0 +1,89 @@
+"""Generic assets: any mesh trimesh reads (OBJ, GLB, PLY, ...) plus a JSON sidecar.
+
+The sidecar sits beside the mesh with the same stem (``shirt.glb`` -> ``shirt.json``) and names the
+body the asset was modelled on, so it can be registered ClothCap-style (closest point on that
+body, :class:`bagdata.retarget.Retargeter`)::
+
+    {
+      "body": {"model": "anny", "shape": [0.5, 0.5, 0.5, 0.5, 0.5, 0.5], "arm_lambda": 1.0},
+      "category": "top",          # one of bagdata.assets.types.CATEGORIES
+      "z_depth": 30,              # layer depth, optional (default 30)
+      "colour": [0.8, 0.2, 0.2],  # RGB in [0, 1], optional (default: the mesh's mean vertex colour, else grey)
+      "units": "m"                # "m" (default), "dm", "cm" or "mm"; the mesh is in world axes
+    }
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from bagdata.assets.types import Asset, AssetError, check_category, check_mesh
+from bagdata.body.base import BodyParams
+
+#: File suffixes treated as generic meshes when scanning a folder.
+MESH_SUFFIXES = (".obj", ".glb", ".gltf", ".ply", ".stl", ".off")
+UNITS = {"m": 1.0, "dm": 0.1, "cm": 0.01, "mm": 0.001}
+DEFAULT_Z_DEPTH = 30
+
+
+def sidecar_path(mesh_path: str | Path) -> Path:
+    return Path(mesh_path).with_suffix(".json")
+
+
+def load_generic_asset(mesh_path: str | Path) -> Asset:
+    """Load a mesh and its sidecar into an :class:`Asset` (vertices in metres, world frame).
+
+    Raises :class:`AssetError` naming the file for a missing or malformed sidecar, an unreadable,
+    empty, NaN or degenerate mesh, or an unknown category/unit.
+    """
+    import trimesh
+
+    mesh_path = Path(mesh_path)
+    side = sidecar_path(mesh_path)
+    if not side.is_file():
+        raise AssetError(f"{mesh_path}: missing sidecar {side.name} (it must name the source body)")
+    try:
+        meta = json.loads(side.read_text())
+        body = meta["body"]
+        params = BodyParams(model=str(body["model"]), shape=tuple(float(x) for x in body["shape"]),
+                            arm_lambda=float(body.get("arm_lambda", 1.0)))
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise AssetError(f"{side}: malformed sidecar ({type(e).__name__}: {e}); it needs "
+                         f"body.model, body.shape and optionally body.arm_lambda") from None
+    if not 0.0 <= params.arm_lambda <= 1.0:
+        raise AssetError(f"{side}: body.arm_lambda must lie in [0, 1], got {params.arm_lambda}")
+    units = meta.get("units", "m")
+    if units not in UNITS:
+        raise AssetError(f"{side}: unknown units {units!r}; expected one of {sorted(UNITS)}")
+    category = check_category(str(meta.get("category", "other")), str(side))
+    try:
+        mesh = trimesh.load(mesh_path, force="mesh", process=False)
+    except Exception as e:  # trimesh raises many types for unreadable files
+        raise AssetError(f"{mesh_path}: cannot read mesh ({type(e).__name__}: {e})") from None
+    verts, faces = check_mesh(np.asarray(mesh.vertices) * UNITS[units], np.asarray(mesh.faces), str(mesh_path))
+    colour = meta.get("colour")
+    if colour is None:
+        vc = getattr(mesh.visual, "vertex_colors", None)
+        colour = (np.asarray(vc)[:, :3].mean(0) / 255.0) if vc is not None and len(vc) else (0.6, 0.6, 0.6)
+    colour = np.clip(np.asarray(colour, dtype=np.float64).reshape(3), 0.0, 1.0)
+    return Asset(id=f"generic/{mesh_path.stem}", category=category, z_depth=int(meta.get("z_depth", DEFAULT_Z_DEPTH)),
+                 vertices=verts, faces=faces, colour=colour, source=str(mesh_path), body=params, mhclo=None,
+                 thumbnail=None, tags=tuple(meta.get("tags", ())))
+
+
+def write_generic_asset(mesh_path: str | Path, vertices: np.ndarray, faces: np.ndarray, body: BodyParams,
+                        category: str, z_depth: int = DEFAULT_Z_DEPTH, colour=None) -> Path:
+    """Write a mesh (metres, world frame) and its sidecar; returns the mesh path."""
+    import trimesh
+
+    mesh_path = Path(mesh_path)
+    mesh_path.parent.mkdir(parents=True, exist_ok=True)
+    trimesh.Trimesh(np.asarray(vertices), np.asarray(faces), process=False).export(mesh_path)
+    meta = {"body": body.to_dict(), "category": category, "z_depth": int(z_depth), "units": "m"}
+    if colour is not None:
+        meta["colour"] = [float(c) for c in colour]
+    sidecar_path(mesh_path).write_text(json.dumps(meta, indent=2))
+    return mesh_path

@@ -1,0 +1,138 @@
+"""The asset library: every asset of the configured sources, loaded once; broken ones skipped and reported."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bagdata.assets.types import Asset, AssetError
+
+logger = logging.getLogger(__name__)
+
+#: Relative paths in configs are resolved against the repository root (the folder holding conf/).
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def resolve_path(path: str | Path) -> Path:
+    """Absolute paths as they are (``~`` expanded); relative ones against :data:`REPO_ROOT`."""
+    p = Path(path).expanduser()
+    return p if p.is_absolute() else (REPO_ROOT / p).resolve()
+
+
+@dataclass(frozen=True)
+class SkippedAsset:
+    """A broken asset left out of the library: the file and the reason."""
+
+    path: str
+    reason: str
+
+
+class AssetLibrary:
+    """Assets by id, in a stable order (source, then id). ``skipped`` lists the broken assets."""
+
+    def __init__(self, assets: list[Asset], skipped: list[SkippedAsset] | None = None) -> None:
+        self._assets: dict[str, Asset] = {}
+        for a in assets:
+            if a.id in self._assets:
+                raise ValueError(f"duplicate asset id {a.id!r} ({self._assets[a.id].source} and {a.source})")
+            self._assets[a.id] = a
+        self.skipped: tuple[SkippedAsset, ...] = tuple(skipped or ())
+
+    def __len__(self) -> int:
+        return len(self._assets)
+
+    def __iter__(self):
+        return iter(self._assets.values())
+
+    def __contains__(self, asset_id: str) -> bool:
+        return asset_id in self._assets
+
+    def __getitem__(self, asset_id: str) -> Asset:
+        try:
+            return self._assets[asset_id]
+        except KeyError:
+            raise KeyError(f"no asset {asset_id!r}; the library has {len(self)}: {self.ids[:8]}...") from None
+
+    @property
+    def ids(self) -> list[str]:
+        return list(self._assets)
+
+    def by_category(self, category: str) -> list[Asset]:
+        return [a for a in self if a.category == category]
+
+    def merged(self, other: "AssetLibrary") -> "AssetLibrary":
+        return AssetLibrary(list(self) + list(other), list(self.skipped) + list(other.skipped))
+
+
+def _try(loader, path: Path, assets: list, skipped: list) -> None:
+    try:
+        assets.append(loader(path))
+    except AssetError as e:
+        logger.warning("skipping broken asset: %s", e)
+        skipped.append(SkippedAsset(path=str(path), reason=str(e)))
+
+
+def load_makehuman_folder(folder: str | Path, base_dm: np.ndarray | None = None) -> AssetLibrary:
+    """Every ``*.mhclo`` under ``folder`` (its ``clothes/`` and ``hair/`` subfolders, or any layout)."""
+    from bagdata.assets.makehuman import load_makehuman_asset, read_base_mesh
+
+    folder = resolve_path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"MakeHuman asset folder {folder} does not exist")
+    base = read_base_mesh() if base_dm is None else base_dm
+    assets: list[Asset] = []
+    skipped: list[SkippedAsset] = []
+    for path in sorted(folder.rglob("*.mhclo")):
+        kind = "hair" if "hair" in path.relative_to(folder).parts[:-1] else "clothes"
+        _try(lambda p: load_makehuman_asset(p, base, kind), path, assets, skipped)
+    return AssetLibrary(assets, skipped)
+
+
+def load_generic_folder(folder: str | Path, retargeter=None) -> AssetLibrary:
+    """Every mesh under ``folder`` with a JSON sidecar (:mod:`bagdata.assets.generic`).
+
+    retargeter: a :class:`bagdata.retarget.Retargeter`; if given, each asset is registered
+    (bound) on load, so an asset too far from its source body is skipped here.
+    """
+    from bagdata.assets.generic import MESH_SUFFIXES, load_generic_asset
+
+    folder = resolve_path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"generic asset folder {folder} does not exist")
+
+    def load(p: Path) -> Asset:
+        a = load_generic_asset(p)
+        if retargeter is not None:
+            retargeter.bind(a)
+        return a
+
+    assets: list[Asset] = []
+    skipped: list[SkippedAsset] = []
+    for path in sorted(folder.rglob("*")):
+        if path.suffix.lower() in MESH_SUFFIXES and path.is_file():
+            _try(load, path, assets, skipped)
+    return AssetLibrary(assets, skipped)
+
+
+def load_library(makehuman_dir: str | Path | None = None, generic_dir: str | Path | None = None,
+                 builtin=None, retargeter=None) -> AssetLibrary:
+    """Load the configured asset sources into one :class:`AssetLibrary`.
+
+    makehuman_dir: folder of ``.mhclo`` assets (relative paths: against the repository root).
+    generic_dir: folder of meshes with JSON sidecars.
+    builtin: a :class:`bagdata.assets.builtin.BuiltinGarments` (procedural garments), or None.
+    retargeter: registers generic assets on load (see :func:`load_generic_folder`).
+    Broken assets are skipped and listed in ``library.skipped``; a missing folder raises.
+    """
+    lib = AssetLibrary([])
+    if builtin is not None:
+        lib = lib.merged(AssetLibrary(builtin.build()))
+    if makehuman_dir is not None:
+        lib = lib.merged(load_makehuman_folder(makehuman_dir))
+    if generic_dir is not None:
+        lib = lib.merged(load_generic_folder(generic_dir, retargeter))
+    logger.info("asset library: %d assets, %d skipped", len(lib), len(lib.skipped))
+    return lib

@@ -1,0 +1,299 @@
+"""MakeHuman assets: ``.mhclo`` registration + ``.obj`` mesh + ``.mhmat`` colour + ``.thumb`` preview.
+
+Frames and units
+----------------
+A ``.mhclo`` registers an asset to the hm08 base mesh in MakeHuman's own coordinates:
+**decimetres, Y up, facing +Z, +X = the body's left**. anny loads the same base mesh
+(``anny/data/mpfb2/3dobjs/base.obj``) with the linear map :data:`HM08_TO_ANNY_NATIVE`
+(``0.1 * Rx(90 deg)``: dm -> m and Y-up -> Z-up), and :class:`~bagdata.body.anny_body.AnnyBody`
+then applies :data:`bagdata.conventions.ANNY_TO_WORLD`. The composition
+:data:`HM08_TO_WORLD` is ``0.1 * I``: MakeHuman's axes *are* the world axes, only the unit and the
+ground placement differ. So an ``.mhclo`` offset ``(dx, dy, dz)`` dm is ``0.1 * (dx, dy, dz)`` m in
+the world frame (after MakeHuman's per-axis scale).
+
+Evaluation (MakeHuman's ``proxy.getCoords``)::
+
+    x = w0 * base[i] + w1 * base[j] + w2 * base[k] + diag(scale) @ offset
+    scale[axis] = |base[a][axis] - base[b][axis]| / d      (x_scale / y_scale / z_scale a b d)
+
+Asset geometry is regenerated from the ``.mhclo`` on the body, never taken from the shipped
+``.obj`` (suits were authored on another reference body); the ``.obj`` gives the faces.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from pathlib import Path
+
+import numpy as np
+
+from bagdata import conventions as C
+from bagdata.assets.types import Asset, AssetError, MhcloBinding, check_mesh
+
+logger = logging.getLogger(__name__)
+
+#: hm08 vertex count (skin + helper shells), the only base mesh supported.
+HM08_NUM_VERTICES = 19158
+#: hm08 skin vertices come first; helper shells (tights, skirt, hair, ...) follow.
+HM08_SKIN_VERTEX_COUNT = 13380
+#: anny's load transform of the base mesh (``anny.models.full_model.load_data``): dm, Y-up -> m, Z-up.
+HM08_TO_ANNY_NATIVE = 0.1 * np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+#: MakeHuman coordinates (dm) -> world axes (m): ``ANNY_TO_WORLD @ HM08_TO_ANNY_NATIVE`` = 0.1 * I.
+HM08_TO_WORLD = C.ANNY_TO_WORLD @ HM08_TO_ANNY_NATIVE
+
+_NUMERIC = re.compile(r"^[-+0-9.eE\s]+$")
+
+
+def base_mesh_path() -> Path:
+    """The hm08 base mesh shipped inside the ``anny`` wheel (CC0)."""
+    import anny
+
+    return Path(anny.__file__).resolve().parent / "data" / "mpfb2" / "3dobjs" / "base.obj"
+
+
+def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read an OBJ's ``v`` and ``f`` records *in file order* (no vertex splitting at UV seams).
+
+    Polygons are fan-triangulated. Returns ``vertices (N, 3)`` float64 in the file's units and
+    ``faces (F, 3)`` int64. Raises :class:`AssetError` naming the file on malformed records.
+    """
+    path = Path(path)
+    verts: list[list[float]] = []
+    faces: list[list[int]] = []
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as e:
+        raise AssetError(f"{path}: cannot read OBJ ({e})") from None
+    for lineno, line in enumerate(text.splitlines(), 1):
+        if line.startswith("v "):
+            parts = line.split()
+            try:
+                verts.append([float(parts[1]), float(parts[2]), float(parts[3])])
+            except (IndexError, ValueError):
+                raise AssetError(f"{path}:{lineno}: malformed vertex record {line!r}") from None
+        elif line.startswith("f "):
+            try:
+                idx = [int(tok.split("/")[0]) for tok in line.split()[1:]]
+            except ValueError:
+                raise AssetError(f"{path}:{lineno}: malformed face record {line!r}") from None
+            if len(idx) < 3:
+                raise AssetError(f"{path}:{lineno}: face with fewer than 3 vertices")
+            n = len(verts)
+            idx = [i - 1 if i > 0 else n + i for i in idx]
+            faces.extend([idx[0], idx[t], idx[t + 1]] for t in range(1, len(idx) - 1))
+    return np.asarray(verts, dtype=np.float64).reshape(-1, 3), np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+
+
+def read_base_mesh(path: str | Path | None = None) -> np.ndarray:
+    """The unchanged hm08 base mesh ``(19158, 3)`` float64, decimetres, MakeHuman frame."""
+    verts, _ = read_obj(path or base_mesh_path())
+    if verts.shape[0] != HM08_NUM_VERTICES:
+        raise AssetError(f"{path or base_mesh_path()}: expected {HM08_NUM_VERTICES} hm08 vertices, got {verts.shape[0]}")
+    return verts
+
+
+def parse_mhclo(path: str | Path, num_base_vertices: int = HM08_NUM_VERTICES) -> tuple[dict, MhcloBinding]:
+    """Parse a ``.mhclo`` file.
+
+    Returns ``(header, binding)``: header holds ``name``, ``obj_file``, ``material``, ``z_depth``
+    (int), ``tags`` (tuple), ``basemesh``; binding is a :class:`MhcloBinding`.
+    Raises :class:`AssetError` naming the file for: a basemesh other than hm08, a malformed row,
+    a vertex or scale index outside ``[0, num_base_vertices)``, a zero scale distance, no vertices.
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError as e:
+        raise AssetError(f"{path}: cannot read .mhclo ({e})") from None
+    header: dict = {"tags": [], "z_depth": 50, "basemesh": "hm08", "material": None, "obj_file": None,
+                    "name": path.stem}
+    scales: dict[str, tuple[int, int, float]] = {}
+    rows: list[list[float]] = []
+    deleted: list[int] = []
+    section = None
+    for lineno, raw in enumerate(lines, 1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        if _NUMERIC.match(line):
+            if section == "verts":
+                vals = line.split()
+                if len(vals) not in (1, 9):
+                    raise AssetError(f"{path}:{lineno}: a vertex row needs 1 or 9 numbers, got {len(vals)}")
+                rows.append([float(v) for v in vals])
+            elif section == "delete":
+                deleted.extend(_parse_ranges(line, path, lineno))
+            continue
+        key, _, rest = line.partition(" ")
+        rest = rest.strip()
+        if key == "verts":
+            section = "verts"
+        elif key == "delete_verts":
+            section = "delete"
+            if rest:
+                deleted.extend(_parse_ranges(rest, path, lineno))
+        elif key in ("x_scale", "y_scale", "z_scale"):
+            try:
+                a, b, d = rest.split()
+                scales[key[0]] = (int(a), int(b), float(d))
+            except ValueError:
+                raise AssetError(f"{path}:{lineno}: malformed {key} {rest!r}") from None
+        elif key == "tag":
+            header["tags"].append(rest)
+        elif key == "z_depth":
+            header["z_depth"] = int(float(rest))
+        elif key in ("name", "obj_file", "material", "basemesh", "uuid"):
+            header[key] = rest
+    if header["basemesh"] != "hm08":
+        raise AssetError(f"{path}: basemesh {header['basemesh']!r} is not supported (only hm08)")
+    if not rows:
+        raise AssetError(f"{path}: no vertex rows after 'verts'")
+    if set(scales) != {"x", "y", "z"}:
+        raise AssetError(f"{path}: missing scale line(s) {sorted({'x', 'y', 'z'} - set(scales))}")
+    n = len(rows)
+    ref = np.zeros((n, 3), dtype=np.int64)
+    weights = np.zeros((n, 3))
+    offsets = np.zeros((n, 3))
+    for r, vals in enumerate(rows):
+        if len(vals) == 1:
+            ref[r] = int(vals[0])
+            weights[r] = (1.0, 0.0, 0.0)
+        else:
+            ref[r] = [int(v) for v in vals[:3]]
+            weights[r] = vals[3:6]
+            offsets[r] = vals[6:9]
+    bad = (ref < 0) | (ref >= num_base_vertices)
+    if bad.any():
+        r = int(np.argwhere(bad.any(1))[0, 0])
+        raise AssetError(f"{path}: vertex row {r} references base vertex {ref[r].tolist()}, outside "
+                         f"[0, {num_base_vertices}) of the hm08 base mesh ({int(bad.any(1).sum())} bad rows)")
+    for axis, (a, b, d) in scales.items():
+        if not (0 <= a < num_base_vertices and 0 <= b < num_base_vertices):
+            raise AssetError(f"{path}: {axis}_scale vertex {a} or {b} outside [0, {num_base_vertices})")
+        if not d > 0:
+            raise AssetError(f"{path}: {axis}_scale distance must be positive, got {d}")
+    deleted_arr = np.asarray(sorted(set(deleted)), dtype=np.int64)
+    if deleted_arr.size and (deleted_arr.min() < 0 or deleted_arr.max() >= num_base_vertices):
+        raise AssetError(f"{path}: delete_verts index outside [0, {num_base_vertices})")
+    if not np.isfinite(weights).all() or not np.isfinite(offsets).all():
+        raise AssetError(f"{path}: NaN/inf weights or offsets")
+    header["tags"] = tuple(header["tags"])
+    binding = MhcloBinding(ref_vertices=ref, weights=weights, offsets=offsets,
+                           scale_refs=(scales["x"], scales["y"], scales["z"]), delete_vertices=deleted_arr)
+    return header, binding
+
+
+def _parse_ranges(text: str, path: Path, lineno: int) -> list[int]:
+    toks = text.replace("-", " - ").split()
+    out: list[int] = []
+    i = 0
+    try:
+        while i < len(toks):
+            if i + 2 < len(toks) and toks[i + 1] == "-":
+                out.extend(range(int(toks[i]), int(toks[i + 2]) + 1))
+                i += 3
+            else:
+                out.append(int(toks[i]))
+                i += 1
+    except ValueError:
+        raise AssetError(f"{path}:{lineno}: malformed delete_verts entry {text!r}") from None
+    return out
+
+
+def mhclo_scale(binding: MhcloBinding, base: np.ndarray) -> np.ndarray:
+    """Per-axis offset scale ``(3,)`` (dimensionless) of a binding on a base mesh ``(V, 3)``.
+
+    base: any units; the scale is a ratio of distances measured in decimetres, so pass decimetres
+    (or metres divided by 0.1).
+    """
+    return np.array([abs(base[a, ax] - base[b, ax]) / d for ax, (a, b, d) in enumerate(binding.scale_refs)])
+
+
+def mhclo_vertices(binding: MhcloBinding, base_dm: np.ndarray) -> np.ndarray:
+    """MakeHuman's evaluation of a ``.mhclo`` on a base mesh.
+
+    base_dm: (V, 3) float, **decimetres**, MakeHuman frame (or world axes: they coincide).
+    Returns (N, 3) asset vertices, decimetres, same frame.
+    """
+    base_dm = np.asarray(base_dm, dtype=np.float64)
+    anchor = np.einsum("nk,nkc->nc", binding.weights, base_dm[binding.ref_vertices])
+    return anchor + binding.offsets * mhclo_scale(binding, base_dm)
+
+
+def read_mhmat_colour(path: str | Path) -> np.ndarray | None:
+    """The ``diffuseColor`` of a ``.mhmat`` as ``(3,)`` RGB in [0, 1], or ``None`` if absent."""
+    try:
+        for line in Path(path).read_text(encoding="utf-8", errors="replace").splitlines():
+            parts = line.split()
+            if len(parts) == 4 and parts[0] == "diffuseColor":
+                return np.clip(np.array([float(p) for p in parts[1:]]), 0.0, 1.0)
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+def thumbnail_colour(path: str | Path) -> np.ndarray | None:
+    """Mean RGB ``(3,)`` in [0, 1] of the opaque pixels of a ``.thumb`` (a PNG), or ``None``."""
+    from PIL import Image
+
+    try:
+        img = np.asarray(Image.open(path).convert("RGBA"), dtype=np.float64) / 255.0
+    except (OSError, ValueError):
+        return None
+    opaque = img[..., 3] > 0.5
+    if opaque.sum() < 16:
+        return None
+    return img[opaque, :3].mean(0)
+
+
+def category_of(tags: tuple[str, ...], folder_kind: str) -> str:
+    """Category from the ``.mhclo`` tags and the library folder (``clothes`` or ``hair``)."""
+    low = {t.lower() for t in tags}
+    if folder_kind == "hair":
+        return "hair"
+    if low & {"hats", "hat"}:
+        return "hat"
+    if low & {"shoes", "shoe"}:
+        return "shoes"
+    return "suit"
+
+
+def load_makehuman_asset(mhclo_path: str | Path, base_dm: np.ndarray, folder_kind: str = "clothes") -> Asset:
+    """Load one MakeHuman asset, geometry regenerated from its ``.mhclo`` on the base mesh.
+
+    base_dm: (19158, 3) the unchanged hm08 base mesh, decimetres (:func:`read_base_mesh`).
+    Returns an :class:`Asset` whose vertices are in metres, world axes, the base mesh standing on
+    the ground (its lowest skin vertex at y = 0; x, z as in MakeHuman).
+    Raises :class:`AssetError` naming the file for any problem.
+    """
+    mhclo_path = Path(mhclo_path)
+    header, binding = parse_mhclo(mhclo_path, num_base_vertices=base_dm.shape[0])
+    obj_path = mhclo_path.parent / (header["obj_file"] or mhclo_path.with_suffix(".obj").name)
+    if not obj_path.is_file():
+        raise AssetError(f"{mhclo_path}: its mesh {obj_path.name} is missing")
+    obj_verts, faces = read_obj(obj_path)
+    if obj_verts.shape[0] != binding.ref_vertices.shape[0]:
+        raise AssetError(f"{mhclo_path}: {binding.ref_vertices.shape[0]} vertex rows but {obj_path.name} has "
+                         f"{obj_verts.shape[0]} vertices")
+    verts = base_mesh_world(mhclo_vertices(binding, base_dm), base_dm)
+    verts, faces = check_mesh(verts, faces, str(obj_path))
+    colour = None
+    if header["material"]:
+        colour = read_mhmat_colour(mhclo_path.parent / header["material"])
+    thumb = mhclo_path.with_suffix(".thumb")
+    if colour is None or np.allclose(colour, colour.mean(), atol=0.05):  # white/grey: textured asset
+        colour = thumbnail_colour(thumb) if thumb.is_file() else colour
+    if colour is None:
+        colour = np.array([0.6, 0.6, 0.6])
+    return Asset(id=f"makehuman/{header['name']}", category=category_of(header["tags"], folder_kind),
+                 z_depth=header["z_depth"], vertices=verts, faces=faces, colour=np.asarray(colour, dtype=np.float64),
+                 source=str(mhclo_path), body=None, mhclo=binding,
+                 thumbnail=thumb if thumb.is_file() else None, tags=header["tags"])
+
+
+def base_mesh_world(points_dm: np.ndarray, base_dm: np.ndarray) -> np.ndarray:
+    """MakeHuman coordinates (dm) -> world metres, with the base mesh's lowest skin vertex on y = 0."""
+    world = np.asarray(points_dm, dtype=np.float64) @ HM08_TO_WORLD.T
+    ground = (base_dm[:HM08_SKIN_VERTEX_COUNT] @ HM08_TO_WORLD.T)[:, 1].min()
+    return world - np.array([0.0, ground, 0.0])

@@ -1,0 +1,392 @@
+"""ClothCap-style retargeting of wearable assets from their source body onto any target body.
+
+Binding (once per asset, cached by :class:`Retargeter`)
+-------------------------------------------------------
+Every asset vertex ``x`` is tied to a triangle ``(i, j, k)`` of the body with weights ``b`` and an
+offset ``d`` kept in the triangle's **local orthonormal frame** ``F = [e1, n x e1, n]``
+(``e1`` along edge ij, ``n`` the triangle normal)::
+
+    x = sum_m b_m V[t_m] + F(V[t]) @ d
+
+* MakeHuman assets use their ``.mhclo`` rows as the triangle and weights (three hm08 vertices,
+  on the skin or on a helper shell such as the tights); the source body is the unchanged hm08
+  base mesh. With ``mhclo_offsets="makehuman"`` the offset follows MakeHuman itself (per-axis
+  scale measured on the target, world axes); with ``"local"`` it is the base-mesh offset carried
+  in the local frame (rotated, not scaled).
+* Generic and built-in assets made on a posed anny body are bound by **closest point** on the
+  skin: first on the posed source body, to transfer skinning weights and unpose the asset by
+  inverse LBS, then on the source body's rest (bind-pose) mesh, where the local offset is stored.
+
+Skinning weights are the body's weights interpolated with the binding weights (negative
+``.mhclo`` weights clamped, rows renormalised). Where the closest-point match is poor (farther
+than ``match_distance`` or with normals more than ``match_angle_deg`` apart: skirt hems, long
+hair, a brim) the weights are **inpainted**: the matched vertices' weights are held fixed and the
+others minimise the Dirichlet energy of the asset's graph Laplacian (Abdrashitov et al. 2023,
+"Robust skin weights transfer via weight inpainting"), so a hem gets the smooth blend of both
+legs instead of the weights of whichever thigh happens to be nearest.
+
+Retargeting onto a target body: the local offsets are rebuilt on the target's rest mesh
+(``BodyOutput.rest_vertices``), then the pose comes through LBS with the target's
+``joint_transforms`` and the transferred weights (:func:`bagdata.body.lbs`).
+
+Where nearest-surface binding fails
+-----------------------------------
+A skirt or a long coat spans the gap between the legs: nearest-point binding ties neighbouring
+hem vertices to *different* legs, so when the legs move apart (or a heavier thigh grows) the
+hem is torn between them and its triangles stretch. We avoid it in two ways: (1) skirts and
+other loose garments are bound to anny's helper shells (the ``helper-skirt`` cone and the
+``helper-hair`` cap span the gaps and deform with the shape) through ``.mhclo``-style bindings,
+as MakeHuman does and as :mod:`bagdata.assets.builtin` builds its skirt; (2) for generic meshes
+the poorly matched vertices get inpainted (smooth) skinning weights, which keeps the LBS motion of
+the hem continuous; the arm-only T-to-A poses of this toolkit never spread the legs.
+
+Quality (per retargeted asset, :class:`RetargetQuality`): fraction of asset vertices inside the
+target body by signed distance (:class:`bagdata.sdf.BodySDF` on the skin, a closed surface),
+the deepest penetration, and the mean change of the binding offset (metres) between the source
+binding and the posed target, measured in each triangle's local frame.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+import torch
+
+from bagdata.assets.makehuman import HM08_NUM_VERTICES, HM08_TO_WORLD, mhclo_scale, read_base_mesh
+from bagdata.assets.types import Asset, AssetError
+from bagdata.body.base import BodyModel, BodyOutput, lbs
+from bagdata.sdf import BodySDF
+
+logger = logging.getLogger(__name__)
+
+MHCLO_OFFSET_MODES = ("makehuman", "local")
+
+
+@dataclass(frozen=True, eq=False)
+class Binding:
+    """An asset bound to the body surface (see the module docstring).
+
+    asset_id, faces (F, 3) int64: the asset's identity and triangles.
+    triangles: (N, 3) int64 body vertex indices; weights: (N, 3) float64 (sum 1).
+    local_offsets: (N, 3) float64 metres, in each triangle's local frame on the source rest mesh.
+    frame_ok: (N,) bool, False where the triangle is degenerate (offset kept in world axes).
+    skinning_weights: (N, J) float64, non-negative, rows sum to 1.
+    matched: (N,) bool, vertices whose weights came straight from the body (the rest inpainted).
+    mhclo_offsets_dm: (N, 3) MakeHuman offsets (decimetres) for ``mhclo_offsets="makehuman"``, else None.
+    scale_refs: the ``.mhclo`` scale references, or None.
+    source_distance: (N,) float64 metres, signed distance of each vertex to its source body (NaN for MakeHuman).
+    """
+
+    asset_id: str
+    faces: np.ndarray
+    triangles: np.ndarray
+    weights: np.ndarray
+    local_offsets: np.ndarray
+    frame_ok: np.ndarray
+    skinning_weights: np.ndarray
+    matched: np.ndarray
+    mhclo_offsets_dm: np.ndarray | None = None
+    scale_refs: tuple | None = None
+    source_distance: np.ndarray | None = None
+
+    @property
+    def num_vertices(self) -> int:
+        return int(self.triangles.shape[0])
+
+
+@dataclass(frozen=True)
+class RetargetQuality:
+    """inside_fraction: share of asset vertices with negative signed distance to the body skin.
+    max_depth: deepest of them, metres (0 if none). offset_change: mean |d_target - d_source|,
+    metres, local-frame binding offsets (posed target vs. source)."""
+
+    inside_fraction: float
+    max_depth: float
+    offset_change: float
+
+
+@dataclass(frozen=True, eq=False)
+class RetargetedAsset:
+    """An asset on one target body, posed. vertices (N, 3) float64 metres world frame;
+    rest_vertices (N, 3) on the target's rest mesh; faces (F, 3); skinning_weights (N, J)."""
+
+    asset_id: str
+    vertices: np.ndarray
+    rest_vertices: np.ndarray
+    faces: np.ndarray
+    skinning_weights: np.ndarray
+    quality: RetargetQuality | None
+
+
+# ------------------------------------------------------------------------------------------------
+# Pure geometry
+# ------------------------------------------------------------------------------------------------
+def triangle_frames(verts, tris) -> tuple:
+    """Local orthonormal frames of triangles.
+
+    verts: (..., V, 3) float (numpy or torch), tris: (N, 3) int.
+    Returns ``(frames (..., N, 3, 3), ok (N,) or (..., N))``: columns ``e1, n x e1, n``; identity where
+    the triangle is degenerate (``ok`` False).
+    """
+    xp = torch if isinstance(verts, torch.Tensor) else np
+    a, b, c = verts[..., tris[:, 0], :], verts[..., tris[:, 1], :], verts[..., tris[:, 2], :]
+    e1 = b - a
+    n = xp.cross(e1, c - a, axis=-1) if xp is np else torch.cross(e1, c - a, dim=-1)
+    l1 = (e1 * e1).sum(-1) ** 0.5
+    ln = (n * n).sum(-1) ** 0.5
+    ok = (l1 > 1e-9) & (ln > 1e-12 * xp.maximum(l1 * l1, xp.ones_like(l1) * 1e-18))
+    ok = ok & (ln > 1e-14)
+    safe1 = xp.where(ok, l1, xp.ones_like(l1))[..., None]
+    safen = xp.where(ok, ln, xp.ones_like(ln))[..., None]
+    e1 = e1 / safe1
+    n = n / safen
+    e2 = xp.cross(n, e1, axis=-1) if xp is np else torch.cross(n, e1, dim=-1)
+    frames = xp.stack([e1, e2, n], -1)
+    eye = xp.eye(3, dtype=frames.dtype) if xp is np else torch.eye(3, dtype=frames.dtype)
+    frames = xp.where(ok[..., None, None], frames, eye)
+    return frames, ok
+
+
+def barycentric(points: np.ndarray, tri_verts: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates ``(N, 3)`` of ``points (N, 3)`` projected into triangles ``(N, 3, 3)``,
+    clipped to the triangle and renormalised."""
+    a, b, c = tri_verts[:, 0], tri_verts[:, 1], tri_verts[:, 2]
+    v0, v1, v2 = b - a, c - a, points - a
+    d00 = (v0 * v0).sum(1)
+    d01 = (v0 * v1).sum(1)
+    d11 = (v1 * v1).sum(1)
+    d20 = (v2 * v0).sum(1)
+    d21 = (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    den = np.where(np.abs(den) < 1e-30, 1e-30, den)
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    bary = np.clip(np.stack([1.0 - v - w, v, w], 1), 0.0, None)
+    return bary / np.maximum(bary.sum(1, keepdims=True), 1e-30)
+
+
+def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals ``(N, 3)`` (zero for isolated vertices)."""
+    fn = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
+    out = np.zeros_like(verts)
+    for k in range(3):
+        np.add.at(out, faces[:, k], fn)
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-30)
+
+
+def inpaint_weights(faces: np.ndarray, weights: np.ndarray, known: np.ndarray, regularisation: float = 1e-6) -> np.ndarray:
+    """Harmonic inpainting of per-vertex weights on a mesh graph.
+
+    faces: (F, 3) int; weights: (N, J) initial weights (kept where ``known``); known: (N,) bool.
+    Unknown rows minimise the graph-Laplacian Dirichlet energy with the known rows fixed; a tiny
+    pull (``regularisation``) towards the initial rows keeps components without known vertices
+    well posed. Returns (N, J) non-negative rows summing to 1.
+    """
+    n = weights.shape[0]
+    out = weights.copy()
+    unknown = ~known
+    if unknown.any() and known.any():
+        e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+        adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+        adj = ((adj + adj.T) > 0).astype(np.float64)
+        lap = sp.diags(np.asarray(adj.sum(1)).ravel()) - adj
+        u = np.flatnonzero(unknown)
+        k = np.flatnonzero(known)
+        cols = np.flatnonzero(np.abs(weights).sum(0) > 0)
+        a = lap[u][:, u] + regularisation * sp.identity(len(u))
+        rhs = -(lap[u][:, k] @ weights[k][:, cols]) + regularisation * weights[u][:, cols]
+        sol = spla.splu(a.tocsc()).solve(np.ascontiguousarray(rhs))
+        out[np.ix_(u, cols)] = sol
+    return normalise_weights(out)
+
+
+def normalise_weights(weights: np.ndarray) -> np.ndarray:
+    """Clamp negative weights to 0 and renormalise rows to sum 1 (uniform where a row is all zero)."""
+    w = np.clip(weights, 0.0, None)
+    s = w.sum(1, keepdims=True)
+    w = np.where(s > 1e-12, w / np.maximum(s, 1e-12), 1.0 / w.shape[1])
+    return w
+
+
+# ------------------------------------------------------------------------------------------------
+# Retargeter
+# ------------------------------------------------------------------------------------------------
+class Retargeter:
+    """Bind assets to a body model and move them onto sampled bodies.
+
+    body_model: the body model the targets come from (for MakeHuman assets: anny with hm08 topology).
+    match_distance: metres; closest-point matches farther than this get inpainted weights.
+    match_angle_deg: degrees; matches whose normals differ more get inpainted weights.
+    max_source_distance: metres; a generic asset whose median vertex lies farther than this from
+        its source body is refused (wrong body, frame or units).
+    mhclo_offsets: ``"makehuman"`` or ``"local"`` (see the module docstring).
+    clearance: metres; at binding time, asset vertices inside their *source* body or closer to it
+        than this are moved out along the body's SDF normal to this distance (at most
+        ``max_fix_depth`` deep; 0 disables). MakeHuman hides such vertices by deleting the body
+        under them; a body-aligned dataset keeps the whole body, so the binding is repaired once.
+    max_fix_depth: metres; deeper source penetrations are left as they are (shoe soles in feet).
+
+    Defaults: ``conf/assets/*.yaml`` (``retargeter:``).
+    """
+
+    def __init__(self, body_model: BodyModel, match_distance: float, match_angle_deg: float,
+                 max_source_distance: float, mhclo_offsets: str, clearance: float, max_fix_depth: float) -> None:
+        if mhclo_offsets not in MHCLO_OFFSET_MODES:
+            raise ValueError(f"mhclo_offsets must be one of {MHCLO_OFFSET_MODES}, got {mhclo_offsets!r}")
+        if not match_distance > 0 or not max_source_distance > 0:
+            raise ValueError(f"match_distance and max_source_distance must be positive, got "
+                             f"{match_distance}, {max_source_distance}")
+        self.body = body_model
+        self.match_distance = float(match_distance)
+        self.cos_match = float(np.cos(np.radians(match_angle_deg)))
+        self.max_source_distance = float(max_source_distance)
+        self.mhclo_offsets = mhclo_offsets
+        if clearance < 0 or max_fix_depth < 0:
+            raise ValueError(f"clearance and max_fix_depth must be >= 0, got {clearance}, {max_fix_depth}")
+        self.clearance = float(clearance)
+        self.max_fix_depth = float(max_fix_depth)
+        self._weights = body_model.skinning_weights.detach().cpu().numpy().astype(np.float64)
+        self._skin_faces = body_model.skin_faces.detach().cpu().numpy()
+        self._cache: dict[str, Binding] = {}
+        self._base_world: np.ndarray | None = None
+
+    # -- binding ---------------------------------------------------------------------------------
+    def bind(self, asset: Asset) -> Binding:
+        """The asset's :class:`Binding` (computed once per asset id, then cached)."""
+        hit = self._cache.get(asset.id)
+        if hit is None:
+            hit = self._bind_mhclo(asset) if asset.mhclo is not None else self._bind_surface(asset)
+            self._cache[asset.id] = hit
+        return hit
+
+    def _base_mesh_world(self) -> np.ndarray:
+        if self._base_world is None:
+            self._base_world = read_base_mesh() @ HM08_TO_WORLD.T
+        return self._base_world
+
+    def _bind_mhclo(self, asset: Asset) -> Binding:
+        m = asset.mhclo
+        if self.body.num_vertices != HM08_NUM_VERTICES:
+            raise AssetError(f"{asset.source}: a .mhclo asset needs an hm08 body ({HM08_NUM_VERTICES} vertices); "
+                             f"the {self.body.name} body has {self.body.num_vertices}")
+        base = self._base_mesh_world()  # metres, world axes, MakeHuman origin
+        tris = m.ref_vertices
+        anchor = np.einsum("nk,nkc->nc", m.weights, base[tris])
+        scale = mhclo_scale(m, base / 0.1)
+        x, dist = self._clear(base, anchor + 0.1 * m.offsets * scale)
+        frames, ok = triangle_frames(base, tris)
+        local = np.einsum("nji,nj->ni", frames, x - anchor)
+        w = normalise_weights(np.einsum("nk,nkj->nj", m.weights, self._weights[tris]))
+        return Binding(asset_id=asset.id, faces=asset.faces, triangles=tris, weights=m.weights, local_offsets=local,
+                       frame_ok=ok, skinning_weights=w, matched=np.ones(len(tris), dtype=bool),
+                       mhclo_offsets_dm=(x - anchor) / (0.1 * scale) if self.mhclo_offsets == "makehuman" else None,
+                       scale_refs=m.scale_refs, source_distance=dist)
+
+    def _clear(self, body_verts: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Move points closer than ``clearance`` to (or inside) the body out to ``clearance``.
+        Returns the moved points and their signed distances before the move."""
+        res = BodySDF(body_verts, self._skin_faces).query(x)
+        fix = (res.sdf < self.clearance) & (res.sdf > -self.max_fix_depth)
+        if self.clearance > 0 and fix.any():
+            x = x.copy()
+            x[fix] = res.closest[fix] + self.clearance * res.normal[fix]
+        return x, res.sdf
+
+    def _closest(self, verts: np.ndarray, points: np.ndarray):
+        faces = self._skin_faces
+        res = BodySDF(verts, faces).query(points)
+        tris = faces[res.face]
+        bary = barycentric(res.closest, verts[tris])
+        return res, tris, bary
+
+    def _bind_surface(self, asset: Asset) -> Binding:
+        if asset.body is None:
+            raise AssetError(f"{asset.source}: asset {asset.id!r} has neither a .mhclo binding nor a source body")
+        if asset.body.model != self.body.name:
+            raise AssetError(f"{asset.source}: modelled on body model {asset.body.model!r}, retargeter has "
+                             f"{self.body.name!r}")
+        with torch.no_grad():
+            src = self.body.forward_params([asset.body])
+        posed = src.vertices[0].detach().cpu().numpy().astype(np.float64)
+        rest = src.rest_vertices[0].detach().cpu().numpy().astype(np.float64)
+        x = asset.vertices
+        res, tris, bary = self._closest(posed, x)
+        dist = np.abs(res.sdf)
+        median = float(np.median(dist))
+        if median > self.max_source_distance:
+            raise AssetError(f"{asset.source}: asset {asset.id!r} lies {median * 100:.1f} cm (median) from its "
+                             f"source body, more than {self.max_source_distance * 100:.0f} cm: wrong body, frame or units?")
+        # Skinning weights at the posed closest points; inpaint the poor matches.
+        w0 = np.einsum("nk,nkj->nj", bary, self._weights[tris])
+        body_n = vertex_normals(posed, self._skin_faces)
+        bn = np.einsum("nk,nkc->nc", bary, body_n[tris])
+        an = vertex_normals(x, asset.faces)
+        cos = np.abs((an * bn).sum(1)) / np.maximum(np.linalg.norm(bn, axis=1), 1e-12)
+        matched = (dist <= self.match_distance) & ((cos >= self.cos_match) | (dist < 0.25 * self.match_distance))
+        if not matched.any():
+            matched = dist <= np.quantile(dist, 0.1)
+        w = inpaint_weights(asset.faces, w0, matched)
+        # Unpose by inverse LBS with the source transforms, then bind on the rest mesh.
+        g = src.joint_transforms[0].detach().cpu().numpy().astype(np.float64)
+        blend = np.einsum("nj,jab->nab", w, g)
+        xh = np.concatenate([x, np.ones((len(x), 1))], 1)
+        x_rest = np.linalg.solve(blend, xh[..., None])[:, :3, 0]
+        _, rtris, rbary = self._closest(rest, x_rest)
+        anchor = np.einsum("nk,nkc->nc", rbary, rest[rtris])
+        frames, ok = triangle_frames(rest, rtris)
+        local = np.einsum("nji,nj->ni", frames, x_rest - anchor)
+        return Binding(asset_id=asset.id, faces=asset.faces, triangles=rtris, weights=rbary, local_offsets=local,
+                       frame_ok=ok, skinning_weights=w, matched=matched, source_distance=res.sdf)
+
+    # -- retargeting -----------------------------------------------------------------------------
+    def retarget(self, binding: Binding, bodies: BodyOutput, index: int = 0, quality: bool = True,
+                 sdf: BodySDF | None = None) -> RetargetedAsset:
+        """Move a bound asset onto body ``index`` of ``bodies`` (a :class:`~bagdata.body.BodyOutput`).
+
+        quality: compute :class:`RetargetQuality` (a signed-distance query against the posed skin);
+        sdf: a prebuilt :class:`~bagdata.sdf.BodySDF` of that posed body's skin to reuse (outfits).
+        """
+        nb = bodies.vertices.shape[0]
+        if not 0 <= index < nb:
+            raise ValueError(f"index {index} outside the batch of {nb} bodies")
+        if bodies.rest_vertices.shape[1] != self.body.num_vertices:
+            raise ValueError(f"target bodies have {bodies.rest_vertices.shape[1]} vertices, the bound model "
+                             f"{self.body.name!r} has {self.body.num_vertices}")
+        rest = bodies.rest_vertices[index].detach().cpu().numpy().astype(np.float64)
+        x_rest = self.place_rest(binding, rest)
+        g = bodies.joint_transforms[index : index + 1].detach().cpu().to(torch.float64)
+        posed = lbs(torch.from_numpy(x_rest)[None], torch.from_numpy(binding.skinning_weights), g)[0].numpy()
+        q = None
+        if quality:
+            body_posed = bodies.vertices[index].detach().cpu().numpy().astype(np.float64)
+            q = self.quality(binding, posed, body_posed, sdf)
+        return RetargetedAsset(asset_id=binding.asset_id, vertices=posed, rest_vertices=x_rest, faces=binding.faces,
+                               skinning_weights=binding.skinning_weights, quality=q)
+
+    def place_rest(self, binding: Binding, rest: np.ndarray) -> np.ndarray:
+        """Asset vertices ``(N, 3)`` on a target rest mesh ``rest: (V, 3)`` metres, world frame."""
+        anchor = np.einsum("nk,nkc->nc", binding.weights, rest[binding.triangles])
+        if binding.mhclo_offsets_dm is not None:
+            scale = np.array([abs(rest[a, ax] - rest[b, ax]) / 0.1 / d
+                              for ax, (a, b, d) in enumerate(binding.scale_refs)])
+            return anchor + 0.1 * binding.mhclo_offsets_dm * scale
+        frames, _ = triangle_frames(rest, binding.triangles)
+        return anchor + np.einsum("nij,nj->ni", frames, binding.local_offsets)
+
+    def quality(self, binding: Binding, vertices: np.ndarray, body_vertices: np.ndarray,
+                sdf: BodySDF | None = None) -> RetargetQuality:
+        """Quality of posed asset ``vertices (N, 3)`` on the posed body ``body_vertices (V, 3)``."""
+        if sdf is None:
+            sdf = BodySDF(body_vertices, self._skin_faces)
+        d = sdf.query(vertices).sdf
+        inside = d < 0
+        anchor = np.einsum("nk,nkc->nc", binding.weights, body_vertices[binding.triangles])
+        frames, _ = triangle_frames(body_vertices, binding.triangles)
+        local = np.einsum("nji,nj->ni", frames, vertices - anchor)
+        change = float(np.linalg.norm(local - binding.local_offsets, axis=1).mean())
+        return RetargetQuality(inside_fraction=float(inside.mean()), max_depth=float(max(0.0, -d.min())),
+                               offset_change=change)
