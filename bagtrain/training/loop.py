@@ -1,0 +1,164 @@
+"""The training loop shared by ``bag-train-mv`` and ``bag-train-cn`` (accelerate, one ``prepare``).
+
+A trainer supplies a *task* (:class:`bagtrain.tasks.multiview.MultiviewTask` or a subclass) with:
+``trainable_module()``, ``enable_gradient_checkpointing()``, ``place_frozen(device, dtype)``,
+``loss(model, batch, generator)``, ``validation_columns(model, batch, generator)`` and
+``save_final(model, folder)``. Everything else — mixed precision, accumulation, EMA, the LR
+schedule, checkpoints and ``resume``, validation grids, TensorBoard, the progress bar — lives here.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import torch
+from accelerate import Accelerator
+from accelerate.utils import ProjectConfiguration, set_seed
+from diffusers.optimization import get_scheduler
+from diffusers.training_utils import EMAModel
+from PIL import Image
+from tqdm.auto import tqdm
+
+from bagtrain.training.checkpoints import batch_seed, checkpoint_dir, prune_checkpoints, resolve_resume
+from bagtrain.training.grid import image_grid
+from bagtrain.training.settings import TrainSettings
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrainResult:
+    """What a run did: per-step losses (index i = step i+1 of this process), step wall times, folders."""
+
+    losses: dict = field(default_factory=dict)  # step -> mean loss of that optimizer step
+    step_seconds: list = field(default_factory=list)
+    checkpoints: list = field(default_factory=list)
+    validation_grids: list = field(default_factory=list)
+    final_dir: Path | None = None
+    start_step: int = 0
+
+
+def make_optimizer(params, s: TrainSettings) -> torch.optim.Optimizer:
+    """AdamW, or bitsandbytes' AdamW8bit with ``use_8bit_adam`` (a clear error if it is not installed)."""
+    cls = torch.optim.AdamW
+    if s.use_8bit_adam:
+        try:
+            import bitsandbytes as bnb
+        except ImportError as e:
+            raise ImportError("train.use_8bit_adam=true needs bitsandbytes: pip install bitsandbytes") from e
+        cls = bnb.optim.AdamW8bit
+    return cls(params, lr=s.lr, betas=(s.adam_beta1, s.adam_beta2), weight_decay=s.weight_decay, eps=s.adam_eps)
+
+
+def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_dir: str | Path, seed: int = 0,
+          resume: str | None = None, val_batch=None, hparams: dict | None = None) -> TrainResult:
+    """Run ``s.max_steps`` optimizer steps of ``task`` on ``batches(seed, skip)`` (an iterator of batches)."""
+    out_dir = Path(out_dir)
+    acc = Accelerator(gradient_accumulation_steps=s.grad_accum, mixed_precision=s.mixed_precision, log_with="tensorboard",
+                      project_config=ProjectConfiguration(project_dir=str(out_dir), logging_dir=str(out_dir / "logs")))
+    set_seed(seed)
+    weight_dtype = {"fp16": torch.float16, "bf16": torch.bfloat16}.get(acc.mixed_precision, torch.float32)
+    model = task.trainable_module()
+    if s.gradient_checkpointing:
+        task.enable_gradient_checkpointing()
+    optimizer = make_optimizer([p for p in model.parameters() if p.requires_grad], s)
+    sched = get_scheduler(s.lr_scheduler, optimizer, num_warmup_steps=s.warmup_steps * acc.num_processes,
+                          num_training_steps=s.max_steps * acc.num_processes)
+    model, optimizer, sched = acc.prepare(model, optimizer, sched)
+    task.place_frozen(acc.device, weight_dtype)
+    ema = EMAModel(acc.unwrap_model(model).parameters(), decay=s.ema_decay) if s.ema else None
+    if ema is not None:
+        ema.to(acc.device)
+        acc.register_for_checkpointing(ema)
+    result, step, consumed = TrainResult(), 0, 0
+    ckpt = resolve_resume(out_dir, resume)
+    if ckpt is not None:
+        acc.load_state(str(ckpt))
+        state = json.loads((ckpt / "train_state.json").read_text())
+        step, consumed = int(state["step"]), int(state["batches"])
+        log.info("resumed from %s at step %d (%d batches consumed)", ckpt, step, consumed)
+    result.start_step = step
+    if acc.is_main_process:
+        acc.init_trackers("tb", config={k: v for k, v in (hparams or {}).items() if isinstance(v, (int, float, str, bool))})
+    data = batches(seed, consumed)
+    bar = tqdm(total=s.max_steps, initial=step, desc="train", disable=not acc.is_main_process)
+    running, t0 = [], time.perf_counter()
+    model.train()
+    while step < s.max_steps:
+        batch = next(data).to(acc.device)
+        gen = torch.Generator(acc.device).manual_seed(batch_seed(seed, acc.process_index, consumed))
+        consumed += 1
+        with acc.accumulate(model):
+            with acc.autocast():
+                loss = task.loss(model, batch, gen)
+            acc.backward(loss)
+            if acc.sync_gradients and s.max_grad_norm > 0:
+                acc.clip_grad_norm_(model.parameters(), s.max_grad_norm)
+            optimizer.step()
+            sched.step()
+            optimizer.zero_grad(set_to_none=True)
+        running.append(acc.gather(loss.detach().float().reshape(1)).mean().item())
+        if not acc.sync_gradients:
+            continue
+        step += 1
+        if ema is not None:
+            ema.step(acc.unwrap_model(model).parameters())
+        step_loss = sum(running) / len(running)
+        running = []
+        result.losses[step] = step_loss
+        result.step_seconds.append(time.perf_counter() - t0)
+        bar.update(1)
+        bar.set_postfix(loss=f"{step_loss:.4f}", lr=f"{sched.get_last_lr()[0]:.2e}")
+        if step % s.log_every == 0 or step == s.max_steps:
+            acc.log({"train/loss": step_loss, "train/lr": sched.get_last_lr()[0]}, step=step)
+        if step % s.checkpoint_every == 0 or step == s.max_steps:
+            result.checkpoints.append(_save_checkpoint(acc, out_dir, step, consumed, s.checkpoint_limit))
+        if val_batch is not None and acc.is_main_process and (step % s.validate_every == 0 or step == s.max_steps):
+            result.validation_grids.append(_validate(task, acc, model, val_batch, out_dir, step, seed))
+        t0 = time.perf_counter()
+    bar.close()
+    acc.wait_for_everyone()
+    if acc.is_main_process:
+        unwrapped = acc.unwrap_model(model)
+        if ema is not None:
+            ema.copy_to(unwrapped.parameters())
+        result.final_dir = out_dir / "final"
+        task.save_final(unwrapped, result.final_dir)
+        log.info("saved %s", result.final_dir)
+    acc.end_training()
+    return result
+
+
+def _save_checkpoint(acc: Accelerator, out_dir: Path, step: int, consumed: int, limit: int | None) -> Path:
+    path = checkpoint_dir(out_dir, step)
+    if acc.is_main_process and limit is not None:
+        prune_checkpoints(out_dir, limit - 1)
+    acc.wait_for_everyone()
+    acc.save_state(str(path))
+    if acc.is_main_process:  # written last: marks the checkpoint complete
+        (path / "train_state.json").write_text(json.dumps({"step": step, "batches": consumed}))
+    acc.wait_for_everyone()
+    return path
+
+
+@torch.no_grad()
+def _validate(task, acc: Accelerator, model, batch, out_dir: Path, step: int, seed: int) -> Path:
+    was_training = model.training
+    model.eval()
+    gen = torch.Generator(acc.device).manual_seed(seed)
+    columns = task.validation_columns(acc.unwrap_model(model), batch.to(acc.device), gen)
+    model.train(was_training)
+    grid = image_grid(columns)
+    path = out_dir / "validation" / f"step-{step:08d}.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(grid).save(path)
+    tracker = acc.get_tracker("tensorboard")
+    if hasattr(tracker, "log_images"):
+        tracker.log_images({"validation": grid[None]}, step=step, dataformats="NHWC")
+    return path
+

@@ -1,0 +1,38 @@
+# bag-train-mv: Zero123++-style fine-tuning of the multiview UNet (README "Training the multiview model").
+#   bag-train-mv model.pretrained=/models/sd2-unclip data.train_shards='out/build/train-{000000..000099}.tar'
+#   accelerate launch -m bagtrain.train_mv ...   (multi-GPU / multi-node / DeepSpeed / FSDP configs pass through)
+defaults:
+  - model: sd2
+  - bag_train@train: default
+  - bag_data@data: shards
+  - _self_
+
+out_dir: outputs/train_mv
+resume: null  # latest | a checkpoint folder (out_dir/checkpoints/step-XXXXXXXX)
+seed: 0
+
+scalings:  # Zero123++ v1.2
+  _target_: bagtrain.conditioning.ZeroScalings
+  image_scale: 0.625  # 0.5 / 0.8
+  latent_shift: 0.22
+  latent_scale: 0.75
+  beta_start: 0.00085
+  beta_end: 0.012
+  beta_schedule: linear
+  num_train_timesteps: 1000
+  prediction_type: v_prediction
+  cfg_dropout: 0.1
+  ramp_start: 0.0
+  ramp_end: 1.0
+
+validation:
+  _target_: bagtrain.tasks.multiview.ValidationSettings
+  scheduler: euler_ancestral  # or ddpm
+  num_inference_steps: 28
+  guidance_scale: 4.0
+
+hydra:
+  run:
+    dir: ${out_dir}/hydra/${now:%Y%m%d-%H%M%S}
+  job:
+    chdir: false

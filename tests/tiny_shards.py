@@ -1,0 +1,48 @@
+"""Tiny shards in the bag-build format (bagdata.shards), shared by the mv and cn trainer tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from bagdata import conventions as C
+from bagdata import shards as S
+
+
+def tiny_sample(i: int, resolution: int, split: str = "train") -> S.Sample:
+    """A sample with a seeded coloured disc per view (alpha = disc) and a matching xyz tile."""
+    rng = np.random.default_rng(i)
+    r = resolution
+    yy, xx = np.mgrid[0:r, 0:r] + 0.5
+    views_rgb, views_xyz = [], []
+    colour = rng.integers(0, 256, 3)
+    for v in range(4):
+        cx, cy, rad = r * (0.3 + 0.4 * rng.random()), r * (0.3 + 0.4 * rng.random()), r * (0.15 + 0.2 * rng.random())
+        inside = (xx - cx) ** 2 + (yy - cy) ** 2 < rad**2
+        rgba = np.zeros((r, r, 4), np.uint8)
+        rgba[inside, :3] = colour
+        rgba[inside, 3] = 255
+        views_rgb.append(rgba)
+        xyz = np.zeros((r, r, 4), np.float32)
+        xyz[inside, 0] = xx[inside] / r
+        xyz[inside, 1] = yy[inside] / r
+        xyz[inside, 2] = v / 3
+        xyz[inside, 3] = 1.0
+        views_xyz.append(xyz)
+    meta = S.SampleMeta(key=f"tiny{i:06d}", split=split, body_model="anny", shape_labels=("height",),
+                        shape=(float(rng.random()),), arm_lambda=1.0, assets=(S.AssetRef("disc", "top", 1, "test"),),
+                        seeds={"sample": i}, resolution=r, cond_resolution=r)
+    extra = {"asset_ply": b"ply", "body_ply": b"ply"} if split == "test" else {}
+    return S.Sample(meta, cond=views_rgb[0], rgb=C.tile(np.stack(views_rgb)), xyz=C.tile(np.stack(views_xyz)), **extra)
+
+
+def write_tiny_shards(folder: Path, num_samples: int = 8, resolution: int = 32, per_shard: int = 4,
+                      split: str = "train") -> str:
+    """Write ``num_samples`` samples as ``{split}-%06d.tar`` shards; returns their brace URL."""
+    folder.mkdir(parents=True, exist_ok=True)
+    n = (num_samples + per_shard - 1) // per_shard
+    for s in range(n):
+        samples = [tiny_sample(i, resolution, split) for i in range(s * per_shard, min(num_samples, (s + 1) * per_shard))]
+        S.write_shard(folder / S.shard_name(split, s), samples)
+    return str(folder / f"{split}-{{{0:06d}..{n - 1:06d}}}.tar")
