@@ -160,10 +160,11 @@ def markdown_tables(summaries: Sequence[Summary], lpips_status: str, num_points:
     lines += ["", "## Table 2: multiview generation", ""]
     image_rows = [s for s in summaries if s.count["psnr_front"]]
     lines += _table(["Method", "PSNR ↑ Front", "PSNR ↑ All", "SSIM ↑ Front", "SSIM ↑ All", "LPIPS ↓ Front",
-                     "LPIPS ↓ All", "n"],
+                     "LPIPS ↓ All", "n (front/all)"],
                     [[s.method, _fmt(s.mean["psnr_front"], 3), _fmt(s.mean["psnr_all"], 3),
                       _fmt(s.mean["ssim_front"], 3), _fmt(s.mean["ssim_all"], 3), _fmt(s.mean["lpips_front"], 4),
-                      _fmt(s.mean["lpips_all"], 4), str(s.count["psnr_front"])] for s in image_rows]
+                      _fmt(s.mean["lpips_all"], 4), f'{s.count["psnr_front"]}/{s.count["psnr_all"]}']
+                     for s in image_rows]
                     or [["(no views scored)"] + ["-"] * 6 + ["0"]])
     lines += ["", f"## Body alignment (asset vertices inside the body; max depth in {REPORT_UNIT})", ""]
     align_rows = [s for s in summaries if s.count["inside_pct"]]
