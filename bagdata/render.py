@@ -1,0 +1,568 @@
+"""Rendering with the rig of :mod:`bagdata.conventions` on pyrender (offscreen, EGL).
+
+Three products per sample, all in the rig's view order ``front, left, back, right``:
+
+* ``rgb`` views of the asset(s) alone: lit by a key, a fill and an ambient light that move with
+  each camera, anti-aliased (4x MSAA), straight alpha = coverage, white background when composited.
+* ``xyz`` views of the body: each pixel the canonical coordinate of the surface point seen through
+  its centre. The rasteriser draws colour-coded triangle ids into a single-sample **float32**
+  target (no MSAA, no blending, no lighting); the barycentrics are then solved in float64 from
+  the orthographic (affine) projection, and pixels whose rasterised triangle misses the centre by
+  sub-pixel vertex snapping are resolved exactly (:func:`resolve_face_ids`). The result equals a
+  ray cast (:mod:`bagdata.raycast`) to float precision; a coverage channel comes with it.
+* ``cond``: the front view again, optionally at a lower resolution and under jittered light.
+
+Every pyrender workaround of this stack lives in this module and nowhere else:
+
+1. numpy 2 removed ``np.infty`` (pyrender's mesh bounds use it): aliased to ``np.inf`` on import.
+2. pyrender converts orthographic depth with the perspective formula: :func:`orthographic_depth`
+   inverts it.
+3. pyrender divides integer colour factors by 255: every colour passed here is cast to float.
+4. pyrender's offscreen target is 8-bit RGBA with 4x MSAA: :class:`_FloatTargetRenderer`
+   replaces it by a single-sample RGBA32F target for the exact XYZ pass.
+5. PyOpenGL picks its platform from ``PYOPENGL_PLATFORM`` at first import: the renderer's
+   ``platform`` argument sets it before importing pyrender and refuses a conflicting one.
+6. pyrender's EGL ``delete_context`` terminates the display every context of the process shares:
+   :meth:`RigRenderer.close` destroys its own context only.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import os
+import sys
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from bagdata import conventions as C
+
+
+# --------------------------------------------------------------------------------------------
+# Inputs and settings
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RenderMesh:
+    """One coloured mesh to render.
+
+    vertices: (V, 3) float, metres, world frame; faces: (F, 3) int; color: (3,) float RGB in [0, 1];
+    vertex_colors: optional (V, 3) float RGB in [0, 1] multiplying ``color``.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    color: tuple[float, float, float] = (0.7, 0.7, 0.7)
+    vertex_colors: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        v, f = np.asarray(self.vertices), np.asarray(self.faces)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0 or not np.isfinite(v).all():
+            raise ValueError(f"mesh vertices must be finite, non-empty (V, 3); got shape {v.shape}")
+        if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or f.min() < 0 or f.max() >= len(v):
+            raise ValueError(f"mesh faces must be non-empty (F, 3) indices into {len(v)} vertices; got {f.shape}")
+        if len(self.color) != 3 or not all(0.0 <= float(c) <= 1.0 for c in self.color):
+            raise ValueError(f"mesh color must be 3 floats in [0, 1], got {self.color!r}")
+        if self.vertex_colors is not None and np.asarray(self.vertex_colors).shape != v.shape:
+            raise ValueError(f"vertex_colors must be (V, 3) = {v.shape}, got {np.asarray(self.vertex_colors).shape}")
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """Lights in each view's camera frame (they turn with the camera, so every view is lit alike).
+
+    key_intensity / fill_intensity: directional lights (pyrender units, ~W/m^2);
+    key_azimuth_deg / key_elevation_deg: direction the key light comes from, relative to the view
+    direction (azimuth positive to the camera's left); the fill comes from the mirrored side,
+    lower; ambient: scene ambient light (0..1).
+    """
+
+    key_intensity: float = 3.0
+    fill_intensity: float = 1.2
+    key_azimuth_deg: float = 35.0
+    key_elevation_deg: float = 40.0
+    fill_elevation_deg: float = 10.0
+    ambient: float = 0.35
+
+    def __post_init__(self) -> None:
+        for name in ("key_intensity", "fill_intensity", "ambient"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+    def jittered(self, rng: np.random.Generator, amount: float) -> "Lighting":
+        """A copy with intensities scaled by ``U(1-amount, 1+amount)`` and angles moved by up to ``amount*30`` deg."""
+        s = lambda: float(rng.uniform(1.0 - amount, 1.0 + amount))  # noqa: E731
+        a = lambda: float(rng.uniform(-30.0, 30.0) * amount)  # noqa: E731
+        return Lighting(key_intensity=self.key_intensity * s(), fill_intensity=self.fill_intensity * s(),
+                        key_azimuth_deg=self.key_azimuth_deg + a(), key_elevation_deg=self.key_elevation_deg + a(),
+                        fill_elevation_deg=self.fill_elevation_deg + a(), ambient=min(1.0, self.ambient * s()))
+
+
+@dataclass(frozen=True)
+class CondAugment:
+    """Augmentation of the ``cond`` image, drawn per sample with probability ``probability``.
+
+    min_scale: the front view is rendered at ``U(min_scale, 1) * cond_resolution`` and resized back
+    (1 = no resolution change); light_jitter: :meth:`Lighting.jittered` amount (0 = none).
+    """
+
+    probability: float = 0.0
+    min_scale: float = 0.5
+    light_jitter: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.probability <= 1.0:
+            raise ValueError(f"probability must be in [0, 1], got {self.probability}")
+        if not 0.0 < self.min_scale <= 1.0:
+            raise ValueError(f"min_scale must be in (0, 1], got {self.min_scale}")
+        if not 0.0 <= self.light_jitter <= 1.0:
+            raise ValueError(f"light_jitter must be in [0, 1], got {self.light_jitter}")
+
+
+@dataclass(frozen=True)
+class RgbViews:
+    """rgba: (4, R, R, 4) float32 on [0, 1], straight alpha = coverage; depth: (4, R, R) float32 metres
+    from the camera plane (0 where uncovered)."""
+
+    rgba: np.ndarray
+    depth: np.ndarray
+
+
+@dataclass(frozen=True)
+class ColorJitter:
+    """Seeded colour jitter in HSV: hue +-``hue`` turns, saturation and value +-``saturation`` / ``value``."""
+
+    hue: float = 0.03
+    saturation: float = 0.1
+    value: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("hue", "saturation", "value"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"colour jitter {name} must be in [0, 1], got {getattr(self, name)}")
+
+    def __call__(self, color: Sequence[float], rng: np.random.Generator) -> tuple[float, float, float]:
+        """color: (3,) RGB in [0, 1] -> jittered RGB in [0, 1]."""
+        h, s, v = colorsys.rgb_to_hsv(*[float(c) for c in color])
+        h = (h + rng.uniform(-self.hue, self.hue)) % 1.0
+        s = float(np.clip(s + rng.uniform(-self.saturation, self.saturation), 0.0, 1.0))
+        v = float(np.clip(v + rng.uniform(-self.value, self.value), 0.0, 1.0))
+        return tuple(float(c) for c in colorsys.hsv_to_rgb(h, s, v))
+
+
+@dataclass(frozen=True)
+class RenderedSample:
+    """One sample's images. rgb: (2R, 2R, 4) uint8 tile; xyz: (2R, 2R, 4) float32 tile (canonical
+    XYZ on [0, 1] + coverage); cond: (Rc, Rc, 4) uint8; colors: the jittered asset colours used."""
+
+    rgb: np.ndarray
+    xyz: np.ndarray
+    cond: np.ndarray
+    colors: tuple[tuple[float, float, float], ...]
+
+
+def orthographic_depth(pyrender_depth: np.ndarray, znear: float, zfar: float) -> np.ndarray:
+    """Undo pyrender's perspective depth conversion for an orthographic camera.
+
+    pyrender_depth: (H, W) what pyrender returns, ``2nf / (f + n - z_ndc (f - n))``, 0 = background.
+    Returns (H, W) float32, metres from the camera plane (``-z_cam``), 0 where uncovered.
+    """
+    d = np.asarray(pyrender_depth, dtype=np.float64)
+    out = np.zeros_like(d)
+    hit = d > 0
+    z_ndc = (zfar + znear - 2.0 * znear * zfar / d[hit]) / (zfar - znear)
+    out[hit] = 0.5 * (z_ndc * (zfar - znear) + (zfar + znear))
+    return out.astype(np.float32)
+
+
+def unpremultiply(rgba: np.ndarray) -> np.ndarray:
+    """(..., 4) premultiplied on [0, 1] -> straight alpha (colour 0 where alpha is 0)."""
+    out = rgba.astype(np.float32).copy()
+    a = out[..., 3:4]
+    out[..., :3] = np.where(a > 0, out[..., :3] / np.maximum(a, 1e-8), 0.0)
+    return np.clip(out, 0.0, 1.0)
+
+
+def to_uint8(image: np.ndarray) -> np.ndarray:
+    """Float image on [0, 1] -> uint8 (rounded)."""
+    return np.clip(np.rint(np.asarray(image) * 255.0), 0, 255).astype(np.uint8)
+
+
+# --------------------------------------------------------------------------------------------
+# pyrender wrapper (every workaround below)
+# --------------------------------------------------------------------------------------------
+def _import_pyrender(platform: str):
+    """Import pyrender on ``platform`` (``egl`` or ``osmesa``), with the numpy-2 shim."""
+    current = os.environ.get("PYOPENGL_PLATFORM")
+    if "OpenGL" in sys.modules and current not in (None, platform):
+        raise ValueError(f"PyOpenGL is already loaded for platform {current!r}; cannot switch to {platform!r}")
+    os.environ["PYOPENGL_PLATFORM"] = platform  # PyOpenGL reads it at import (workaround 5)
+    if not hasattr(np, "infty"):  # workaround 1: numpy 2 removed np.infty, pyrender's bounds use it
+        np.infty = np.inf
+    import pyrender
+
+    return pyrender
+
+
+def _float_target_renderer_class(pyrender):
+    """A pyrender ``Renderer`` drawing into one single-sample RGBA32F target (workaround 4)."""
+    from OpenGL import GL
+
+    class _FloatTargetRenderer(pyrender.Renderer):
+        def _configure_main_framebuffer(self):
+            if self._main_fb is not None and self._main_fb_dims != (self.viewport_width, self.viewport_height):
+                self._delete_main_framebuffer()
+            if self._main_fb is None:
+                self._main_cb, self._main_db = GL.glGenRenderbuffers(2)
+                GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self._main_cb)
+                GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, GL.GL_RGBA32F, self.viewport_width, self.viewport_height)
+                GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self._main_db)
+                GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, GL.GL_DEPTH_COMPONENT24, self.viewport_width,
+                                         self.viewport_height)
+                self._main_fb = GL.glGenFramebuffers(1)
+                GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self._main_fb)
+                GL.glFramebufferRenderbuffer(GL.GL_DRAW_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT0, GL.GL_RENDERBUFFER,
+                                             self._main_cb)
+                GL.glFramebufferRenderbuffer(GL.GL_DRAW_FRAMEBUFFER, GL.GL_DEPTH_ATTACHMENT, GL.GL_RENDERBUFFER,
+                                             self._main_db)
+                status = GL.glCheckFramebufferStatus(GL.GL_DRAW_FRAMEBUFFER)
+                if status != GL.GL_FRAMEBUFFER_COMPLETE:
+                    raise RuntimeError(f"float framebuffer incomplete (status {status:#x})")
+                # pyrender draws into _main_fb_ms: point it at the single-sample float target.
+                self._main_fb_ms, self._main_cb_ms, self._main_db_ms = self._main_fb, self._main_cb, self._main_db
+                self._main_fb_dims = (self.viewport_width, self.viewport_height)
+
+        def _delete_main_framebuffer(self):
+            if self._main_fb is not None:
+                GL.glDeleteFramebuffers(1, [self._main_fb])
+                GL.glDeleteRenderbuffers(2, [self._main_cb, self._main_db])
+            self._main_fb = self._main_cb = self._main_db = None
+            self._main_fb_ms = self._main_cb_ms = self._main_db_ms = None
+            self._main_fb_dims = (None, None)
+
+        def _read_main_framebuffer(self, scene, flags):
+            w, h = self._main_fb_dims
+            GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._main_fb)
+            color = np.frombuffer(GL.glReadPixels(0, 0, w, h, GL.GL_RGBA, GL.GL_FLOAT), dtype=np.float32)
+            depth = np.frombuffer(GL.glReadPixels(0, 0, w, h, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT), dtype=np.float32)
+            color = np.flip(color.reshape(h, w, 4), axis=0).copy()
+            depth = np.flip(depth.reshape(h, w), axis=0).copy()
+            return color, depth  # depth: raw window depth in [0, 1], 1 = background
+
+    return _FloatTargetRenderer
+
+
+class _NoopRenderer:
+    def delete(self) -> None:
+        pass
+
+
+#: Face ids are coded as two base-4096 digits in the R and G channels (exact in float32).
+_ID_BASE = 4096
+
+
+class RigRenderer:
+    """Renders the four views of the rig for RGB assets, exact body XYZ and the ``cond`` image.
+
+    resolution: pixels per view (square); cond_resolution: pixels of ``cond`` (None: ``resolution``);
+    lighting: :class:`Lighting`; cond_augment: :class:`CondAugment`; color_jitter: :class:`ColorJitter`
+    applied to each asset's colour in :meth:`render_sample`; roughness: material roughness;
+    platform: PyOpenGL platform (``egl`` everywhere here; ``osmesa`` where EGL is missing).
+    One instance owns one GL context: create it inside the process that renders (not before a fork).
+    """
+
+    def __init__(self, resolution: int, cond_resolution: int | None = None, lighting: Lighting | None = None,
+                 cond_augment: CondAugment | None = None, color_jitter: ColorJitter | None = None,
+                 roughness: float = 0.8, platform: str = "egl") -> None:
+        C._check_resolution(resolution)
+        if cond_resolution is not None:
+            C._check_resolution(cond_resolution)
+        if platform not in ("egl", "osmesa"):
+            raise ValueError(f"platform must be 'egl' or 'osmesa', got {platform!r}")
+        self.resolution = int(resolution)
+        self.cond_resolution = int(cond_resolution or resolution)
+        self.lighting = lighting or Lighting()
+        self.cond_augment = cond_augment or CondAugment()
+        self.color_jitter = color_jitter or ColorJitter(0.0, 0.0, 0.0)
+        self.roughness = float(roughness)
+        self._pr = _import_pyrender(platform)
+        size = max(self.resolution, self.cond_resolution)
+        self._offscreen = self._pr.OffscreenRenderer(size, size)
+        self._float = _float_target_renderer_class(self._pr)(size, size)
+
+    # -- public -----------------------------------------------------------------------------
+    def render_sample(self, assets: Sequence[RenderMesh], body_vertices: np.ndarray, body_faces: np.ndarray,
+                      body_attributes: np.ndarray, rng: np.random.Generator) -> RenderedSample:
+        """Everything one sample needs: jittered asset colours, the RGB and XYZ tiles and ``cond``.
+
+        assets: the retargeted asset(s) (world frame); body_*: the posed body (skin faces) and its
+        per-vertex canonical XYZ on [0, 1]; rng: the sample's generator (colours, augmentation).
+        """
+        colors = tuple(self.color_jitter(m.color, rng) for m in assets)
+        meshes = [RenderMesh(m.vertices, m.faces, c, m.vertex_colors) for m, c in zip(assets, colors)]
+        rgb = self.render_rgb(meshes).rgba
+        xyz = self.render_xyz(body_vertices, body_faces, body_attributes)
+        if self.cond_augment.probability == 0 and self.cond_resolution == self.resolution:
+            cond = rgb[0]  # the front view as is
+        else:
+            cond = self.render_cond(meshes, rng)
+        return RenderedSample(rgb=to_uint8(C.tile(rgb)), xyz=C.tile(xyz), cond=to_uint8(cond), colors=colors)
+
+    def render_rgb(self, meshes: Sequence[RenderMesh], lighting: Lighting | None = None,
+                   resolution: int | None = None, views: Sequence[int] = (0, 1, 2, 3)) -> RgbViews:
+        """Lit views of ``meshes`` (the asset(s) alone) -> :class:`RgbViews` ``(len(views), R, R, ...)``."""
+        if not meshes:
+            raise ValueError("render_rgb needs at least one mesh")
+        res = int(resolution or self.resolution)
+        scene = self._pr.Scene(bg_color=np.zeros(4), ambient_light=np.full(3, float((lighting or self.lighting).ambient)))
+        for m in meshes:
+            scene.add(self._lit_mesh(m))
+        cam, lights = self._add_rig(scene, lighting or self.lighting)
+        flags = self._pr.RenderFlags.RGBA
+        rgba, depth = [], []
+        for v in views:
+            self._place(scene, cam, lights, v)
+            color, d = self._render(self._offscreen, scene, flags, res)
+            rgba.append(unpremultiply(color.astype(np.float32) / 255.0))
+            depth.append(orthographic_depth(d, C.RIG_ZNEAR, C.RIG_ZFAR))  # workaround 2
+        return RgbViews(rgba=np.stack(rgba), depth=np.stack(depth))
+
+    def render_xyz(self, vertices: np.ndarray, faces: np.ndarray, attributes: np.ndarray,
+                   views: Sequence[int] = (0, 1, 2, 3)) -> np.ndarray:
+        """Exact per-pixel interpolation of per-vertex ``attributes`` over a mesh.
+
+        vertices: (V, 3) float, metres, world frame; faces: (F, 3) int; attributes: (V, K) float in
+        [0, 1] (the body's canonical XYZ, K = 3). Returns (len(views), R, R, K + 1) float32: the
+        attribute of the first surface point through each pixel centre, and coverage {0, 1}; 0 where
+        uncovered. The rasteriser only says which triangle each pixel centre sees
+        (:meth:`render_face_ids`); the barycentrics are solved in float64 from the projection.
+        """
+        vertices = np.asarray(vertices, dtype=np.float64)
+        attributes = np.asarray(attributes, dtype=np.float64)
+        faces = np.asarray(faces, dtype=np.int64)
+        if attributes.ndim != 2 or len(attributes) != len(vertices):
+            raise ValueError(f"attributes must be (V={len(vertices)}, K), got {attributes.shape}")
+        if attributes.min() < 0 or attributes.max() > 1:
+            raise ValueError(f"attributes must lie in [0, 1], got {attributes.min()}..{attributes.max()}")
+        ids = self.render_face_ids(vertices, faces, views)
+        out = np.zeros(ids.shape + (attributes.shape[1] + 1,), dtype=np.float32)
+        for i, v in enumerate(views):
+            rows, cols, face, bary = resolve_face_ids(ids[i], vertices, faces, v, self.resolution)
+            out[i, rows, cols, :-1] = np.einsum("nk,nkc->nc", bary, attributes[faces[face]])
+            out[i, rows, cols, -1] = 1.0
+        return out
+
+    def render_face_ids(self, vertices: np.ndarray, faces: np.ndarray,
+                        views: Sequence[int] = (0, 1, 2, 3)) -> np.ndarray:
+        """Index of the first triangle through each pixel centre, (len(views), R, R) int64, -1 = none.
+
+        Flat colour-coded ids (two base-4096 digits, exact in float32) drawn double-sided into the
+        single-sample float target: no MSAA, no blending, no lighting.
+        """
+        vertices = np.asarray(vertices, dtype=np.float64)
+        faces = np.asarray(faces, dtype=np.int64)
+        RenderMesh(vertices, faces)  # validates
+        if len(faces) >= _ID_BASE**2:
+            raise ValueError(f"at most {_ID_BASE**2 - 1} faces can be id-coded, got {len(faces)}")
+        fid = np.arange(len(faces))
+        code = np.stack([(fid % _ID_BASE) / _ID_BASE, (fid // _ID_BASE) / _ID_BASE, np.zeros(len(fid)),
+                         np.ones(len(fid))], axis=1)
+        prim = self._pr.Primitive(positions=vertices[faces].reshape(-1, 3).astype(np.float32),
+                                  indices=np.arange(3 * len(faces), dtype=np.uint32).reshape(-1, 3),
+                                  color_0=np.repeat(code, 3, axis=0).astype(np.float32),
+                                  material=self._pr.MetallicRoughnessMaterial(
+                                      baseColorFactor=np.ones(4, dtype=np.float32), doubleSided=True,
+                                      alphaMode="OPAQUE"))
+        scene = self._pr.Scene(bg_color=np.zeros(4), ambient_light=np.zeros(3))
+        scene.add(self._pr.Mesh([prim]))
+        cam, lights = self._add_rig(scene, None)
+        flags = self._pr.RenderFlags.FLAT | self._pr.RenderFlags.RGBA
+        out = []
+        for v in views:
+            self._place(scene, cam, lights, v)
+            color, _ = self._render(self._float, scene, flags, self.resolution)
+            ids = np.rint(color[..., 0] * _ID_BASE).astype(np.int64) + _ID_BASE * np.rint(
+                color[..., 1] * _ID_BASE).astype(np.int64)
+            out.append(np.where(color[..., 3] > 0.5, ids, -1))
+        return np.stack(out)
+
+    def render_cond(self, meshes: Sequence[RenderMesh], rng: np.random.Generator) -> np.ndarray:
+        """The ``cond`` image: the front view, augmented per :attr:`cond_augment`. (Rc, Rc, 4) float32 on [0, 1]."""
+        aug = self.cond_augment
+        lighting, res = self.lighting, self.cond_resolution
+        if aug.probability > 0 and rng.random() < aug.probability:
+            lighting = self.lighting.jittered(rng, aug.light_jitter)
+            res = max(8, int(round(self.cond_resolution * rng.uniform(aug.min_scale, 1.0))))
+        img = self.render_rgb(meshes, lighting=lighting, resolution=res, views=(0,)).rgba[0]
+        if res != self.cond_resolution:
+            img = resize_rgba(img, self.cond_resolution)
+        return img
+
+    def close(self) -> None:
+        """Free the GL resources and the context (workaround 6: never terminate the shared EGL display)."""
+        if self._offscreen is None:
+            return
+        off, self._offscreen = self._offscreen, None
+        platform = off._platform
+        platform.make_current()
+        self._float.delete()
+        off._renderer.delete()
+        if hasattr(platform, "_egl_display"):
+            # pyrender's delete_context() calls eglTerminate on the display, which every EGL
+            # context of the process shares: it would kill the other renderers. Destroy ours only.
+            from OpenGL import EGL
+
+            EGL.eglMakeCurrent(platform._egl_display, EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE, EGL.EGL_NO_CONTEXT)
+            EGL.eglDestroyContext(platform._egl_display, platform._egl_context)
+            platform._egl_context = platform._egl_display = None
+            off._renderer = off._platform = None
+        else:
+            off._renderer = _NoopRenderer()
+            off.delete()
+
+    def __enter__(self) -> "RigRenderer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- internals --------------------------------------------------------------------------
+    def _lit_mesh(self, m: RenderMesh):
+        color = np.asarray([float(c) for c in m.color] + [1.0], dtype=np.float32)  # workaround 3: floats only
+        material = self._pr.MetallicRoughnessMaterial(baseColorFactor=color, metallicFactor=0.0,
+                                                      roughnessFactor=self.roughness, doubleSided=True,
+                                                      alphaMode="OPAQUE")
+        vc = None
+        if m.vertex_colors is not None:
+            vc = np.concatenate([np.asarray(m.vertex_colors, dtype=np.float32),
+                                 np.ones((len(m.vertices), 1), dtype=np.float32)], axis=1)
+        v = np.asarray(m.vertices, dtype=np.float64)
+        f = np.asarray(m.faces, dtype=np.int64)
+        normals = vertex_normals(v, f)
+        prim = self._pr.Primitive(positions=v.astype(np.float32), normals=normals.astype(np.float32),
+                                  indices=f.astype(np.uint32), color_0=vc, material=material)
+        return self._pr.Mesh([prim])
+
+    def _add_rig(self, scene, lighting: Lighting | None):
+        cam = scene.add(self._pr.OrthographicCamera(xmag=C.RIG_HALF_EXTENT, ymag=C.RIG_HALF_EXTENT,
+                                                    znear=C.RIG_ZNEAR, zfar=C.RIG_ZFAR))
+        lights = []
+        if lighting is not None:
+            for intensity, az, el in ((lighting.key_intensity, lighting.key_azimuth_deg, lighting.key_elevation_deg),
+                                      (lighting.fill_intensity, -lighting.key_azimuth_deg * 1.5,
+                                       lighting.fill_elevation_deg)):
+                node = scene.add(self._pr.DirectionalLight(color=np.ones(3), intensity=float(intensity)))
+                lights.append((node, light_rotation(az, el)))
+        return cam, lights
+
+    def _place(self, scene, cam, lights, view: int) -> None:
+        pose = C.camera_pose(view)
+        scene.set_pose(cam, pose)
+        for node, rot in lights:
+            lp = np.eye(4)
+            lp[:3, :3] = pose[:3, :3] @ rot
+            scene.set_pose(node, lp)
+
+    def _render(self, renderer, scene, flags, res: int):
+        off = self._offscreen
+        off._platform.make_current()
+        renderer.viewport_width = renderer.viewport_height = res
+        try:
+            return renderer.render(scene, flags | self._pr.RenderFlags.OFFSCREEN)
+        finally:
+            off._platform.make_uncurrent()
+
+
+def pixel_barycentrics(triangles: np.ndarray, cols: np.ndarray, rows: np.ndarray, view: int,
+                       resolution: int) -> np.ndarray:
+    """Barycentric coordinates of pixel points in their triangles' orthographic projections.
+
+    triangles: (N, 3, 3) float, metres, world frame; cols, rows: (N,) continuous pixel coordinates
+    (pixel centres at +0.5). Orthographic projection is affine, so the 2D barycentrics are those of
+    the 3D surface point the pixel's ray meets. Returns (N, 3) float64 summing to 1.
+    """
+    c, r, _ = C.project(np.asarray(triangles, dtype=np.float64), view, resolution)  # (N, 3) each
+    d1c, d1r = c[:, 1] - c[:, 0], r[:, 1] - r[:, 0]
+    d2c, d2r = c[:, 2] - c[:, 0], r[:, 2] - r[:, 0]
+    pc, pr = cols - c[:, 0], rows - r[:, 0]
+    det = d1c * d2r - d2c * d1r
+    safe = np.where(np.abs(det) > 1e-300, det, 1.0)
+    b1 = (pc * d2r - d2c * pr) / safe
+    b2 = (d1c * pr - pc * d1r) / safe
+    bary = np.stack([1.0 - b1 - b2, b1, b2], axis=1)
+    return np.where((np.abs(det) > 1e-300)[:, None], bary, 1.0 / 3.0)
+
+
+#: Barycentric tolerance for "the pixel centre lies in the triangle" (the rasteriser snaps vertices
+#: to 1/256 pixel, so it may pick a neighbour whose edge passes within that of the centre).
+_INSIDE_TOL = 1e-7
+
+
+def resolve_face_ids(ids: np.ndarray, vertices: np.ndarray, faces: np.ndarray, view: int, resolution: int):
+    """Exact first-hit triangles and barycentrics from a rasterised id image.
+
+    ids: (R, R) int face index per pixel (-1 = none) from :meth:`RigRenderer.render_face_ids`;
+    vertices: (V, 3) float, metres, world frame; faces: (F, 3) int. Where the rasterised triangle
+    does not contain the pixel centre (sub-pixel snapping at triangle edges), the candidates of the
+    3x3 neighbourhood and of the triangle's one-ring are tested and the nearest containing one is
+    kept; a pixel no candidate contains is dropped. Returns ``(rows, cols, face, bary)``: (N,) int
+    pixel indices and face ids, (N, 3) float64 barycentrics.
+    """
+    rows, cols = np.nonzero(ids >= 0)
+    face = ids[rows, cols].copy()
+    bary = pixel_barycentrics(vertices[faces[face]], cols + 0.5, rows + 0.5, view, resolution)
+    bad = np.nonzero(bary.min(axis=1) < -_INSIDE_TOL)[0]
+    keep = np.ones(len(face), dtype=bool)
+    if len(bad):
+        order = np.argsort(faces.ravel(), kind="stable")  # vertex -> incident faces (CSR)
+        starts = np.searchsorted(faces.ravel()[order], np.arange(len(vertices) + 1))
+        pad = np.pad(ids, 1, constant_values=-1)
+        for j in bad:
+            r, c = rows[j], cols[j]
+            ring = [order[starts[u]:starts[u + 1]] // 3 for u in faces[face[j]]]
+            cand = np.unique(np.concatenate([pad[r:r + 3, c:c + 3].ravel()] + ring))
+            cand = cand[cand >= 0]
+            b = pixel_barycentrics(vertices[faces[cand]], np.full(len(cand), c + 0.5), np.full(len(cand), r + 0.5),
+                                   view, resolution)
+            inside = b.min(axis=1) >= -_INSIDE_TOL
+            if not inside.any():
+                keep[j] = False
+                continue
+            _, _, depth = C.project(vertices[faces[cand[inside]]], view, resolution)
+            best = np.argmin((b[inside] * depth).sum(axis=1))
+            face[j], bary[j] = cand[inside][best], b[inside][best]
+    return rows[keep], cols[keep], face[keep], bary[keep]
+
+
+def light_rotation(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
+    """Rotation (3, 3) in the camera frame of a directional light (which shines along its -z) coming
+    from ``azimuth`` (positive: the camera's left) and ``elevation`` (positive: above) of the view axis."""
+    az, el = np.radians(azimuth_deg), np.radians(elevation_deg)
+    back = np.array([-np.sin(az) * np.cos(el), np.sin(el), np.cos(az) * np.cos(el)])  # towards the light
+    up = np.array([0.0, 1.0, 0.0])
+    right = np.cross(up, back)
+    right /= np.linalg.norm(right)
+    up = np.cross(back, right)
+    return np.stack([right, up, back], axis=1)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals. vertices: (V, 3) float; faces: (F, 3) int -> (V, 3)."""
+    tri = vertices[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(n, faces[:, k], fn)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where(norm > 0, n / np.maximum(norm, 1e-20), np.array([0.0, 0.0, 1.0]))
+
+
+def resize_rgba(image: np.ndarray, size: int) -> np.ndarray:
+    """Resize a straight-alpha RGBA float image (H, W, 4) on [0, 1] to (size, size, 4), premultiplied bilinear."""
+    from PIL import Image
+
+    pre = image.copy()
+    pre[..., :3] *= pre[..., 3:4]
+    chans = [np.asarray(Image.fromarray(pre[..., c].astype(np.float32), "F").resize((size, size), Image.BILINEAR))
+             for c in range(4)]
+    return unpremultiply(np.stack(chans, axis=-1))
