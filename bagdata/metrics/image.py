@@ -128,13 +128,14 @@ def ssim(pred: torch.Tensor, target: torch.Tensor, config: SSIMConfig = SSIMConf
     *lead, h, wd, c = pred.shape
     if h < k or wd < k:
         raise ValueError(f"SSIM needs images of at least {k}x{k} pixels, got {h}x{wd}")
-    # (..., H, W, C) -> (B*C, 1, H, W)
+    # (..., H, W, C) -> (B*C, H, W); the valid-mode separable filter as two banded matmuls
     def planes(x):
-        return x.reshape(-1, h, wd, c).permute(0, 3, 1, 2).reshape(-1, 1, h, wd).to(torch.float64)
+        return x.reshape(-1, h, wd, c).permute(0, 3, 1, 2).reshape(-1, h, wd).to(torch.float64)
+
+    band_h, band_w = _band(w, h), _band(w, wd)
 
     def blur(x):
-        x = F.conv2d(x, w.view(1, 1, k, 1))
-        return F.conv2d(x, w.view(1, 1, 1, k))
+        return band_h @ x @ band_w.T
 
     x, y = planes(pred), planes(target)
     ux, uy = blur(x), blur(y)
@@ -144,8 +145,19 @@ def ssim(pred: torch.Tensor, target: torch.Tensor, config: SSIMConfig = SSIMConf
     vx, vy, vxy = norm * (uxx - ux * ux), norm * (uyy - uy * uy), norm * (uxy - ux * uy)
     c1, c2 = config.k1**2, config.k2**2
     s = ((2 * ux * uy + c1) * (2 * vxy + c2)) / ((ux * ux + uy * uy + c1) * (vx + vy + c2))
-    per_plane = s.mean(dim=(-3, -2, -1))
+    per_plane = s.mean(dim=(-2, -1))
     return per_plane.reshape(*lead, c).mean(dim=-1) if lead else per_plane.reshape(c).mean()
+
+
+def _band(window: torch.Tensor, size: int) -> torch.Tensor:
+    """(size - k + 1, size) matrix whose rows are the window at each valid offset."""
+    k = window.numel()
+    n = size - k + 1
+    rows = torch.arange(n)[:, None]
+    cols = rows + torch.arange(k)[None, :]
+    band = torch.zeros(n, size, dtype=window.dtype, device=window.device)
+    band[rows.expand(n, k), cols] = window.expand(n, k)
+    return band
 
 
 def split_views(image) -> torch.Tensor:
