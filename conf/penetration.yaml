@@ -23,12 +23,11 @@ resolver:
     stretch_compliance: 0.0
     bend_compliance: 1.0e-6
     dt: 0.016666666666666666
-    omega: 1.5
+    omega: 1.0
     friction_static: 0.5
     friction_kinetic: 0.3
     self_radius: 0.004
-    layer_band: 0.05
-    layer_cos: 0.7
+    layer_band: 0.05         # how far above a vertex a solved layer still covers it
     max_push: 0.001          # most a collision moves a vertex per iteration
     max_iterations: 400
     tolerance: 1.0e-6
@@ -37,6 +36,7 @@ resolver:
 bench:
   assets_dir: ../shared/assets/makehuman   # the CC0 MakeHuman folder (relative to the working directory)
   assets: [clothes/male_casualsuit01, clothes/female_sportsuit01, clothes/shoes01, hair/short02, hair/bob01]
+  outfit: [hair/short02, clothes/fedora01]   # a two-layer outfit per body, inner to outer
   num_bodies: 20
   seed: 0
   out_dir: out/penetration

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from bagdata.penetration.metrics import layer_distance, self_intersections
+from bagdata.penetration.metrics import layer_relation, self_intersections
 from bagdata.penetration.outfit import LayerInput, PenetrationResolver
 from bagdata.penetration.proxy import ProxyBuilder, VisualBinding, clean_mesh, view_directions
 from bagdata.penetration.xpbd import XPBDSolver, bending_pairs, mesh_edges
@@ -157,13 +157,15 @@ def test_self_intersections_brute_force():
     assert self_intersections(a.vertices, a.faces) == 0
 
 
-def test_layer_distance_covered_only():
-    sheet = trimesh.creation.box((0.2, 0.2, 0.002))
-    top = sheet.faces[sheet.face_normals[:, 2] > 0.9]
-    pts = np.array([[0.0, 0.0, 0.011], [0.0, 0.0, -0.009], [0.5, 0.0, 0.001]])
-    d = layer_distance(pts, sheet.vertices, top, band=0.05, cos_min=0.7)
-    np.testing.assert_allclose(d[:2], [0.01, -0.01], atol=1e-6)
-    assert np.isinf(d[2])
+def test_layer_relation_along_body_normal(sphere_body):
+    cap = trimesh.creation.icosphere(subdivisions=4, radius=R + 0.02)
+    cap_faces = cap.faces[cap.vertices[cap.faces].mean(1)[:, 1] > 0.1]  # a cap over the top only
+    pts = np.array([[0.0, R + 0.01, 0.0], [0.0, R + 0.03, 0.0], [0.0, -(R + 0.01), 0.0]])
+    rel = layer_relation(pts, cap.vertices, cap_faces, sphere_body, band=0.05)
+    np.testing.assert_allclose(rel.under[:1], [0.01], atol=2e-4)  # under the cap by 1 cm
+    np.testing.assert_allclose(rel.over[1:2], [0.01], atol=2e-4)  # sticks out of it by 1 cm
+    assert rel.under[1] < 0 and rel.over[0] < 0
+    assert not rel.covered[2]  # the cap does not reach the bottom
 
 
 def test_self_collision_keeps_sheets_apart():

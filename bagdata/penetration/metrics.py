@@ -1,13 +1,15 @@
 """Penetration measurements on visual meshes (Warp kernels): triangle-triangle self-intersections and
-distances to an open layer where it covers a point. Metres, world frame."""
+where points stand against an open layer along the body normal. Metres, world frame."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
-from bagdata.penetration.xpbd import covered_distance
-from bagdata.sdf import as_faces, as_points
+from bagdata.penetration.xpbd import depth_under_layer
+from bagdata.sdf import BodySDF, as_faces, as_points
 
 
 @wp.func
@@ -87,25 +89,52 @@ def self_intersections(vertices, faces, device: str = "cpu") -> int:
 
 
 @wp.kernel
-def _covered_kernel(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), band: float, cos_min: float,
-                    out: wp.array(dtype=float)):
+def _under_kernel(body: wp.uint64, layer: wp.uint64, points: wp.array(dtype=wp.vec3), band: float,
+                  under: wp.array(dtype=float), over: wp.array(dtype=float)):
     tid = wp.tid()
-    out[tid] = covered_distance(mesh, points[tid], band, cos_min)[0]
+    p = points[tid]
+    r = depth_under_layer(body, layer, p, band)
+    under[tid] = r[0]
+    n = wp.vec3(r[1], r[2], r[3])
+    over[tid] = -1.0
+    if wp.length(n) > 0.0:
+        q = wp.mesh_query_point_sign_normal(body, p, 1.0e6)
+        reach = wp.length(p - wp.mesh_eval_position(body, q.face, q.u, q.v))
+        if q.sign < 0.0:
+            reach = 0.0
+        down = wp.mesh_query_ray(layer, p, -n, reach + 1.0e-4)
+        if down.result:
+            over[tid] = down.t
 
 
-def layer_distance(points, layer_vertices, layer_faces, band: float, cos_min: float, device: str = "cpu") -> np.ndarray:
-    """``(N,)`` signed distance of ``points`` to an open layer along its face normal (positive on the
-    side the normals point to, away from the body), ``inf`` where the layer does not cover the point
-    within ``band`` metres (see :func:`bagdata.penetration.xpbd.covered_distance`)."""
+@dataclass(frozen=True)
+class LayerRelation:
+    """Where points stand against an open layer, along the body's outward normal at each point (metres).
+
+    under: (N,) distance up to the layer where it lies above the point (within the band), else -1.
+    over: (N,) distance down to the layer where it lies between the point and the body, else -1.
+    """
+
+    under: np.ndarray
+    over: np.ndarray
+
+    @property
+    def covered(self) -> np.ndarray:
+        """(N,) bool: the layer lies above or below the point along the body normal."""
+        return (self.under >= 0) | (self.over >= 0)
+
+
+def layer_relation(points, layer_vertices, layer_faces, body: BodySDF, band: float, device: str = "cpu") -> LayerRelation:
+    """:class:`LayerRelation` of ``points (N, 3)`` to the layer ``layer_vertices (L, 3), layer_faces (G, 3)``
+    on ``body``. A point sticks out of an outer layer by ``over`` where ``over > 0``."""
     p = as_points(points, "points")
     lv = as_points(layer_vertices, "layer vertices")
     lf = as_faces(layer_faces, lv.shape[0], "layer faces")
     mesh = wp.Mesh(points=wp.array(lv.astype(np.float32), dtype=wp.vec3, device=device),
                    indices=wp.array(lf.ravel(), dtype=wp.int32, device=device))
-    out = wp.empty(p.shape[0], dtype=float, device=device)
-    wp.launch(_covered_kernel, dim=p.shape[0], inputs=[mesh.id, wp.array(p.astype(np.float32), dtype=wp.vec3,
-                                                                          device=device), band, cos_min],
-              outputs=[out], device=device)
-    d = out.numpy().astype(np.float64)
-    d[d > 1e29] = np.inf
-    return d
+    under = wp.empty(p.shape[0], dtype=float, device=device)
+    over = wp.empty(p.shape[0], dtype=float, device=device)
+    wp.launch(_under_kernel, dim=p.shape[0],
+              inputs=[body.mesh_id, mesh.id, wp.array(p.astype(np.float32), dtype=wp.vec3, device=device), band],
+              outputs=[under, over], device=device)
+    return LayerRelation(under=under.numpy().astype(np.float64), over=over.numpy().astype(np.float64))

@@ -16,8 +16,8 @@ import numpy as np
 import warp as wp
 
 from bagdata.penetration import xpbd
-from bagdata.penetration.metrics import layer_distance, self_intersections
-from bagdata.penetration.proxy import ProxyBuilder, orient_away
+from bagdata.penetration.metrics import layer_relation, self_intersections
+from bagdata.penetration.proxy import ProxyBuilder
 from bagdata.penetration.xpbd import XPBDSolver, layer_mesh
 from bagdata.sdf import BodySDF, as_faces, as_points
 
@@ -70,7 +70,9 @@ class LayerReport:
 
 @dataclass(frozen=True)
 class LayerPairReport:
-    """Inner-layer visual vertices outside an outer layer where it covers them (beyond ``tolerance``)."""
+    """Inner-layer visual vertices sticking out of an outer layer: the outer layer lies more than
+    ``tolerance`` metres below them along the body normal (:class:`~bagdata.penetration.metrics.LayerRelation`);
+    ``covered``: inner vertices with the outer layer above or below them after the solve."""
 
     inner: str
     outer: str
@@ -125,7 +127,7 @@ class PenetrationResolver:
         if not layers:
             raise ValueError("an outfit needs at least one layer")
         solved_proxies: list[wp.Mesh] = []
-        solved_visual: list[tuple[np.ndarray, np.ndarray]] = []  # vertices, faces oriented away from the body
+        solved_visual: list[tuple[np.ndarray, np.ndarray]] = []  # solved visual vertices, faces
         out_v, out_f, reports = [], [], []
         for layer in layers:
             v = as_points(layer.vertices, f"{layer.name} vertices")
@@ -142,31 +144,28 @@ class PenetrationResolver:
             seconds = time.perf_counter() - t0
             reports.append(self._layer_report(layer.name, v, f, final, body, solved_visual, proxy.vertices.shape[0],
                                               projected, res, t1 - t0, seconds))
-            faces_away = orient_away(final, f, body)
-            solved_visual.append((final, faces_away))
+            solved_visual.append((final, f))
             solved_proxies.append(layer_mesh(res.vertices, proxy.faces, self.solver.device))
             out_v.append(final)
             out_f.append(f)
         pairs = []
         for i in range(len(layers)):
             for j in range(i + 1, len(layers)):
-                pairs.append(self._pair_report(layers[i], layers[j], out_v[i], solved_visual[j]))
+                pairs.append(self._pair_report(body, layers[i], layers[j], out_v[i], out_v[j]))
         return OutfitResult(names=tuple(la.name for la in layers), vertices=tuple(out_v), faces=tuple(out_f),
                             layers=tuple(reports), pairs=tuple(pairs))
 
     def _project(self, x: np.ndarray, body: BodySDF, inner: list[tuple[np.ndarray, np.ndarray]]):
-        """Push visual vertices inside the body / under inner layers out to ``visual_margin``."""
+        """Push visual vertices under inner layers (along the body normal) or inside the body out to
+        ``visual_margin``; returns the new positions and how many moved."""
         x = x.copy()
         moved = np.zeros(x.shape[0], dtype=bool)
         for lv, lf in inner:
-            d = layer_distance(x, lv, lf, self.solver.layer_band, self.solver.layer_cos, self.solver.device)
-            under = d < 0
+            rel = layer_relation(x, lv, lf, body, self.solver.layer_band, self.solver.device)
+            under = rel.under >= 0
             if under.any():
-                from bagdata.penetration.proxy import closest_on_mesh, triangle_frames
-
-                face, _ = closest_on_mesh(lv, lf, x[under], self.solver.device)
-                n = triangle_frames(lv, lf)[face, 2]
-                x[under] += n * (self.visual_margin - d[under])[:, None]
+                n = body.query(x[under]).normal
+                x[under] += n * (rel.under[under] + self.visual_margin)[:, None]
                 moved |= under
         res = body.query(x)
         inside = res.sdf < 0
@@ -179,7 +178,7 @@ class PenetrationResolver:
         after = body.query(final).sdf
         clear = before >= 0
         for lv, lf in inner:
-            clear &= layer_distance(v, lv, lf, self.solver.layer_band, self.solver.layer_cos, self.solver.device) >= 0
+            clear &= layer_relation(v, lv, lf, body, self.solver.layer_band, self.solver.device).under < 0
         disp = np.linalg.norm(final - v, axis=1)
 
         def stat(a, q):
@@ -196,14 +195,11 @@ class PenetrationResolver:
             projected=projected, iterations=res.iterations, converged=res.converged,
             proxy_seconds=proxy_s, solve_seconds=res.seconds, seconds=seconds)
 
-    def _pair_report(self, inner: LayerInput, outer: LayerInput, inner_after: np.ndarray,
-                     outer_after: tuple[np.ndarray, np.ndarray]) -> LayerPairReport:
-        band, cos_min, dev = self.solver.layer_band, self.solver.layer_cos, self.solver.device
-        # before: the outer layer as given, oriented like the solved one (same faces)
-        d0 = layer_distance(inner.vertices, outer.vertices, outer_after[1], band, cos_min, dev)
-        d1 = layer_distance(inner_after, outer_after[0], outer_after[1], band, cos_min, dev)
-        tol = self.pair_tolerance
+    def _pair_report(self, body: BodySDF, inner: LayerInput, outer: LayerInput, inner_after: np.ndarray,
+                     outer_after: np.ndarray) -> LayerPairReport:
+        band, dev, tol = self.solver.layer_band, self.solver.device, self.pair_tolerance
+        before = layer_relation(inner.vertices, outer.vertices, outer.faces, body, band, dev)
+        after = layer_relation(inner_after, outer_after, outer.faces, body, band, dev)
         return LayerPairReport(inner=inner.name, outer=outer.name, tolerance=tol,
-                               outside_before=int((np.isfinite(d0) & (d0 > tol)).sum()),
-                               outside_after=int((np.isfinite(d1) & (d1 > tol)).sum()),
-                               covered=int(np.isfinite(d1).sum()))
+                               outside_before=int((before.over > tol).sum()), outside_after=int((after.over > tol).sum()),
+                               covered=int(after.covered.sum()))

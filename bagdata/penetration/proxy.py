@@ -76,8 +76,10 @@ def visible_faces(vertices: np.ndarray, faces: np.ndarray, occluder_vertices: np
     return seen
 
 
-def acvd_remesh(vertices: np.ndarray, faces: np.ndarray, num_clusters: int) -> tuple[np.ndarray, np.ndarray]:
-    """Uniform remesh by ACVD Voronoi clustering (``pyacvd``) into about ``num_clusters`` vertices."""
+def acvd_remesh(vertices: np.ndarray, faces: np.ndarray, num_clusters: int,
+                device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
+    """Uniform remesh by ACVD Voronoi clustering (``pyacvd``) into about ``num_clusters`` vertices.
+    The cluster centroids are then moved onto the input surface (closest point, Warp BVH)."""
     import pyacvd
     import pyvista as pv
 
@@ -89,9 +91,13 @@ def acvd_remesh(vertices: np.ndarray, faces: np.ndarray, num_clusters: int) -> t
         clus.subdivide(2)
         subdivisions += 1
     clus.cluster(num_clusters)
-    out = clus.create_mesh()
-    tri = out.faces.reshape(-1, 4)[:, 1:]
-    return np.asarray(out.points, dtype=np.float64), np.asarray(tri, dtype=np.int64)
+    out = clus.create_mesh(moveclus=False)  # pyacvd's own move is a slow 1000-neighbour search
+    tri = np.asarray(out.faces.reshape(-1, 4)[:, 1:], dtype=np.int64)
+    pts = np.asarray(out.points, dtype=np.float64)
+    face, bary = closest_on_mesh(vertices, faces, pts, device)
+    ok = face >= 0
+    pts[ok] = np.einsum("nk,nkc->nc", bary[ok], vertices[faces[face[ok]]])
+    return pts, tri
 
 
 def _edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -249,7 +255,7 @@ class ProxyBuilder:
             used = np.unique(pf)
             remap = np.full(v.shape[0], -1, dtype=np.int64)
             remap[used] = np.arange(used.size)
-            pv_, pf = acvd_remesh(v[used], remap[pf], n)
+            pv_, pf = acvd_remesh(v[used], remap[pf], n, self.device)
         pv_, pf = clean_mesh(pv_, pf, self.min_component_fraction)
         if pf.shape[0] == 0:
             raise ValueError("the proxy is empty after cleaning")

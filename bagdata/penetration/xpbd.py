@@ -10,10 +10,11 @@ Each iteration is one XPBD substep with its multipliers reset (Macklin et al. 20
    are pushed apart to it (pairs already closer at rest keep their rest distance);
 3. body collision: a vertex with negative body SDF is projected along the SDF normal to the
    ``thickness`` margin (at most ``max_push`` per iteration) and flagged in contact; flagged
-   vertices are kept at the margin; position-based friction removes the tangential motion of the iteration (static below ``mu_static`` times
-   the projection depth, else scaled by ``mu_kinetic``);
-4. layer collision: the same against already-solved layers (open meshes oriented away from the
-   body) where a vertex lies under a layer triangle (``covered``) within ``layer_band``.
+   vertices are kept at the margin; position-based friction removes the tangential motion of the
+   iteration (static below ``mu_static`` times the projection depth, else scaled by ``mu_kinetic``);
+4. layer collision: against already-solved layers (open meshes, any orientation): a vertex is under
+   a layer when the ray from it along the body's outward normal hits the layer within
+   ``layer_band``; it is pushed along that normal past the hit plus ``layer_margin``.
 
 No gravity, zero velocity between iterations; it stops when the largest per-iteration motion is
 below ``tolerance`` and no vertex is inside. The final positions are the new rest state
@@ -127,37 +128,52 @@ def _body_collision_kernel(body: wp.uint64, x: wp.array(dtype=wp.vec3), x_prev: 
 
 
 @wp.func
-def covered_distance(mesh: wp.uint64, p: wp.vec3, band: float, cos_min: float):
-    """Signed distance to an open layer along its face normal where ``p`` lies over or under a
-    face (the offset within ``acos(cos_min)`` of the normal); 1e30 where not covered."""
-    q = wp.mesh_query_point_no_sign(mesh, p, band)
+def body_normal(body: wp.uint64, p: wp.vec3):
+    """Outward unit normal of the body SDF at ``p`` (the closest face's normal on the surface)."""
+    q = wp.mesh_query_point_sign_normal(body, p, 1.0e6)
     if not q.result:
-        return wp.vec4(1.0e30, 0.0, 0.0, 0.0)
-    c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
-    n = wp.mesh_eval_face_normal(mesh, q.face)
-    d = p - c
-    dn = wp.dot(d, n)
-    if wp.length(d) > 1.0e-7 and wp.abs(dn) < cos_min * wp.length(d):
-        return wp.vec4(1.0e30, 0.0, 0.0, 0.0)
-    return wp.vec4(dn, n[0], n[1], n[2])
+        return wp.vec3(0.0, 0.0, 0.0)
+    c = wp.mesh_eval_position(body, q.face, q.u, q.v)
+    dist = wp.length(p - c)
+    if dist > 1.0e-7:
+        return (p - c) * (wp.where(q.sign < 0.0, -1.0, 1.0) / dist)
+    return wp.mesh_eval_face_normal(body, q.face)
+
+
+@wp.func
+def depth_under_layer(body: wp.uint64, layer: wp.uint64, p: wp.vec3, band: float):
+    """How far (metres) ``p`` lies under an open layer: the distance to the layer along the body's
+    outward normal at ``p`` (``x = depth``, within ``band``; -1 if the layer is not above ``p``),
+    and that normal (``yzw``)."""
+    n = body_normal(body, p)
+    if wp.length(n) == 0.0:
+        return wp.vec4(-1.0, 0.0, 0.0, 0.0)
+    up = wp.mesh_query_ray(layer, p, n, band)
+    if up.result:
+        return wp.vec4(up.t, n[0], n[1], n[2])
+    return wp.vec4(-1.0, n[0], n[1], n[2])
 
 
 @wp.kernel
-def _layer_collision_kernel(layer: wp.uint64, x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3),
-                            margin: float, max_push: float, band: float, cos_min: float, mu_s: float,
-                            mu_k: float, contact: wp.array(dtype=int), inside: wp.array(dtype=int)):
+def _layer_collision_kernel(body: wp.uint64, layer: wp.uint64, x: wp.array(dtype=wp.vec3),
+                            x_prev: wp.array(dtype=wp.vec3), margin: float, max_push: float, band: float,
+                            mu_s: float, mu_k: float, contact: wp.array(dtype=int), inside: wp.array(dtype=int)):
     tid = wp.tid()
-    r = covered_distance(layer, x[tid], band, cos_min)
-    sdf = r[0]
-    if sdf > 1.0e29:
-        return
-    if sdf < 0.0:
+    p = x[tid]
+    r = depth_under_layer(body, layer, p, band)
+    n = wp.vec3(r[1], r[2], r[3])
+    depth = float(0.0)
+    if r[0] >= 0.0:
         contact[tid] = 1
         wp.atomic_add(inside, 0, 1)
-    if contact[tid] == 1 and sdf < margin:
-        n = wp.vec3(r[1], r[2], r[3])
-        depth = wp.min(margin - sdf, max_push)
-        x[tid] = _friction(x[tid] + n * depth, x_prev[tid], n, depth, mu_s, mu_k)
+        depth = r[0] + margin
+    elif contact[tid] == 1 and wp.length(n) > 0.0:
+        down = wp.mesh_query_ray(layer, p, -n, margin)
+        if down.result:
+            depth = margin - down.t
+    if depth > 0.0:
+        depth = wp.min(depth, max_push)
+        x[tid] = _friction(p + n * depth, x_prev[tid], n, depth, mu_s, mu_k)
 
 
 def bending_pairs(faces: np.ndarray) -> np.ndarray:
@@ -206,7 +222,7 @@ class XPBDSolver:
     dt: the notional substep (s) that scales compliance to ``alpha / dt^2``.
     omega: Jacobi relaxation in (0, 2). friction_static, friction_kinetic: friction coefficients.
     self_radius: vertex-vertex self-collision distance (metres); 0 disables self-collision.
-    layer_band: how far (metres) from a solved layer its collision reaches; layer_cos: the covered test.
+    layer_band: how far (metres) above a vertex a solved layer still counts as covering it.
     max_push: the most (metres) a collision moves a vertex per iteration, so that deep vertices come
         out gradually and self-collision can keep them from jumping through the layer above.
     max_iterations, tolerance: stop after this many iterations, or when no vertex moves more than
@@ -215,9 +231,9 @@ class XPBDSolver:
     """
 
     def __init__(self, thickness: float = 0.002, layer_margin: float = 0.002, stretch_compliance: float = 0.0,
-                 bend_compliance: float = 1e-6, dt: float = 1.0 / 60.0, omega: float = 1.5,
+                 bend_compliance: float = 1e-6, dt: float = 1.0 / 60.0, omega: float = 1.0,
                  friction_static: float = 0.5, friction_kinetic: float = 0.3, self_radius: float = 0.004,
-                 layer_band: float = 0.05, layer_cos: float = 0.7, max_push: float = 0.001,
+                 layer_band: float = 0.05, max_push: float = 0.001,
                  max_iterations: int = 400,
                  tolerance: float = 1e-6, check_every: int = 10, device: str = "cpu") -> None:
         if thickness < 0 or layer_margin < 0 or self_radius < 0:
@@ -240,7 +256,6 @@ class XPBDSolver:
         self.mu_k = friction_kinetic
         self.self_radius = self_radius
         self.layer_band = layer_band
-        self.layer_cos = layer_cos
         self.max_push = max_push
         self.max_iterations = max_iterations
         self.tolerance = tolerance
@@ -249,7 +264,7 @@ class XPBDSolver:
 
     def solve(self, vertices, faces, body: BodySDF, layers: list[wp.Mesh] = ()) -> SolveResult:
         """Solve the proxy ``vertices (P, 3), faces (G, 3)`` against ``body`` and solved ``layers``
-        (``wp.Mesh`` of open surfaces with normals away from the body, see :func:`layer_mesh`).
+        (``wp.Mesh`` of open surfaces, see :func:`layer_mesh`).
         The input positions are the rest state."""
         x0 = as_points(vertices, "proxy vertices")
         f = as_faces(faces, x0.shape[0], "proxy faces")
@@ -292,7 +307,7 @@ class XPBDSolver:
                                                              self.mu_s, self.mu_k], outputs=[contact, inside], device=dev)
             for layer in layers:
                 wp.launch(_layer_collision_kernel, dim=n,
-                          inputs=[layer.id, x, x_prev, self.layer_margin, self.max_push, self.layer_band, self.layer_cos,
+                          inputs=[body.mesh_id, layer.id, x, x_prev, self.layer_margin, self.max_push, self.layer_band,
                                   self.mu_s, self.mu_k], outputs=[contact, inside], device=dev)
             if it == 1:
                 inside_before = int(inside.numpy()[0])
@@ -313,7 +328,7 @@ class XPBDSolver:
 
 
 def layer_mesh(vertices: np.ndarray, faces: np.ndarray, device: str = "cpu") -> wp.Mesh:
-    """A solved layer as a ``wp.Mesh`` collider (faces oriented away from the body)."""
+    """A solved layer as a ``wp.Mesh`` collider."""
     pts = wp.array(np.asarray(vertices, dtype=np.float32), dtype=wp.vec3, device=device)
     idx = wp.array(np.asarray(faces, dtype=np.int32).ravel(), dtype=wp.int32, device=device)
     return wp.Mesh(points=pts, indices=idx)

@@ -1,0 +1,130 @@
+"""Benchmark the penetration solver on MakeHuman assets retargeted onto sampled anny bodies.
+
+    python scripts/bench_penetration.py [hydra overrides, e.g. bench.num_bodies=4]
+
+Composes conf/penetration.yaml (with ``+assets=makehuman`` for the retargeter), samples
+``bench.num_bodies`` bodies (the first two forced thin and heavy), retargets every
+``bench.assets`` entry onto each, solves each asset alone and one two-layer outfit per body
+(``bench.outfit``, inner to outer), and prints the figures of the issue: vertices inside before and
+after, deepest vertex after, median displacement of vertices that were not penetrating,
+self-intersecting triangle pairs before/after, seconds per asset (warm kernels) and the kernel
+compilation time apart. Writes a before/after picture to ``bench.out_dir``.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+from bagdata.assets.makehuman import load_makehuman_asset, read_base_mesh
+from bagdata.body.sampling import sample_bodies
+from bagdata.penetration.outfit import LayerInput, compile_kernels
+from bagdata.penetration.picture import before_after_picture
+from bagdata.sdf import BodySDF
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def load_assets(entries, folder: Path) -> dict:
+    """``{entry: Asset}`` for folder entries such as ``clothes/shoes01``."""
+    base = read_base_mesh()
+    out = {}
+    for entry in entries:
+        mhclo = next((folder / entry).glob("*.mhclo"))
+        out[entry] = load_makehuman_asset(mhclo, base, folder_kind=Path(entry).parts[0])
+    return out
+
+
+def bodies_with_extremes(model, cfg) -> torch.Tensor:
+    params = sample_bodies(model, instantiate(cfg.body.shape_sampler), instantiate(cfg.body.pose_sampler),
+                           cfg.bench.num_bodies, cfg.bench.seed)
+    shape = torch.tensor([p.shape for p in params], dtype=model.dtype)
+    lam = torch.tensor([p.arm_lambda for p in params], dtype=model.dtype)
+    w = model.shape_labels.index("weight")
+    if shape.shape[0] >= 2:
+        shape[0, w], shape[1, w] = 0.0, 1.0  # thin and heavy
+    return model.forward(shape, lam)
+
+
+def main(overrides: list[str]) -> None:
+    logging.basicConfig(level=logging.WARNING)
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
+        cfg = compose("penetration", overrides=["+assets=makehuman", *overrides])
+    compile_s = compile_kernels(cfg.resolver.solver.device)
+    print(f"kernel compilation / cache load: {compile_s:.2f} s (first run compiles, later runs load the cache)")
+    model = instantiate(cfg.body.model)
+    retargeter = instantiate(cfg.assets.retargeter)(body_model=model)
+    resolver = instantiate(cfg.resolver)
+    folder = Path(cfg.bench.assets_dir)
+    folder = folder if folder.is_absolute() else (Path.cwd() / folder)
+    library = load_assets(list(dict.fromkeys([*cfg.bench.assets, *cfg.bench.outfit])), folder)
+    assets = [library[e] for e in cfg.bench.assets]
+    bindings = {a.id: retargeter.bind(a) for a in library.values()}
+    bodies = bodies_with_extremes(model, cfg)
+    rows = []
+    pair_rows = []
+    picture_case = None
+    n = bodies.vertices.shape[0]
+    for b in range(n):
+        sdf = BodySDF.from_body(bodies, b)
+        posed = {a.id: retargeter.retarget(bindings[a.id], bodies, b, quality=False) for a in library.values()}
+        for a in assets:
+            layer = LayerInput(a.id, posed[a.id].vertices, posed[a.id].faces)
+            t0 = time.perf_counter()
+            res = resolver.resolve(sdf, [layer])
+            rep = res.layers[0]
+            rows.append((a.id, b, rep, time.perf_counter() - t0))
+            if picture_case is None or rep.inside_before > picture_case[3].inside_before:
+                if a.category != "hair" or picture_case is None:
+                    picture_case = (b, layer, res.vertices[0], rep)
+            print(f"body {b:2d} {a.id:32s} inside {rep.inside_before:7.2%} -> {rep.inside_after:6.2%}  "
+                  f"depth {1e3 * rep.max_depth_before:5.1f} -> {1e3 * rep.max_depth_after:4.2f} mm  "
+                  f"disp(clear) med {1e3 * rep.disp_median_clear:5.3f} mm  "
+                  f"self-x {rep.self_intersections_before}->{rep.self_intersections_after}  "
+                  f"it {rep.iterations:3d}  {rows[-1][3]:5.2f} s", flush=True)
+        if len(cfg.bench.outfit) >= 2:
+            ids = [library[e].id for e in cfg.bench.outfit]
+            layers = [LayerInput(i, posed[i].vertices, posed[i].faces) for i in ids]
+            res = resolver.resolve(sdf, layers)
+            for p in res.pairs:
+                pair_rows.append((b, p))
+                print(f"body {b:2d} outfit {p.inner} under {p.outer}: inner vertices outside the covering outer "
+                      f"layer (> {1e3 * p.tolerance:.0f} mm) {p.outside_before} -> {p.outside_after} of {p.covered}")
+    summarise(rows, pair_rows, compile_s, n)
+    if cfg.bench.picture and picture_case is not None:
+        out_dir = Path(cfg.bench.out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        b, layer, after, rep = picture_case
+        sdf = BodySDF.from_body(bodies, b)
+        path = before_after_picture(out_dir / "before_after.png", sdf, layer.vertices, after, title=f"{layer.name}, body {b}")
+        print(f"picture: {path}")
+
+
+def summarise(rows, pair_rows, compile_s: float, n_bodies: int) -> None:
+    print(f"\n== summary: {n_bodies} bodies, machine shared (2 cores), kernels warm; compile {compile_s:.2f} s apart ==")
+    ids = sorted({r[0] for r in rows})
+    for i in ids + ["ALL"]:
+        rs = [r for r in rows if i in ("ALL", r[0])]
+        reps = [r[2] for r in rs]
+        secs = np.array([r[3] for r in rs])
+        print(f"{i:32s} n={len(rs):3d} inside before {np.mean([r.inside_before for r in reps]):7.2%} "
+              f"after {np.mean([r.inside_after for r in reps]):6.3%} | max depth after "
+              f"{1e3 * max(r.max_depth_after for r in reps):.3f} mm | median disp(clear) worst "
+              f"{1e3 * max(r.disp_median_clear for r in reps):.3f} mm | self-x grew in "
+              f"{sum(r.self_intersections_after > r.self_intersections_before for r in reps)} | "
+              f"s/asset median {np.median(secs):.2f} max {secs.max():.2f} | proxy s {np.median([r.proxy_seconds for r in reps]):.2f}"
+              f" solve s {np.median([r.solve_seconds for r in reps]):.2f} | iters med {np.median([r.iterations for r in reps]):.0f}")
+    if pair_rows:
+        print(f"two-layer outfits: {len(pair_rows)} pairs, inner vertices outside covering outer layer "
+              f"before {sum(p.outside_before for _, p in pair_rows)} -> after {sum(p.outside_after for _, p in pair_rows)}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
