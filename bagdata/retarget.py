@@ -3,8 +3,8 @@
 Binding (once per asset, cached by :class:`Retargeter`)
 -------------------------------------------------------
 Every asset vertex ``x`` is tied to a triangle ``(i, j, k)`` of the body with weights ``b`` and an
-offset ``d`` kept in the triangle's **local orthonormal frame** ``F = [e1, n x e1, n]``
-(``e1`` along edge ij, ``n`` the triangle normal)::
+offset ``d`` kept in the surface's **local orthonormal frame** ``F = [t1, t2, n]``
+(``n`` the interpolated vertex normal at the anchor, ``t1`` the edge ij projected off ``n``)::
 
     x = sum_m b_m V[t_m] + F(V[t]) @ d
 
@@ -56,7 +56,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import torch
 
-from bagdata.assets.makehuman import HM08_NUM_VERTICES, HM08_TO_WORLD, mhclo_scale, read_base_mesh
+from bagdata.assets.makehuman import (HELPER_SHELLS, HM08_NUM_VERTICES, HM08_TO_WORLD, hm08_helper_faces, mhclo_scale,
+                                      read_base_mesh)
 from bagdata.assets.types import Asset, AssetError
 from bagdata.body.base import BodyModel, BodyOutput, lbs
 from bagdata.sdf import BodySDF
@@ -125,29 +126,26 @@ class RetargetedAsset:
 # ------------------------------------------------------------------------------------------------
 # Pure geometry
 # ------------------------------------------------------------------------------------------------
-def triangle_frames(verts, tris) -> tuple:
-    """Local orthonormal frames of triangles.
+def surface_frames(vertex_normals_: np.ndarray, verts: np.ndarray, tris: np.ndarray, weights: np.ndarray):
+    """Smooth local orthonormal frames at points on a mesh.
 
-    verts: (..., V, 3) float (numpy or torch), tris: (N, 3) int.
-    Returns ``(frames (..., N, 3, 3), ok (N,) or (..., N))``: columns ``e1, n x e1, n``; identity where
-    the triangle is degenerate (``ok`` False).
+    vertex_normals_: (V, 3) unit vertex normals; verts: (V, 3); tris: (N, 3) int; weights: (N, 3).
+    Returns ``(frames (N, 3, 3), ok (N,))``: columns ``t1, t2, n`` with ``n`` the interpolated vertex
+    normal (continuous across edges, so neighbouring triangles agree on it) and ``t1`` the edge
+    ``tris[:, 0] -> tris[:, 1]`` projected off ``n`` (any perpendicular where that edge vanishes);
+    identity where the normal vanishes (``ok`` False).
     """
-    xp = torch if isinstance(verts, torch.Tensor) else np
-    a, b, c = verts[..., tris[:, 0], :], verts[..., tris[:, 1], :], verts[..., tris[:, 2], :]
-    e1 = b - a
-    n = xp.cross(e1, c - a, axis=-1) if xp is np else torch.cross(e1, c - a, dim=-1)
-    l1 = (e1 * e1).sum(-1) ** 0.5
-    ln = (n * n).sum(-1) ** 0.5
-    ok = (l1 > 1e-9) & (ln > 1e-12 * xp.maximum(l1 * l1, xp.ones_like(l1) * 1e-18))
-    ok = ok & (ln > 1e-14)
-    safe1 = xp.where(ok, l1, xp.ones_like(l1))[..., None]
-    safen = xp.where(ok, ln, xp.ones_like(ln))[..., None]
-    e1 = e1 / safe1
-    n = n / safen
-    e2 = xp.cross(n, e1, axis=-1) if xp is np else torch.cross(n, e1, dim=-1)
-    frames = xp.stack([e1, e2, n], -1)
-    eye = xp.eye(3, dtype=frames.dtype) if xp is np else torch.eye(3, dtype=frames.dtype)
-    frames = xp.where(ok[..., None, None], frames, eye)
+    n = np.einsum("nk,nkc->nc", weights, vertex_normals_[tris])
+    ln = np.linalg.norm(n, axis=1)
+    ok = ln > 1e-9
+    n = np.where(ok[:, None], n / np.maximum(ln, 1e-30)[:, None], np.array([0.0, 0.0, 1.0]))
+    e = verts[tris[:, 1]] - verts[tris[:, 0]]
+    e = e - (e * n).sum(1, keepdims=True) * n
+    le = np.linalg.norm(e, axis=1)
+    alt = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])))
+    e = np.where((le > 1e-9)[:, None], e / np.maximum(le, 1e-30)[:, None], alt / np.linalg.norm(alt, axis=1, keepdims=True))
+    frames = np.stack([e, np.cross(n, e), n], -1)
+    frames[~ok] = np.eye(3)
     return frames, ok
 
 
@@ -170,11 +168,10 @@ def barycentric(points: np.ndarray, tri_verts: np.ndarray) -> np.ndarray:
 
 
 def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals ``(N, 3)`` (zero for isolated vertices)."""
+    """Area-weighted unit vertex normals ``(N, 3)`` of ``verts (N, 3)``, ``faces (F, 3)`` (zero if isolated)."""
     fn = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
-    out = np.zeros_like(verts)
-    for k in range(3):
-        np.add.at(out, faces[:, k], fn)
+    idx = faces.reshape(-1)
+    out = np.stack([np.bincount(idx, weights=np.repeat(fn[:, c], 3), minlength=len(verts)) for c in range(3)], 1)
     return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-30)
 
 
@@ -204,6 +201,14 @@ def inpaint_weights(faces: np.ndarray, weights: np.ndarray, known: np.ndarray, r
     return normalise_weights(out)
 
 
+def unpose(points: np.ndarray, weights: np.ndarray, transforms: np.ndarray) -> np.ndarray:
+    """Inverse LBS. points: (N, 3) posed; weights: (N, J); transforms: (J, 4, 4) rest -> posed.
+    Returns (N, 3) rest-pose points: ``(sum_j w_j G_j)^-1 x``."""
+    blend = np.einsum("nj,jab->nab", weights, transforms)
+    xh = np.concatenate([points, np.ones((len(points), 1))], 1)
+    return np.linalg.solve(blend, xh[..., None])[:, :3, 0]
+
+
 def normalise_weights(weights: np.ndarray) -> np.ndarray:
     """Clamp negative weights to 0 and renormalise rows to sum 1 (uniform where a row is all zero)."""
     w = np.clip(weights, 0.0, None)
@@ -229,12 +234,15 @@ class Retargeter:
         ``max_fix_depth`` deep; 0 disables). MakeHuman hides such vertices by deleting the body
         under them; a body-aligned dataset keeps the whole body, so the binding is repaired once.
     max_fix_depth: metres; deeper source penetrations are left as they are (shoe soles in feet).
+    refine_iterations: rounds of re-transferring weights from the rest-pose binding and unposing
+        again (generic assets posed away from the bind pose; 0 keeps the posed-surface weights).
 
     Defaults: ``conf/assets/*.yaml`` (``retargeter:``).
     """
 
     def __init__(self, body_model: BodyModel, match_distance: float, match_angle_deg: float,
-                 max_source_distance: float, mhclo_offsets: str, clearance: float, max_fix_depth: float) -> None:
+                 max_source_distance: float, mhclo_offsets: str, clearance: float, max_fix_depth: float,
+                 refine_iterations: int) -> None:
         if mhclo_offsets not in MHCLO_OFFSET_MODES:
             raise ValueError(f"mhclo_offsets must be one of {MHCLO_OFFSET_MODES}, got {mhclo_offsets!r}")
         if not match_distance > 0 or not max_source_distance > 0:
@@ -249,10 +257,20 @@ class Retargeter:
             raise ValueError(f"clearance and max_fix_depth must be >= 0, got {clearance}, {max_fix_depth}")
         self.clearance = float(clearance)
         self.max_fix_depth = float(max_fix_depth)
+        if refine_iterations < 0:
+            raise ValueError(f"refine_iterations must be >= 0, got {refine_iterations}")
+        self.refine_iterations = int(refine_iterations)
         self._weights = body_model.skinning_weights.detach().cpu().numpy().astype(np.float64)
         self._skin_faces = body_model.skin_faces.detach().cpu().numpy()
+        self._faces = body_model.faces.detach().cpu().numpy()
+        if body_model.num_vertices == HM08_NUM_VERTICES:  # add the helper shells' faces for their normals
+            groups = hm08_helper_faces()
+            self._faces = np.concatenate([self._faces] + [groups[g] for g in HELPER_SHELLS])
         self._cache: dict[str, Binding] = {}
         self._base_world: np.ndarray | None = None
+
+    def _frames(self, verts: np.ndarray, tris: np.ndarray, weights: np.ndarray):
+        return surface_frames(vertex_normals(verts, self._faces), verts, tris, weights)
 
     # -- binding ---------------------------------------------------------------------------------
     def bind(self, asset: Asset) -> Binding:
@@ -275,13 +293,16 @@ class Retargeter:
                              f"the {self.body.name} body has {self.body.num_vertices}")
         base = self._base_mesh_world()  # metres, world axes, MakeHuman origin
         tris = m.ref_vertices
-        anchor = np.einsum("nk,nkc->nc", m.weights, base[tris])
+        # Rows sum to 1 up to the files' 5 decimals; normalised, the anchor is independent of the
+        # origin (MakeHuman's own sum differs by < 1e-5 of |x|, i.e. < 10 um on a body).
+        bw = m.weights / m.weights.sum(1, keepdims=True)
+        anchor = np.einsum("nk,nkc->nc", bw, base[tris])
         scale = mhclo_scale(m, base / 0.1)
         x, dist = self._clear(base, anchor + 0.1 * m.offsets * scale)
-        frames, ok = triangle_frames(base, tris)
+        frames, ok = self._frames(base, tris, bw)
         local = np.einsum("nji,nj->ni", frames, x - anchor)
-        w = normalise_weights(np.einsum("nk,nkj->nj", m.weights, self._weights[tris]))
-        return Binding(asset_id=asset.id, faces=asset.faces, triangles=tris, weights=m.weights, local_offsets=local,
+        w = normalise_weights(np.einsum("nk,nkj->nj", bw, self._weights[tris]))
+        return Binding(asset_id=asset.id, faces=asset.faces, triangles=tris, weights=bw, local_offsets=local,
                        frame_ok=ok, skinning_weights=w, matched=np.ones(len(tris), dtype=bool),
                        mhclo_offsets_dm=(x - anchor) / (0.1 * scale) if self.mhclo_offsets == "makehuman" else None,
                        scale_refs=m.scale_refs, source_distance=dist)
@@ -320,27 +341,34 @@ class Retargeter:
         if median > self.max_source_distance:
             raise AssetError(f"{asset.source}: asset {asset.id!r} lies {median * 100:.1f} cm (median) from its "
                              f"source body, more than {self.max_source_distance * 100:.0f} cm: wrong body, frame or units?")
-        # Skinning weights at the posed closest points; inpaint the poor matches.
-        w0 = np.einsum("nk,nkj->nj", bary, self._weights[tris])
-        body_n = vertex_normals(posed, self._skin_faces)
-        bn = np.einsum("nk,nkc->nc", bary, body_n[tris])
-        an = vertex_normals(x, asset.faces)
-        cos = np.abs((an * bn).sum(1)) / np.maximum(np.linalg.norm(bn, axis=1), 1e-12)
-        matched = (dist <= self.match_distance) & ((cos >= self.cos_match) | (dist < 0.25 * self.match_distance))
-        if not matched.any():
-            matched = dist <= np.quantile(dist, 0.1)
-        w = inpaint_weights(asset.faces, w0, matched)
-        # Unpose by inverse LBS with the source transforms, then bind on the rest mesh.
+        # Weights at the posed closest points (poor matches inpainted); unpose by inverse LBS; then
+        # refine: weights from the rest-pose binding, unpose again. The final binding keeps the
+        # weights it was unposed with, so retargeting onto the source body gives back the asset.
         g = src.joint_transforms[0].detach().cpu().numpy().astype(np.float64)
-        blend = np.einsum("nj,jab->nab", w, g)
-        xh = np.concatenate([x, np.ones((len(x), 1))], 1)
-        x_rest = np.linalg.solve(blend, xh[..., None])[:, :3, 0]
-        _, rtris, rbary = self._closest(rest, x_rest)
+        an = vertex_normals(x, asset.faces)
+        w, matched = self._transfer_weights(posed, tris, bary, dist, an, asset.faces)
+        for it in range(self.refine_iterations + 1):
+            x_rest = unpose(x, w, g)
+            rres, rtris, rbary = self._closest(rest, x_rest)
+            if it < self.refine_iterations:
+                an_rest = vertex_normals(x_rest, asset.faces)
+                w, matched = self._transfer_weights(rest, rtris, rbary, np.abs(rres.sdf), an_rest, asset.faces)
         anchor = np.einsum("nk,nkc->nc", rbary, rest[rtris])
-        frames, ok = triangle_frames(rest, rtris)
+        frames, ok = self._frames(rest, rtris, rbary)
         local = np.einsum("nji,nj->ni", frames, x_rest - anchor)
         return Binding(asset_id=asset.id, faces=asset.faces, triangles=rtris, weights=rbary, local_offsets=local,
                        frame_ok=ok, skinning_weights=w, matched=matched, source_distance=res.sdf)
+
+    def _transfer_weights(self, body_verts, tris, bary, dist, asset_normals, asset_faces):
+        """Body weights at the closest points; rows with a poor match inpainted. Returns (w, matched)."""
+        w0 = np.einsum("nk,nkj->nj", bary, self._weights[tris])
+        body_n = vertex_normals(body_verts, self._skin_faces)
+        bn = np.einsum("nk,nkc->nc", bary, body_n[tris])
+        cos = np.abs((asset_normals * bn).sum(1)) / np.maximum(np.linalg.norm(bn, axis=1), 1e-12)
+        matched = (dist <= self.match_distance) & ((cos >= self.cos_match) | (dist < 0.25 * self.match_distance))
+        if not matched.any():
+            matched = dist <= np.quantile(dist, 0.1)
+        return inpaint_weights(asset_faces, w0, matched), matched
 
     # -- retargeting -----------------------------------------------------------------------------
     def retarget(self, binding: Binding, bodies: BodyOutput, index: int = 0, quality: bool = True,
@@ -374,7 +402,7 @@ class Retargeter:
             scale = np.array([abs(rest[a, ax] - rest[b, ax]) / 0.1 / d
                               for ax, (a, b, d) in enumerate(binding.scale_refs)])
             return anchor + 0.1 * binding.mhclo_offsets_dm * scale
-        frames, _ = triangle_frames(rest, binding.triangles)
+        frames, _ = self._frames(rest, binding.triangles, binding.weights)
         return anchor + np.einsum("nij,nj->ni", frames, binding.local_offsets)
 
     def quality(self, binding: Binding, vertices: np.ndarray, body_vertices: np.ndarray,
@@ -385,7 +413,7 @@ class Retargeter:
         d = sdf.query(vertices).sdf
         inside = d < 0
         anchor = np.einsum("nk,nkc->nc", binding.weights, body_vertices[binding.triangles])
-        frames, _ = triangle_frames(body_vertices, binding.triangles)
+        frames, _ = self._frames(body_vertices, binding.triangles, binding.weights)
         local = np.einsum("nji,nj->ni", frames, vertices - anchor)
         change = float(np.linalg.norm(local - binding.local_offsets, axis=1).mean())
         return RetargetQuality(inside_fraction=float(inside.mean()), max_depth=float(max(0.0, -d.min())),

@@ -81,7 +81,8 @@ def load_makehuman_folder(folder: str | Path, base_dm: np.ndarray | None = None)
 
     folder = resolve_path(folder)
     if not folder.is_dir():
-        raise FileNotFoundError(f"MakeHuman asset folder {folder} does not exist")
+        logger.warning("%s %s does not exist: no assets from it", "MakeHuman asset folder", folder)
+        return AssetLibrary([], [SkippedAsset(path=str(folder), reason="MakeHuman asset folder does not exist")])
     base = read_base_mesh() if base_dm is None else base_dm
     assets: list[Asset] = []
     skipped: list[SkippedAsset] = []
@@ -101,7 +102,8 @@ def load_generic_folder(folder: str | Path, retargeter=None) -> AssetLibrary:
 
     folder = resolve_path(folder)
     if not folder.is_dir():
-        raise FileNotFoundError(f"generic asset folder {folder} does not exist")
+        logger.warning("%s %s does not exist: no assets from it", "generic asset folder", folder)
+        return AssetLibrary([], [SkippedAsset(path=str(folder), reason="generic asset folder does not exist")])
 
     def load(p: Path) -> Asset:
         a = load_generic_asset(p)
@@ -125,7 +127,7 @@ def load_library(makehuman_dir: str | Path | None = None, generic_dir: str | Pat
     generic_dir: folder of meshes with JSON sidecars.
     builtin: a :class:`bagdata.assets.builtin.BuiltinGarments` (procedural garments), or None.
     retargeter: registers generic assets on load (see :func:`load_generic_folder`).
-    Broken assets are skipped and listed in ``library.skipped``; a missing folder raises.
+    Broken assets (and a missing folder) are skipped and listed in ``library.skipped``.
     """
     lib = AssetLibrary([])
     if builtin is not None:

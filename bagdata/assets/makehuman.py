@@ -37,6 +37,8 @@ logger = logging.getLogger(__name__)
 HM08_NUM_VERTICES = 19158
 #: hm08 skin vertices come first; helper shells (tights, skirt, hair, ...) follow.
 HM08_SKIN_VERTEX_COUNT = 13380
+#: The helper shells that garments bind to (base-mesh ``g`` groups).
+HELPER_SHELLS = ("helper-tights", "helper-skirt", "helper-hair")
 #: anny's load transform of the base mesh (``anny.models.full_model.load_data``): dm, Y-up -> m, Z-up.
 HM08_TO_ANNY_NATIVE = 0.1 * np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 #: MakeHuman coordinates (dm) -> world axes (m): ``ANNY_TO_WORLD @ HM08_TO_ANNY_NATIVE`` = 0.1 * I.
@@ -58,9 +60,17 @@ def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     Polygons are fan-triangulated. Returns ``vertices (N, 3)`` float64 in the file's units and
     ``faces (F, 3)`` int64. Raises :class:`AssetError` naming the file on malformed records.
     """
+    verts, faces, _ = read_obj_groups(path)
+    return verts, faces
+
+
+def read_obj_groups(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """:func:`read_obj` plus ``groups``: for each ``g`` group name, the indices ``(K,)`` of its faces."""
     path = Path(path)
     verts: list[list[float]] = []
     faces: list[list[int]] = []
+    groups: dict[str, list[int]] = {}
+    current: list[int] = groups.setdefault("default", [])
     try:
         text = path.read_text(encoding="utf-8", errors="replace")
     except OSError as e:
@@ -81,8 +91,22 @@ def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
                 raise AssetError(f"{path}:{lineno}: face with fewer than 3 vertices")
             n = len(verts)
             idx = [i - 1 if i > 0 else n + i for i in idx]
-            faces.extend([idx[0], idx[t], idx[t + 1]] for t in range(1, len(idx) - 1))
-    return np.asarray(verts, dtype=np.float64).reshape(-1, 3), np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+            tris = [[idx[0], idx[t], idx[t + 1]] for t in range(1, len(idx) - 1)]
+            tris = [t for t in tris if len(set(t)) == 3]  # quads stored with a repeated vertex
+            current.extend(range(len(faces), len(faces) + len(tris)))
+            faces.extend(tris)
+        elif line.startswith("g ") or line.startswith("o "):
+            current = groups.setdefault(line[2:].strip(), [])
+    out_groups = {k: np.asarray(v, dtype=np.int64) for k, v in groups.items() if v}
+    return (np.asarray(verts, dtype=np.float64).reshape(-1, 3), np.asarray(faces, dtype=np.int64).reshape(-1, 3),
+            out_groups)
+
+
+def hm08_helper_faces(path: str | Path | None = None) -> dict[str, np.ndarray]:
+    """Triangles ``(K, 3)`` of each hm08 group (``body``, ``helper-tights``, ``helper-skirt``,
+    ``helper-hair``, ...) of the base mesh; anny's body faces hold the ``body`` group only."""
+    _, faces, groups = read_obj_groups(path or base_mesh_path())
+    return {name: faces[idx] for name, idx in groups.items()}
 
 
 def read_base_mesh(path: str | Path | None = None) -> np.ndarray:
@@ -178,6 +202,10 @@ def parse_mhclo(path: str | Path, num_base_vertices: int = HM08_NUM_VERTICES) ->
         raise AssetError(f"{path}: delete_verts index outside [0, {num_base_vertices})")
     if not np.isfinite(weights).all() or not np.isfinite(offsets).all():
         raise AssetError(f"{path}: NaN/inf weights or offsets")
+    sums = weights.sum(1)
+    if (np.abs(sums - 1.0) > 1e-3).any():
+        r = int(np.argmax(np.abs(sums - 1.0)))
+        raise AssetError(f"{path}: the weights of vertex row {r} sum to {sums[r]:.5f}, not 1")
     header["tags"] = tuple(header["tags"])
     binding = MhcloBinding(ref_vertices=ref, weights=weights, offsets=offsets,
                            scale_refs=(scales["x"], scales["y"], scales["z"]), delete_vertices=deleted_arr)

@@ -13,3 +13,4 @@ retargeter:
   mhclo_offsets: makehuman   # makehuman (per-axis scale, world axes) | local (local frame, rigid)
   clearance: 0.002           # m: source-body penetrations repaired to this clearance at binding time
   max_fix_depth: 0.03        # m: deeper source penetrations are left alone
+  refine_iterations: 2        # rounds of re-transferring weights in the rest pose (generic assets)
