@@ -18,6 +18,7 @@ from PIL import Image
 from bagdata.cli.evaluate import run
 from bagdata.conventions import tile
 from bagdata.metrics.evaluator import expand_shards
+from bagdata.metrics.report import read_csv
 from bagdata.shards import write_shard
 from conftest import REPO, compose
 
@@ -104,6 +105,7 @@ def test_bag_eval_writes_csv_table_and_plots(split):
     rows = _rows(outputs.csv)
     assert [(r["method"], r["key"]) for r in rows] == (
         [("exact", k) for k in KEYS] + [("noisy", k) for k in KEYS] + [("ground truth", k) for k in KEYS])
+    assert {r.pop("lpips_variant") for r in rows} == {"alex_shift_tolerant"}
     by = {(r["method"], r["key"]): {k: (float(v) if k not in ("method", "key") else v) for k, v in r.items()}
           for r in rows}
     for key in KEYS:
@@ -124,6 +126,9 @@ def test_bag_eval_writes_csv_table_and_plots(split):
     n1 = by[("noisy", "s001")]
     assert np.isfinite(n1["psnr_front"]) and math.isnan(n1["psnr_all"]) and math.isnan(n1["cd_cm"])
     assert all(math.isnan(v) for k, v in by[("noisy", "s002")].items() if k not in ("method", "key"))
+    back = read_csv(outputs.csv)  # round trip
+    assert [(r.method, r.key) for r in back] == [(r["method"], r["key"]) for r in rows]
+    assert back[3].psnr_front == pytest.approx(n0["psnr_front"])
 
     table = outputs.table.read_text()
     for text in ("Table 1", "Table 2", "| exact |", "| noisy |", "x100, i.e. in cm", "CD (cm)",
@@ -149,7 +154,7 @@ def test_bag_eval_console_script_without_lpips_weights(split):
     assert "LPIPS not computed: no weights for variant alex" in table
     rows = _rows(out / "metrics.csv")
     assert {r["method"] for r in rows} == {"exact", "ground truth"} and len(rows) == 4
-    assert all(r["lpips_front"] == "nan" for r in rows)
+    assert all(r["lpips_front"] == "nan" and r["lpips_variant"] == "not computed" for r in rows)
     # the exact copies score PSNR = inf everywhere: no finite value, so no PSNR histogram
     assert (out / "plots" / "hist_ssim_front.png").is_file()
     assert not (out / "plots" / "hist_psnr_front.png").exists()

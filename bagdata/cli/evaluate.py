@@ -42,7 +42,7 @@ def run(cfg: DictConfig) -> EvalOutputs:
     shards = cfg.shards if isinstance(cfg.shards, (str, type(None))) else list(cfg.shards)
     max_samples = None if cfg.max_samples is None else int(cfg.max_samples)
     records = evaluator.run(shards, predictions, max_samples=max_samples)
-    csv_path = write_csv(records, out_dir / "metrics.csv")
+    csv_path = write_csv(records, out_dir / "metrics.csv", evaluator.image.lpips_label)
     table = markdown_tables(summarize(records), evaluator.image.lpips_status, evaluator.shape.num_points)
     table_path = out_dir / "table.md"
     table_path.write_text(table)

@@ -229,6 +229,11 @@ class ImageMetrics:
             return "LPIPS not computed: no LPIPS network configured."
         return self.lpips.status
 
+    @property
+    def lpips_label(self) -> str:
+        """The LPIPS variant's name, or "not computed"."""
+        return self.lpips.variant if self.lpips is not None and self.lpips.available else "not computed"
+
     def __call__(self, pred, target, front_only: bool = False) -> ImageScores:
         """Score a prediction.
 

@@ -76,15 +76,18 @@ COLUMNS = tuple(f.name for f in fields(SampleRecord))
 METRIC_COLUMNS = COLUMNS[2:]
 
 
-def write_csv(records: Sequence[SampleRecord], path: str | Path) -> Path:
-    """One row per (method, sample); floats with 6 significant digits, ``nan`` / ``inf`` as text."""
+def write_csv(records: Sequence[SampleRecord], path: str | Path, lpips_label: str) -> Path:
+    """One row per (method, sample); floats with 6 significant digits, ``nan`` / ``inf`` as text.
+
+    lpips_label: the LPIPS variant, or "not computed"; written in a last column ``lpips_variant``.
+    """
     path = Path(path)
     with path.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=COLUMNS)
+        writer = csv.DictWriter(fh, fieldnames=COLUMNS + ("lpips_variant",))
         writer.writeheader()
         for r in records:
-            row = asdict(r)
-            writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+            row = {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in asdict(r).items()}
+            writer.writerow({**row, "lpips_variant": lpips_label})
     return path
 
 
