@@ -1,0 +1,139 @@
+"""Running shard tasks: in-process, on local worker processes, or on a Ray cluster.
+
+Every backend takes the resolved job config and a list of :class:`~bagdata.build.plan.ShardTask`
+and yields :class:`~bagdata.build.worker.ShardResult` as shards finish, ticking ``progress`` once
+per sample. Workers build their own :class:`~bagdata.build.worker.BuildWorker` (and GL context)
+in their own process; local workers are *spawned*, never forked.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import queue
+from typing import Callable, Iterator
+
+from bagdata.build.plan import ShardTask
+from bagdata.build.worker import BuildWorker, ShardResult, worker_threads
+
+logger = logging.getLogger(__name__)
+
+DISTRIBUTORS = ("local", "ray")
+
+
+def run_inprocess(cfg: dict, tasks: list[ShardTask], progress: Callable[[int], None]) -> Iterator[ShardResult]:
+    """Build the shards one after the other in this process."""
+    worker = BuildWorker(cfg)
+    try:
+        for task in tasks:
+            result = worker.run_shard(task, on_sample=lambda: progress(1))
+            if result.skipped:
+                progress(len(task.samples))
+            yield result
+    finally:
+        worker.close()
+
+
+def _process_main(cfg: dict, num_workers: int, tasks: mp.Queue, results: mp.Queue) -> None:
+    """Body of a local worker process: build shards from ``tasks`` until a ``None`` arrives."""
+    import logging as _logging
+
+    _logging.basicConfig(level=_logging.WARNING)
+    worker_threads(num_workers)
+    worker = BuildWorker(cfg)
+    try:
+        while (task := tasks.get()) is not None:
+            try:
+                result = worker.run_shard(task, on_sample=lambda: results.put(("sample", None)))
+            except Exception as e:  # noqa: BLE001 - a shard that cannot be written is reported, not fatal
+                logger.exception("shard %s failed", task.name)
+                results.put(("error", (task.name, f"{type(e).__name__}: {e}")))
+                continue
+            results.put(("shard", result))
+    finally:
+        worker.close()
+
+
+def run_local(cfg: dict, tasks: list[ShardTask], num_workers: int,
+              progress: Callable[[int], None]) -> Iterator[ShardResult | tuple[str, str]]:
+    """Build the shards on ``num_workers`` spawned processes (in process when 1).
+
+    Yields a :class:`ShardResult` per finished shard, or ``(shard name, reason)`` for a shard whose
+    writing failed. Raises ``RuntimeError`` if every worker died with shards left.
+    """
+    if num_workers < 1:
+        raise ValueError(f"num_workers must be >= 1, got {num_workers}")
+    if num_workers == 1 or len(tasks) <= 1:
+        yield from run_inprocess(cfg, tasks, progress)
+        return
+    ctx = mp.get_context("spawn")
+    task_q, result_q = ctx.Queue(), ctx.Queue()
+    for t in tasks:
+        task_q.put(t)
+    n = min(num_workers, len(tasks))
+    for _ in range(n):
+        task_q.put(None)
+    procs = [ctx.Process(target=_process_main, args=(cfg, n, task_q, result_q), daemon=True) for _ in range(n)]
+    for p in procs:
+        p.start()
+    left = len(tasks)
+    try:
+        while left:
+            try:
+                kind, payload = result_q.get(timeout=5.0)
+            except queue.Empty:
+                if not any(p.is_alive() for p in procs):
+                    raise RuntimeError(f"all {n} build workers exited with {left} shards left "
+                                       f"(exit codes {[p.exitcode for p in procs]})") from None
+                continue
+            if kind == "sample":
+                progress(1)
+                continue
+            left -= 1
+            if kind == "shard" and payload.skipped:
+                progress(next(len(t.samples) for t in tasks if t.name == payload.name))
+            yield payload
+    finally:
+        for p in procs:
+            p.join(timeout=30)
+            if p.is_alive():
+                p.terminate()
+
+
+def run_ray(cfg: dict, tasks: list[ShardTask], num_workers: int, address: str | None, num_cpus: int | None,
+            progress: Callable[[int], None]) -> Iterator[ShardResult]:
+    """Build the shards on Ray actors (one :class:`BuildWorker` each), joining ``address`` or a local instance.
+
+    Needs the optional ``ray`` extra (``pip install 'bag-toolkit[ray]'``).
+    """
+    try:
+        import ray
+        from ray.util import ActorPool
+    except ImportError as e:
+        raise RuntimeError("distributor=ray needs Ray: pip install 'bag-toolkit[ray]' (or pip install ray)") from e
+    started = not ray.is_initialized()
+    if started:
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+
+    @ray.remote(num_cpus=1)
+    class _Actor:
+        def __init__(self, cfg: dict, n: int) -> None:
+            worker_threads(n)
+            self.worker = BuildWorker(cfg)
+
+        def run(self, task: ShardTask) -> ShardResult:
+            return self.worker.run_shard(task)
+
+    try:
+        n = max(1, min(num_workers, len(tasks)))
+        pool = ActorPool([_Actor.remote(cfg, n) for _ in range(n)])
+        sizes = {t.name: len(t.samples) for t in tasks}
+        for result in pool.map_unordered(lambda actor, task: actor.run.remote(task), tasks):
+            progress(sizes[result.name])
+            yield result
+    finally:
+        if started:
+            ray.shutdown()

@@ -1,0 +1,84 @@
+"""Contact sheets of built shards: one row per sample, ``cond | rgb tile | xyz tile``, labelled."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from bagdata import shards as S
+
+
+def composite_on_white(rgba: np.ndarray) -> np.ndarray:
+    """(H, W, 4) uint8 straight RGBA -> (H, W, 3) uint8 composited on white."""
+    a = rgba[..., 3:4].astype(np.float32) / 255.0
+    return np.round(rgba[..., :3] * a + 255.0 * (1.0 - a)).astype(np.uint8)
+
+
+def xyz_picture(xyz: np.ndarray) -> np.ndarray:
+    """(H, W, 4) canonical XYZ + coverage -> (H, W, 3) uint8: XYZ as colour, uncovered white."""
+    rgb = np.clip(np.asarray(xyz[..., :3], dtype=np.float32), 0, 1) * 255
+    rgb[xyz[..., 3] < 0.5] = 255
+    return np.round(rgb).astype(np.uint8)
+
+
+def sample_row(files: dict[str, bytes], height: int) -> np.ndarray:
+    """One sheet row (height, ~2.5*height, 3) uint8 from a sample's member bytes."""
+    import io
+
+    cond = np.asarray(Image.open(io.BytesIO(files["cond.png"])).convert("RGBA"))
+    rgb = np.asarray(Image.open(io.BytesIO(files["rgb.png"])).convert("RGBA"))
+    xyz = S.decode_xyz(files["xyz.npz"])
+    panels = [composite_on_white(cond), composite_on_white(rgb), xyz_picture(xyz)]
+    sizes = [(height // 2, height // 2), (height, height), (height, height)]
+    ims = [np.asarray(Image.fromarray(p).resize(s, Image.NEAREST if i == 2 else Image.BILINEAR))
+           for i, (p, s) in enumerate(zip(panels, sizes))]
+    cond_col = np.full((height, height // 2, 3), 255, np.uint8)
+    cond_col[: height // 2] = ims[0]
+    sep = np.full((height, 4, 3), 200, np.uint8)
+    return np.concatenate([cond_col, sep, ims[1], sep, ims[2]], axis=1)
+
+
+def contact_sheet(shard_paths: list[Path], num_samples: int, height: int, title: str) -> Image.Image | None:
+    """A sheet of the first ``num_samples`` samples of the shards (None if there are none)."""
+    rows, labels = [], []
+    for path in shard_paths:
+        for files in S.read_shard(path):
+            if len(rows) >= num_samples:
+                break
+            meta = json.loads(files["meta.json"])
+            rows.append(sample_row(files, height))
+            labels.append(f"{meta['key']}  {meta['body_model']} lam={meta['arm_lambda']:.2f}  "
+                          + " + ".join(a["id"] for a in meta["assets"]))
+        if len(rows) >= num_samples:
+            break
+    if not rows:
+        return None
+    font = ImageFont.load_default(size=12)
+    label_h, top = 16, 22
+    w = rows[0].shape[1]
+    sheet = Image.new("RGB", (w, top + len(rows) * (height + label_h)), "white")
+    draw = ImageDraw.Draw(sheet)
+    draw.text((4, 4), title, fill="black", font=font)
+    for i, (row, label) in enumerate(zip(rows, labels)):
+        y = top + i * (height + label_h)
+        draw.text((4, y + 1), label, fill="black", font=font)
+        sheet.paste(Image.fromarray(row), (0, y + label_h))
+    return sheet
+
+
+def write_previews(out_dir: str | Path, num_samples: int, height: int) -> list[Path]:
+    """``preview/{train,test}.png`` from the shards in ``out_dir``; returns the files written."""
+    out_dir = Path(out_dir)
+    written = []
+    for split in S.SPLITS:
+        sheet = contact_sheet(S.list_shards(out_dir, split), num_samples, height,
+                              f"{split}: cond | rgb 2x2 (front left / back right) | xyz 2x2 (canonical XYZ as colour)")
+        if sheet is not None:
+            (out_dir / "preview").mkdir(exist_ok=True)
+            path = out_dir / "preview" / f"{split}.png"
+            sheet.save(path)
+            written.append(path)
+    return written

@@ -1,0 +1,198 @@
+"""One build worker: body model, asset library, retargeter and renderer, turning shard tasks into shards.
+
+A worker is built from the resolved job config inside the process that runs it (the renderer owns
+a GL context, which must not cross a fork). :meth:`BuildWorker.run_shard` skips a shard that
+exists, produces its samples one by one (a failing sample is logged with its reason and left
+out), writes the shard's log ``logs/<shard>.json`` and then the shard itself atomically.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+import trimesh
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from bagdata import shards as S
+from bagdata.build.plan import SamplePlan, ShardTask
+from bagdata.render import RenderMesh
+
+logger = logging.getLogger(__name__)
+
+STAGES = ("body", "retarget", "render", "encode", "write")
+
+
+@dataclass(frozen=True)
+class SampleFailure:
+    """A sample left out: its key, the stage that failed and the reason."""
+
+    key: str
+    stage: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class ShardResult:
+    """What building one shard gave. seconds: per stage (:data:`STAGES`), summed over samples."""
+
+    name: str
+    split: str
+    skipped: bool
+    num_samples: int
+    failures: tuple[SampleFailure, ...]
+    seconds: dict = field(default_factory=dict)
+    bytes: int = 0
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["failures"] = [asdict(f) for f in self.failures]
+        return d
+
+    @staticmethod
+    def from_dict(d: dict) -> "ShardResult":
+        return ShardResult(name=d["name"], split=d["split"], skipped=bool(d["skipped"]),
+                           num_samples=int(d["num_samples"]), failures=tuple(SampleFailure(**f) for f in d["failures"]),
+                           seconds=dict(d["seconds"]), bytes=int(d["bytes"]))
+
+
+class _SampleError(Exception):
+    def __init__(self, stage: str, reason: str) -> None:
+        super().__init__(f"{stage}: {reason}")
+        self.stage, self.reason = stage, reason
+
+
+def log_path(out_dir: str | Path, shard: str) -> Path:
+    """Where the log of a shard (its failures and timings) is kept."""
+    return Path(out_dir) / "logs" / f"{Path(shard).stem}.json"
+
+
+class BuildWorker:
+    """Builds shards. cfg: the resolved job config (plain dict or DictConfig) of ``bag-build``."""
+
+    def __init__(self, cfg) -> None:
+        cfg = OmegaConf.create(cfg) if isinstance(cfg, dict) else cfg
+        self.out_dir = Path(cfg.out_dir)
+        self.body = instantiate(cfg.body.model)
+        self.library = instantiate(cfg.assets.library)
+        self.retargeter = instantiate(cfg.assets.retargeter)
+        if callable(self.retargeter) and not hasattr(self.retargeter, "bind"):
+            self.retargeter = self.retargeter(body_model=self.body)
+        self.renderer = instantiate(cfg.render)
+        self.max_inside_fraction = float(cfg.max_inside_fraction)
+        self.canonical = self.body.canonical_xyz().detach().cpu().numpy().astype(np.float64)
+        self.skin_faces = self.body.skin_faces.detach().cpu().numpy()
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    # -- shards ------------------------------------------------------------------------------
+    def run_shard(self, task: ShardTask, on_sample: Callable[[], None] | None = None) -> ShardResult:
+        """Build one shard unless it exists. ``on_sample`` is called after every sample (progress)."""
+        path = self.out_dir / task.name
+        if path.exists():
+            return ShardResult(task.name, task.split, True, 0, ())
+        seconds = dict.fromkeys(STAGES, 0.0)
+        encoded, failures = [], []
+        for plan in task.samples:
+            try:
+                encoded.append(self.make_sample(plan, seconds))
+            except _SampleError as e:
+                logger.warning("sample %s failed at %s: %s", plan.key, e.stage, e.reason)
+                failures.append(SampleFailure(plan.key, e.stage, e.reason))
+            if on_sample is not None:
+                on_sample()
+        t = time.perf_counter()
+        size = sum(len(v) for f in encoded for k, v in f.items() if k != "__key__")
+        result = ShardResult(task.name, task.split, False, len(encoded), tuple(failures), seconds, size)
+        log = log_path(self.out_dir, task.name)
+        log.parent.mkdir(parents=True, exist_ok=True)
+        _write_atomic(log, json.dumps(result.to_dict(), indent=1).encode())
+        S.write_shard(path, encoded)
+        seconds["write"] += time.perf_counter() - t
+        return ShardResult(task.name, task.split, False, len(encoded), tuple(failures), seconds, size)
+
+    # -- samples -----------------------------------------------------------------------------
+    def make_sample(self, plan: SamplePlan, seconds: dict) -> dict[str, bytes]:
+        """One sample's encoded members (``__key__`` included); raises ``_SampleError`` naming the stage."""
+        t0 = time.perf_counter()
+        try:
+            body = self.body.forward_params([plan.body])
+        except Exception as e:  # noqa: BLE001 - any failure of one sample is logged and skipped
+            raise _SampleError("body", f"{type(e).__name__}: {e}") from e
+        verts = body.vertices[0].detach().cpu().numpy().astype(np.float64)
+        t1 = time.perf_counter()
+        meshes, refs = [], []
+        try:
+            for asset_id in plan.asset_ids:
+                asset = self.library[asset_id]
+                moved = self.retargeter.retarget(self.retargeter.bind(asset), body, 0, quality=True)
+                q = moved.quality
+                if q is not None and q.inside_fraction > self.max_inside_fraction:
+                    raise ValueError(f"{asset_id}: {q.inside_fraction:.0%} of its vertices inside the body "
+                                     f"(max_inside_fraction {self.max_inside_fraction:.0%})")
+                if not np.isfinite(moved.vertices).all():
+                    raise ValueError(f"{asset_id}: retargeted vertices are not finite")
+                meshes.append(RenderMesh(moved.vertices, moved.faces, tuple(float(c) for c in asset.colour)))
+                refs.append(S.AssetRef(asset.id, asset.category, int(asset.z_depth), str(asset.source)))
+        except Exception as e:  # noqa: BLE001
+            raise _SampleError("retarget", f"{type(e).__name__}: {e}") from e
+        t2 = time.perf_counter()
+        try:
+            rng = np.random.default_rng(plan.seed)
+            img = self.renderer.render_sample(meshes, verts, self.skin_faces, self.canonical, rng)
+        except Exception as e:  # noqa: BLE001
+            raise _SampleError("render", f"{type(e).__name__}: {e}") from e
+        t3 = time.perf_counter()
+        meta = S.SampleMeta(
+            key=plan.key, split=plan.split, body_model=self.body.name, shape_labels=tuple(self.body.shape_labels),
+            shape=tuple(plan.body.shape), arm_lambda=float(plan.body.arm_lambda), assets=tuple(refs),
+            seeds={"sample": int(plan.seed), "index": int(plan.index), "body_index": int(plan.body_index)},
+            resolution=self.renderer.resolution, cond_resolution=self.renderer.cond_resolution,
+            rig=S.rig_metadata(self.renderer.resolution))
+        extra = {}
+        if plan.split == "test":
+            extra = {"asset_ply": _ply(meshes, img.colors), "body_ply": _ply([RenderMesh(verts, self.skin_faces)], None)}
+        try:
+            files = S.encode_sample(S.Sample(meta, cond=img.cond, rgb=img.rgb, xyz=img.xyz, **extra))
+        except Exception as e:  # noqa: BLE001
+            raise _SampleError("encode", f"{type(e).__name__}: {e}") from e
+        t4 = time.perf_counter()
+        for stage, dt in zip(STAGES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+            seconds[stage] += dt
+        return {"__key__": plan.key, **files}
+
+
+def _ply(meshes: list[RenderMesh], colors) -> bytes:
+    """Binary PLY of meshes concatenated (world frame, metres), with per-vertex colours if given."""
+    parts = []
+    for i, m in enumerate(meshes):
+        vc = None
+        if colors is not None:
+            vc = np.tile(np.round(np.asarray(list(colors[i]) + [1.0]) * 255).astype(np.uint8), (len(m.vertices), 1))
+        parts.append(trimesh.Trimesh(np.asarray(m.vertices), np.asarray(m.faces), vertex_colors=vc, process=False))
+    mesh = trimesh.util.concatenate(parts) if len(parts) > 1 else parts[0]
+    buf = io.BytesIO()
+    mesh.export(buf, file_type="ply", encoding="binary")
+    return buf.getvalue()
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def worker_threads(num_workers: int) -> None:
+    """Keep torch to one thread per worker process (parallelism comes from the workers)."""
+    if num_workers > 1:
+        torch.set_num_threads(1)

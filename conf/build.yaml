@@ -1,0 +1,37 @@
+# bag-build: sample bodies, retarget assets onto them, render paired 2x2 RGB / XYZ tiles with the
+# conventions' rig and write webdataset shards (see bagdata/shards.py for the format).
+#   bag-build                                   # the embedded demo: anny + built-in garments
+#   bag-build assets=makehuman assets.dir=../shared/assets/makehuman num_samples=2000
+#   bag-build job.index=$SLURM_ARRAY_TASK_ID job.count=$SLURM_ARRAY_TASK_COUNT   # an array job
+defaults:
+  - body: anny
+  - assets: builtin
+  - render: default
+  - _self_
+out_dir: out/build
+num_samples: 300          # samples in train + test together
+samples_per_body: 4       # outfits drawn per sampled body (bodies = ceil(num_samples / this))
+samples_per_shard: 25
+test_fraction: 0.1        # share of bodies (and so of samples) in the test split
+seed: 0
+num_workers: null         # local worker processes; null: the machine's cores
+distributor: local        # local | ray
+job:
+  index: 0                # this job's share of the shard list: shards index, index+count, ...
+  count: 1
+outfit:
+  _target_: bagdata.build.plan.OutfitSampler
+  max_assets: 3           # assets per sample: 1..max_assets of different categories
+  single_probability: 0.5 # probability of a single asset (else an outfit)
+max_inside_fraction: 0.5  # a retargeted asset with more vertices inside the body is a failed sample
+preview:
+  samples: 8              # samples per split in preview/ contact sheets
+  resolution: 160         # pixels per view in the sheets
+ray:
+  address: null           # null: start a local Ray instance; "auto" or ray://host:port to join a cluster
+  num_cpus: null          # local instance only; null: the machine's cores
+hydra:
+  run:
+    dir: ${out_dir}/.hydra
+  job:
+    chdir: false
