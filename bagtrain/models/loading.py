@@ -15,6 +15,7 @@ exactly what a CLIP tokenizer produces for "" with ``padding="max_length"``.
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -173,6 +174,12 @@ class SavedMultiviewSpec:
         root = _require_dir(Path(self.path), "multiview model (mv_model)")
         for sub in ("unet", "vae", "image_encoder", "feature_extractor", "global_condition"):
             _require_dir(root / sub, f"component {sub!r} of the multiview model:")
+        if scalings is not None:
+            saved = json.loads((root / "model_index.json").read_text())
+            for name in ("image_scale", "latent_shift", "latent_scale"):
+                if name in saved and abs(float(saved[name]) - getattr(scalings, name)) > 1e-12:
+                    raise ValueError(f"{root} was trained with {name}={saved[name]}, the config says "
+                                     f"scalings.{name}={getattr(scalings, name)}")
         kw = {"local_files_only": True}
         return MultiviewComponents(
             UNet2DConditionModel.from_pretrained(root, subfolder="unet", **kw),

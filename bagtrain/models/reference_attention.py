@@ -108,11 +108,21 @@ def install_reference_attention(unet) -> int:
     return count
 
 
-def ensure_reference_attention(unet) -> None:
-    """Re-install reference attention if something replaced it (e.g. an xformers switch), with a warning."""
-    missing = [n for n, p in unet.attn_processors.items() if _is_self_attention(n)
-               and not isinstance(p, ReferenceAttnProcessor)]
+def self_attention_modules(unet) -> list:
+    """The ``attn1`` Attention modules of ``unet`` (whose ``processor`` attribute the guard checks)."""
+    from diffusers.models.attention_processor import Attention
+
+    return [m for n, m in unet.named_modules() if isinstance(m, Attention) and n.endswith("attn1")]
+
+
+def ensure_reference_attention(unet, modules: list | None = None) -> None:
+    """Re-install reference attention if something replaced it (e.g. an xformers switch), with a warning.
+
+    modules: the UNet's :func:`self_attention_modules` (cached by the caller: a cheap check per forward).
+    """
+    modules = self_attention_modules(unet) if modules is None else modules
+    missing = sum(not isinstance(m.processor, ReferenceAttnProcessor) for m in modules)
     if missing:
         log.warning("%d attn1 processors were replaced after reference attention was installed "
-                    "(e.g. by set_attn_processor); re-wrapping them", len(missing))
+                    "(e.g. by set_attn_processor); re-wrapping them", missing)
         install_reference_attention(unet)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 
 from bagtrain.models.reference_attention import REFERENCE_KWARG, ReferenceState, ensure_reference_attention, \
-    install_reference_attention
+    install_reference_attention, self_attention_modules
 
 
 def noise_reference(scheduler, cond_latents: torch.Tensor, noise: torch.Tensor, timesteps: torch.Tensor) -> torch.Tensor:
@@ -30,6 +30,7 @@ class ReferenceUNet(torch.nn.Module):
         super().__init__()
         self.unet = unet
         install_reference_attention(unet)
+        self._attn1 = tuple(self_attention_modules(unet))  # a tuple: not registered as submodules
 
     @property
     def dtype(self) -> torch.dtype:
@@ -54,7 +55,7 @@ class ReferenceUNet(torch.nn.Module):
                              mid_block_additional_residual=mid_block_additional_residual).sample
         if reference_latents.shape[0] != sample.shape[0]:
             raise ValueError(f"reference batch {reference_latents.shape[0]} != sample batch {sample.shape[0]}")
-        ensure_reference_attention(self.unet)
+        ensure_reference_attention(self.unet, self._attn1)
         store: dict = {}  # shared by both passes; two states so a checkpoint recompute replays its own mode
         trainable = torch.is_grad_enabled() and any(p.requires_grad for p in self.unet.parameters())
         with torch.set_grad_enabled(trainable):

@@ -37,6 +37,7 @@ class TrainResult:
 
     losses: dict = field(default_factory=dict)  # step -> mean loss of that optimizer step
     step_seconds: list = field(default_factory=list)
+    step_cpu_seconds: list = field(default_factory=list)  # process CPU time (steadier on a shared CPU)
     checkpoints: list = field(default_factory=list)
     validation_grids: list = field(default_factory=list)
     final_dir: Path | None = None
@@ -87,7 +88,7 @@ def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_d
         acc.init_trackers("tb", config={k: v for k, v in (hparams or {}).items() if isinstance(v, (int, float, str, bool))})
     data = batches(seed, consumed)
     bar = tqdm(total=s.max_steps, initial=step, desc="train", disable=not acc.is_main_process)
-    running, t0 = [], time.perf_counter()
+    running, t0, c0 = [], time.perf_counter(), time.process_time()
     model.train()
     while step < s.max_steps:
         batch = next(data).to(acc.device)
@@ -112,6 +113,7 @@ def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_d
         running = []
         result.losses[step] = step_loss
         result.step_seconds.append(time.perf_counter() - t0)
+        result.step_cpu_seconds.append(time.process_time() - c0)
         bar.update(1)
         bar.set_postfix(loss=f"{step_loss:.4f}", lr=f"{sched.get_last_lr()[0]:.2e}")
         if step % s.log_every == 0 or step == s.max_steps:
@@ -120,7 +122,7 @@ def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_d
             result.checkpoints.append(_save_checkpoint(acc, out_dir, step, consumed, s.checkpoint_limit))
         if val_batch is not None and acc.is_main_process and (step % s.validate_every == 0 or step == s.max_steps):
             result.validation_grids.append(_validate(task, acc, model, val_batch, out_dir, step, seed))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
     bar.close()
     acc.wait_for_everyone()
     if acc.is_main_process:
