@@ -11,6 +11,8 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import queue
+
+import torch
 from typing import Callable, Iterator
 
 from bagdata.build.plan import ShardTask
@@ -22,7 +24,10 @@ DISTRIBUTORS = ("local", "ray")
 
 
 def run_inprocess(cfg: dict, tasks: list[ShardTask], progress: Callable[[int], None]) -> Iterator[ShardResult]:
-    """Build the shards one after the other in this process."""
+    """Build the shards one after the other in this process (torch on one thread meanwhile, as in
+    every worker, so the bytes written do not depend on the backend or the number of workers)."""
+    threads = torch.get_num_threads()
+    worker_threads()
     worker = BuildWorker(cfg)
     try:
         for task in tasks:
@@ -32,6 +37,7 @@ def run_inprocess(cfg: dict, tasks: list[ShardTask], progress: Callable[[int], N
             yield result
     finally:
         worker.close()
+        torch.set_num_threads(threads)
 
 
 def _process_main(cfg: dict, num_workers: int, tasks: mp.Queue, results: mp.Queue) -> None:
@@ -39,7 +45,7 @@ def _process_main(cfg: dict, num_workers: int, tasks: mp.Queue, results: mp.Queu
     import logging as _logging
 
     _logging.basicConfig(level=_logging.WARNING)
-    worker_threads(num_workers)
+    worker_threads()
     worker = BuildWorker(cfg)
     try:
         while (task := tasks.get()) is not None:
@@ -121,7 +127,7 @@ def run_ray(cfg: dict, tasks: list[ShardTask], num_workers: int, address: str | 
     @ray.remote(num_cpus=1)
     class _Actor:
         def __init__(self, cfg: dict, n: int) -> None:
-            worker_threads(n)
+            worker_threads()
             self.worker = BuildWorker(cfg)
 
         def run(self, task: ShardTask) -> ShardResult:

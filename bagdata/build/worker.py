@@ -192,7 +192,7 @@ def _write_atomic(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def worker_threads(num_workers: int) -> None:
-    """Keep torch to one thread per worker process (parallelism comes from the workers)."""
-    if num_workers > 1:
-        torch.set_num_threads(1)
+def worker_threads() -> None:
+    """One torch thread per worker: parallelism comes from the workers, and float reductions (the
+    body's forward pass) then round the same way in every backend, so shards are byte-identical."""
+    torch.set_num_threads(1)
