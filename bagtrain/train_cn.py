@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import hydra
 from hydra.utils import instantiate
@@ -14,6 +15,8 @@ from bagtrain.tasks.controlnet import ControlNetTask
 from bagtrain.training.loop import TrainResult
 
 log = logging.getLogger(__name__)
+#: The repository's conf/ (absolute: console scripts and ``python -m`` resolve it alike).
+CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 
 def load_multiview(cfg: DictConfig, scalings):
@@ -43,7 +46,7 @@ def run(cfg: DictConfig, task=None) -> TrainResult:
     return train_mv.run(cfg, task if task is not None else build_task(cfg))
 
 
-@hydra.main(config_path="../conf", config_name="train_cn", version_base="1.3")
+@hydra.main(config_path=CONF_DIR, config_name="train_cn", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     result = run(cfg)
     log.info("done: %d steps, final pipeline in %s", max(result.losses, default=0), result.final_dir)

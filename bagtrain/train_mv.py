@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import hydra
 from hydra.utils import instantiate
@@ -12,6 +13,8 @@ from bagtrain.tasks.multiview import MultiviewTask
 from bagtrain.training.loop import TrainResult, train
 
 log = logging.getLogger(__name__)
+#: The repository's conf/ (absolute: console scripts and ``python -m`` resolve it alike).
+CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 
 def build_task(cfg: DictConfig, components=None) -> MultiviewTask:
@@ -37,7 +40,7 @@ def _flat(d: dict) -> dict:
     return {k: v for k, v in d.items() if not k.startswith("_")}
 
 
-@hydra.main(config_path="../conf", config_name="train_mv", version_base="1.3")
+@hydra.main(config_path=CONF_DIR, config_name="train_mv", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     result = run(cfg)
     log.info("done: %d steps, final model in %s", max(result.losses, default=0), result.final_dir)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -76,3 +78,11 @@ def test_sd2_folder_layout_loads_and_tokenizes_empty_prompt_like_the_tiny_ids(tm
     with torch.no_grad():
         expected = text(torch.tensor([[98, 99] + [0] * 75])).last_hidden_state[0]
     torch.testing.assert_close(loaded.global_condition.empty_prompt, expected)
+
+
+@pytest.mark.parametrize("cmd", [["bag-train-mv"], [sys.executable, "-m", "bagtrain.train_cn"]])
+def test_entry_points_find_their_configs(cmd, tmp_path):
+    out = subprocess.run(cmd + ["--cfg", "job", "model=tiny", "train.max_steps=7"], capture_output=True, text=True,
+                         cwd=tmp_path, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "bagtrain.models.loading.RandomModelSpec" in out.stdout and "max_steps: 7" in out.stdout
