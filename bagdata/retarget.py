@@ -13,9 +13,15 @@ offset ``d`` kept in the surface's **local orthonormal frame** ``F = [t1, t2, n]
   base mesh. With ``mhclo_offsets="makehuman"`` the offset follows MakeHuman itself (per-axis
   scale measured on the target, world axes); with ``"local"`` it is the base-mesh offset carried
   in the local frame (rotated, not scaled).
-* Generic and built-in assets made on a posed anny body are bound by **closest point** on the
-  skin: first on the posed source body, to transfer skinning weights and unpose the asset by
-  inverse LBS, then on the source body's rest (bind-pose) mesh, where the local offset is stored.
+* Generic assets made on a posed anny body are bound to the skin: first by **closest point** on
+  the posed source body, to transfer skinning weights and unpose the asset by inverse LBS; then
+  on the source body's rest (bind-pose) mesh by **normal projection** (the point whose
+  interpolated vertex normal passes through the vertex, :func:`normal_projection`, falling back
+  to the closest point), where the local offset is stored; weights are re-transferred from that
+  rest binding and the asset unposed again (``refine_iterations``). Normal projection is the
+  exact inverse of rebuilding ``A + t n`` on another shape, so an asset retargeted to B and
+  re-registered there comes back to A (round trip to micrometres away from creases), where the
+  closest point jumps between triangles at every concave edge.
 
 Skinning weights are the body's weights interpolated with the binding weights (negative
 ``.mhclo`` weights clamped, rows renormalised). Where the closest-point match is poor (farther
@@ -38,7 +44,10 @@ other loose garments are bound to anny's helper shells (the ``helper-skirt`` con
 ``helper-hair`` cap span the gaps and deform with the shape) through ``.mhclo``-style bindings,
 as MakeHuman does and as :mod:`bagdata.assets.builtin` builds its skirt; (2) for generic meshes
 the poorly matched vertices get inpainted (smooth) skinning weights, which keeps the LBS motion of
-the hem continuous; the arm-only T-to-A poses of this toolkit never spread the legs.
+the hem continuous; the arm-only T-to-A poses of this toolkit never spread the legs. The same
+failure shows in deep creases (the armpit): where another body part of the *target* comes
+closer than the asset's offset, the retargeted vertex lands inside it and re-registration there
+binds it to the wrong part; the quality figures below report such vertices.
 
 Quality (per retargeted asset, :class:`RetargetQuality`): fraction of asset vertices inside the
 target body by signed distance (:class:`bagdata.sdf.BodySDF` on the skin, a closed surface),
@@ -201,6 +210,68 @@ def inpaint_weights(faces: np.ndarray, weights: np.ndarray, known: np.ndarray, r
     return normalise_weights(out)
 
 
+def normal_projection(points: np.ndarray, verts: np.ndarray, normals: np.ndarray, faces: np.ndarray,
+                      candidates: np.ndarray, iterations: int = 8, tol: float = 1e-6):
+    """Project points onto a mesh along its *interpolated* vertex normals (Phong projection).
+
+    Solves ``x = sum_i b_i (V_i + t N_i)`` for barycentrics ``b`` inside a triangle and a signed
+    offset ``t`` by Newton's method, for each point over its candidate faces; keeps the solution
+    with the smallest ``|t|``. Unlike the closest point, this binding is the exact inverse of
+    rebuilding ``A(b) + t N(b)`` on any other shape, so it round-trips through concave creases.
+
+    points: (N, 3); verts, normals: (V, 3) (normals unit, per vertex); faces: (F, 3);
+    candidates: (N, K) face indices, -1 padded. Returns ``(face (N,), bary (N, 3), ok (N,))``;
+    ``ok`` False where no candidate converged inside its triangle.
+    """
+    n, k = candidates.shape
+    cand = np.where(candidates < 0, 0, candidates)
+    tri = faces[cand]  # (N, K, 3)
+    v0, v1, v2 = verts[tri[..., 0]], verts[tri[..., 1]], verts[tri[..., 2]]
+    n0, n1, n2 = normals[tri[..., 0]], normals[tri[..., 1]], normals[tri[..., 2]]
+    x = np.broadcast_to(points[:, None], v0.shape)
+    e1, e2, d1, d2 = v1 - v0, v2 - v0, n1 - n0, n2 - n0
+    u = np.full((n, k), 1.0 / 3.0)
+    v = np.full((n, k), 1.0 / 3.0)
+    t = ((x - (v0 + v1 + v2) / 3.0) * (n0 + n1 + n2)).sum(-1) / 3.0
+    for _ in range(iterations):
+        nb = n0 + u[..., None] * d1 + v[..., None] * d2
+        r = v0 + u[..., None] * e1 + v[..., None] * e2 + t[..., None] * nb - x
+        jac = np.stack([e1 + t[..., None] * d1, e2 + t[..., None] * d2, nb], -1)
+        det = np.linalg.det(jac)
+        jac = np.where((np.abs(det) > 1e-18)[..., None, None], jac, np.eye(3))
+        step = np.linalg.solve(jac, r[..., None])[..., 0]
+        u, v, t = u - step[..., 0], v - step[..., 1], t - step[..., 2]
+    nb = n0 + u[..., None] * d1 + v[..., None] * d2
+    resid = np.linalg.norm(v0 + u[..., None] * e1 + v[..., None] * e2 + t[..., None] * nb - x, axis=-1)
+    inside = (u >= -tol) & (v >= -tol) & (u + v <= 1.0 + tol)
+    good = (candidates >= 0) & inside & (resid < 1e-9) & np.isfinite(t)
+    score = np.where(good, np.abs(t), np.inf)
+    best = score.argmin(1)
+    rows = np.arange(n)
+    ok = np.isfinite(score[rows, best])
+    bu, bv = np.clip(u[rows, best], 0.0, 1.0), np.clip(v[rows, best], 0.0, 1.0)
+    bary = np.stack([1.0 - bu - bv, bu, bv], 1)
+    bary = np.clip(bary, 0.0, None)
+    bary /= bary.sum(1, keepdims=True)
+    return cand[rows, best], bary, ok
+
+
+def face_neighbourhood(faces: np.ndarray, num_vertices: int) -> np.ndarray:
+    """(F, K) the faces sharing a vertex with each face (itself first), -1 padded."""
+    f = faces.shape[0]
+    inc = sp.coo_matrix((np.ones(3 * f), (np.repeat(np.arange(f), 3), faces.reshape(-1))),
+                        shape=(f, num_vertices)).tocsr()
+    adj = (inc @ inc.T).tocsr()
+    width = int(np.diff(adj.indptr).max())
+    out = np.full((f, width), -1, dtype=np.int64)
+    for i in range(f):
+        nb = adj.indices[adj.indptr[i]:adj.indptr[i + 1]]
+        out[i, 0] = i
+        rest = nb[nb != i]
+        out[i, 1:1 + len(rest)] = rest
+    return out
+
+
 def unpose(points: np.ndarray, weights: np.ndarray, transforms: np.ndarray) -> np.ndarray:
     """Inverse LBS. points: (N, 3) posed; weights: (N, J); transforms: (J, 4, 4) rest -> posed.
     Returns (N, 3) rest-pose points: ``(sum_j w_j G_j)^-1 x``."""
@@ -268,6 +339,7 @@ class Retargeter:
             self._faces = np.concatenate([self._faces] + [groups[g] for g in HELPER_SHELLS])
         self._cache: dict[str, Binding] = {}
         self._base_world: np.ndarray | None = None
+        self._face_nbrs: np.ndarray | None = None
 
     def _frames(self, verts: np.ndarray, tris: np.ndarray, weights: np.ndarray):
         return surface_frames(vertex_normals(verts, self._faces), verts, tris, weights)
@@ -293,9 +365,7 @@ class Retargeter:
                              f"the {self.body.name} body has {self.body.num_vertices}")
         base = self._base_mesh_world()  # metres, world axes, MakeHuman origin
         tris = m.ref_vertices
-        # Rows sum to 1 up to the files' 5 decimals; normalised, the anchor is independent of the
-        # origin (MakeHuman's own sum differs by < 1e-5 of |x|, i.e. < 10 um on a body).
-        bw = m.weights / m.weights.sum(1, keepdims=True)
+        bw = m.weights  # rows sum to 1 (parse_mhclo), so the anchor does not depend on the origin
         anchor = np.einsum("nk,nkc->nc", bw, base[tris])
         scale = mhclo_scale(m, base / 0.1)
         x, dist = self._clear(base, anchor + 0.1 * m.offsets * scale)
@@ -317,12 +387,20 @@ class Retargeter:
             x[fix] = res.closest[fix] + self.clearance * res.normal[fix]
         return x, res.sdf
 
-    def _closest(self, verts: np.ndarray, points: np.ndarray):
+    def _closest(self, verts: np.ndarray, points: np.ndarray, project: bool = False):
+        """Bind points to the skin: closest point, or (``project``) the normal projection near it."""
         faces = self._skin_faces
         res = BodySDF(verts, faces).query(points)
-        tris = faces[res.face]
-        bary = barycentric(res.closest, verts[tris])
-        return res, tris, bary
+        face = res.face
+        bary = barycentric(res.closest, verts[faces[face]])
+        if project:
+            if self._face_nbrs is None:
+                self._face_nbrs = face_neighbourhood(faces, verts.shape[0])
+            pf, pb, ok = normal_projection(points, verts, vertex_normals(verts, self._faces), faces,
+                                           self._face_nbrs[face])
+            face = np.where(ok, pf, face)
+            bary = np.where(ok[:, None], pb, bary)
+        return res, faces[face], bary
 
     def _bind_surface(self, asset: Asset) -> Binding:
         if asset.body is None:
@@ -349,7 +427,7 @@ class Retargeter:
         w, matched = self._transfer_weights(posed, tris, bary, dist, an, asset.faces)
         for it in range(self.refine_iterations + 1):
             x_rest = unpose(x, w, g)
-            rres, rtris, rbary = self._closest(rest, x_rest)
+            rres, rtris, rbary = self._closest(rest, x_rest, project=True)
             if it < self.refine_iterations:
                 an_rest = vertex_normals(x_rest, asset.faces)
                 w, matched = self._transfer_weights(rest, rtris, rbary, np.abs(rres.sdf), an_rest, asset.faces)

@@ -206,6 +206,7 @@ def parse_mhclo(path: str | Path, num_base_vertices: int = HM08_NUM_VERTICES) ->
     if (np.abs(sums - 1.0) > 1e-3).any():
         r = int(np.argmax(np.abs(sums - 1.0)))
         raise AssetError(f"{path}: the weights of vertex row {r} sum to {sums[r]:.5f}, not 1")
+    weights = weights / sums[:, None]  # exactly 1 (files round to 5 decimals): origin-independent
     header["tags"] = tuple(header["tags"])
     binding = MhcloBinding(ref_vertices=ref, weights=weights, offsets=offsets,
                            scale_refs=(scales["x"], scales["y"], scales["z"]), delete_vertices=deleted_arr)
