@@ -61,12 +61,12 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 import torch
 
 from bagdata.assets.makehuman import (HELPER_SHELLS, HM08_NUM_VERTICES, HM08_TO_WORLD, hm08_helper_faces, mhclo_scale,
                                       read_base_mesh)
+from bagdata.assets.surface import (barycentric, face_neighbourhood, inpaint_weights, normal_projection,
+                                    normalise_weights, surface_frames, unpose, vertex_normals)
 from bagdata.assets.types import Asset, AssetError
 from bagdata.body.base import BodyModel, BodyOutput, lbs
 from bagdata.sdf import BodySDF
@@ -130,162 +130,6 @@ class RetargetedAsset:
     faces: np.ndarray
     skinning_weights: np.ndarray
     quality: RetargetQuality | None
-
-
-# ------------------------------------------------------------------------------------------------
-# Pure geometry
-# ------------------------------------------------------------------------------------------------
-def surface_frames(vertex_normals_: np.ndarray, verts: np.ndarray, tris: np.ndarray, weights: np.ndarray):
-    """Smooth local orthonormal frames at points on a mesh.
-
-    vertex_normals_: (V, 3) unit vertex normals; verts: (V, 3); tris: (N, 3) int; weights: (N, 3).
-    Returns ``(frames (N, 3, 3), ok (N,))``: columns ``t1, t2, n`` with ``n`` the interpolated vertex
-    normal (continuous across edges, so neighbouring triangles agree on it) and ``t1`` the edge
-    ``tris[:, 0] -> tris[:, 1]`` projected off ``n`` (any perpendicular where that edge vanishes);
-    identity where the normal vanishes (``ok`` False).
-    """
-    n = np.einsum("nk,nkc->nc", weights, vertex_normals_[tris])
-    ln = np.linalg.norm(n, axis=1)
-    ok = ln > 1e-9
-    n = np.where(ok[:, None], n / np.maximum(ln, 1e-30)[:, None], np.array([0.0, 0.0, 1.0]))
-    e = verts[tris[:, 1]] - verts[tris[:, 0]]
-    e = e - (e * n).sum(1, keepdims=True) * n
-    le = np.linalg.norm(e, axis=1)
-    alt = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])))
-    e = np.where((le > 1e-9)[:, None], e / np.maximum(le, 1e-30)[:, None], alt / np.linalg.norm(alt, axis=1, keepdims=True))
-    frames = np.stack([e, np.cross(n, e), n], -1)
-    frames[~ok] = np.eye(3)
-    return frames, ok
-
-
-def barycentric(points: np.ndarray, tri_verts: np.ndarray) -> np.ndarray:
-    """Barycentric coordinates ``(N, 3)`` of ``points (N, 3)`` projected into triangles ``(N, 3, 3)``,
-    clipped to the triangle and renormalised."""
-    a, b, c = tri_verts[:, 0], tri_verts[:, 1], tri_verts[:, 2]
-    v0, v1, v2 = b - a, c - a, points - a
-    d00 = (v0 * v0).sum(1)
-    d01 = (v0 * v1).sum(1)
-    d11 = (v1 * v1).sum(1)
-    d20 = (v2 * v0).sum(1)
-    d21 = (v2 * v1).sum(1)
-    den = d00 * d11 - d01 * d01
-    den = np.where(np.abs(den) < 1e-30, 1e-30, den)
-    v = (d11 * d20 - d01 * d21) / den
-    w = (d00 * d21 - d01 * d20) / den
-    bary = np.clip(np.stack([1.0 - v - w, v, w], 1), 0.0, None)
-    return bary / np.maximum(bary.sum(1, keepdims=True), 1e-30)
-
-
-def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals ``(N, 3)`` of ``verts (N, 3)``, ``faces (F, 3)`` (zero if isolated)."""
-    fn = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
-    idx = faces.reshape(-1)
-    out = np.stack([np.bincount(idx, weights=np.repeat(fn[:, c], 3), minlength=len(verts)) for c in range(3)], 1)
-    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-30)
-
-
-def inpaint_weights(faces: np.ndarray, weights: np.ndarray, known: np.ndarray, regularisation: float = 1e-6) -> np.ndarray:
-    """Harmonic inpainting of per-vertex weights on a mesh graph.
-
-    faces: (F, 3) int; weights: (N, J) initial weights (kept where ``known``); known: (N,) bool.
-    Unknown rows minimise the graph-Laplacian Dirichlet energy with the known rows fixed; a tiny
-    pull (``regularisation``) towards the initial rows keeps components without known vertices
-    well posed. Returns (N, J) non-negative rows summing to 1.
-    """
-    n = weights.shape[0]
-    out = weights.copy()
-    unknown = ~known
-    if unknown.any() and known.any():
-        e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-        adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-        adj = ((adj + adj.T) > 0).astype(np.float64)
-        lap = sp.diags(np.asarray(adj.sum(1)).ravel()) - adj
-        u = np.flatnonzero(unknown)
-        k = np.flatnonzero(known)
-        cols = np.flatnonzero(np.abs(weights).sum(0) > 0)
-        a = lap[u][:, u] + regularisation * sp.identity(len(u))
-        rhs = -(lap[u][:, k] @ weights[k][:, cols]) + regularisation * weights[u][:, cols]
-        sol = spla.splu(a.tocsc()).solve(np.ascontiguousarray(rhs))
-        out[np.ix_(u, cols)] = sol
-    return normalise_weights(out)
-
-
-def normal_projection(points: np.ndarray, verts: np.ndarray, normals: np.ndarray, faces: np.ndarray,
-                      candidates: np.ndarray, iterations: int = 8, tol: float = 1e-6):
-    """Project points onto a mesh along its *interpolated* vertex normals (Phong projection).
-
-    Solves ``x = sum_i b_i (V_i + t N_i)`` for barycentrics ``b`` inside a triangle and a signed
-    offset ``t`` by Newton's method, for each point over its candidate faces; keeps the solution
-    with the smallest ``|t|``. Unlike the closest point, this binding is the exact inverse of
-    rebuilding ``A(b) + t N(b)`` on any other shape, so it round-trips through concave creases.
-
-    points: (N, 3); verts, normals: (V, 3) (normals unit, per vertex); faces: (F, 3);
-    candidates: (N, K) face indices, -1 padded. Returns ``(face (N,), bary (N, 3), ok (N,))``;
-    ``ok`` False where no candidate converged inside its triangle.
-    """
-    n, k = candidates.shape
-    cand = np.where(candidates < 0, 0, candidates)
-    tri = faces[cand]  # (N, K, 3)
-    v0, v1, v2 = verts[tri[..., 0]], verts[tri[..., 1]], verts[tri[..., 2]]
-    n0, n1, n2 = normals[tri[..., 0]], normals[tri[..., 1]], normals[tri[..., 2]]
-    x = np.broadcast_to(points[:, None], v0.shape)
-    e1, e2, d1, d2 = v1 - v0, v2 - v0, n1 - n0, n2 - n0
-    u = np.full((n, k), 1.0 / 3.0)
-    v = np.full((n, k), 1.0 / 3.0)
-    t = ((x - (v0 + v1 + v2) / 3.0) * (n0 + n1 + n2)).sum(-1) / 3.0
-    for _ in range(iterations):
-        nb = n0 + u[..., None] * d1 + v[..., None] * d2
-        r = v0 + u[..., None] * e1 + v[..., None] * e2 + t[..., None] * nb - x
-        jac = np.stack([e1 + t[..., None] * d1, e2 + t[..., None] * d2, nb], -1)
-        det = np.linalg.det(jac)
-        jac = np.where((np.abs(det) > 1e-18)[..., None, None], jac, np.eye(3))
-        step = np.linalg.solve(jac, r[..., None])[..., 0]
-        u, v, t = u - step[..., 0], v - step[..., 1], t - step[..., 2]
-    nb = n0 + u[..., None] * d1 + v[..., None] * d2
-    resid = np.linalg.norm(v0 + u[..., None] * e1 + v[..., None] * e2 + t[..., None] * nb - x, axis=-1)
-    inside = (u >= -tol) & (v >= -tol) & (u + v <= 1.0 + tol)
-    good = (candidates >= 0) & inside & (resid < 1e-9) & np.isfinite(t)
-    score = np.where(good, np.abs(t), np.inf)
-    best = score.argmin(1)
-    rows = np.arange(n)
-    ok = np.isfinite(score[rows, best])
-    bu, bv = np.clip(u[rows, best], 0.0, 1.0), np.clip(v[rows, best], 0.0, 1.0)
-    bary = np.stack([1.0 - bu - bv, bu, bv], 1)
-    bary = np.clip(bary, 0.0, None)
-    bary /= bary.sum(1, keepdims=True)
-    return cand[rows, best], bary, ok
-
-
-def face_neighbourhood(faces: np.ndarray, num_vertices: int) -> np.ndarray:
-    """(F, K) the faces sharing a vertex with each face (itself first), -1 padded."""
-    f = faces.shape[0]
-    inc = sp.coo_matrix((np.ones(3 * f), (np.repeat(np.arange(f), 3), faces.reshape(-1))),
-                        shape=(f, num_vertices)).tocsr()
-    adj = (inc @ inc.T).tocsr()
-    width = int(np.diff(adj.indptr).max())
-    out = np.full((f, width), -1, dtype=np.int64)
-    for i in range(f):
-        nb = adj.indices[adj.indptr[i]:adj.indptr[i + 1]]
-        out[i, 0] = i
-        rest = nb[nb != i]
-        out[i, 1:1 + len(rest)] = rest
-    return out
-
-
-def unpose(points: np.ndarray, weights: np.ndarray, transforms: np.ndarray) -> np.ndarray:
-    """Inverse LBS. points: (N, 3) posed; weights: (N, J); transforms: (J, 4, 4) rest -> posed.
-    Returns (N, 3) rest-pose points: ``(sum_j w_j G_j)^-1 x``."""
-    blend = np.einsum("nj,jab->nab", weights, transforms)
-    xh = np.concatenate([points, np.ones((len(points), 1))], 1)
-    return np.linalg.solve(blend, xh[..., None])[:, :3, 0]
-
-
-def normalise_weights(weights: np.ndarray) -> np.ndarray:
-    """Clamp negative weights to 0 and renormalise rows to sum 1 (uniform where a row is all zero)."""
-    w = np.clip(weights, 0.0, None)
-    s = w.sum(1, keepdims=True)
-    w = np.where(s > 1e-12, w / np.maximum(s, 1e-12), 1.0 / w.shape[1])
-    return w
 
 
 # ------------------------------------------------------------------------------------------------

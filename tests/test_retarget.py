@@ -14,7 +14,7 @@ from bagdata.assets.makehuman import base_mesh_world, read_base_mesh
 from bagdata.assets.types import Asset, AssetError
 from bagdata.body.base import BodyOutput, BodyParams
 from bagdata.outfit import dress, layer_order
-from bagdata.retarget import inpaint_weights, vertex_normals
+from bagdata.assets.surface import inpaint_weights, vertex_normals
 from bagdata.sdf import BodySDF
 
 BODY_A = BodyParams("anny", (0.3, 0.4, 0.6, 0.7, 0.5, 0.5), 0.2)

@@ -86,7 +86,7 @@ class BuiltinGarments:
 
     def build(self) -> list[Asset]:
         """All configured garments as :class:`Asset` records on the hm08 base mesh."""
-        from bagdata.retarget import vertex_normals
+        from bagdata.assets.surface import vertex_normals
 
         base = read_base_mesh()
         groups = hm08_helper_faces()

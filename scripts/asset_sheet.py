@@ -1,0 +1,99 @@
+"""Render one asset retargeted onto 6 sampled anny bodies into one PNG sheet (front and back views).
+
+    python scripts/asset_sheet.py --asset makehuman/male_casualsuit02 --out out/sheets/suit.png
+    python scripts/asset_sheet.py --asset builtin/skirt --source builtin --out out/sheets/skirt.png
+
+Shaded with the exact ray caster (:mod:`bagdata.raycast`): body grey, asset in its colour, a
+headlight plus ambient term. Each column is one body: its phenotypes, arm pose and the asset's
+inside fraction are printed under it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+REPO = Path(__file__).resolve().parents[1]
+BODY_GREY = np.array([0.78, 0.76, 0.74])
+
+
+def shaded_view(vertices: np.ndarray, faces: np.ndarray, face_colour: np.ndarray, view: int,
+                resolution: int) -> np.ndarray:
+    """One rig view of a coloured mesh, headlight-shaded on white.
+
+    vertices: (V, 3) metres, world frame; faces: (F, 3); face_colour: (F, 3) RGB in [0, 1].
+    Returns (resolution, resolution, 3) uint8.
+    """
+    from bagdata import conventions as C
+    from bagdata.raycast import cast_view
+
+    hits = cast_view(vertices, faces, view, resolution)
+    tri = vertices[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
+    towards_camera = C.view_rotation(view)[2]
+    m = hits.mask
+    lam = np.abs(fn[hits.face[m]] @ towards_camera)
+    img = np.ones((resolution, resolution, 3)) * np.asarray(C.BACKGROUND_RGB)
+    img[m] = face_colour[hits.face[m]] * (0.35 + 0.65 * lam[:, None])
+    return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--asset", required=True, help="asset id, e.g. makehuman/fedora or builtin/skirt")
+    ap.add_argument("--source", choices=["makehuman", "builtin"], default="makehuman",
+                    help="which conf/assets/*.yaml library holds it")
+    ap.add_argument("--out", required=True, help="PNG path")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--resolution", type=int, default=320, help="pixels per view")
+    ap.add_argument("--override", action="append", default=[], help="Hydra override for the assets config")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO)
+
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
+        body_cfg = compose("bodies")
+        asset_cfg = compose(f"assets/{args.source}", args.override)
+    model = instantiate(body_cfg.body.model)
+    lib_cfg = asset_cfg.assets.library
+    library = instantiate(lib_cfg, builtin={"body_model": model}) if args.source == "builtin" else instantiate(lib_cfg)
+    asset = library[args.asset]
+    retargeter = instantiate(asset_cfg.assets.retargeter)(body_model=model)
+
+    from bagdata.body.sampling import sample_bodies
+
+    params = sample_bodies(model, instantiate(body_cfg.body.shape_sampler), instantiate(body_cfg.body.pose_sampler),
+                           6, seed=args.seed)
+    with torch.no_grad():
+        bodies = model.forward_params(params)
+    binding = retargeter.bind(asset)
+    skin = bodies.skin_faces.numpy()
+    panels, labels = [], []
+    for i, p in enumerate(params):
+        r = retargeter.retarget(binding, bodies, i)
+        verts = np.concatenate([bodies.vertices[i].numpy(), r.vertices])
+        faces = np.concatenate([skin, r.faces + bodies.vertices.shape[1]])
+        colour = np.concatenate([np.tile(BODY_GREY, (len(skin), 1)), np.tile(asset.colour, (len(r.faces), 1))])
+        panels.append([shaded_view(verts, faces, colour, v, args.resolution) for v in (0, 2)])
+        pheno = [f"{k[:3]} {v:.2f}" for k, v in zip(model.shape_labels, p.shape)]
+        labels.append(f"{' '.join(pheno[:3])}\n{' '.join(pheno[3:])}\n"
+                      f"arm {p.arm_lambda:.2f}  inside {100 * r.quality.inside_fraction:.2f}%")
+    from bagdata.preview import body_sheet
+
+    sheet = body_sheet(panels, labels, f"{asset.id} ({asset.category}, z_depth {asset.z_depth}) on 6 anny bodies, "
+                                       f"seed {args.seed}: front / back")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    sheet.save(out)
+    logging.getLogger(__name__).info("wrote %s (%dx%d)", out, *sheet.size)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
