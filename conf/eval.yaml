@@ -10,6 +10,7 @@ predictions: null     # a folder (<key>.png 2x2 views, <key>.front.png, <key>.pl
 out_dir: out/eval
 max_samples: null     # score only the first N test samples
 histogram_bins: 20
+num_threads: null      # torch intra-op threads (null: torch's default); 1 is far faster on an oversubscribed CPU
 evaluator:
   _target_: bagdata.metrics.evaluator.Evaluator
   image:

@@ -147,7 +147,8 @@ def test_bag_eval_console_script_without_lpips_weights(split):
     env = dict(os.environ, HF_HUB_OFFLINE="1")
     proc = subprocess.run(
         [sys.executable, "-m", "bagdata.cli.evaluate", f"shards={root}/test-000000.tar",
-         f"predictions={root / 'exact'}", f"out_dir={out}", "lpips=alex", "evaluator.shape.num_points=2000"],
+         f"predictions={root / 'exact'}", f"out_dir={out}", "lpips=alex", "evaluator.shape.num_points=2000",
+         "num_threads=1"],
         cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     table = (out / "table.md").read_text()

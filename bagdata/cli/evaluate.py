@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import hydra
+import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
@@ -35,6 +36,10 @@ class EvalOutputs:
 def run(cfg: DictConfig) -> EvalOutputs:
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.get("num_threads") is not None:
+        if int(cfg.num_threads) < 1:
+            raise ValueError(f"num_threads must be >= 1 or null, got {cfg.num_threads}")
+        torch.set_num_threads(int(cfg.num_threads))
     evaluator = instantiate(cfg.evaluator)
     predictions = cfg.predictions
     if isinstance(predictions, DictConfig):
