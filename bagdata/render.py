@@ -37,6 +37,8 @@ from typing import Sequence
 import numpy as np
 
 from bagdata import conventions as C
+from bagdata.rasterize import (resize_rgba, resolve_face_ids, to_uint8, unpremultiply, vertex_face_incidence,
+                               vertex_normals)
 
 
 # --------------------------------------------------------------------------------------------
@@ -175,19 +177,6 @@ def orthographic_depth(pyrender_depth: np.ndarray, znear: float, zfar: float) ->
     return out.astype(np.float32)
 
 
-def unpremultiply(rgba: np.ndarray) -> np.ndarray:
-    """(..., 4) premultiplied on [0, 1] -> straight alpha (colour 0 where alpha is 0)."""
-    out = rgba.astype(np.float32).copy()
-    a = out[..., 3:4]
-    out[..., :3] = np.where(a > 0, out[..., :3] / np.maximum(a, 1e-8), 0.0)
-    return np.clip(out, 0.0, 1.0)
-
-
-def to_uint8(image: np.ndarray) -> np.ndarray:
-    """Float image on [0, 1] -> uint8 (rounded)."""
-    return np.clip(np.rint(np.asarray(image) * 255.0), 0, 255).astype(np.uint8)
-
-
 # --------------------------------------------------------------------------------------------
 # pyrender wrapper (every workaround below)
 # --------------------------------------------------------------------------------------------
@@ -244,10 +233,7 @@ def _float_target_renderer_class(pyrender):
             w, h = self._main_fb_dims
             GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._main_fb)
             color = np.frombuffer(GL.glReadPixels(0, 0, w, h, GL.GL_RGBA, GL.GL_FLOAT), dtype=np.float32)
-            depth = np.frombuffer(GL.glReadPixels(0, 0, w, h, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT), dtype=np.float32)
-            color = np.flip(color.reshape(h, w, 4), axis=0).copy()
-            depth = np.flip(depth.reshape(h, w), axis=0).copy()
-            return color, depth  # depth: raw window depth in [0, 1], 1 = background
+            return np.flip(color.reshape(h, w, 4), axis=0).copy(), None  # no depth read back: ids need none
 
     return _FloatTargetRenderer
 
@@ -289,6 +275,7 @@ class RigRenderer:
         size = max(self.resolution, self.cond_resolution)
         self._offscreen = self._pr.OffscreenRenderer(size, size)
         self._float = _float_target_renderer_class(self._pr)(size, size)
+        self._incidence: tuple = (None, None)
 
     # -- public -----------------------------------------------------------------------------
     def render_sample(self, assets: Sequence[RenderMesh], body_vertices: np.ndarray, body_faces: np.ndarray,
@@ -346,8 +333,11 @@ class RigRenderer:
             raise ValueError(f"attributes must lie in [0, 1], got {attributes.min()}..{attributes.max()}")
         ids = self.render_face_ids(vertices, faces, views)
         out = np.zeros(ids.shape + (attributes.shape[1] + 1,), dtype=np.float32)
+        key = (len(vertices), faces.shape, hash(faces.tobytes()))
+        if self._incidence[0] != key:  # the body's topology is the same for every sample: keep it
+            self._incidence = (key, vertex_face_incidence(faces, len(vertices)))
         for i, v in enumerate(views):
-            rows, cols, face, bary = resolve_face_ids(ids[i], vertices, faces, v, self.resolution)
+            rows, cols, face, bary = resolve_face_ids(ids[i], vertices, faces, v, self.resolution, self._incidence[1])
             out[i, rows, cols, :-1] = np.einsum("nk,nkc->nc", bary, attributes[faces[face]])
             out[i, rows, cols, -1] = 1.0
         return out
@@ -473,67 +463,6 @@ class RigRenderer:
             off._platform.make_uncurrent()
 
 
-def pixel_barycentrics(triangles: np.ndarray, cols: np.ndarray, rows: np.ndarray, view: int,
-                       resolution: int) -> np.ndarray:
-    """Barycentric coordinates of pixel points in their triangles' orthographic projections.
-
-    triangles: (N, 3, 3) float, metres, world frame; cols, rows: (N,) continuous pixel coordinates
-    (pixel centres at +0.5). Orthographic projection is affine, so the 2D barycentrics are those of
-    the 3D surface point the pixel's ray meets. Returns (N, 3) float64 summing to 1.
-    """
-    c, r, _ = C.project(np.asarray(triangles, dtype=np.float64), view, resolution)  # (N, 3) each
-    d1c, d1r = c[:, 1] - c[:, 0], r[:, 1] - r[:, 0]
-    d2c, d2r = c[:, 2] - c[:, 0], r[:, 2] - r[:, 0]
-    pc, pr = cols - c[:, 0], rows - r[:, 0]
-    det = d1c * d2r - d2c * d1r
-    safe = np.where(np.abs(det) > 1e-300, det, 1.0)
-    b1 = (pc * d2r - d2c * pr) / safe
-    b2 = (d1c * pr - pc * d1r) / safe
-    bary = np.stack([1.0 - b1 - b2, b1, b2], axis=1)
-    return np.where((np.abs(det) > 1e-300)[:, None], bary, 1.0 / 3.0)
-
-
-#: Barycentric tolerance for "the pixel centre lies in the triangle" (the rasteriser snaps vertices
-#: to 1/256 pixel, so it may pick a neighbour whose edge passes within that of the centre).
-_INSIDE_TOL = 1e-7
-
-
-def resolve_face_ids(ids: np.ndarray, vertices: np.ndarray, faces: np.ndarray, view: int, resolution: int):
-    """Exact first-hit triangles and barycentrics from a rasterised id image.
-
-    ids: (R, R) int face index per pixel (-1 = none) from :meth:`RigRenderer.render_face_ids`;
-    vertices: (V, 3) float, metres, world frame; faces: (F, 3) int. Where the rasterised triangle
-    does not contain the pixel centre (sub-pixel snapping at triangle edges), the candidates of the
-    3x3 neighbourhood and of the triangle's one-ring are tested and the nearest containing one is
-    kept; a pixel no candidate contains is dropped. Returns ``(rows, cols, face, bary)``: (N,) int
-    pixel indices and face ids, (N, 3) float64 barycentrics.
-    """
-    rows, cols = np.nonzero(ids >= 0)
-    face = ids[rows, cols].copy()
-    bary = pixel_barycentrics(vertices[faces[face]], cols + 0.5, rows + 0.5, view, resolution)
-    bad = np.nonzero(bary.min(axis=1) < -_INSIDE_TOL)[0]
-    keep = np.ones(len(face), dtype=bool)
-    if len(bad):
-        order = np.argsort(faces.ravel(), kind="stable")  # vertex -> incident faces (CSR)
-        starts = np.searchsorted(faces.ravel()[order], np.arange(len(vertices) + 1))
-        pad = np.pad(ids, 1, constant_values=-1)
-        for j in bad:
-            r, c = rows[j], cols[j]
-            ring = [order[starts[u]:starts[u + 1]] // 3 for u in faces[face[j]]]
-            cand = np.unique(np.concatenate([pad[r:r + 3, c:c + 3].ravel()] + ring))
-            cand = cand[cand >= 0]
-            b = pixel_barycentrics(vertices[faces[cand]], np.full(len(cand), c + 0.5), np.full(len(cand), r + 0.5),
-                                   view, resolution)
-            inside = b.min(axis=1) >= -_INSIDE_TOL
-            if not inside.any():
-                keep[j] = False
-                continue
-            _, _, depth = C.project(vertices[faces[cand[inside]]], view, resolution)
-            best = np.argmin((b[inside] * depth).sum(axis=1))
-            face[j], bary[j] = cand[inside][best], b[inside][best]
-    return rows[keep], cols[keep], face[keep], bary[keep]
-
-
 def light_rotation(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
     """Rotation (3, 3) in the camera frame of a directional light (which shines along its -z) coming
     from ``azimuth`` (positive: the camera's left) and ``elevation`` (positive: above) of the view axis."""
@@ -544,25 +473,3 @@ def light_rotation(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
     right /= np.linalg.norm(right)
     up = np.cross(back, right)
     return np.stack([right, up, back], axis=1)
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals. vertices: (V, 3) float; faces: (F, 3) int -> (V, 3)."""
-    tri = vertices[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.where(norm > 0, n / np.maximum(norm, 1e-20), np.array([0.0, 0.0, 1.0]))
-
-
-def resize_rgba(image: np.ndarray, size: int) -> np.ndarray:
-    """Resize a straight-alpha RGBA float image (H, W, 4) on [0, 1] to (size, size, 4), premultiplied bilinear."""
-    from PIL import Image
-
-    pre = image.copy()
-    pre[..., :3] *= pre[..., 3:4]
-    chans = [np.asarray(Image.fromarray(pre[..., c].astype(np.float32), "F").resize((size, size), Image.BILINEAR))
-             for c in range(4)]
-    return unpremultiply(np.stack(chans, axis=-1))

@@ -176,7 +176,7 @@ def encode_xyz(xyz: np.ndarray) -> bytes:
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         info = zipfile.ZipInfo("xyz.npy", date_time=_ZIP_EPOCH)
         info.compress_type = zipfile.ZIP_DEFLATED
-        zf.writestr(info, npy.getvalue(), compresslevel=6)
+        zf.writestr(info, npy.getvalue(), compresslevel=1)
     return buf.getvalue()
 
 

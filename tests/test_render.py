@@ -9,7 +9,8 @@ from hydra.utils import instantiate
 
 from bagdata import conventions as C
 from bagdata import raycast
-from bagdata.render import CondAugment, ColorJitter, RenderMesh, orthographic_depth, vertex_normals
+from bagdata.rasterize import vertex_normals
+from bagdata.render import CondAugment, ColorJitter, RenderMesh, orthographic_depth
 from conftest import compose
 
 R = 96

@@ -23,12 +23,13 @@ logger = logging.getLogger(__name__)
 DISTRIBUTORS = ("local", "ray")
 
 
-def run_inprocess(cfg: dict, tasks: list[ShardTask], progress: Callable[[int], None]) -> Iterator[ShardResult]:
+def run_inprocess(cfg: dict, tasks: list[ShardTask], progress: Callable[[int], None],
+                  library=None) -> Iterator[ShardResult]:
     """Build the shards one after the other in this process (torch on one thread meanwhile, as in
     every worker, so the bytes written do not depend on the backend or the number of workers)."""
     threads = torch.get_num_threads()
     worker_threads()
-    worker = BuildWorker(cfg)
+    worker = BuildWorker(cfg, library)
     try:
         for task in tasks:
             result = worker.run_shard(task, on_sample=lambda: progress(1))
@@ -40,13 +41,13 @@ def run_inprocess(cfg: dict, tasks: list[ShardTask], progress: Callable[[int], N
         torch.set_num_threads(threads)
 
 
-def _process_main(cfg: dict, num_workers: int, tasks: mp.Queue, results: mp.Queue) -> None:
+def _process_main(cfg: dict, library, tasks: mp.Queue, results: mp.Queue) -> None:
     """Body of a local worker process: build shards from ``tasks`` until a ``None`` arrives."""
     import logging as _logging
 
     _logging.basicConfig(level=_logging.WARNING)
     worker_threads()
-    worker = BuildWorker(cfg)
+    worker = BuildWorker(cfg, library)
     try:
         while (task := tasks.get()) is not None:
             try:
@@ -60,9 +61,10 @@ def _process_main(cfg: dict, num_workers: int, tasks: mp.Queue, results: mp.Queu
         worker.close()
 
 
-def run_local(cfg: dict, tasks: list[ShardTask], num_workers: int,
-              progress: Callable[[int], None]) -> Iterator[ShardResult | tuple[str, str]]:
-    """Build the shards on ``num_workers`` spawned processes (in process when 1).
+def run_local(cfg: dict, tasks: list[ShardTask], num_workers: int, progress: Callable[[int], None],
+              library=None) -> Iterator[ShardResult | tuple[str, str]]:
+    """Build the shards on ``num_workers`` spawned processes (in process when 1). ``library``: the
+    asset library, handed to the workers (pickled) so they need not build it again.
 
     Yields a :class:`ShardResult` per finished shard, or ``(shard name, reason)`` for a shard whose
     writing failed. Raises ``RuntimeError`` if every worker died with shards left.
@@ -70,7 +72,7 @@ def run_local(cfg: dict, tasks: list[ShardTask], num_workers: int,
     if num_workers < 1:
         raise ValueError(f"num_workers must be >= 1, got {num_workers}")
     if num_workers == 1 or len(tasks) <= 1:
-        yield from run_inprocess(cfg, tasks, progress)
+        yield from run_inprocess(cfg, tasks, progress, library)
         return
     ctx = mp.get_context("spawn")
     task_q, result_q = ctx.Queue(), ctx.Queue()
@@ -79,7 +81,7 @@ def run_local(cfg: dict, tasks: list[ShardTask], num_workers: int,
     n = min(num_workers, len(tasks))
     for _ in range(n):
         task_q.put(None)
-    procs = [ctx.Process(target=_process_main, args=(cfg, n, task_q, result_q), daemon=True) for _ in range(n)]
+    procs = [ctx.Process(target=_process_main, args=(cfg, library, task_q, result_q), daemon=True) for _ in range(n)]
     for p in procs:
         p.start()
     left = len(tasks)
@@ -107,7 +109,7 @@ def run_local(cfg: dict, tasks: list[ShardTask], num_workers: int,
 
 
 def run_ray(cfg: dict, tasks: list[ShardTask], num_workers: int, address: str | None, num_cpus: int | None,
-            progress: Callable[[int], None]) -> Iterator[ShardResult]:
+            progress: Callable[[int], None], library=None) -> Iterator[ShardResult]:
     """Build the shards on Ray actors (one :class:`BuildWorker` each), joining ``address`` or a local instance.
 
     Needs the optional ``ray`` extra (``pip install 'bag-toolkit[ray]'``).
@@ -126,16 +128,17 @@ def run_ray(cfg: dict, tasks: list[ShardTask], num_workers: int, address: str | 
 
     @ray.remote(num_cpus=1)
     class _Actor:
-        def __init__(self, cfg: dict, n: int) -> None:
+        def __init__(self, cfg: dict, library) -> None:
             worker_threads()
-            self.worker = BuildWorker(cfg)
+            self.worker = BuildWorker(cfg, library)
 
         def run(self, task: ShardTask) -> ShardResult:
             return self.worker.run_shard(task)
 
     try:
         n = max(1, min(num_workers, len(tasks)))
-        pool = ActorPool([_Actor.remote(cfg, n) for _ in range(n)])
+        lib_ref = ray.put(library)
+        pool = ActorPool([_Actor.remote(cfg, lib_ref) for _ in range(n)])
         sizes = {t.name: len(t.samples) for t in tasks}
         for result in pool.map_unordered(lambda actor, task: actor.run.remote(task), tasks):
             progress(sizes[result.name])

@@ -91,9 +91,9 @@ def run(cfg: DictConfig) -> BuildSummary:
     built, skipped, samples, failures, errors = 0, len(mine) - len(pending), 0, 0, []
     with tqdm(total=total, initial=done, desc="bag-build", unit="sample", dynamic_ncols=True) as bar:
         if cfg.distributor == "ray":
-            stream = run_ray(resolved, pending, workers, cfg.ray.address, cfg.ray.num_cpus, bar.update)
+            stream = run_ray(resolved, pending, workers, cfg.ray.address, cfg.ray.num_cpus, bar.update, library)
         else:
-            stream = run_local(resolved, pending, workers, bar.update)
+            stream = run_local(resolved, pending, workers, bar.update, library)
         for result in stream:
             if isinstance(result, ShardResult):
                 built += not result.skipped

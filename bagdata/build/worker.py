@@ -77,13 +77,14 @@ def log_path(out_dir: str | Path, shard: str) -> Path:
 
 
 class BuildWorker:
-    """Builds shards. cfg: the resolved job config (plain dict or DictConfig) of ``bag-build``."""
+    """Builds shards. cfg: the resolved job config (plain dict or DictConfig) of ``bag-build``;
+    library: the asset library if the caller has it already (else built from ``cfg.assets``)."""
 
-    def __init__(self, cfg) -> None:
+    def __init__(self, cfg, library=None) -> None:
         cfg = OmegaConf.create(cfg) if isinstance(cfg, dict) else cfg
         self.out_dir = Path(cfg.out_dir)
         self.body = instantiate(cfg.body.model)
-        self.library = instantiate(cfg.assets.library)
+        self.library = library if library is not None else instantiate(cfg.assets.library)
         self.retargeter = instantiate(cfg.assets.retargeter)
         if callable(self.retargeter) and not hasattr(self.retargeter, "bind"):
             self.retargeter = self.retargeter(body_model=self.body)
