@@ -10,6 +10,7 @@ fitter:
   init_rounds: 2            # moment-matching rounds before the first level
   crop_margin: 0.08         # metres kept around the targets at the later levels
   betas: [0.5, 0.9]         # Adam
+  num_threads: 1            # torch CPU threads during a fit (small kernels: 1 is fastest)
   seed: 0
   levels:                   # coarse to fine; the first level runs every yaw restart in one batch
     - {_target_: bagdata.fit.sim3.FitLevel, resolution: 64, sigma_px: 1.5, samples: 3000, steps: 40, lr: 0.03}

@@ -142,7 +142,9 @@ class Sim3Fitter:
     weighted by ``gain / layers`` crossed by its view line, so overlaps don't dilate the outline);
     init_rounds: moment-matching rounds before the first level; crop_margin: metres kept around
     the target silhouettes when levels after the first render only that window; betas: Adam's
-    (a short second-moment memory keeps steps up when gradients shrink); seed: sampling seed.
+    (a short second-moment memory keeps steps up when gradients shrink); num_threads: torch CPU
+    threads during a fit (restored afterwards; None leaves torch's setting; the kernels are small,
+    so one thread is fastest, above all on a loaded machine); seed: sampling seed.
     """
 
     def __init__(
@@ -153,6 +155,7 @@ class Sim3Fitter:
         init_rounds: int = 2,
         crop_margin: float = 0.08,
         betas: tuple[float, float] = (0.5, 0.9),
+        num_threads: int | None = 1,
         seed: int = 0,
     ):
         if not levels:
@@ -169,11 +172,23 @@ class Sim3Fitter:
             raise ValueError(f"crop_margin must be >= 0, got {crop_margin!r}")
         self.crop_margin = float(crop_margin)
         self.betas = (float(betas[0]), float(betas[1]))
+        if num_threads is not None and int(num_threads) < 1:
+            raise ValueError(f"num_threads must be >= 1 or None, got {num_threads!r}")
+        self.num_threads = None if num_threads is None else int(num_threads)
         self.seed = int(seed)
 
     def fit(self, vertices: np.ndarray, faces: np.ndarray, masks: np.ndarray) -> Sim3Result:
         """Fit the mesh ``vertices: (V, 3), faces: (F, 3)`` (any units) to ``masks: (4, H, H)`` (bool or
         coverage in [0, 1], VIEW_NAMES order, the rig's views). Returns a :class:`Sim3Result`."""
+        threads = torch.get_num_threads()
+        if self.num_threads is not None:
+            torch.set_num_threads(self.num_threads)
+        try:
+            return self._fit(vertices, faces, masks)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _fit(self, vertices, faces, masks) -> Sim3Result:
         start = time.perf_counter()
         target = torch.as_tensor(np.asarray(masks), dtype=torch.float32)
         if target.ndim != 3 or target.shape[0] != 4 or target.shape[1] != target.shape[2]:

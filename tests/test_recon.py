@@ -1,0 +1,173 @@
+"""Reconstruction back-ends: visual hull against analytic and real garments, Hunyuan3D-2mv adapter
+against a stand-in pipeline, external mesh files."""
+
+from __future__ import annotations
+
+import inspect
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from hydra.utils import instantiate
+
+from bagdata import conventions as C
+from bagdata.fit.targets import coverage_masks, silhouette_iou
+from bagdata.raycast import cast_view
+from bagdata.recon import ExternalMesh, Hunyuan3DMV, ReconMesh, VisualHull, align_to_views, as_views
+from bagdata.recon.visual_hull import carve, voxel_centres
+from conftest import compose
+
+LIFT = np.array([0.0, 0.85, 0.0])  # raw MakeHuman .obj (decimetres, origin near the hips) -> soles near y = 0
+VIEW_COLOURS = np.array([[0.9, 0.1, 0.1], [0.1, 0.8, 0.1], [0.1, 0.1, 0.9], [0.8, 0.8, 0.1]])
+
+
+def _garment(makehuman_dir, name):
+    mesh = trimesh.load(makehuman_dir / "clothes" / name / f"{name}.obj", force="mesh", process=False)
+    return np.asarray(mesh.vertices) * 0.1 + LIFT, np.asarray(mesh.faces)
+
+
+def _views(vertices, faces, res, colours=VIEW_COLOURS):
+    """RGBA views of a mesh with the rig: alpha = exact coverage, one flat colour per view, white outside."""
+    views = np.ones((4, res, res, 4), dtype=np.float32)
+    views[..., 3] = coverage_masks(vertices, faces, res, supersample=1)
+    for v in range(4):
+        views[v, views[v, ..., 3] > 0, :3] = colours[v]
+    return views
+
+
+def test_carve_box_matches_voxel_oracle():
+    box = trimesh.creation.box(extents=(0.6, 1.0, 0.4))
+    box.apply_translation((0.1, 0.9, -0.05))
+    masks = np.stack([cast_view(box.vertices, box.faces, v, 64).mask for v in range(4)])
+    occ = carve(masks, 64)
+    x, y, z = voxel_centres(64)
+    lo, hi = box.bounds
+    inside = [(a > l) & (a < h) for a, l, h in zip((x, y, z), lo, hi)]
+    oracle = inside[0][:, None, None] & inside[1][None, :, None] & inside[2][None, None, :]
+    assert occ.shape == (64, 64, 64) and occ.sum() > 1000
+    assert np.array_equal(occ, oracle)
+
+
+def test_visual_hull_of_a_box_is_the_box_with_view_colours():
+    box = trimesh.creation.box(extents=(0.6, 1.0, 0.4))
+    box.apply_translation((0.1, 0.9, -0.05))
+    hull = VisualHull(grid_resolution=96, smooth_iterations=0).reconstruct(_views(box.vertices, box.faces, 96))
+    assert hull.aligned and hull.colors is not None
+    assert np.allclose(hull.to_trimesh().bounds, box.bounds, atol=2.1 / 96)
+    assert hull.to_trimesh().volume == pytest.approx(box.volume, rel=0.08)
+    normals = hull.to_trimesh().vertex_normals
+    for v in range(4):  # vertices facing a camera squarely take that view's colour
+        facing = normals @ C.view_rotation(v)[2] > 0.95
+        assert facing.sum() > 10
+        assert np.allclose(hull.colors[facing], VIEW_COLOURS[v], atol=0.05)
+
+
+def test_visual_hull_reproduces_garment_silhouettes(makehuman_dir):
+    vertices, faces = _garment(makehuman_dir, "male_casualsuit02")
+    views = _views(vertices, faces, 256)
+    hull = instantiate(compose("fit").recon).reconstruct(C.tile(views))  # the tile works as input
+    iou = silhouette_iou(hull.vertices, hull.faces, views[..., 3] > 0.5)
+    assert min(iou) >= 0.99, iou
+    assert hull.to_trimesh().is_watertight
+
+
+def test_as_views_checks_and_converts():
+    views = np.random.default_rng(0).random((4, 8, 8, 4)).astype(np.float32)
+    assert np.allclose(as_views(C.tile(views)), views)
+    assert np.allclose(as_views((views * 255).round().astype(np.uint8)), views, atol=1 / 255)
+    with pytest.raises(ValueError, match="views"):
+        as_views(np.zeros((3, 8, 8, 4), dtype=np.float32))
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        as_views(views * 2)
+
+
+class StandInPipeline:
+    """Stands in for hy3dgen's Hunyuan3DDiTFlowMatchingPipeline (same call signature): checks its
+    inputs and returns the garment mesh itself squeezed into its normalised cube and turned."""
+
+    def __init__(self, vertices, faces, yaw_deg):
+        self.vertices, self.faces, self.yaw = vertices, faces, np.deg2rad(yaw_deg)
+        self.calls = []
+
+    def __call__(self, image=None, num_inference_steps=50, timesteps=None, sigmas=None, eta=0.0,
+                 guidance_scale=5.0, generator=None, box_v=1.01, octree_resolution=384, mc_level=0.0,
+                 mc_algo=None, num_chunks=8000, output_type="trimesh", enable_pbar=True, **kwargs):
+        self.calls.append(dict(image=image, steps=num_inference_steps, generator=generator, output_type=output_type))
+        v = self.vertices - self.vertices.mean(0)
+        v = v / np.abs(v).max() * box_v * 0.95  # normalised cube
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        v = v @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]).T
+        return [trimesh.Trimesh(v, self.faces, process=False)]
+
+
+def test_hunyuan_adapter_with_stand_in_pipeline(makehuman_dir):
+    vertices, faces = _garment(makehuman_dir, "male_casualsuit04")
+    views = _views(vertices, faces, 256)
+    views[..., 3] = np.where(views[..., 3] > 0, 1.0, 0.0)
+    views[0, :3, :3] = (0.2, 0.3, 0.4, 0.0)  # a transparent pixel with colour: must come out white
+    stand_in = StandInPipeline(vertices, faces, yaw_deg=30.0)
+    cfg = compose("fit", ["recon=hunyuan3d_mv"])
+    recon = instantiate(cfg.recon, pipeline=stand_in, num_inference_steps=7)
+    mesh = recon.reconstruct(views)
+    (call,) = stand_in.calls
+    assert list(call["image"]) == ["front", "left", "back", "right"] and call["steps"] == 7
+    assert isinstance(call["generator"], torch.Generator) and call["output_type"] == "trimesh"
+    for name, img in call["image"].items():
+        arr = np.asarray(img)
+        assert img.mode == "RGBA" and arr.shape == (256, 256, 4)
+        assert (arr[arr[..., 3] == 0, :3] == 255).all()  # white background
+        inside = arr[..., 3] == 255
+        assert np.allclose(arr[inside, :3] / 255, VIEW_COLOURS[C.view_index(name)], atol=1 / 255)
+    assert not mesh.aligned and np.abs(mesh.vertices).max() <= 1.01
+    placed, fit = align_to_views(mesh, views, instantiate(cfg.fitter))
+    assert placed.aligned and min(fit.view_iou) > 0.97
+    assert np.linalg.norm(placed.vertices - vertices, axis=1).mean() < 0.005  # back on the garment
+
+
+def test_hunyuan_call_matches_the_real_signature():
+    """The adapter only passes keywords the real pipeline's __call__ takes (read from hy3dgen)."""
+    accepted = set(inspect.signature(StandInPipeline.__call__).parameters)
+    recorded = {}
+
+    class Recorder:
+        def __call__(self, **kwargs):
+            recorded.update(kwargs)
+            return [trimesh.creation.box()]
+
+    Hunyuan3DMV(pipeline=Recorder()).reconstruct(np.ones((4, 16, 16, 4), dtype=np.float32))
+    assert set(recorded) <= accepted and "image" in recorded
+
+
+def test_hunyuan_missing_weights_or_package_is_a_clear_error(tmp_path):
+    views = np.ones((4, 16, 16, 4), dtype=np.float32)
+    with pytest.raises(ValueError, match="weights_dir"):
+        Hunyuan3DMV().reconstruct(views)
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        Hunyuan3DMV(weights_dir=str(tmp_path / "nowhere")).reconstruct(views)
+    folder = tmp_path / "hy" / "hunyuan3d-dit-v2-mv"
+    folder.mkdir(parents=True)
+    (folder / "config.yaml").write_text("model: {}\n")
+    with pytest.raises(FileNotFoundError, match="model.fp16.safetensors"):
+        Hunyuan3DMV(weights_dir=str(tmp_path / "hy")).reconstruct(views)
+    (folder / "model.fp16.safetensors").write_bytes(b"")
+    try:
+        import hy3dgen  # noqa: F401
+    except ImportError:
+        with pytest.raises(ImportError, match="hy3dgen"):
+            Hunyuan3DMV(weights_dir=str(tmp_path / "hy")).reconstruct(views)
+    else:
+        pytest.skip("hy3dgen is installed; the missing-package error cannot be shown")
+
+
+def test_external_mesh_file(tmp_path):
+    box = trimesh.creation.box(extents=(2.0, 4.0, 1.0))
+    path = tmp_path / "gen.ply"
+    box.export(path)
+    mesh = ExternalMesh(path=str(path), unit_scale=0.1).reconstruct()
+    assert isinstance(mesh, ReconMesh) and not mesh.aligned
+    assert np.allclose(np.ptp(mesh.vertices, axis=0), (0.2, 0.4, 0.1))
+    with pytest.raises(FileNotFoundError, match="missing.obj"):
+        ExternalMesh(path=str(tmp_path / "missing.obj")).reconstruct()
+    with pytest.raises(ValueError, match="path"):
+        ExternalMesh().reconstruct()
