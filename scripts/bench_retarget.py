@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{len(assets)} assets x {nb} anny bodies (4 thin/heavy extremes), overrides {args.override or 'none'}")
     print(f"{'asset':34s} {'verts':>6s} {'in% med':>8s} {'in% max':>8s} {'depth mm':>9s} {'offs mm':>8s} "
           f"{'bind ms':>8s} {'ms/body':>8s} {'+quality':>9s}")
-    all_med, all_max, t_plain, t_quality = [], [], [], []
+    all_med, all_max, pooled, t_plain, t_quality = [], [], [], [], []
     for a in assets:
         t0 = time.perf_counter()
         binding = retargeter.bind(a)
@@ -86,12 +86,15 @@ def main(argv: list[str] | None = None) -> None:
         t_q = (time.perf_counter() - t0) / nb
         inside = np.array([q.inside_fraction for q in qs])
         all_med.append(np.median(inside))
+        pooled.extend(inside.tolist())
         all_max.append(inside.max())
         t_plain.append(t_p)
         t_quality.append(t_q)
         print(f"{a.id:34s} {a.num_vertices:6d} {100 * np.median(inside):8.2f} {100 * inside.max():8.2f} "
               f"{1000 * max(q.max_depth for q in qs):9.2f} {1000 * np.mean([q.offset_change for q in qs]):8.2f} "
               f"{1000 * t_bind:8.1f} {1000 * t_p:8.1f} {1000 * t_q:9.1f}")
+    print(f"inside fraction over all {len(pooled)} asset-body pairs: median {100 * np.median(pooled):.2f} %, "
+          f"worst {100 * max(pooled):.2f} %")
     print(f"inside fraction over assets: median of medians {100 * np.median(all_med):.2f} %, "
           f"worst median {100 * max(all_med):.2f} %, worst single body {100 * max(all_max):.2f} %")
     print(f"retarget: {1000 * np.mean(t_plain):.1f} ms per asset per body (binding cached), "

@@ -58,10 +58,11 @@ def test_same_body_reproduces_generic_asset(anny_body, retargeter, tmp_path):
     assert np.abs(r.vertices - asset.vertices).max() < 1e-6
 
 
-def test_same_body_reproduces_mhclo_assets(anny_body, library):
+@pytest.mark.parametrize("mode", ["makehuman", "local"])
+def test_same_body_reproduces_mhclo_assets(anny_body, library, mode):
     """On the unchanged base mesh (identity pose) the .mhclo binding gives back the asset."""
-    rt = instantiate(compose("assets/makehuman", ["assets.retargeter.clearance=0"]).assets.retargeter)(
-        body_model=anny_body)
+    overrides = ["assets.retargeter.clearance=0", f"assets.retargeter.mhclo_offsets={mode}"]
+    rt = instantiate(compose("assets/makehuman", overrides).assets.retargeter)(body_model=anny_body)
     base = read_base_mesh()
     rest = torch.from_numpy(base_mesh_world(base, base))[None]
     nj = anny_body.skinning_weights.shape[1]
