@@ -33,7 +33,11 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=100_000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--reference-points", type=int, default=2_000)
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch intra-op threads for the image metrics (default: torch's own)")
     args = parser.parse_args()
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
 
     from pathlib import Path
 
@@ -86,7 +90,7 @@ def main() -> None:
         print(f"  ShapeMetrics({args.points:,}) end to end: {t_full:.2f} s; CD {s.cd_cm:.3f} cm, "
               f"P2S {s.p2s_cm:.3f} cm, NC {s.nc_pct:.2f} %")
 
-    print("\n[images] one 640^2 frame (four 320^2 views)")
+    print(f"\n[images] one 640^2 frame (four 320^2 views), {torch.get_num_threads()} torch threads")
     g = torch.Generator().manual_seed(0)
     a = torch.rand(640, 640, 3, generator=g, dtype=torch.float64)
     b = (a + 0.05 * torch.randn(640, 640, 3, generator=g, dtype=torch.float64)).clamp(0, 1)

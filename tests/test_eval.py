@@ -165,6 +165,8 @@ def test_bad_inputs_are_named(split, tmp_path):
     root, _ = split
     with pytest.raises(ValueError, match="matched no file"):
         expand_shards(str(tmp_path / "none-*.tar"))
+    both = [str(root / "test-000000.tar"), str(root / "test-000001.tar")]
+    assert expand_shards("::".join(both)) == both == expand_shards(str(root / "test-*.tar"))
     cfg = compose("eval", [f"shards={root}/test-000000.tar", f"predictions={tmp_path / 'absent'}",
                            f"out_dir={tmp_path / 'o'}"])
     with pytest.raises(ValueError, match="does not exist"):

@@ -68,10 +68,10 @@ class GroundTruth:
 
 
 def expand_shards(shards) -> list[str]:
-    """Shard URLs: a string (brace notation ``{000000..000003}`` and globs allowed) or a list."""
+    """Shard URLs: a string (brace notation ``{000000..000003}``, globs, ``::``-joined lists) or a list."""
     if shards is None or (isinstance(shards, str) and not shards):
         raise ValueError("no test shards given: set shards=URLS (e.g. out/demo/test-{000000..000001}.tar)")
-    items = [shards] if isinstance(shards, str) else [str(s) for s in shards]
+    items = shards.split("::") if isinstance(shards, str) else [str(s) for s in shards]
     import braceexpand
 
     urls: list[str] = []
