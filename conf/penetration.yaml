@@ -7,6 +7,7 @@ resolver:
   _target_: bagdata.penetration.outfit.PenetrationResolver
   visual_margin: 0.0005      # final projection of leftover visual vertices, out to this margin
   pair_tolerance: 0.001      # report: inner-layer vertices outside a covering outer layer beyond this
+  refine: true               # second solve on the visual mesh for what the proxy missed
   proxy:
     _target_: bagdata.penetration.proxy.ProxyBuilder
     num_directions: 26       # 26 = cube faces, edges, corners; otherwise a Fibonacci sphere
@@ -15,6 +16,8 @@ resolver:
     max_vertices: 12000
     min_component_fraction: 0.01
     remesh: true
+    max_depth: 0.005         # cap on how far a thick shell's inner side below the proxy adds to the margins
+    layer_band: ${..solver.layer_band}
     device: cpu
   solver:
     _target_: bagdata.penetration.xpbd.XPBDSolver
@@ -27,7 +30,7 @@ resolver:
     friction_static: 0.5
     friction_kinetic: 0.3
     self_radius: 0.004
-    layer_band: 0.05         # how far above a vertex a solved layer still covers it
+    layer_band: 0.03         # how far above a vertex a solved layer still covers it
     max_push: 0.001          # most a collision moves a vertex per iteration
     max_iterations: 400
     tolerance: 1.0e-6
@@ -36,7 +39,9 @@ resolver:
 bench:
   assets_dir: ../shared/assets/makehuman   # the CC0 MakeHuman folder (relative to the working directory)
   assets: [clothes/male_casualsuit01, clothes/female_sportsuit01, clothes/shoes01, hair/short02, hair/bob01]
-  outfit: [hair/short02, clothes/fedora01]   # a two-layer outfit per body, inner to outer
+  outfits:                   # two-layer outfits per body, inner to outer (helper/*: anny's base-mesh helper shells)
+    - [helper/tights, clothes/male_casualsuit01]
+    - [hair/short02, clothes/fedora01]
   num_bodies: 20
   seed: 0
   out_dir: out/penetration

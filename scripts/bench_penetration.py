@@ -23,7 +23,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
-from bagdata.assets.makehuman import load_makehuman_asset, read_base_mesh
+from bagdata.assets.makehuman import base_mesh_path, load_makehuman_asset, read_base_mesh, read_obj_groups
 from bagdata.body.sampling import sample_bodies
 from bagdata.penetration.outfit import LayerInput, compile_kernels
 from bagdata.penetration.picture import before_after_picture
@@ -33,13 +33,27 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def load_assets(entries, folder: Path) -> dict:
-    """``{entry: Asset}`` for folder entries such as ``clothes/shoes01``."""
+    """``{entry: Asset}`` for folder entries such as ``clothes/shoes01`` (``helper/...`` entries excluded)."""
     base = read_base_mesh()
     out = {}
     for entry in entries:
+        if entry.startswith("helper/"):
+            continue
         mhclo = next((folder / entry).glob("*.mhclo"))
         out[entry] = load_makehuman_asset(mhclo, base, folder_kind=Path(entry).parts[0])
     return out
+
+
+def helper_shell(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex indices (K,) into the anny/hm08 mesh and faces (F, 3) on them of a base-mesh helper
+    group, e.g. ``tights`` (the ``helper-tights`` shell that MakeHuman suits are registered to)."""
+    faces = read_obj_groups(base_mesh_path())
+    _, all_faces, groups = faces
+    f = all_faces[groups[f"helper-{name}"]]
+    used = np.unique(f)
+    remap = np.full(all_faces.max() + 1, -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    return used, remap[f]
 
 
 def bodies_with_extremes(model, cfg) -> torch.Tensor:
@@ -64,7 +78,9 @@ def main(overrides: list[str]) -> None:
     resolver = instantiate(cfg.resolver)
     folder = Path(cfg.bench.assets_dir)
     folder = folder if folder.is_absolute() else (Path.cwd() / folder)
-    library = load_assets(list(dict.fromkeys([*cfg.bench.assets, *cfg.bench.outfit])), folder)
+    outfits = [list(o) for o in cfg.bench.outfits]
+    library = load_assets(list(dict.fromkeys([*cfg.bench.assets, *(e for o in outfits for e in o)])), folder)
+    helpers = {e: helper_shell(e.split("/", 1)[1]) for o in outfits for e in o if e.startswith("helper/")}
     assets = [library[e] for e in cfg.bench.assets]
     bindings = {a.id: retargeter.bind(a) for a in library.values()}
     bodies = bodies_with_extremes(model, cfg)
@@ -89,14 +105,22 @@ def main(overrides: list[str]) -> None:
                   f"disp(clear) med {1e3 * rep.disp_median_clear:5.3f} mm  "
                   f"self-x {rep.self_intersections_before}->{rep.self_intersections_after}  "
                   f"it {rep.iterations:3d}  {rows[-1][3]:5.2f} s", flush=True)
-        if len(cfg.bench.outfit) >= 2:
-            ids = [library[e].id for e in cfg.bench.outfit]
-            layers = [LayerInput(i, posed[i].vertices, posed[i].faces) for i in ids]
+        for outfit in outfits:
+            layers = []
+            for e in outfit:
+                if e in helpers:
+                    idx, hf = helpers[e]
+                    layers.append(LayerInput(e, bodies.vertices[b, idx].numpy().astype(np.float64), hf))
+                else:
+                    r = posed[library[e].id]
+                    layers.append(LayerInput(library[e].id, r.vertices, r.faces))
             res = resolver.resolve(sdf, layers)
             for p in res.pairs:
                 pair_rows.append((b, p))
                 print(f"body {b:2d} outfit {p.inner} under {p.outer}: inner vertices outside the covering outer "
-                      f"layer (> {1e3 * p.tolerance:.0f} mm) {p.outside_before} -> {p.outside_after} of {p.covered}")
+                      f"layer (> {1e3 * p.tolerance:.0f} mm) {p.outside_before} -> {p.outside_after} of {p.covered}; "
+                      + "; ".join(f"{r.name} inside {r.inside_before:.2%}->{r.inside_after:.2%} self-x "
+                                  f"{r.self_intersections_before}->{r.self_intersections_after}" for r in res.layers))
     summarise(rows, pair_rows, compile_s, n)
     if cfg.bench.picture and picture_case is not None:
         out_dir = Path(cfg.bench.out_dir)
@@ -121,9 +145,11 @@ def summarise(rows, pair_rows, compile_s: float, n_bodies: int) -> None:
               f"{sum(r.self_intersections_after > r.self_intersections_before for r in reps)} | "
               f"s/asset median {np.median(secs):.2f} max {secs.max():.2f} | proxy s {np.median([r.proxy_seconds for r in reps]):.2f}"
               f" solve s {np.median([r.solve_seconds for r in reps]):.2f} | iters med {np.median([r.iterations for r in reps]):.0f}")
-    if pair_rows:
-        print(f"two-layer outfits: {len(pair_rows)} pairs, inner vertices outside covering outer layer "
-              f"before {sum(p.outside_before for _, p in pair_rows)} -> after {sum(p.outside_after for _, p in pair_rows)}")
+    for key in sorted({(p.inner, p.outer) for _, p in pair_rows}):
+        ps = [p for _, p in pair_rows if (p.inner, p.outer) == key]
+        print(f"two-layer outfit {key[0]} under {key[1]}: {len(ps)} bodies, inner vertices outside the covering "
+              f"outer layer (> 1 mm) before {sum(p.outside_before for p in ps)} -> after {sum(p.outside_after for p in ps)}"
+              f" (worst body {max(p.outside_after for p in ps)})")
 
 
 if __name__ == "__main__":

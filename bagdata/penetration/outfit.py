@@ -1,9 +1,10 @@
 """Penetration removal for an outfit: assets solved inner to outer, each against the body and the
 layers already solved; visual meshes driven from their proxies; a frozen report.
 
-After the proxy drives a visual mesh, visual vertices still inside the body (or under an inner
-layer) by the proxy's interpolation error are projected out along the SDF normal to
-``visual_margin``; the report counts them (``projected``).
+Per layer: proxy (:mod:`~bagdata.penetration.proxy`) -> XPBD solve of the proxy -> drive the visual
+mesh -> (``refine``) XPBD solve of the visual mesh with the driven state as rest, for the parts
+the proxy did not capture -> visual vertices still inside the body or under an inner layer are
+projected out along the body normal to ``visual_margin``; the report counts them (``projected``).
 """
 
 from __future__ import annotations
@@ -110,42 +111,50 @@ class PenetrationResolver:
 
     proxy: a :class:`ProxyBuilder`; solver: an :class:`XPBDSolver`.
     visual_margin: margin (metres) of the final visual projection.
+    refine: after driving the visual mesh from the proxy, run the solver once more on the visual
+        mesh itself (its driven state as rest) for what the proxy missed: parts hidden from every
+        camera, features finer than the proxy. Vertices with nothing to fix do not move.
     pair_tolerance: how far (metres) an inner vertex may stick out of a covering outer layer in the report.
     """
 
     def __init__(self, proxy: ProxyBuilder, solver: XPBDSolver, visual_margin: float = 0.0005,
-                 pair_tolerance: float = 0.001) -> None:
+                 pair_tolerance: float = 0.001, refine: bool = True) -> None:
         if visual_margin < 0 or pair_tolerance < 0:
             raise ValueError(f"visual_margin and pair_tolerance must be >= 0, got {visual_margin}, {pair_tolerance}")
         self.proxy = proxy
         self.solver = solver
         self.visual_margin = visual_margin
         self.pair_tolerance = pair_tolerance
+        self.refine = refine
 
     def resolve(self, body: BodySDF, layers: list[LayerInput]) -> OutfitResult:
         """Solve ``layers`` (ordered inner to outer) on ``body``."""
         if not layers:
             raise ValueError("an outfit needs at least one layer")
-        solved_proxies: list[wp.Mesh] = []
+        solved_meshes: list[wp.Mesh] = []  # solved visual meshes: what the next layers must stay outside of
         solved_visual: list[tuple[np.ndarray, np.ndarray]] = []  # solved visual vertices, faces
         out_v, out_f, reports = [], [], []
         for layer in layers:
             v = as_points(layer.vertices, f"{layer.name} vertices")
             f = as_faces(layer.faces, v.shape[0], f"{layer.name} faces").astype(np.int64)
             t0 = time.perf_counter()
-            proxy = self.proxy.build(v, f, body)
+            proxy = self.proxy.build(v, f, body, occluders=solved_visual)
             t1 = time.perf_counter()
-            res = self.solver.solve(proxy.vertices, proxy.faces, body, layers=solved_proxies)
+            res = self.solver.solve(proxy.vertices, proxy.faces, body, layers=solved_meshes, extra_margin=proxy.depth)
             driven = proxy.binding.drive(res.vertices, proxy.faces)
             unchanged = np.abs(res.vertices - proxy.vertices).max(1) < 1e-7
             still = unchanged[proxy.faces[proxy.binding.face]].all(1)
             driven[still] = v[still]  # a visual vertex on an untouched proxy triangle keeps its exact place
+            iterations = res.iterations
+            if self.refine:  # the same solver on the visual mesh, rest = driven: fixes what the proxy cannot see
+                ref = self.solver.solve(driven, f, body, layers=solved_meshes)
+                driven, iterations = ref.vertices, iterations + ref.iterations
             final, projected = self._project(driven, body, solved_visual)
             seconds = time.perf_counter() - t0
             reports.append(self._layer_report(layer.name, v, f, final, body, solved_visual, proxy.vertices.shape[0],
-                                              projected, res, t1 - t0, seconds))
+                                              projected, res, iterations, t1 - t0, seconds))
             solved_visual.append((final, f))
-            solved_proxies.append(layer_mesh(res.vertices, proxy.faces, self.solver.device))
+            solved_meshes.append(layer_mesh(final, f, self.solver.device))
             out_v.append(final)
             out_f.append(f)
         pairs = []
@@ -173,7 +182,7 @@ class PenetrationResolver:
         moved |= inside
         return x, int(moved.sum())
 
-    def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, res, proxy_s, seconds) -> LayerReport:
+    def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, res, iterations, proxy_s, seconds) -> LayerReport:
         before = body.query(v).sdf
         after = body.query(final).sdf
         clear = before >= 0
@@ -192,7 +201,7 @@ class PenetrationResolver:
             disp_median_inside=stat(disp[~clear], 50), disp_max=float(disp.max()),
             self_intersections_before=self_intersections(v, f, self.solver.device),
             self_intersections_after=self_intersections(final, f, self.solver.device),
-            projected=projected, iterations=res.iterations, converged=res.converged,
+            projected=projected, iterations=iterations, converged=res.converged,
             proxy_seconds=proxy_s, solve_seconds=res.seconds, seconds=seconds)
 
     def _pair_report(self, body: BodySDF, inner: LayerInput, outer: LayerInput, inner_after: np.ndarray,

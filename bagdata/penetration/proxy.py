@@ -5,8 +5,9 @@ Steps (:class:`ProxyBuilder`):
 1. **Visibility**: keep the visual triangles seen from orthographic cameras in ``num_directions``
    (>= 26) directions around the body, with the body and the asset itself occluding. A triangle is
    seen when a ray from its centroid towards a camera hits nothing. A shell with thickness (a
-   marching-cubes asset) keeps only its outer side. Triangles already inside the body are tested
-   with the asset alone occluding (the body would hide them all).
+   marching-cubes asset) keeps only its outer side. Layers worn below also occlude. Triangles
+   already under such a layer are tested with the body alone occluding, and triangles inside the
+   body with the asset alone (or what must be fixed could never be seen).
 2. **Remesh** the kept triangles uniformly by Voronoi clustering (ACVD, PyPI ``pyacvd``) to about
    one vertex per ``target_edge``-sided triangle pair.
 3. **Clean**: drop degenerate faces, faces on non-manifold edges and around non-manifold vertices,
@@ -28,6 +29,7 @@ import trimesh
 import warp as wp
 
 from bagdata.sdf import BodySDF, as_faces, as_points
+from bagdata.penetration.metrics import layer_relation
 
 logger = logging.getLogger(__name__)
 
@@ -47,33 +49,31 @@ def view_directions(n: int) -> np.ndarray:
     return np.stack([np.cos(theta) * np.sin(phi), np.cos(phi), np.sin(theta) * np.sin(phi)], 1)
 
 
-def visible_faces(vertices: np.ndarray, faces: np.ndarray, occluder_vertices: np.ndarray,
-                  occluder_faces: np.ndarray, directions: np.ndarray, occluded_by_body: np.ndarray | None = None,
-                  eps: float = 1e-5) -> np.ndarray:
-    """``(F,)`` bool: faces whose centroid sees at least one of ``directions`` unoccluded.
+def visible_faces(vertices: np.ndarray, faces: np.ndarray, occluders: list[tuple[np.ndarray, np.ndarray]],
+                  group: np.ndarray, directions: np.ndarray, min_views: int = 1, eps: float = 1e-5) -> np.ndarray:
+    """``(F,)`` bool: faces whose centroid sees at least ``min_views`` of ``directions`` unoccluded
+    (the inner side of a thick shell peeks out through a gap in one or two only).
 
-    vertices: (V, 3), faces: (F, 3) the asset; occluder_*: the body; directions: (D, 3) unit
-    vectors towards orthographic cameras; occluded_by_body: (F,) bool, which faces the body may
-    occlude (default all; faces already inside the body are tested against the asset alone, or
-    they could never be seen); eps: ray start offset (metres) off the surface.
+    vertices: (V, 3), faces: (F, 3) the asset, which always occludes itself; occluders: G extra
+    occluder meshes ``(vertices, faces)`` (may be empty); group: (F,) int in [0, G], face ``i`` is
+    tested with the asset plus ``occluders[group[i]]`` (``group = G``: the asset alone);
+    directions: (D, 3) unit vectors towards orthographic cameras; eps: ray start offset (metres).
     """
-    if occluded_by_body is None:
-        occluded_by_body = np.ones(faces.shape[0], dtype=bool)
-    off = vertices.shape[0]
-    with_body = trimesh.Trimesh(np.concatenate([vertices, occluder_vertices]),
-                                np.concatenate([faces, occluder_faces + off]), process=False)
-    alone = trimesh.Trimesh(vertices, faces, process=False)
+    scenes = []
+    for ov, of in list(occluders) + [(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))]:
+        scenes.append(trimesh.Trimesh(np.concatenate([vertices, ov]), np.concatenate([faces, of + vertices.shape[0]]),
+                                      process=False))
     centroids = vertices[faces].mean(1)
-    seen = np.zeros(faces.shape[0], dtype=bool)
+    views = np.zeros(faces.shape[0], dtype=np.int64)
     for d in directions:
-        for scene, group in ((with_body, occluded_by_body), (alone, ~occluded_by_body)):
-            todo = np.flatnonzero(~seen & group)
+        for g, scene in enumerate(scenes):
+            todo = np.flatnonzero((views < min_views) & (group == g))
             if todo.size == 0:
                 continue
             origins = centroids[todo] + eps * d
             hit = scene.ray.intersects_any(origins, np.broadcast_to(d, origins.shape))
-            seen[todo[~hit]] = True
-    return seen
+            views[todo[~hit]] += 1
+    return views >= min_views
 
 
 def acvd_remesh(vertices: np.ndarray, faces: np.ndarray, num_clusters: int,
@@ -173,12 +173,34 @@ def triangle_frames(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.stack([e1, np.cross(n, e1), n], 1)
 
 
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals ``(V, 3)`` (zero for unreferenced vertices)."""
+    fn = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    vn = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(vn, faces[:, k], fn)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-20)
+
+
+def anchor_frames(vertices: np.ndarray, faces: np.ndarray, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """Smooth frames ``(N, 3, 3)`` at barycentric anchors: rows = tangent (the face's first edge
+    projected off the normal), bitangent, and the barycentric blend of the vertex normals. A thin
+    triangle that flips in a solve does not flip the frames of the points bound to it."""
+    vn = vertex_normals(vertices, faces)
+    n = np.einsum("nk,nkc->nc", bary, vn[faces[face]])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
+    e = vertices[faces[face, 1]] - vertices[faces[face, 0]]
+    e -= n * np.einsum("nc,nc->n", e, n)[:, None]
+    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-20)
+    return np.stack([e, np.cross(n, e), n], 1)
+
+
 @dataclass(frozen=True)
 class VisualBinding:
     """Each visual vertex follows one proxy triangle.
 
     face: (V,) int64 proxy triangle; bary: (V, 3) barycentric anchor on it;
-    offset: (V, 3) the vertex minus the anchor in the triangle's frame (:func:`triangle_frames`), metres.
+    offset: (V, 3) the vertex minus the anchor in the anchor's frame (:func:`anchor_frames`), metres.
     """
 
     face: np.ndarray
@@ -192,26 +214,29 @@ class VisualBinding:
         if (face < 0).any():
             raise ValueError("some visual vertices found no proxy triangle")
         anchor = np.einsum("vk,vkc->vc", bary, proxy_vertices[proxy_faces[face]])
-        frames = triangle_frames(proxy_vertices, proxy_faces)[face]
+        frames = anchor_frames(proxy_vertices, proxy_faces, face, bary)
         offset = np.einsum("vij,vj->vi", frames, visual_vertices - anchor)
         return cls(face=face, bary=bary, offset=offset)
 
     def drive(self, proxy_vertices: np.ndarray, proxy_faces: np.ndarray) -> np.ndarray:
         """Visual vertex positions ``(V, 3)`` for deformed ``proxy_vertices`` (same proxy topology)."""
         anchor = np.einsum("vk,vkc->vc", self.bary, proxy_vertices[proxy_faces[self.face]])
-        frames = triangle_frames(proxy_vertices, proxy_faces)[self.face]
+        frames = anchor_frames(proxy_vertices, proxy_faces, self.face, self.bary)
         return anchor + np.einsum("vij,vi->vj", frames, self.offset)
 
 
 @dataclass(frozen=True)
 class Proxy:
     """A single-layer proxy: ``vertices (P, 3)``, ``faces (G, 3)`` oriented away from the body, the
-    ``visible`` mask over the visual faces it was built from, and the visual ``binding``."""
+    ``visible`` mask over the visual faces it was built from, the visual ``binding``, and ``depth``
+    (P,) metres: how far the visual mesh bound to each proxy vertex reaches below it (the inner side
+    of a thick shell), capped at the builder's ``max_depth``; the solver adds it to its margins."""
 
     vertices: np.ndarray
     faces: np.ndarray
     visible: np.ndarray
     binding: VisualBinding
+    depth: np.ndarray
 
 
 class ProxyBuilder:
@@ -222,11 +247,15 @@ class ProxyBuilder:
     min_vertices, max_vertices: bounds on the cluster count.
     min_component_fraction: components below this fraction of the proxy area are dropped.
     remesh: False keeps the visible visual triangles as the proxy (cleaned, no ACVD).
+    max_depth: cap (metres) on :attr:`Proxy.depth`.
+    layer_band: how far (metres) above a face a layer below still counts as covering it.
+    min_views: a face must be seen from at least this many directions.
     device: Warp device for the binding queries.
     """
 
     def __init__(self, num_directions: int = 26, target_edge: float = 0.012, min_vertices: int = 200,
                  max_vertices: int = 12000, min_component_fraction: float = 0.01, remesh: bool = True,
+                 max_depth: float = 0.005, layer_band: float = 0.03, min_views: int = 1,
                  device: str = "cpu") -> None:
         if target_edge <= 0 or min_vertices < 4 or max_vertices < min_vertices:
             raise ValueError(f"bad proxy sizes target_edge={target_edge}, min/max vertices={min_vertices}/{max_vertices}")
@@ -238,14 +267,35 @@ class ProxyBuilder:
         self.max_vertices = max_vertices
         self.min_component_fraction = min_component_fraction
         self.remesh = remesh
+        if max_depth < 0:
+            raise ValueError(f"max_depth must be >= 0, got {max_depth}")
+        self.max_depth = max_depth
+        self.layer_band = layer_band
+        if min_views < 1 or min_views > num_directions:
+            raise ValueError(f"min_views must lie in [1, num_directions={num_directions}], got {min_views}")
+        self.min_views = min_views
         self.device = device
 
-    def build(self, vertices, faces, body: BodySDF) -> Proxy:
-        """Proxy of the visual mesh ``vertices (V, 3), faces (F, 3)`` worn on ``body``."""
+    def build(self, vertices, faces, body: BodySDF, occluders: list[tuple[np.ndarray, np.ndarray]] = ()) -> Proxy:
+        """Proxy of the visual mesh ``vertices (V, 3), faces (F, 3)`` worn on ``body``; ``occluders``:
+        (vertices, faces) of layers worn under it (they hide its inner side like the body does)."""
         v = as_points(vertices, "asset vertices")
         f = as_faces(faces, v.shape[0], "asset faces").astype(np.int64)
-        outside = body.query(v[f].mean(1)).sdf >= 0
-        visible = visible_faces(v, f, body.vertices, body.faces.astype(np.int64), self.directions, outside)
+        centroids = v[f].mean(1)
+        # occluders: body + layers below (group 0); faces under a layer below: body only (1);
+        # faces inside the body: the asset alone (2) -- else what must be fixed could never be seen
+        group = np.zeros(f.shape[0], dtype=np.int64)
+        ov, of = [body.vertices], [body.faces.astype(np.int64)]
+        n = body.vertices.shape[0]
+        for lv, lf in occluders:
+            lv = np.asarray(lv, dtype=np.float64)
+            ov.append(lv)
+            of.append(np.asarray(lf, dtype=np.int64) + n)
+            n += lv.shape[0]
+            group[layer_relation(centroids, lv, lf, body, self.layer_band, self.device).under >= 0] = 1
+        group[body.query(centroids).sdf < 0] = 2
+        scenes = [(np.concatenate(ov), np.concatenate(of)), (body.vertices, body.faces.astype(np.int64))]
+        visible = visible_faces(v, f, scenes, group, self.directions, self.min_views)
         if not visible.any():
             raise ValueError("no asset triangle is visible from any camera direction")
         pv_, pf = v, f[visible]
@@ -261,9 +311,13 @@ class ProxyBuilder:
             raise ValueError("the proxy is empty after cleaning")
         pf = orient_away(pv_, pf, body)
         binding = VisualBinding.bind(v, pv_, pf, self.device)
+        below = np.clip(-binding.offset[:, 2], 0.0, self.max_depth)  # frame row 2: the normal, away from the body
+        depth = np.zeros(pv_.shape[0])
+        for k in range(3):
+            np.maximum.at(depth, pf[binding.face, k], np.where(binding.bary[:, k] > 0.1, below, 0.0))
         logger.info("proxy: %d/%d visual faces visible -> %d vertices, %d faces", visible.sum(), f.shape[0],
                     pv_.shape[0], pf.shape[0])
-        return Proxy(vertices=pv_, faces=pf, visible=visible, binding=binding)
+        return Proxy(vertices=pv_, faces=pf, visible=visible, binding=binding, depth=depth)
 
 
 def orient_away(vertices: np.ndarray, faces: np.ndarray, body: BodySDF) -> np.ndarray:

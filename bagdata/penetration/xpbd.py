@@ -9,12 +9,15 @@ Each iteration is one XPBD substep with its multipliers reset (Macklin et al. 20
 2. self-collision: vertex pairs found with a ``wp.HashGrid`` closer than ``min(radius, rest distance)``
    are pushed apart to it (pairs already closer at rest keep their rest distance);
 3. body collision: a vertex with negative body SDF is projected along the SDF normal to the
-   ``thickness`` margin (at most ``max_push`` per iteration) and flagged in contact; flagged
+   ``thickness`` margin (at most ``k * max_push`` in iteration k) and flagged in contact; flagged
    vertices are kept at the margin; position-based friction removes the tangential motion of the
    iteration (static below ``mu_static`` times the projection depth, else scaled by ``mu_kinetic``);
 4. layer collision: against already-solved layers (open meshes, any orientation): a vertex is under
    a layer when the ray from it along the body's outward normal hits the layer within
-   ``layer_band``; it is pushed along that normal past the hit plus ``layer_margin``.
+   ``layer_band``; it is pushed along that normal past the hit plus ``layer_margin``. Conversely a
+   layer vertex sticking out through a proxy triangle (the ray from it towards the body hits the
+   proxy) pushes that triangle out (vertex-triangle projection), so a coarse proxy cannot let the
+   finer layer below poke through between its vertices.
 
 No gravity, zero velocity between iterations; it stops when the largest per-iteration motion is
 below ``tolerance`` and no vertex is inside. The final positions are the new rest state
@@ -104,10 +107,11 @@ def _friction(x: wp.vec3, x_prev: wp.vec3, n: wp.vec3, depth: float, mu_s: float
 
 @wp.kernel
 def _body_collision_kernel(body: wp.uint64, x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3),
-                           margin: float, max_push: float, mu_s: float, mu_k: float,
-                           contact: wp.array(dtype=int), inside: wp.array(dtype=int)):
+                           margin0: float, extra: wp.array(dtype=float), max_push: float, mu_s: float,
+                           mu_k: float, contact: wp.array(dtype=int), inside: wp.array(dtype=int)):
     tid = wp.tid()
     p = x[tid]
+    margin = margin0 + extra[tid]
     q = wp.mesh_query_point_sign_normal(body, p, 1.0e6)
     if not q.result:
         return
@@ -117,12 +121,14 @@ def _body_collision_kernel(body: wp.uint64, x: wp.array(dtype=wp.vec3), x_prev: 
     sdf = s * dist
     if sdf < 0.0:
         contact[tid] = 1
-        wp.atomic_add(inside, 0, 1)
+        wp.atomic_add(inside, 0, 1)  # found inside
     if contact[tid] == 1 and sdf < margin:
         n = wp.mesh_eval_face_normal(body, q.face)
         if dist > 1.0e-7:
             n = (p - c) * (s / dist)
         depth = wp.min(margin - sdf, max_push)
+        if sdf + depth < 0.0:
+            wp.atomic_add(inside, 1, 1)  # still inside after this push
         p = p + n * depth
         x[tid] = _friction(p, x_prev[tid], n, depth, mu_s, mu_k)
 
@@ -143,23 +149,28 @@ def body_normal(body: wp.uint64, p: wp.vec3):
 @wp.func
 def depth_under_layer(body: wp.uint64, layer: wp.uint64, p: wp.vec3, band: float):
     """How far (metres) ``p`` lies under an open layer: the distance to the layer along the body's
-    outward normal at ``p`` (``x = depth``, within ``band``; -1 if the layer is not above ``p``),
-    and that normal (``yzw``)."""
+    outward normal at ``p`` (``x = depth``, within ``band``, where the body normal at the hit is
+    within 60 degrees of it; -1 if the layer is not above ``p``), and that normal (``yzw``)."""
     n = body_normal(body, p)
     if wp.length(n) == 0.0:
         return wp.vec4(-1.0, 0.0, 0.0, 0.0)
     up = wp.mesh_query_ray(layer, p, n, band)
     if up.result:
-        return wp.vec4(up.t, n[0], n[1], n[2])
+        # the hit must belong to the same stretch of body: a ray from the inside of an arm that
+        # crosses the air to the torso's layer does not make the arm "under" it
+        if wp.dot(body_normal(body, p + n * up.t), n) > 0.5:
+            return wp.vec4(up.t, n[0], n[1], n[2])
     return wp.vec4(-1.0, n[0], n[1], n[2])
 
 
 @wp.kernel
 def _layer_collision_kernel(body: wp.uint64, layer: wp.uint64, x: wp.array(dtype=wp.vec3),
-                            x_prev: wp.array(dtype=wp.vec3), margin: float, max_push: float, band: float,
-                            mu_s: float, mu_k: float, contact: wp.array(dtype=int), inside: wp.array(dtype=int)):
+                            x_prev: wp.array(dtype=wp.vec3), margin0: float, extra: wp.array(dtype=float),
+                            max_push: float, band: float, mu_s: float, mu_k: float, contact: wp.array(dtype=int),
+                            inside: wp.array(dtype=int)):
     tid = wp.tid()
     p = x[tid]
+    margin = margin0 + extra[tid]
     r = depth_under_layer(body, layer, p, band)
     n = wp.vec3(r[1], r[2], r[3])
     depth = float(0.0)
@@ -167,6 +178,8 @@ def _layer_collision_kernel(body: wp.uint64, layer: wp.uint64, x: wp.array(dtype
         contact[tid] = 1
         wp.atomic_add(inside, 0, 1)
         depth = r[0] + margin
+        if max_push < r[0]:
+            wp.atomic_add(inside, 1, 1)
     elif contact[tid] == 1 and wp.length(n) > 0.0:
         down = wp.mesh_query_ray(layer, p, -n, margin)
         if down.result:
@@ -174,6 +187,36 @@ def _layer_collision_kernel(body: wp.uint64, layer: wp.uint64, x: wp.array(dtype
     if depth > 0.0:
         depth = wp.min(depth, max_push)
         x[tid] = _friction(p + n * depth, x_prev[tid], n, depth, mu_s, mu_k)
+
+
+@wp.kernel
+def _layer_points_kernel(body: wp.uint64, proxy: wp.uint64, tris: wp.array(dtype=wp.vec3i),
+                         points: wp.array(dtype=wp.vec3), margin0: float, extra: wp.array(dtype=float),
+                         max_push: float, dx: wp.array(dtype=wp.vec3), count: wp.array(dtype=float)):
+    """A solved layer's vertex ``q`` must not stick out of the proxy: where the proxy lies between ``q``
+    and the body (a ray from ``q`` against the body normal hits it), the hit triangle is pushed out to
+    ``margin`` above ``q`` (vertex-triangle projection, barycentric weights)."""
+    tid = wp.tid()
+    q = points[tid]
+    b = wp.mesh_query_point_sign_normal(body, q, 1.0e6)
+    if not b.result or b.sign < 0.0:
+        return
+    c = wp.mesh_eval_position(body, b.face, b.u, b.v)
+    reach = wp.length(q - c)
+    if reach < 1.0e-7:
+        return
+    n = (q - c) / reach
+    hit = wp.mesh_query_ray(proxy, q, -n, reach)
+    if not hit.result:
+        return
+    t = tris[hit.face]
+    w = wp.vec3(hit.u, hit.v, 1.0 - hit.u - hit.v)
+    margin = margin0 + w[0] * extra[t[0]] + w[1] * extra[t[1]] + w[2] * extra[t[2]]
+    depth = wp.min(hit.t + margin, max_push)
+    s = depth / (w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    for k in range(3):
+        wp.atomic_add(dx, t[k], n * (s * w[k]))
+        wp.atomic_add(count, t[k], 1.0)
 
 
 def bending_pairs(faces: np.ndarray) -> np.ndarray:
@@ -203,7 +246,8 @@ def mesh_edges(faces: np.ndarray) -> np.ndarray:
 class SolveResult:
     """One XPBD solve. vertices: (P, 3) solved positions (the new rest state), metres.
     iterations: iterations run; converged: stopped on the tolerance with nothing inside;
-    inside_before / inside_after: proxy vertices inside a collider at the first / last iteration;
+    inside_before: proxy vertices found inside a collider (body or layer) at the first iteration;
+    inside_after: vertices still inside after the pushes of the last checked iteration;
     seconds: wall time of the solve (kernels already compiled)."""
 
     vertices: np.ndarray
@@ -223,8 +267,9 @@ class XPBDSolver:
     omega: Jacobi relaxation in (0, 2). friction_static, friction_kinetic: friction coefficients.
     self_radius: vertex-vertex self-collision distance (metres); 0 disables self-collision.
     layer_band: how far (metres) above a vertex a solved layer still counts as covering it.
-    max_push: the most (metres) a collision moves a vertex per iteration, so that deep vertices come
-        out gradually and self-collision can keep them from jumping through the layer above.
+    max_push: the most (metres) a collision moves a vertex in the first iteration (k times that in the
+        k-th), so that deep vertices come out gradually and self-collision can keep them from jumping
+        through the layer above, while no constraint can hold a vertex inside for long.
     max_iterations, tolerance: stop after this many iterations, or when no vertex moves more than
         ``tolerance`` metres in an iteration and nothing is inside; check_every: convergence check period.
     device: Warp device.
@@ -233,7 +278,7 @@ class XPBDSolver:
     def __init__(self, thickness: float = 0.002, layer_margin: float = 0.002, stretch_compliance: float = 0.0,
                  bend_compliance: float = 1e-6, dt: float = 1.0 / 60.0, omega: float = 1.0,
                  friction_static: float = 0.5, friction_kinetic: float = 0.3, self_radius: float = 0.004,
-                 layer_band: float = 0.05, max_push: float = 0.001,
+                 layer_band: float = 0.03, max_push: float = 0.001,
                  max_iterations: int = 400,
                  tolerance: float = 1e-6, check_every: int = 10, device: str = "cpu") -> None:
         if thickness < 0 or layer_margin < 0 or self_radius < 0:
@@ -262,12 +307,19 @@ class XPBDSolver:
         self.check_every = check_every
         self.device = device
 
-    def solve(self, vertices, faces, body: BodySDF, layers: list[wp.Mesh] = ()) -> SolveResult:
+    def solve(self, vertices, faces, body: BodySDF, layers: list[wp.Mesh] = (), extra_margin=None) -> SolveResult:
         """Solve the proxy ``vertices (P, 3), faces (G, 3)`` against ``body`` and solved ``layers``
-        (``wp.Mesh`` of open surfaces, see :func:`layer_mesh`).
-        The input positions are the rest state."""
+        (``wp.Mesh`` of open surfaces, see :func:`layer_mesh`). The input positions are the rest state.
+        Both directions are enforced against a layer: proxy vertices under it move out, and layer
+        vertices sticking out of a proxy triangle push that triangle out.
+
+        extra_margin: (P,) metres added to both margins per vertex (the depth of the visual mesh
+        below the proxy, :attr:`~bagdata.penetration.proxy.Proxy.depth`), or None."""
         x0 = as_points(vertices, "proxy vertices")
         f = as_faces(faces, x0.shape[0], "proxy faces")
+        extra_np = np.zeros(x0.shape[0]) if extra_margin is None else np.asarray(extra_margin, dtype=np.float64)
+        if extra_np.shape != (x0.shape[0],) or not np.isfinite(extra_np).all() or (extra_np < 0).any():
+            raise ValueError(f"extra_margin must be ({x0.shape[0]},) finite and >= 0, got shape {extra_np.shape}")
         dev = self.device
         t0 = time.perf_counter()
         n = x0.shape[0]
@@ -285,7 +337,12 @@ class XPBDSolver:
         dx = wp.zeros(n, dtype=wp.vec3, device=dev)
         count = wp.zeros(n, dtype=float, device=dev)
         contact = wp.zeros(n, dtype=int, device=dev)
-        inside = wp.zeros(1, dtype=int, device=dev)
+        inside = wp.zeros(2, dtype=int, device=dev)  # found inside, still inside after the push
+        extra = wp.array(extra_np.astype(np.float32), dtype=float, device=dev)
+        proxy_mesh = tris = None
+        if layers:
+            proxy_mesh = wp.Mesh(points=x, indices=wp.array(f.ravel(), dtype=wp.int32, device=dev))
+            tris = wp.array(f, dtype=wp.vec3i, device=dev)
         grid = None
         if self.self_radius > 0:
             grid = wp.HashGrid(64, 64, 64, device=dev)
@@ -302,24 +359,37 @@ class XPBDSolver:
                 wp.launch(_self_collision_kernel, dim=n, inputs=[grid.id, x, x_rest, self.self_radius],
                           outputs=[dx, count], device=dev)
                 wp.launch(_apply_kernel, dim=n, inputs=[x, dx, count, 1.0], device=dev)
+            if proxy_mesh is not None:
+                proxy_mesh.refit()
+                for layer in layers:
+                    wp.launch(_layer_points_kernel, dim=layer.points.shape[0],
+                              inputs=[body.mesh_id, proxy_mesh.id, tris, layer.points, self.layer_margin, extra,
+                                      self.max_push * it], outputs=[dx, count], device=dev)
+                wp.launch(_apply_kernel, dim=n, inputs=[x, dx, count, 1.0], device=dev)
             inside.zero_()
-            wp.launch(_body_collision_kernel, dim=n, inputs=[body.mesh_id, x, x_prev, self.thickness, self.max_push,
-                                                             self.mu_s, self.mu_k], outputs=[contact, inside], device=dev)
+            push = self.max_push * it  # gradual at first, so self-collision can follow; unbounded later
+            wp.launch(_body_collision_kernel, dim=n, inputs=[body.mesh_id, x, x_prev, self.thickness, extra,
+                                                             push, self.mu_s, self.mu_k], outputs=[contact, inside], device=dev)
             for layer in layers:
                 wp.launch(_layer_collision_kernel, dim=n,
-                          inputs=[body.mesh_id, layer.id, x, x_prev, self.layer_margin, self.max_push, self.layer_band,
+                          inputs=[body.mesh_id, layer.id, x, x_prev, self.layer_margin, extra, push,
+                                  self.layer_band,
                                   self.mu_s, self.mu_k], outputs=[contact, inside], device=dev)
             if it == 1:
                 inside_before = int(inside.numpy()[0])
             if it % self.check_every == 0 or it == self.max_iterations:
-                inside_now = int(inside.numpy()[0])
+                inside_now = int(inside.numpy()[1])
                 cur = x.numpy()
                 moved = float(np.abs(cur - check).max()) / self.check_every
                 check = cur
+                logger.debug("xpbd iteration %d: %d inside, largest motion %.3g m", it, inside_now, moved)
                 if inside_now == 0 and moved < self.tolerance:
                     converged = True
                     break
-        out = x.numpy().astype(np.float64)
+        x32 = x.numpy()
+        x0_32 = x0.astype(np.float32)
+        same = (x32 == x0_32).all(1)
+        out = np.where(same[:, None], x0, x32.astype(np.float64))  # untouched vertices keep their exact input
         seconds = time.perf_counter() - t0
         logger.info("xpbd: %d vertices, %d iterations (converged %s), inside %d -> %d, %.2f s", n, it, converged,
                     inside_before, inside_now, seconds)
