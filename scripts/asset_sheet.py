@@ -1,11 +1,13 @@
-"""Render one asset retargeted onto 6 sampled anny bodies into one PNG sheet (front and back views).
+"""Render one asset (or an outfit) retargeted onto 6 sampled anny bodies into one PNG sheet.
 
     python scripts/asset_sheet.py --asset makehuman/male_casualsuit02 --out out/sheets/suit.png
     python scripts/asset_sheet.py --asset builtin/skirt --source builtin --out out/sheets/skirt.png
+    python scripts/asset_sheet.py --source builtin --asset builtin/tshirt --asset builtin/trousers \
+        --asset builtin/shoes --asset builtin/haircap --out out/sheets/outfit.png   # layered by z_depth
 
 Shaded with the exact ray caster (:mod:`bagdata.raycast`): body grey, asset in its colour, a
-headlight plus ambient term. Each column is one body: its phenotypes, arm pose and the asset's
-inside fraction are printed under it.
+headlight plus ambient term. Each column is one body: its phenotypes, arm pose and the largest
+inside fraction of its assets are printed under it.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ def shaded_view(vertices: np.ndarray, faces: np.ndarray, face_colour: np.ndarray
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--asset", required=True, help="asset id, e.g. makehuman/fedora or builtin/skirt")
+    ap.add_argument("--asset", required=True, action="append", help="asset id (repeat for an outfit)")
     ap.add_argument("--source", choices=["makehuman", "builtin"], default="makehuman",
                     help="which conf/assets/*.yaml library holds it")
     ap.add_argument("--out", required=True, help="PNG path")
@@ -64,7 +66,7 @@ def main(argv: list[str] | None = None) -> None:
     model = instantiate(body_cfg.body.model)
     lib_cfg = asset_cfg.assets.library
     library = instantiate(lib_cfg, builtin={"body_model": model}) if args.source == "builtin" else instantiate(lib_cfg)
-    asset = library[args.asset]
+    assets = [library[a] for a in args.asset]
     retargeter = instantiate(asset_cfg.assets.retargeter)(body_model=model)
 
     from bagdata.body.sampling import sample_bodies
@@ -73,22 +75,26 @@ def main(argv: list[str] | None = None) -> None:
                            6, seed=args.seed)
     with torch.no_grad():
         bodies = model.forward_params(params)
-    binding = retargeter.bind(asset)
+    from bagdata.outfit import dress
+
     skin = bodies.skin_faces.numpy()
     panels, labels = [], []
     for i, p in enumerate(params):
-        r = retargeter.retarget(binding, bodies, i)
-        verts = np.concatenate([bodies.vertices[i].numpy(), r.vertices])
-        faces = np.concatenate([skin, r.faces + bodies.vertices.shape[1]])
-        colour = np.concatenate([np.tile(BODY_GREY, (len(skin), 1)), np.tile(asset.colour, (len(r.faces), 1))])
+        outfit = dress(retargeter, assets, bodies, i)
+        verts, faces, owner = outfit.merged()
+        colours = np.stack([it.colour for it in outfit.items])[owner]
+        verts = np.concatenate([bodies.vertices[i].numpy(), verts])
+        faces = np.concatenate([skin, faces + bodies.vertices.shape[1]])
+        colour = np.concatenate([np.tile(BODY_GREY, (len(skin), 1)), colours])
         panels.append([shaded_view(verts, faces, colour, v, args.resolution) for v in (0, 2)])
         pheno = [f"{k[:3]} {v:.2f}" for k, v in zip(model.shape_labels, p.shape)]
+        inside = max(it.retargeted.quality.inside_fraction for it in outfit.items)
         labels.append(f"{' '.join(pheno[:3])}\n{' '.join(pheno[3:])}\n"
-                      f"arm {p.arm_lambda:.2f}  inside {100 * r.quality.inside_fraction:.2f}%")
+                      f"arm {p.arm_lambda:.2f}  inside {100 * inside:.2f}%")
     from bagdata.preview import body_sheet
 
-    sheet = body_sheet(panels, labels, f"{asset.id} ({asset.category}, z_depth {asset.z_depth}) on 6 anny bodies, "
-                                       f"seed {args.seed}: front / back")
+    names = ", ".join(f"{a.id} ({a.category}, z {a.z_depth})" for a in assets)
+    sheet = body_sheet(panels, labels, f"{names} on 6 anny bodies, seed {args.seed}: front / back")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     sheet.save(out)

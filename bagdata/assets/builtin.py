@@ -39,7 +39,9 @@ class GarmentSpec:
     name: unique name (id ``builtin/<name>``); category: see :data:`~bagdata.assets.types.CATEGORIES`;
     z_depth: layer depth; shell: one of :data:`~bagdata.assets.makehuman.HELPER_SHELLS`;
     joints: joint-name prefixes whose skinning weights select the region (``"upperarm01"`` matches
-    both sides); min_weight: weight sum for a vertex to belong; offset: metres along the shell normal.
+    both sides); min_weight: weight sum for a vertex to belong; offset: metres along the shell normal;
+    max_forward_normal: keep only vertices whose unit normal has a forward (+Z) component at most
+    this (1 keeps all; a hair cap uses it to leave the face free).
     """
 
     name: str
@@ -49,6 +51,7 @@ class GarmentSpec:
     joints: tuple[str, ...]
     min_weight: float
     offset: float
+    max_forward_normal: float = 1.0
 
 
 class BuiltinGarments:
@@ -68,7 +71,8 @@ class BuiltinGarments:
         self.joint_names = tuple(body_model.joint_names)
         self.specs = tuple(g if isinstance(g, GarmentSpec) else GarmentSpec(
             name=str(g["name"]), category=str(g["category"]), z_depth=int(g["z_depth"]), shell=str(g["shell"]),
-            joints=tuple(str(j) for j in g["joints"]), min_weight=float(g["min_weight"]), offset=float(g["offset"]))
+            joints=tuple(str(j) for j in g["joints"]), min_weight=float(g["min_weight"]), offset=float(g["offset"]),
+            max_forward_normal=float(g.get("max_forward_normal", 1.0)))
             for g in garments)
         names = [s.name for s in self.specs]
         if len(set(names)) != len(names):
@@ -99,6 +103,7 @@ class BuiltinGarments:
     def _garment(self, spec: GarmentSpec, base: np.ndarray, shell_faces: np.ndarray, normals: np.ndarray,
                  scale_refs) -> Asset:
         member = self.weights[:, self._joint_ids(spec.joints)].sum(1) >= spec.min_weight
+        member &= normals[:, 2] <= spec.max_forward_normal
         faces = shell_faces[member[shell_faces].all(1)]
         used = np.unique(faces)
         remap = np.full(base.shape[0], -1, dtype=np.int64)

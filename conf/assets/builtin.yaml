@@ -19,7 +19,7 @@ library:
       - {name: skirt, category: bottom, z_depth: 35, shell: helper-skirt, min_weight: 0.5, offset: 0.003,
          joints: [spine04, spine05, pelvis, upperleg]}
       - {name: haircap, category: hair, z_depth: 50, shell: helper-hair, min_weight: 0.5, offset: 0.004,
-         joints: [head]}
+         joints: [head], max_forward_normal: 0.6}
       - {name: socks, category: socks, z_depth: 5, shell: helper-tights, min_weight: 0.5, offset: 0.002,
          joints: [foot, toe, lowerleg02]}
       - {name: shoes, category: shoes, z_depth: 10, shell: helper-tights, min_weight: 0.5, offset: 0.008,
