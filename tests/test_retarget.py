@@ -77,10 +77,10 @@ def test_same_body_reproduces_mhclo_assets(anny_body, library, mode):
 def test_generic_round_trip(anny_body, retargeter, tmp_path):
     """Register on A, retarget to B, save as a B asset, retarget back to A: identity within 1 mm."""
     verts, faces = _top_asset(anny_body, BODY_A)
-    a = load_generic_asset(write_generic_asset(tmp_path / "a.ply", verts, faces, BODY_A, "top"))
+    a = load_generic_asset(write_generic_asset(tmp_path / "a.obj", verts, faces, BODY_A, "top"))
     on_b = retargeter.retarget(retargeter.bind(a), anny_body.forward_params([BODY_B]))
     assert np.abs(on_b.vertices - a.vertices).max() > 0.05  # B really is another body
-    b = load_generic_asset(write_generic_asset(tmp_path / "b.ply", on_b.vertices, faces, BODY_B, "top"))
+    b = load_generic_asset(write_generic_asset(tmp_path / "b.glb", on_b.vertices, faces, BODY_B, "top"))
     back = retargeter.retarget(retargeter.bind(b), anny_body.forward_params([BODY_A]))
     err = np.linalg.norm(back.vertices - a.vertices, axis=1)
     assert err.max() < 1e-3, f"round trip error {err.max() * 1000:.2f} mm"
