@@ -82,13 +82,15 @@ class Binding:
 
     asset_id, faces (F, 3) int64: the asset's identity and triangles.
     triangles: (N, 3) int64 body vertex indices; weights: (N, 3) float64 (sum 1).
-    local_offsets: (N, 3) float64 metres, in each triangle's local frame on the source rest mesh.
-    frame_ok: (N,) bool, False where the triangle is degenerate (offset kept in world axes).
+    local_offsets: (N, 3) float64 metres, in the smooth local frame at each anchor on the source rest
+        mesh (:func:`~bagdata.assets.surface.surface_frames`).
+    frame_ok: (N,) bool, False where the interpolated normal vanishes (offset kept in world axes).
     skinning_weights: (N, J) float64, non-negative, rows sum to 1.
     matched: (N,) bool, vertices whose weights came straight from the body (the rest inpainted).
     mhclo_offsets_dm: (N, 3) MakeHuman offsets (decimetres) for ``mhclo_offsets="makehuman"``, else None.
     scale_refs: the ``.mhclo`` scale references, or None.
-    source_distance: (N,) float64 metres, signed distance of each vertex to its source body (NaN for MakeHuman).
+    source_distance: (N,) float64 metres, signed distance of each vertex to its source body's skin
+        (posed source body; the base mesh for MakeHuman), before any clearance repair.
     """
 
     asset_id: str
