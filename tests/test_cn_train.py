@@ -47,10 +47,10 @@ def test_two_steps_train_only_the_controlnet_and_write_checkpoint_and_final(tmp_
 
 def test_resume_gives_the_next_loss_of_an_uninterrupted_run(tmp_path, shards):
     train_urls, _ = shards
-    common = ("train.checkpoint_every=2", "train.grad_accum=2", "train.batch_size=1")
+    common = ("train.checkpoint_every=2", "train.batch_size=1")  # accumulation: see test_mv_train
     full = run(_cfg(tmp_path / "full", train_urls, "train.max_steps=3", *common))
     run(_cfg(tmp_path / "part", train_urls, "train.max_steps=2", *common))
-    assert json.loads((tmp_path / "part/checkpoints/step-00000002/train_state.json").read_text())["batches"] == 4
+    assert json.loads((tmp_path / "part/checkpoints/step-00000002/train_state.json").read_text())["batches"] == 2
     resumed = run(_cfg(tmp_path / "part", train_urls, "train.max_steps=3", "resume=latest", *common))
     assert resumed.start_step == 2
     assert resumed.losses[3] == pytest.approx(full.losses[3], rel=1e-6, abs=1e-8)

@@ -49,6 +49,12 @@ class ReferenceUNet(torch.nn.Module):
         *noised, scaled* condition latent (:func:`noise_reference`), or None for the stock UNet.
         The residuals (ControlNet outputs) are added in the read pass only. Returns (B, C, H, W).
         """
+        dtype = self.unet.dtype  # a frozen half-precision UNet under an fp32 ControlNet: run it in its dtype
+        sample = sample.to(dtype)
+        if down_block_additional_residuals is not None:
+            down_block_additional_residuals = [d.to(dtype) for d in down_block_additional_residuals]
+        if mid_block_additional_residual is not None:
+            mid_block_additional_residual = mid_block_additional_residual.to(dtype)
         if reference_latents is None:
             return self.unet(sample, timestep, encoder_hidden_states,
                              down_block_additional_residuals=down_block_additional_residuals,
@@ -59,7 +65,7 @@ class ReferenceUNet(torch.nn.Module):
         store: dict = {}  # shared by both passes; two states so a checkpoint recompute replays its own mode
         trainable = torch.is_grad_enabled() and any(p.requires_grad for p in self.unet.parameters())
         with torch.set_grad_enabled(trainable):
-            self.unet(reference_latents.to(sample.dtype), timestep, encoder_hidden_states,
+            self.unet(reference_latents.to(dtype), timestep, encoder_hidden_states,
                       cross_attention_kwargs={REFERENCE_KWARG: ReferenceState("write", store)})
         read = ReferenceState("read", store)
         return self.unet(sample, timestep, encoder_hidden_states, cross_attention_kwargs={REFERENCE_KWARG: read},
