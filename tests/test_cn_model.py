@@ -77,3 +77,30 @@ def test_embedding_must_match_the_vae_and_control_range(parts):
         check_control(xyz * 2 - 1, 4, 64)
     with pytest.raises(ValueError, match="64x64"):
         check_control(xyz[..., :32, :32], 4, 64)
+
+
+def test_frozen_unet_in_eval_mode_noises_the_reference_as_its_own_training(tmp_path):
+    """At init the ControlNet task's loss (UNet frozen, eval()) equals the multiview task's (UNet training)."""
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    from bagdata.reader import ReaderOptions, make_loader
+    from bagtrain.tasks.controlnet import ControlNetTask
+    from bagtrain.tasks.multiview import MultiviewTask, ValidationSettings
+    from tiny_shards import write_tiny_shards
+
+    cfg = compose("train_cn", ["model=tiny"])
+    c = instantiate(cfg.model).load(ZeroScalings())
+    batch = next(iter(make_loader(write_tiny_shards(tmp_path, 2), ReaderOptions(batch_size=2))))
+    mv = MultiviewTask(c, ZeroScalings(cfg_dropout=0.5), ValidationSettings(), 64, 32)
+    mv_model = mv.trainable_module()
+    with torch.no_grad():
+        expected = mv.loss(mv_model, batch, torch.Generator().manual_seed(3))
+    cn = ControlNetTask(c, ZeroScalings(cfg_dropout=0.5), ValidationSettings(), 64, 32, instantiate(cfg.controlnet))
+    cn_model = cn.trainable_module()
+    assert not c.unet.training and cn_model.training
+    got = cn.loss(cn_model, batch, torch.Generator().manual_seed(3))
+    torch.testing.assert_close(got, expected, rtol=1e-6, atol=0)
+    got.backward()
+    assert all(p.grad is None for p in c.unet.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in cn_model.controlnet_down_blocks.parameters())
