@@ -31,7 +31,7 @@ import tarfile
 import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 from PIL import Image
@@ -205,12 +205,14 @@ def encode_sample(sample: Sample) -> dict[str, bytes]:
     return files
 
 
-def write_shard(path: str | Path, samples: Iterable[Sample | dict[str, bytes]]) -> int:
+def write_shard(path: str | Path, samples: Iterable[Sample | dict[str, bytes]],
+                before_rename: Callable[[int], None] | None = None) -> int:
     """Write one whole shard atomically; returns the number of samples written.
 
     ``samples``: :class:`Sample` objects or already-encoded ``{"__key__": ..., ext: bytes}`` dicts.
     The tar is written to ``<path>.tmp-<pid>`` and renamed onto ``path`` only when complete, so a
-    killed writer never leaves a partial ``.tar``. Duplicate keys raise ``ValueError``.
+    killed writer never leaves a partial ``.tar``. ``before_rename(num_samples)`` runs between the
+    two (e.g. to write a log that must exist whenever the shard does). Duplicate keys raise ``ValueError``.
     """
     path = Path(path)
     if not _SHARD_RE.match(path.name):
@@ -233,6 +235,8 @@ def write_shard(path: str | Path, samples: Iterable[Sample | dict[str, bytes]]) 
             tar.close()
             fh.flush()
             os.fsync(fh.fileno())
+        if before_rename is not None:
+            before_rename(len(seen))
         os.replace(tmp, path)
     finally:
         if tmp.exists():

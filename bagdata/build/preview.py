@@ -57,11 +57,13 @@ def contact_sheet(shard_paths: list[Path], num_samples: int, height: int, title:
     if not rows:
         return None
     font = ImageFont.load_default(size=12)
-    label_h, top = 16, 22
-    w = rows[0].shape[1]
+    title_lines = title.split("\n")
+    label_h, top = 16, 6 + 15 * len(title_lines)
+    w = max(rows[0].shape[1], 420)
     sheet = Image.new("RGB", (w, top + len(rows) * (height + label_h)), "white")
     draw = ImageDraw.Draw(sheet)
-    draw.text((4, 4), title, fill="black", font=font)
+    for k, line in enumerate(title_lines):
+        draw.text((4, 4 + 15 * k), line, fill="black", font=font)
     for i, (row, label) in enumerate(zip(rows, labels)):
         y = top + i * (height + label_h)
         draw.text((4, y + 1), label, fill="black", font=font)
@@ -75,7 +77,8 @@ def write_previews(out_dir: str | Path, num_samples: int, height: int) -> list[P
     written = []
     for split in S.SPLITS:
         sheet = contact_sheet(S.list_shards(out_dir, split), num_samples, height,
-                              f"{split}: cond | rgb 2x2 (front left / back right) | xyz 2x2 (canonical XYZ as colour)")
+                              f"{split}: cond | rgb 2x2 | xyz 2x2 (canonical XYZ as colour)\n"
+                              "tiles: front left / back right")
         if sheet is not None:
             (out_dir / "preview").mkdir(exist_ok=True)
             path = out_dir / "preview" / f"{split}.png"

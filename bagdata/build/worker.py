@@ -114,12 +114,15 @@ class BuildWorker:
                 on_sample()
         t = time.perf_counter()
         size = sum(len(v) for f in encoded for k, v in f.items() if k != "__key__")
-        result = ShardResult(task.name, task.split, False, len(encoded), tuple(failures), seconds, size)
         log = log_path(self.out_dir, task.name)
         log.parent.mkdir(parents=True, exist_ok=True)
-        _write_atomic(log, json.dumps(result.to_dict(), indent=1).encode())
-        S.write_shard(path, encoded)
-        seconds["write"] += time.perf_counter() - t
+
+        def write_log(_: int) -> None:  # the tar is complete, not yet renamed: the log lands first
+            seconds["write"] += time.perf_counter() - t
+            result = ShardResult(task.name, task.split, False, len(encoded), tuple(failures), seconds, size)
+            _write_atomic(log, json.dumps(result.to_dict(), indent=1).encode())
+
+        S.write_shard(path, encoded, before_rename=write_log)
         return ShardResult(task.name, task.split, False, len(encoded), tuple(failures), seconds, size)
 
     # -- samples -----------------------------------------------------------------------------
