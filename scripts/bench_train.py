@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import gc
 import itertools
 import statistics
 import sys
@@ -119,8 +120,9 @@ def plain_step_times(task_name: str, task, batches, settings) -> tuple[list[floa
                 down = mid = None
                 if controlnet is not None:
                     down, mid = trained(noisy, t, ehs, controlnet_cond=batch.xyz, return_dict=False)
+                    down, mid = [d.to(wdt) for d in down], mid.to(wdt)  # as train_controlnet.py does
                 model = unet if controlnet is not None else trained
-                pred = model(noisy, t, ehs, cross_attention_kwargs={REFERENCE_KWARG: ReferenceState("read", store)},
+                pred = model(noisy.to(model.dtype), t, ehs, cross_attention_kwargs={REFERENCE_KWARG: ReferenceState("read", store)},
                              down_block_additional_residuals=down, mid_block_additional_residual=mid).sample
                 target = noise_scheduler.get_velocity(latents, noise, t)
                 loss = F.mse_loss(pred.float(), target.float())
@@ -144,31 +146,41 @@ def main(argv=None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", choices=["mv", "cn"], default="mv")
-    p.add_argument("--sd2", action="store_true", help="SD2-size random model on a CUDA GPU")
-    p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--sd2", action="store_true",
+                   help="CUDA only: --model sd2_random --view 320 --batch-size 8 --mixed-precision bf16 "
+                        "--gradient-checkpointing")
+    p.add_argument("--model", choices=["tiny", "sd2_random"], default="tiny")
+    p.add_argument("--view", type=int, default=32, help="pixels per view (the frame is twice that)")
+    p.add_argument("--batch-size", type=int, default=2)
+    p.add_argument("--mixed-precision", choices=["no", "fp16", "bf16"], default="no")
+    p.add_argument("--gradient-checkpointing", action="store_true")
+    p.add_argument("--steps", type=int, default=20)
     p.add_argument("--warmup", type=int, default=2)
-    p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--repeats", type=int, default=3, help="alternate trainer/plain this many times")
     p.add_argument("--threads", type=int, default=1, help="CPU threads (a shared machine times steadier with 1)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
-    if args.sd2 and not torch.cuda.is_available():
-        print("--sd2 needs a CUDA GPU (SD2-size UNet, bf16, batch 8, 640^2 frames); none here. "
-              "Run without --sd2 for the tiny CPU ratio.", file=sys.stderr)
-        return 2
-    model, view = ("sd2_random", 320) if args.sd2 else ("tiny", 32)
-    bs = args.batch_size or (8 if args.sd2 else 2)
-    steps = args.steps or 20
+    if args.sd2:
+        if not torch.cuda.is_available():
+            print("--sd2 needs a CUDA GPU (SD2-size UNet, bf16, batch 8, 640^2 frames); none here. "
+                  "Run without --sd2 for the tiny CPU ratio.", file=sys.stderr)
+            return 2
+        args.model, args.view, args.batch_size = "sd2_random", 320, 8
+        args.mixed_precision, args.gradient_checkpointing = "bf16", True
+    if args.steps <= args.warmup:
+        raise SystemExit(f"--steps ({args.steps}) must exceed --warmup ({args.warmup})")
+    model, view, bs, steps, cuda = args.model, args.view, args.batch_size, args.steps, torch.cuda.is_available()
     settings = TrainSettings(max_steps=steps, batch_size=bs, lr=1e-5, warmup_steps=0, checkpoint_every=10**6,
-                             validate_every=10**6, log_every=10**6, mixed_precision="bf16" if args.sd2 else "no",
-                             gradient_checkpointing=args.sd2)
+                             validate_every=10**6, log_every=10**6, mixed_precision=args.mixed_precision,
+                             gradient_checkpointing=args.gradient_checkpointing)
     batches = make_batches(4, bs, view)
     _, base = build_task(args.task, model, view)
     pooled = {"trainer": ([], []), "plain": ([], [])}  # (wall, cpu) per-step times over the alternations
     for _ in range(args.repeats):
         for kind in ("trainer", "plain"):
             _, task = build_task(args.task, model, view, components=copy.deepcopy(base.c))
-            if args.sd2:
+            gc.collect()
+            if cuda:
                 torch.cuda.empty_cache()
                 torch.cuda.reset_peak_memory_stats()
             with tempfile.TemporaryDirectory() as tmp:
@@ -177,7 +189,7 @@ def main(argv=None) -> int:
             pooled[kind][0].extend(wall[args.warmup:])
             pooled[kind][1].extend(cpu[args.warmup:])
             med = statistics.median(wall[args.warmup:])
-            extra = f", peak {torch.cuda.max_memory_allocated() / 2**30:.1f} GiB" if args.sd2 else ""
+            extra = f", peak {torch.cuda.max_memory_allocated() / 2**30:.1f} GiB" if cuda else ""
             print(f"{args.task} {model} {kind:7s}: {med * 1000:8.1f} ms/step wall ({1 / med:.2f} it/s), "
                   f"{statistics.median(cpu[args.warmup:]) * 1000:8.1f} ms/step CPU{extra}")
             del task
@@ -185,7 +197,8 @@ def main(argv=None) -> int:
     cpu_ratio = statistics.median(pooled["trainer"][1]) / statistics.median(pooled["plain"][1])
     device = "cuda:" + torch.cuda.get_device_name() if torch.cuda.is_available() else f"cpu ({args.threads} thread)"
     print(f"{args.task} {model}: step-time ratio trainer / plain loop = {wall_ratio:.3f} wall, {cpu_ratio:.3f} CPU "
-          f"time (goal <= 1.0); batch {bs}, {2 * view}^2 frames, {steps} steps x {args.repeats} alternations, {device}")
+          f"time (goal <= 1.0); batch {bs}, {2 * view}^2 frames, mixed precision {args.mixed_precision}, "
+          f"checkpointing {args.gradient_checkpointing}, {steps} steps x {args.repeats} alternations, {device}")
     return 0
 
 
