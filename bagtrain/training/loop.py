@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class TrainResult:
-    """What a run did: per-step losses (index i = step i+1 of this process), step wall times, folders."""
+    """What a run did: the mean loss of every optimizer step it ran (gathered over processes), step times, folders."""
 
     losses: dict = field(default_factory=dict)  # step -> mean loss of that optimizer step
     step_seconds: list = field(default_factory=list)
@@ -70,6 +70,8 @@ def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_d
     optimizer = make_optimizer([p for p in model.parameters() if p.requires_grad], s)
     sched = get_scheduler(s.lr_scheduler, optimizer, num_warmup_steps=s.warmup_steps * acc.num_processes,
                           num_training_steps=s.max_steps * acc.num_processes)
+    if acc.state.deepspeed_plugin is not None:  # no dataloader goes through prepare: tell DeepSpeed the batch
+        acc.state.deepspeed_plugin.deepspeed_config["train_micro_batch_size_per_gpu"] = s.batch_size
     model, optimizer, sched = acc.prepare(model, optimizer, sched)
     task.place_frozen(acc.device, weight_dtype)
     ema = EMAModel(acc.unwrap_model(model).parameters(), decay=s.ema_decay) if s.ema else None
