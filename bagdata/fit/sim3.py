@@ -197,16 +197,18 @@ class Sim3Fitter:
             raise ValueError("the target masks are empty")
         mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64), process=False)
         gen = torch.Generator().manual_seed(self.seed)
+        # Every level draws its own systematic samples (independent sample noise between levels).
         samples = [sample_surface(mesh.vertices, mesh.faces, lv.samples, gen) for lv in self.levels]
         centre = samples[-1].points.double().mean(0).float()
         yaw = torch.deg2rad(torch.tensor(self.yaw_restarts_deg))
         omega = torch.stack([torch.zeros_like(yaw), yaw, torch.zeros_like(yaw)], -1)
-        weights0 = layer_weights(mesh, samples[0], axis_angle_to_matrix(omega), self.gain)
-        log_s, trans = self._initialise(samples[0], weights0, centre, omega, target)
+        weights = layer_weights(mesh, samples[0], axis_angle_to_matrix(omega), self.gain)
+        log_s, trans = self._initialise(samples[0], weights, centre, omega, target)
         iterations = 0
         chosen = 0
         for k, (lv, smp) in enumerate(zip(self.levels, samples)):
-            weights = weights0 if k == 0 else layer_weights(mesh, smp, axis_angle_to_matrix(omega), self.gain)
+            if k > 0:  # layer counts along the current rotation's view lines
+                weights = layer_weights(mesh, smp, axis_angle_to_matrix(omega), self.gain)
             soft = soften_masks(_downsample(target, lv.resolution), lv.sigma_px, self.gain)
             crop = None if k == 0 else self._crop(soft)  # later levels start near the target
             render = SilhouetteRenderer(lv.resolution, lv.sigma_px, crop)
