@@ -123,8 +123,8 @@ class CondAugment:
 
 @dataclass(frozen=True)
 class RgbViews:
-    """rgba: (4, R, R, 4) float32 on [0, 1], straight alpha = coverage; depth: (4, R, R) float32 metres
-    from the camera plane (0 where uncovered)."""
+    """rgba: (4, R, R, 4) float32 on [0, 1], straight alpha = coverage, background colour (white)
+    where alpha is 0; depth: (4, R, R) float32 metres from the camera plane (0 where uncovered)."""
 
     rgba: np.ndarray
     depth: np.ndarray
@@ -310,7 +310,9 @@ class RigRenderer:
         for v in views:
             self._place(scene, cam, lights, v)
             color, d = self._render(self._offscreen, scene, flags, res)
-            rgba.append(unpremultiply(color.astype(np.float32) / 255.0))
+            straight = unpremultiply(color.astype(np.float32) / 255.0)
+            straight[straight[..., 3] == 0, :3] = C.BACKGROUND_RGB  # readers that drop alpha see white
+            rgba.append(straight)
             depth.append(orthographic_depth(d, C.RIG_ZNEAR, C.RIG_ZFAR))  # workaround 2
         return RgbViews(rgba=np.stack(rgba), depth=np.stack(depth))
 
@@ -386,6 +388,7 @@ class RigRenderer:
         img = self.render_rgb(meshes, lighting=lighting, resolution=res, views=(0,)).rgba[0]
         if res != self.cond_resolution:
             img = resize_rgba(img, self.cond_resolution)
+            img[img[..., 3] == 0, :3] = C.BACKGROUND_RGB
         return img
 
     def close(self) -> None:

@@ -65,12 +65,15 @@ def rig_metadata(resolution: int) -> dict:
 
 @dataclass(frozen=True)
 class AssetRef:
-    """One asset of a sample: its library id, category, layer depth and source library."""
+    """One asset of a sample: its library id, category, layer depth and source, and how it sits on
+    the body after retargeting (share of its vertices inside the body, deepest one in metres)."""
 
     id: str
     category: str
     layer: int
     source: str
+    inside_fraction: float | None = None
+    max_depth: float | None = None
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,8 @@ outfit:
   _target_: bagdata.build.plan.OutfitSampler
   max_assets: 3           # assets per sample: 1..max_assets of different categories
   single_probability: 0.5 # probability of a single asset (else an outfit)
-max_inside_fraction: 0.5  # a retargeted asset with more vertices inside the body is a failed sample
+check_quality: true       # signed-distance check of every retargeted asset (stored in meta.json)
+max_inside_fraction: 0.5  # with check_quality: an asset with more vertices inside the body fails its sample
 preview:
   samples: 8              # samples per split in preview/ contact sheets
   resolution: 160         # pixels per view in the sheets

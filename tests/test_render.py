@@ -92,6 +92,7 @@ def test_rgb_alpha_depth_and_background(renderer, posed):
         inner = alpha[v] > 0.999
         assert (inner <= hits[v].mask | _dilate(hits[v].mask)).all()  # alpha = coverage
         assert (alpha[v][~_dilate(hits[v].mask)] == 0).all()
+        assert (views.rgba[v][alpha[v] == 0][:, :3] == 1).all()  # white where nothing is drawn
         # workaround 2: orthographic depth equals the ray-cast distance from the camera plane
         origins, d = C.pixel_rays(v, R)
         pts = raycast.RayHits(hits[v].face, hits[v].bary).interpolate(faces, verts)

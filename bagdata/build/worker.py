@@ -26,6 +26,7 @@ from omegaconf import OmegaConf
 from bagdata import shards as S
 from bagdata.build.plan import SamplePlan, ShardTask
 from bagdata.render import RenderMesh
+from bagdata.sdf import BodySDF
 
 logger = logging.getLogger(__name__)
 
@@ -90,6 +91,7 @@ class BuildWorker:
             self.retargeter = self.retargeter(body_model=self.body)
         self.renderer = instantiate(cfg.render)
         self.max_inside_fraction = float(cfg.max_inside_fraction)
+        self.check_quality = bool(cfg.check_quality)
         self.canonical = self.body.canonical_xyz().detach().cpu().numpy().astype(np.float64)
         self.skin_faces = self.body.skin_faces.detach().cpu().numpy()
 
@@ -137,9 +139,11 @@ class BuildWorker:
         t1 = time.perf_counter()
         meshes, refs = [], []
         try:
+            sdf = BodySDF(verts, self.skin_faces) if self.check_quality else None  # one per body, all its assets
             for asset_id in plan.asset_ids:
                 asset = self.library[asset_id]
-                moved = self.retargeter.retarget(self.retargeter.bind(asset), body, 0, quality=True)
+                moved = self.retargeter.retarget(self.retargeter.bind(asset), body, 0, quality=self.check_quality,
+                                                 sdf=sdf)
                 q = moved.quality
                 if q is not None and q.inside_fraction > self.max_inside_fraction:
                     raise ValueError(f"{asset_id}: {q.inside_fraction:.0%} of its vertices inside the body "
@@ -147,7 +151,9 @@ class BuildWorker:
                 if not np.isfinite(moved.vertices).all():
                     raise ValueError(f"{asset_id}: retargeted vertices are not finite")
                 meshes.append(RenderMesh(moved.vertices, moved.faces, tuple(float(c) for c in asset.colour)))
-                refs.append(S.AssetRef(asset.id, asset.category, int(asset.z_depth), str(asset.source)))
+                refs.append(S.AssetRef(asset.id, asset.category, int(asset.z_depth), str(asset.source),
+                                       None if q is None else round(float(q.inside_fraction), 6),
+                                       None if q is None else round(float(q.max_depth), 6)))
         except Exception as e:  # noqa: BLE001
             raise _SampleError("retarget", f"{type(e).__name__}: {e}") from e
         t2 = time.perf_counter()
