@@ -55,3 +55,20 @@ def test_batch_seeds_differ_per_rank_and_batch_and_grid_layout():
     grid = image_grid([torch.zeros(2, 3, 4, 4), torch.ones(2, 3, 8, 16)], pad=1)
     assert grid.shape == (2 * 10, 10 + 18, 3) and grid.dtype == np.uint8
     assert grid[1, 1].tolist() == [0, 0, 0] and grid[1, 12].tolist() == [255, 255, 255]
+
+
+def test_train_settings_and_optimizer_choices():
+    from bagtrain.training.loop import make_optimizer
+    from bagtrain.training.settings import TrainSettings
+
+    params = [torch.nn.Parameter(torch.zeros(3))]
+    assert isinstance(make_optimizer(params, TrainSettings()), torch.optim.AdamW)
+    try:
+        import bitsandbytes  # noqa: F401
+    except ImportError:
+        with pytest.raises(ImportError, match="bitsandbytes"):
+            make_optimizer(params, TrainSettings(use_8bit_adam=True))
+    with pytest.raises(ValueError, match="mixed_precision"):
+        TrainSettings(mixed_precision="fp8")
+    with pytest.raises(ValueError, match="grad_accum"):
+        TrainSettings(grad_accum=0)
