@@ -171,3 +171,10 @@ def test_external_mesh_file(tmp_path):
         ExternalMesh(path=str(tmp_path / "missing.obj")).reconstruct()
     with pytest.raises(ValueError, match="path"):
         ExternalMesh().reconstruct()
+
+
+@pytest.mark.parametrize("option", ["visual_hull", "hunyuan3d_mv", "external"])
+def test_recon_configs_instantiate(option):
+    cfg = compose("fit", [f"recon={option}"])
+    recon = instantiate(cfg.recon)
+    assert isinstance(recon, (VisualHull, Hunyuan3DMV, ExternalMesh)) and len(instantiate(cfg.fitter).levels) >= 2
