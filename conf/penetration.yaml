@@ -7,7 +7,8 @@ resolver:
   _target_: bagdata.penetration.outfit.PenetrationResolver
   visual_margin: 0.0005      # final projection of leftover visual vertices, out to this margin
   pair_tolerance: 0.001      # report: inner-layer vertices outside a covering outer layer beyond this
-  refine: true               # second solve on the visual mesh for what the proxy missed
+  refine: false              # a solve on the visual mesh itself for what the proxy missed (moves vertices one by one)
+  rounds: 2                  # proxy re-solves with raised margins where the driven visual mesh is still inside
   proxy:
     _target_: bagdata.penetration.proxy.ProxyBuilder
     num_directions: 26       # 26 = cube faces, edges, corners; otherwise a Fibonacci sphere
@@ -15,6 +16,7 @@ resolver:
     min_vertices: 200
     max_vertices: 12000
     min_component_fraction: 0.01
+    smooth_radius: 0.03      # drive the visual mesh by the proxy displacement averaged over this radius
     remesh: true
     max_depth: 0.005         # cap on how far a thick shell's inner side below the proxy adds to the margins
     layer_band: ${..solver.layer_band}

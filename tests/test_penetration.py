@@ -95,12 +95,28 @@ def test_thick_shell_proxy_is_single_layer(sphere_body):
 
 def test_binding_follows_rigid_motion():
     rng = np.random.default_rng(0)
-    plane = trimesh.creation.box((0.2, 0.2, 0.01))
-    pts = rng.uniform(-0.1, 0.1, (50, 3))
-    b = VisualBinding.bind(pts, plane.vertices, plane.faces)
+    proxy = trimesh.creation.icosphere(subdivisions=3, radius=0.2)
+    d = rng.standard_normal((60, 3))
+    pts = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.19, 0.21, (60, 1))  # offsets ~ normal
+    b = VisualBinding.bind(pts, proxy.vertices, proxy.faces)
+    np.testing.assert_allclose(b.drive(proxy.vertices, proxy.faces), pts, atol=1e-12)
     rot = trimesh.transformations.rotation_matrix(0.7, [1, 2, 3])[:3, :3]
-    moved = b.drive(plane.vertices @ rot.T + 0.5, plane.faces)
-    np.testing.assert_allclose(moved, pts @ rot.T + 0.5, atol=1e-9)
+    moved = b.drive(proxy.vertices @ rot.T + 0.5, proxy.faces)
+    np.testing.assert_allclose(moved, pts @ rot.T + 0.5, atol=5e-4)  # vertex-normal blend ~ radial
+    # a local dent: only the points bound near it move, and continuously
+    dented = proxy.vertices.copy()
+    top = dented[:, 1] > 0.19
+    dented[top] *= 0.95
+    moved = b.drive(dented, proxy.faces)
+    far = pts[:, 1] < 0.1
+    np.testing.assert_allclose(moved[far], pts[far], atol=1e-12)
+    # smooth mode: translations exact, a dent moves only points within the radius, and smoothly
+    s = VisualBinding.bind(pts, proxy.vertices, proxy.faces, smooth_radius=0.05)
+    np.testing.assert_allclose(s.drive(proxy.vertices + [0.1, 0.2, 0.3], proxy.faces), pts + [0.1, 0.2, 0.3],
+                               atol=1e-12)
+    moved = s.drive(dented, proxy.faces)
+    np.testing.assert_allclose(moved[far], pts[far], atol=1e-12)
+    assert np.linalg.norm(moved - pts, axis=1).max() <= 0.05 * 0.2 + 1e-9  # no more than the dent itself
 
 
 def test_clean_mesh_drops_non_manifold_and_tiny():

@@ -90,13 +90,14 @@ def self_intersections(vertices, faces, device: str = "cpu") -> int:
 
 @wp.kernel
 def _under_kernel(body: wp.uint64, layer: wp.uint64, points: wp.array(dtype=wp.vec3), band: float,
-                  under: wp.array(dtype=float), over: wp.array(dtype=float)):
+                  under: wp.array(dtype=float), over: wp.array(dtype=float), over_face: wp.array(dtype=int)):
     tid = wp.tid()
     p = points[tid]
     r = depth_under_layer(body, layer, p, band)
     under[tid] = r[0]
     n = wp.vec3(r[1], r[2], r[3])
     over[tid] = -1.0
+    over_face[tid] = -1
     if wp.length(n) > 0.0:
         q = wp.mesh_query_point_sign_normal(body, p, 1.0e6)
         reach = wp.length(p - wp.mesh_eval_position(body, q.face, q.u, q.v))
@@ -105,6 +106,7 @@ def _under_kernel(body: wp.uint64, layer: wp.uint64, points: wp.array(dtype=wp.v
         down = wp.mesh_query_ray(layer, p, -n, reach + 1.0e-4)
         if down.result:
             over[tid] = down.t
+            over_face[tid] = down.face
 
 
 @dataclass(frozen=True)
@@ -113,10 +115,12 @@ class LayerRelation:
 
     under: (N,) distance up to the layer where it lies above the point (within the band), else -1.
     over: (N,) distance down to the layer where it lies between the point and the body, else -1.
+    over_face: (N,) int64, the layer face hit there, else -1.
     """
 
     under: np.ndarray
     over: np.ndarray
+    over_face: np.ndarray
 
     @property
     def covered(self) -> np.ndarray:
@@ -134,7 +138,9 @@ def layer_relation(points, layer_vertices, layer_faces, body: BodySDF, band: flo
                    indices=wp.array(lf.ravel(), dtype=wp.int32, device=device))
     under = wp.empty(p.shape[0], dtype=float, device=device)
     over = wp.empty(p.shape[0], dtype=float, device=device)
+    face = wp.empty(p.shape[0], dtype=int, device=device)
     wp.launch(_under_kernel, dim=p.shape[0],
               inputs=[body.mesh_id, mesh.id, wp.array(p.astype(np.float32), dtype=wp.vec3, device=device), band],
-              outputs=[under, over], device=device)
-    return LayerRelation(under=under.numpy().astype(np.float64), over=over.numpy().astype(np.float64))
+              outputs=[under, over, face], device=device)
+    return LayerRelation(under=under.numpy().astype(np.float64), over=over.numpy().astype(np.float64),
+                         over_face=face.numpy().astype(np.int64))

@@ -2,9 +2,10 @@
 layers already solved; visual meshes driven from their proxies; a frozen report.
 
 Per layer: proxy (:mod:`~bagdata.penetration.proxy`) -> XPBD solve of the proxy -> drive the visual
-mesh -> (``refine``) XPBD solve of the visual mesh with the driven state as rest, for the parts
-the proxy did not capture -> visual vertices still inside the body or under an inner layer are
-projected out along the body normal to ``visual_margin``; the report counts them (``projected``).
+mesh (up to ``rounds`` more proxy solves with raised margins where the driven mesh is still inside)
+-> optionally (``refine``) an XPBD solve of the visual mesh itself with the driven state as rest ->
+visual vertices still inside the body or under an inner layer are projected out along the body
+normal to ``visual_margin``; the report counts them (``projected``).
 """
 
 from __future__ import annotations
@@ -114,11 +115,13 @@ class PenetrationResolver:
     refine: after driving the visual mesh from the proxy, run the solver once more on the visual
         mesh itself (its driven state as rest) for what the proxy missed: parts hidden from every
         camera, features finer than the proxy. Vertices with nothing to fix do not move.
+    rounds: extra proxy solves when the driven visual mesh still has vertices inside: the proxy
+        vertices driving them get that much more margin, and the proxy is solved again.
     pair_tolerance: how far (metres) an inner vertex may stick out of a covering outer layer in the report.
     """
 
     def __init__(self, proxy: ProxyBuilder, solver: XPBDSolver, visual_margin: float = 0.0005,
-                 pair_tolerance: float = 0.001, refine: bool = True) -> None:
+                 pair_tolerance: float = 0.001, refine: bool = False, rounds: int = 2) -> None:
         if visual_margin < 0 or pair_tolerance < 0:
             raise ValueError(f"visual_margin and pair_tolerance must be >= 0, got {visual_margin}, {pair_tolerance}")
         self.proxy = proxy
@@ -126,6 +129,9 @@ class PenetrationResolver:
         self.visual_margin = visual_margin
         self.pair_tolerance = pair_tolerance
         self.refine = refine
+        if rounds < 0:
+            raise ValueError(f"rounds must be >= 0, got {rounds}")
+        self.rounds = rounds
 
     def resolve(self, body: BodySDF, layers: list[LayerInput]) -> OutfitResult:
         """Solve ``layers`` (ordered inner to outer) on ``body``."""
@@ -140,16 +146,26 @@ class PenetrationResolver:
             t0 = time.perf_counter()
             proxy = self.proxy.build(v, f, body, occluders=solved_visual)
             t1 = time.perf_counter()
-            res = self.solver.solve(proxy.vertices, proxy.faces, body, layers=solved_meshes, extra_margin=proxy.depth)
-            driven = proxy.binding.drive(res.vertices, proxy.faces)
-            unchanged = np.abs(res.vertices - proxy.vertices).max(1) < 1e-7
-            still = unchanged[proxy.faces[proxy.binding.face]].all(1)
-            driven[still] = v[still]  # a visual vertex on an untouched proxy triangle keeps its exact place
-            iterations = res.iterations
+            extra = proxy.depth.copy()
+            iterations = 0
+            for round_ in range(self.rounds + 1):
+                res = self.solver.solve(proxy.vertices, proxy.faces, body, layers=solved_meshes, extra_margin=extra)
+                iterations += res.iterations
+                driven = self._drive(proxy, res.vertices, v)
+                need = self._need(driven, f, body, solved_visual)
+                if round_ == self.rounds or not (need > 0).any():
+                    break
+                # the smooth drive left some visual vertices inside: raise the margins of the proxy
+                # vertices that drive them by what is missing, and solve again from the rest state
+                bound = (proxy.binding.neighbors if proxy.binding.neighbors is not None
+                         else proxy.faces[proxy.binding.face])[need > 0]
+                add = np.zeros(proxy.vertices.shape[0])
+                np.maximum.at(add, bound.ravel(), np.repeat(need[need > 0], bound.shape[1]))
+                extra = extra + add
             if self.refine:  # the same solver on the visual mesh, rest = driven: fixes what the proxy cannot see
                 ref = self.solver.solve(driven, f, body, layers=solved_meshes)
                 driven, iterations = ref.vertices, iterations + ref.iterations
-            final, projected = self._project(driven, body, solved_visual)
+            final, projected = self._project(driven, f, body, solved_visual)
             seconds = time.perf_counter() - t0
             reports.append(self._layer_report(layer.name, v, f, final, body, solved_visual, proxy.vertices.shape[0],
                                               projected, res, iterations, t1 - t0, seconds))
@@ -164,22 +180,49 @@ class PenetrationResolver:
         return OutfitResult(names=tuple(la.name for la in layers), vertices=tuple(out_v), faces=tuple(out_f),
                             layers=tuple(reports), pairs=tuple(pairs))
 
-    def _project(self, x: np.ndarray, body: BodySDF, inner: list[tuple[np.ndarray, np.ndarray]]):
-        """Push visual vertices under inner layers (along the body normal) or inside the body out to
-        ``visual_margin``; returns the new positions and how many moved."""
+    @staticmethod
+    def _drive(proxy, solved: np.ndarray, visual: np.ndarray) -> np.ndarray:
+        """Visual vertices from the solved proxy; those driven only by proxy vertices that did not
+        move keep their exact input position."""
+        driven = proxy.binding.drive(solved, proxy.faces)
+        unchanged = np.abs(solved - proxy.vertices).max(1) < 1e-7
+        b = proxy.binding
+        if b.neighbors is not None:
+            still = (unchanged[b.neighbors] | (b.weights == 0)).all(1)
+        else:
+            still = unchanged[proxy.faces[b.face]].all(1)
+        driven[still] = visual[still]
+        return driven
+
+    def _need(self, x: np.ndarray, f: np.ndarray, body: BodySDF,
+              inner: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """(V,) metres each visual vertex ``x`` (faces ``f``) still has to move out: inside the body,
+        under a layer below, or on a triangle that a vertex of a layer below sticks out through."""
+        sdf = body.query(x).sdf
+        need = np.where(sdf < 0, self.visual_margin - sdf, 0.0)
+        band, dev = self.solver.layer_band, self.solver.device
+        for lv, lf in inner:
+            under = layer_relation(x, lv, lf, body, band, dev).under
+            need = np.maximum(need, np.where(under >= 0, under + self.visual_margin, 0.0))
+            rel = layer_relation(lv, x, f, body, band, dev)  # the layer below against this one
+            out = rel.over > 0
+            if out.any():
+                tri = f[rel.over_face[out]]
+                np.maximum.at(need, tri.ravel(), np.repeat(rel.over[out] + self.visual_margin, 3))
+        return need
+
+    def _project(self, x: np.ndarray, f: np.ndarray, body: BodySDF, inner: list[tuple[np.ndarray, np.ndarray]]):
+        """Last resort: move what :meth:`_need` finds out along the body normal (a few passes);
+        returns the new positions and how many vertices moved."""
         x = x.copy()
         moved = np.zeros(x.shape[0], dtype=bool)
-        for lv, lf in inner:
-            rel = layer_relation(x, lv, lf, body, self.solver.layer_band, self.solver.device)
-            under = rel.under >= 0
-            if under.any():
-                n = body.query(x[under]).normal
-                x[under] += n * (rel.under[under] + self.visual_margin)[:, None]
-                moved |= under
-        res = body.query(x)
-        inside = res.sdf < 0
-        x[inside] += res.normal[inside] * (self.visual_margin - res.sdf[inside])[:, None]
-        moved |= inside
+        for _ in range(3):
+            need = self._need(x, f, body, inner)
+            todo = need > 0
+            if not todo.any():
+                break
+            x[todo] += body.query(x[todo]).normal * need[todo][:, None]
+            moved |= todo
         return x, int(moved.sum())
 
     def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, res, iterations, proxy_s, seconds) -> LayerReport:

@@ -182,47 +182,85 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-20)
 
 
-def anchor_frames(vertices: np.ndarray, faces: np.ndarray, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
-    """Smooth frames ``(N, 3, 3)`` at barycentric anchors: rows = tangent (the face's first edge
-    projected off the normal), bitangent, and the barycentric blend of the vertex normals. A thin
-    triangle that flips in a solve does not flip the frames of the points bound to it."""
+def anchor_normals(vertices: np.ndarray, faces: np.ndarray, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """Unit normals ``(N, 3)`` at barycentric anchors: the blend of the vertex normals, continuous
+    across triangle edges (a thin triangle flipping in a solve does not flip it)."""
     vn = vertex_normals(vertices, faces)
     n = np.einsum("nk,nkc->nc", bary, vn[faces[face]])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
-    e = vertices[faces[face, 1]] - vertices[faces[face, 0]]
-    e -= n * np.einsum("nc,nc->n", e, n)[:, None]
-    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-20)
-    return np.stack([e, np.cross(n, e), n], 1)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
+
+
+def rotate_between(v: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotate ``v (N, 3)`` by the smallest rotations taking unit ``a (N, 3)`` to unit ``b (N, 3)``."""
+    c = np.cross(a, b)
+    d = np.einsum("nc,nc->n", a, b)[:, None]
+    cv = np.cross(c, v)
+    return v + cv + np.cross(c, cv) / np.maximum(1.0 + d, 1e-9)
 
 
 @dataclass(frozen=True)
 class VisualBinding:
-    """Each visual vertex follows one proxy triangle.
+    """Each visual vertex follows the proxy (LBS-style).
 
-    face: (V,) int64 proxy triangle; bary: (V, 3) barycentric anchor on it;
-    offset: (V, 3) the vertex minus the anchor in the anchor's frame (:func:`anchor_frames`), metres.
+    face: (V,) int64 proxy triangle; bary: (V, 3) barycentric anchor on it (the closest point).
+    offset: (V, 3) metres, the vertex minus the anchor at bind time, world axes.
+    normal: (V, 3) the anchor normal (:func:`anchor_normals`) at bind time.
+    neighbors, weights: (V, K) nearby proxy vertices and their normalised Gaussian weights
+        (``smooth_radius > 0`` at binding), else None.
+    rest_proxy: (P, 3) the proxy at bind time (for the smooth mode).
+
+    Driving without neighbours: ``x = anchor' + R offset`` with ``R`` the smallest rotation from
+    ``normal`` to the deformed anchor normal (continuous across proxy edges). With neighbours:
+    ``x = x_bind + sum_k w_k (p'_k - p_k)``, the proxy displacement averaged over ``smooth_radius``,
+    so close visual layers (pockets, lapels, linings) move alike instead of crossing.
     """
 
     face: np.ndarray
     bary: np.ndarray
     offset: np.ndarray
+    normal: np.ndarray
+    neighbors: np.ndarray | None = None
+    weights: np.ndarray | None = None
+    rest_proxy: np.ndarray | None = None
 
     @classmethod
     def bind(cls, visual_vertices: np.ndarray, proxy_vertices: np.ndarray, proxy_faces: np.ndarray,
-             device: str = "cpu") -> "VisualBinding":
+             smooth_radius: float = 0.0, device: str = "cpu") -> "VisualBinding":
+        """Bind ``visual_vertices (V, 3)`` to the proxy; ``smooth_radius`` metres (0: anchor frames only)."""
         face, bary = closest_on_mesh(proxy_vertices, proxy_faces, visual_vertices, device)
         if (face < 0).any():
             raise ValueError("some visual vertices found no proxy triangle")
         anchor = np.einsum("vk,vkc->vc", bary, proxy_vertices[proxy_faces[face]])
-        frames = anchor_frames(proxy_vertices, proxy_faces, face, bary)
-        offset = np.einsum("vij,vj->vi", frames, visual_vertices - anchor)
-        return cls(face=face, bary=bary, offset=offset)
+        normal = anchor_normals(proxy_vertices, proxy_faces, face, bary)
+        nbr = w = rest = None
+        if smooth_radius > 0:
+            from scipy.spatial import cKDTree
+
+            k = min(16, proxy_vertices.shape[0])
+            dist, nbr = cKDTree(proxy_vertices).query(anchor, k=k)
+            dist, nbr = dist.reshape(anchor.shape[0], k), nbr.reshape(anchor.shape[0], k)
+            sigma = smooth_radius / 2
+            w = np.exp(-0.5 * (dist / sigma) ** 2) * (dist <= smooth_radius)
+            w[:, 0] = np.maximum(w[:, 0], 1e-12)  # the nearest proxy vertex always counts
+            w /= w.sum(1, keepdims=True)
+            rest = proxy_vertices.copy()
+        return cls(face=face, bary=bary, offset=visual_vertices - anchor, normal=normal, neighbors=nbr, weights=w,
+                   rest_proxy=rest)
+
+    @property
+    def normal_offset(self) -> np.ndarray:
+        """(V,) metres: the offset along the anchor normal (negative below the proxy)."""
+        return np.einsum("vc,vc->v", self.offset, self.normal)
 
     def drive(self, proxy_vertices: np.ndarray, proxy_faces: np.ndarray) -> np.ndarray:
         """Visual vertex positions ``(V, 3)`` for deformed ``proxy_vertices`` (same proxy topology)."""
+        if self.weights is not None:
+            anchor0 = np.einsum("vk,vkc->vc", self.bary, self.rest_proxy[proxy_faces[self.face]])
+            u = proxy_vertices - self.rest_proxy
+            return anchor0 + self.offset + np.einsum("vk,vkc->vc", self.weights, u[self.neighbors])
         anchor = np.einsum("vk,vkc->vc", self.bary, proxy_vertices[proxy_faces[self.face]])
-        frames = anchor_frames(proxy_vertices, proxy_faces, self.face, self.bary)
-        return anchor + np.einsum("vij,vi->vj", frames, self.offset)
+        normal = anchor_normals(proxy_vertices, proxy_faces, self.face, self.bary)
+        return anchor + rotate_between(self.offset, self.normal, normal)
 
 
 @dataclass(frozen=True)
@@ -250,13 +288,15 @@ class ProxyBuilder:
     max_depth: cap (metres) on :attr:`Proxy.depth`.
     layer_band: how far (metres) above a face a layer below still counts as covering it.
     min_views: a face must be seen from at least this many directions.
+    smooth_radius: metres; > 0 drives the visual mesh by the proxy displacement averaged over this
+        radius (:class:`VisualBinding`), 0 by the closest proxy point and its normal.
     device: Warp device for the binding queries.
     """
 
     def __init__(self, num_directions: int = 26, target_edge: float = 0.012, min_vertices: int = 200,
                  max_vertices: int = 12000, min_component_fraction: float = 0.01, remesh: bool = True,
                  max_depth: float = 0.005, layer_band: float = 0.03, min_views: int = 1,
-                 device: str = "cpu") -> None:
+                 smooth_radius: float = 0.03, device: str = "cpu") -> None:
         if target_edge <= 0 or min_vertices < 4 or max_vertices < min_vertices:
             raise ValueError(f"bad proxy sizes target_edge={target_edge}, min/max vertices={min_vertices}/{max_vertices}")
         if not 0 <= min_component_fraction < 1:
@@ -274,6 +314,9 @@ class ProxyBuilder:
         if min_views < 1 or min_views > num_directions:
             raise ValueError(f"min_views must lie in [1, num_directions={num_directions}], got {min_views}")
         self.min_views = min_views
+        if smooth_radius < 0:
+            raise ValueError(f"smooth_radius must be >= 0, got {smooth_radius}")
+        self.smooth_radius = smooth_radius
         self.device = device
 
     def build(self, vertices, faces, body: BodySDF, occluders: list[tuple[np.ndarray, np.ndarray]] = ()) -> Proxy:
@@ -310,8 +353,8 @@ class ProxyBuilder:
         if pf.shape[0] == 0:
             raise ValueError("the proxy is empty after cleaning")
         pf = orient_away(pv_, pf, body)
-        binding = VisualBinding.bind(v, pv_, pf, self.device)
-        below = np.clip(-binding.offset[:, 2], 0.0, self.max_depth)  # frame row 2: the normal, away from the body
+        binding = VisualBinding.bind(v, pv_, pf, self.smooth_radius, self.device)
+        below = np.clip(-binding.normal_offset, 0.0, self.max_depth)
         depth = np.zeros(pv_.shape[0])
         for k in range(3):
             np.maximum.at(depth, pf[binding.face, k], np.where(binding.bary[:, k] > 0.1, below, 0.0))
