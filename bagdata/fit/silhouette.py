@@ -1,16 +1,18 @@
 """A pure-PyTorch differentiable silhouette renderer for the four-view rig (CPU friendly).
 
-The mesh is represented by area-weighted surface samples. Each sample is projected into every view
-with :func:`bagdata.conventions.project`, splatted bilinearly with weight = its projected area in
-pixels (``area * |n . view axis|``), blurred with a separable Gaussian and saturated at 1. In the
-interior of a silhouette the blurred density counts surface layers (2 for a closed or tube-like
-garment), near the outline it falls off smoothly, so the image is a soft silhouette that is
-differentiable in the sample positions and normals.
+The mesh is represented by area-weighted surface samples (:func:`sample_surface`). Each sample is
+projected into every view with the rig's orthographic projection (an affine map read off
+:func:`bagdata.conventions.project`), splatted bilinearly with weight = its projected area in pixels
+(``area * |n . view axis|``) times ``gain / layers``, where ``layers`` is the number of surface
+crossings of the sample's view line (exact ray casting, :func:`layer_weights`), then blurred with a
+separable Gaussian (two banded matmuls) and saturated at 1. Inside a silhouette the density is
+``gain`` however many layers overlap, at the outline it falls off smoothly: a soft silhouette,
+differentiable in the similarity applied to the samples.
 
-The target masks are softened by the *same* operator (:func:`soften_masks`): blur with the
-Gaussian plus the bilinear splat's tent (variance 1/6 px^2), times the number of layers, saturated.
-Rendered and target images then agree exactly at the true pose up to sampling noise, so the
-silhouette loss has no systematic bias towards dilated or eroded fits.
+The target masks go through the *same* operator (:func:`soften_masks`): blur with the Gaussian
+plus the bilinear splat's tent (variance 1/6 px^2), times ``gain``, saturated. Rendered and target
+images then agree at the true pose up to sampling noise, so the loss does not pull the fit towards
+dilated or eroded outlines (overlapping layers would, without the layer weights).
 """
 
 from __future__ import annotations
@@ -105,17 +107,17 @@ def blur(images: torch.Tensor, sigma_px: float) -> torch.Tensor:
     return rows @ images @ cols.T
 
 
-def soften_masks(masks: torch.Tensor, sigma_px: float, layers: float) -> torch.Tensor:
+def soften_masks(masks: torch.Tensor, sigma_px: float, gain: float) -> torch.Tensor:
     """The renderer's operator applied to target masks.
 
     masks: (..., H, W) float coverage in [0, 1]; sigma_px: the renderer's blur (pixels);
-    layers: surface layers the renderer counts inside a silhouette (2 for closed surfaces).
+    gain: the renderer's density inside a silhouette (the ``gain`` of :func:`layer_weights`).
     Returns (..., H, W) float in [0, 1].
     """
-    if not layers > 0:
-        raise ValueError(f"layers must be positive, got {layers!r}")
+    if not gain > 0:
+        raise ValueError(f"gain must be positive, got {gain!r}")
     sigma = math.sqrt(sigma_px**2 + _TENT_VARIANCE)
-    return (layers * blur(masks.float(), sigma)).clamp(max=1.0)
+    return (gain * blur(masks.float(), sigma)).clamp(max=1.0)
 
 
 def projection_affine(resolution: int) -> tuple[torch.Tensor, torch.Tensor]:
