@@ -48,6 +48,7 @@ bench:
   seed: 0
   out_dir: out/penetration
   picture: true
+  cold_compile: false        # true: compile the kernels into an empty cache to time a first run
 hydra:
   run:
     dir: ${bench.out_dir}/.hydra

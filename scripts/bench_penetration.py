@@ -8,7 +8,7 @@ Composes conf/penetration.yaml (with ``+assets=makehuman`` for the retargeter), 
 (``bench.outfit``, inner to outer), and prints the figures of the issue: vertices inside before and
 after, deepest vertex after, median displacement of vertices that were not penetrating,
 self-intersecting triangle pairs before/after, seconds per asset (warm kernels) and the kernel
-compilation time apart. Writes a before/after picture to ``bench.out_dir``.
+compilation time apart (``bench.cold_compile=true`` compiles into an empty cache to time a first run). Writes a before/after picture to ``bench.out_dir``.
 """
 
 from __future__ import annotations
@@ -71,8 +71,14 @@ def main(overrides: list[str]) -> None:
     logging.basicConfig(level=logging.WARNING)
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
         cfg = compose("penetration", overrides=["+assets=makehuman", *overrides])
+    if cfg.bench.cold_compile:  # measure a first run: compile into a fresh, empty kernel cache
+        import tempfile
+
+        import warp as wp
+
+        wp.config.kernel_cache_dir = tempfile.mkdtemp(prefix="warp_cold_")
     compile_s = compile_kernels(cfg.resolver.solver.device)
-    print(f"kernel compilation / cache load: {compile_s:.2f} s (first run compiles, later runs load the cache)")
+    print(f"kernel compilation ({'cold, empty cache' if cfg.bench.cold_compile else 'cache load'}): {compile_s:.2f} s")
     model = instantiate(cfg.body.model)
     retargeter = instantiate(cfg.assets.retargeter)(body_model=model)
     resolver = instantiate(cfg.resolver)

@@ -22,6 +22,7 @@ All positions are metres in the world frame.
 from __future__ import annotations
 
 import logging
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,13 +86,15 @@ def acvd_remesh(vertices: np.ndarray, faces: np.ndarray, num_clusters: int,
 
     cells = np.hstack([np.full((faces.shape[0], 1), 3), faces]).astype(np.int64).ravel()
     mesh = pv.PolyData(vertices.astype(np.float64), cells)
-    clus = pyacvd.Clustering(mesh)
-    subdivisions = 0
-    while clus.mesh.n_points < 3 * num_clusters and subdivisions < 3:
-        clus.subdivide(2)
-        subdivisions += 1
-    clus.cluster(num_clusters)
-    out = clus.create_mesh(moveclus=False)  # pyacvd's own move is a slow 1000-neighbour search
+    with warnings.catch_warnings():  # pyacvd 0.4 uses a pyvista API that pyvista 0.49 deprecates
+        warnings.simplefilter("ignore", DeprecationWarning)
+        clus = pyacvd.Clustering(mesh)
+        subdivisions = 0
+        while clus.mesh.n_points < 3 * num_clusters and subdivisions < 3:
+            clus.subdivide(2)
+            subdivisions += 1
+        clus.cluster(num_clusters)
+        out = clus.create_mesh(moveclus=False)  # pyacvd's own move is a slow 1000-neighbour search
     tri = np.asarray(out.faces.reshape(-1, 4)[:, 1:], dtype=np.int64)
     pts = np.asarray(out.points, dtype=np.float64)
     face, bary = closest_on_mesh(vertices, faces, pts, device)
