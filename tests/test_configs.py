@@ -19,14 +19,16 @@ def _group_options(group: str) -> list[str]:
     return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
 
 
-def _primaries_using(group: str) -> list[str]:
+def _primaries_using(group: str) -> list[tuple[str, str]]:
+    """(primary config, override key) for every primary whose defaults list selects ``group``."""
     users = []
     for name in PRIMARY:
         defaults = OmegaConf.load(CONF / f"{name}.yaml").get("defaults", [])
         for entry in defaults:
             key = next(iter(entry)) if isinstance(entry, (dict, DictConfig)) else str(entry)
-            if key.lstrip("override ").split("@")[0].strip("/") == group:
-                users.append(name)
+            key = key.removeprefix("override ").strip("/")
+            if key.split("@")[0] == group:
+                users.append((name, key))
     return users
 
 
@@ -34,8 +36,8 @@ def _cases():
     cases = [(name, ()) for name in PRIMARY]
     for group in GROUPS:
         for option in _group_options(group):
-            for primary in _primaries_using(group):
-                cases.append((primary, (f"{group}={option}",)))
+            for primary, key in _primaries_using(group):
+                cases.append((primary, (f"{key}={option}",)))
     return cases
 
 
