@@ -28,139 +28,17 @@ Every pyrender workaround of this stack lives in this module and nowhere else:
 
 from __future__ import annotations
 
-import colorsys
 import os
 import sys
-from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 
 from bagdata import conventions as C
+from bagdata.render_types import (ColorJitter, CondAugment, Lighting, RenderedSample, RenderMesh, RgbViews,
+                                  light_rotation)
 from bagdata.rasterize import (resize_rgba, resolve_face_ids, to_uint8, unpremultiply, vertex_face_incidence,
                                vertex_normals)
-
-
-# --------------------------------------------------------------------------------------------
-# Inputs and settings
-# --------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class RenderMesh:
-    """One coloured mesh to render.
-
-    vertices: (V, 3) float, metres, world frame; faces: (F, 3) int; color: (3,) float RGB in [0, 1];
-    vertex_colors: optional (V, 3) float RGB in [0, 1] multiplying ``color``.
-    """
-
-    vertices: np.ndarray
-    faces: np.ndarray
-    color: tuple[float, float, float] = (0.7, 0.7, 0.7)
-    vertex_colors: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        v, f = np.asarray(self.vertices), np.asarray(self.faces)
-        if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0 or not np.isfinite(v).all():
-            raise ValueError(f"mesh vertices must be finite, non-empty (V, 3); got shape {v.shape}")
-        if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or f.min() < 0 or f.max() >= len(v):
-            raise ValueError(f"mesh faces must be non-empty (F, 3) indices into {len(v)} vertices; got {f.shape}")
-        if len(self.color) != 3 or not all(0.0 <= float(c) <= 1.0 for c in self.color):
-            raise ValueError(f"mesh color must be 3 floats in [0, 1], got {self.color!r}")
-        if self.vertex_colors is not None and np.asarray(self.vertex_colors).shape != v.shape:
-            raise ValueError(f"vertex_colors must be (V, 3) = {v.shape}, got {np.asarray(self.vertex_colors).shape}")
-
-
-@dataclass(frozen=True)
-class Lighting:
-    """Lights in each view's camera frame (they turn with the camera, so every view is lit alike).
-
-    key_intensity / fill_intensity: directional lights (pyrender units, ~W/m^2);
-    key_azimuth_deg / key_elevation_deg: direction the key light comes from, relative to the view
-    direction (azimuth positive to the camera's left); the fill comes from the mirrored side,
-    lower; ambient: scene ambient light (0..1).
-    """
-
-    key_intensity: float = 3.0
-    fill_intensity: float = 1.2
-    key_azimuth_deg: float = 35.0
-    key_elevation_deg: float = 40.0
-    fill_elevation_deg: float = 10.0
-    ambient: float = 0.35
-
-    def __post_init__(self) -> None:
-        for name in ("key_intensity", "fill_intensity", "ambient"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-
-    def jittered(self, rng: np.random.Generator, amount: float) -> "Lighting":
-        """A copy with intensities scaled by ``U(1-amount, 1+amount)`` and angles moved by up to ``amount*30`` deg."""
-        s = lambda: float(rng.uniform(1.0 - amount, 1.0 + amount))  # noqa: E731
-        a = lambda: float(rng.uniform(-30.0, 30.0) * amount)  # noqa: E731
-        return Lighting(key_intensity=self.key_intensity * s(), fill_intensity=self.fill_intensity * s(),
-                        key_azimuth_deg=self.key_azimuth_deg + a(), key_elevation_deg=self.key_elevation_deg + a(),
-                        fill_elevation_deg=self.fill_elevation_deg + a(), ambient=min(1.0, self.ambient * s()))
-
-
-@dataclass(frozen=True)
-class CondAugment:
-    """Augmentation of the ``cond`` image, drawn per sample with probability ``probability``.
-
-    min_scale: the front view is rendered at ``U(min_scale, 1) * cond_resolution`` and resized back
-    (1 = no resolution change); light_jitter: :meth:`Lighting.jittered` amount (0 = none).
-    """
-
-    probability: float = 0.0
-    min_scale: float = 0.5
-    light_jitter: float = 0.3
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.probability <= 1.0:
-            raise ValueError(f"probability must be in [0, 1], got {self.probability}")
-        if not 0.0 < self.min_scale <= 1.0:
-            raise ValueError(f"min_scale must be in (0, 1], got {self.min_scale}")
-        if not 0.0 <= self.light_jitter <= 1.0:
-            raise ValueError(f"light_jitter must be in [0, 1], got {self.light_jitter}")
-
-
-@dataclass(frozen=True)
-class RgbViews:
-    """rgba: (4, R, R, 4) float32 on [0, 1], straight alpha = coverage, background colour (white)
-    where alpha is 0; depth: (4, R, R) float32 metres from the camera plane (0 where uncovered)."""
-
-    rgba: np.ndarray
-    depth: np.ndarray
-
-
-@dataclass(frozen=True)
-class ColorJitter:
-    """Seeded colour jitter in HSV: hue +-``hue`` turns, saturation and value +-``saturation`` / ``value``."""
-
-    hue: float = 0.03
-    saturation: float = 0.1
-    value: float = 0.1
-
-    def __post_init__(self) -> None:
-        for name in ("hue", "saturation", "value"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"colour jitter {name} must be in [0, 1], got {getattr(self, name)}")
-
-    def __call__(self, color: Sequence[float], rng: np.random.Generator) -> tuple[float, float, float]:
-        """color: (3,) RGB in [0, 1] -> jittered RGB in [0, 1]."""
-        h, s, v = colorsys.rgb_to_hsv(*[float(c) for c in color])
-        h = (h + rng.uniform(-self.hue, self.hue)) % 1.0
-        s = float(np.clip(s + rng.uniform(-self.saturation, self.saturation), 0.0, 1.0))
-        v = float(np.clip(v + rng.uniform(-self.value, self.value), 0.0, 1.0))
-        return tuple(float(c) for c in colorsys.hsv_to_rgb(h, s, v))
-
-
-@dataclass(frozen=True)
-class RenderedSample:
-    """One sample's images. rgb: (2R, 2R, 4) uint8 tile; xyz: (2R, 2R, 4) float32 tile (canonical
-    XYZ on [0, 1] + coverage); cond: (Rc, Rc, 4) uint8; colors: the jittered asset colours used."""
-
-    rgb: np.ndarray
-    xyz: np.ndarray
-    cond: np.ndarray
-    colors: tuple[tuple[float, float, float], ...]
 
 
 def orthographic_depth(pyrender_depth: np.ndarray, znear: float, zfar: float) -> np.ndarray:
@@ -464,15 +342,3 @@ class RigRenderer:
             return renderer.render(scene, flags | self._pr.RenderFlags.OFFSCREEN)
         finally:
             off._platform.make_uncurrent()
-
-
-def light_rotation(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
-    """Rotation (3, 3) in the camera frame of a directional light (which shines along its -z) coming
-    from ``azimuth`` (positive: the camera's left) and ``elevation`` (positive: above) of the view axis."""
-    az, el = np.radians(azimuth_deg), np.radians(elevation_deg)
-    back = np.array([-np.sin(az) * np.cos(el), np.sin(el), np.cos(az) * np.cos(el)])  # towards the light
-    up = np.array([0.0, 1.0, 0.0])
-    right = np.cross(up, back)
-    right /= np.linalg.norm(right)
-    up = np.cross(back, right)
-    return np.stack([right, up, back], axis=1)

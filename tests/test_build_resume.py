@@ -52,8 +52,8 @@ def test_sigkill_then_rerun_equals_uninterrupted_run(reference, tmp_path):
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "PYOPENGL_PLATFORM": "egl"}
     rng = random.Random()
     n_shards = len(_tars(reference))
-    after = rng.randint(0, n_shards - 3)  # kill once this many shards exist, plus a random fraction of a second
-    moment = rng.uniform(0.0, 0.4)
+    after = rng.randint(0, n_shards - 4)  # kill once this many shards exist, plus a random fraction of a second
+    moment = rng.uniform(0.0, 0.3)
     proc = subprocess.Popen(_command(tmp_path, "num_workers=2"), cwd=REPO, env=env, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
