@@ -6,11 +6,11 @@ import copy
 
 import pytest
 import torch
-from diffusers.models.attention_processor import Attention, AttnProcessor, AttnProcessor2_0
+from diffusers.models.attention_processor import Attention, AttnProcessor
 from hydra.utils import instantiate
 
 from bagtrain.conditioning import ZeroScalings, encode_condition, null_condition_image
-from bagtrain.models.reference_attention import REFERENCE_KWARG, ReferenceAttnProcessor, ReferenceState
+from bagtrain.models.reference_attention import ReferenceAttnProcessor, ReferenceState
 from bagtrain.models.reference_unet import ReferenceUNet
 from conftest import compose
 
