@@ -54,7 +54,6 @@ def make_batches(n: int, batch_size: int, view: int, seed: int = 0):
 
 
 def build_task(task_name: str, model: str, view: int, components=None):
-
     cfg = compose("train_mv" if task_name == "mv" else "train_cn",
                   [f"model={model}", f"data.resolution={view}", f"data.cond_resolution={view}"])
     if task_name == "mv":
