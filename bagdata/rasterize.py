@@ -101,9 +101,8 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals. vertices: (V, 3) float; faces: (F, 3) int -> (V, 3)."""
     tri = vertices[faces]
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
+    idx = np.asarray(faces).ravel()
+    n = np.stack([np.bincount(idx, weights=np.repeat(fn[:, c], 3), minlength=len(vertices)) for c in range(3)], axis=1)
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     return np.where(norm > 0, n / np.maximum(norm, 1e-20), np.array([0.0, 0.0, 1.0]))
 
