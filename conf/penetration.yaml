@@ -14,7 +14,8 @@ resolver:
     num_directions: 26       # 26 = cube faces, edges, corners; otherwise a Fibonacci sphere
     target_edge: 0.012       # ACVD proxy edge length
     min_vertices: 200
-    max_vertices: 12000
+    max_vertices: 6000
+    max_fraction: 0.75       # at most this fraction of the visible visual vertices
     min_component_fraction: 0.01
     smooth_radius: 0.03      # drive the visual mesh by the proxy displacement averaged over this radius
     remesh: true

@@ -86,8 +86,10 @@ def acvd_remesh(vertices: np.ndarray, faces: np.ndarray, num_clusters: int,
 
     cells = np.hstack([np.full((faces.shape[0], 1), 3), faces]).astype(np.int64).ravel()
     mesh = pv.PolyData(vertices.astype(np.float64), cells)
+    from pyvista.core.errors import PyVistaDeprecationWarning
+
     with warnings.catch_warnings():  # pyacvd 0.4 uses a pyvista API that pyvista 0.49 deprecates
-        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", PyVistaDeprecationWarning)
         clus = pyacvd.Clustering(mesh)
         subdivisions = 0
         while clus.mesh.n_points < 3 * num_clusters and subdivisions < 3:
@@ -285,7 +287,8 @@ class ProxyBuilder:
 
     num_directions: camera directions (>= 26 recommended; 26 = cube faces, edges, corners).
     target_edge: proxy edge length (metres) that sets the ACVD cluster count from the visible area.
-    min_vertices, max_vertices: bounds on the cluster count.
+    min_vertices, max_vertices: bounds on the cluster count; max_fraction: at most this fraction of
+        the visible visual vertices (a proxy finer than its asset gains nothing).
     min_component_fraction: components below this fraction of the proxy area are dropped.
     remesh: False keeps the visible visual triangles as the proxy (cleaned, no ACVD).
     max_depth: cap (metres) on :attr:`Proxy.depth`.
@@ -297,7 +300,8 @@ class ProxyBuilder:
     """
 
     def __init__(self, num_directions: int = 26, target_edge: float = 0.012, min_vertices: int = 200,
-                 max_vertices: int = 12000, min_component_fraction: float = 0.01, remesh: bool = True,
+                 max_vertices: int = 6000, max_fraction: float = 0.75, min_component_fraction: float = 0.01,
+                 remesh: bool = True,
                  max_depth: float = 0.005, layer_band: float = 0.03, min_views: int = 1,
                  smooth_radius: float = 0.03, device: str = "cpu") -> None:
         if target_edge <= 0 or min_vertices < 4 or max_vertices < min_vertices:
@@ -308,6 +312,9 @@ class ProxyBuilder:
         self.target_edge = target_edge
         self.min_vertices = min_vertices
         self.max_vertices = max_vertices
+        if not 0 < max_fraction <= 1:
+            raise ValueError(f"max_fraction must lie in (0, 1], got {max_fraction}")
+        self.max_fraction = max_fraction
         self.min_component_fraction = min_component_fraction
         self.remesh = remesh
         if max_depth < 0:
@@ -347,8 +354,9 @@ class ProxyBuilder:
         pv_, pf = v, f[visible]
         if self.remesh:
             area = trimesh.Trimesh(v, pf, process=False).area
-            n = int(np.clip(area / (0.866 * self.target_edge**2), self.min_vertices, self.max_vertices))
             used = np.unique(pf)
+            n = area / (0.866 * self.target_edge**2)  # vertices of an equilateral mesh with that edge
+            n = int(np.clip(min(n, self.max_fraction * used.size), self.min_vertices, self.max_vertices))
             remap = np.full(v.shape[0], -1, dtype=np.int64)
             remap[used] = np.arange(used.size)
             pv_, pf = acvd_remesh(v[used], remap[pf], n, self.device)
