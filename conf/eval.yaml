@@ -1,7 +1,7 @@
 # bag-eval: score predictions against a test split -> metrics.csv, table.md (the paper's
 # Tables 1 and 2), histogram PNGs.
 #   bag-eval shards='out/demo/test-{000000..000001}.tar' predictions=preds/ours out_dir=out/eval
-#   bag-eval ... '+predictions={ours: preds/a, baseline: preds/b}' lpips=alex
+#   bag-eval ... 'predictions={ours: preds/a, baseline: preds/b}' lpips=alex
 defaults:
   - lpips: alex_shift_tolerant   # or lpips=alex (standard LPIPS, local files)
   - _self_
