@@ -1,1 +1,14 @@
-"""Asset-body and asset-asset penetration removal: single-layer proxy, XPBD solve, layered outfits."""
+"""Asset-body and asset-asset penetration removal: single-layer proxy, XPBD solve, layered outfits.
+
+Public API: :class:`PenetrationResolver` (built from ``conf/penetration.yaml``), :class:`LayerInput`,
+:class:`OutfitResult` with its :class:`LayerReport` / :class:`LayerPairReport`; the parts
+:class:`ProxyBuilder` and :class:`XPBDSolver`. The body SDF is :class:`bagdata.sdf.BodySDF`.
+"""
+
+from bagdata.penetration.outfit import (LayerInput, LayerPairReport, LayerReport, OutfitResult, PenetrationResolver,
+                                        compile_kernels)
+from bagdata.penetration.proxy import ProxyBuilder
+from bagdata.penetration.xpbd import XPBDSolver
+
+__all__ = ["LayerInput", "LayerPairReport", "LayerReport", "OutfitResult", "PenetrationResolver", "ProxyBuilder",
+           "XPBDSolver", "compile_kernels"]

@@ -9,15 +9,21 @@ import numpy as np
 from bagdata.sdf import BodySDF
 
 
-def _panel(ax, body: np.ndarray, asset: np.ndarray, inside: np.ndarray, axes: tuple[int, int, int], title: str):
-    """Painter's-order scatter: ``axes`` = (horizontal, vertical, depth towards the viewer)."""
+def _panel(ax, body: np.ndarray, asset: np.ndarray, inside: np.ndarray, axes: tuple[int, int, int], title: str,
+           pad: float = 0.05):
+    """Painter's-order scatter: ``axes`` = (horizontal, vertical, depth towards the viewer), zoomed
+    on the asset with ``pad`` metres around it."""
     h, v, d = axes
+    lo, hi = asset.min(0) - pad, asset.max(0) + pad
+    body = body[((body >= lo) & (body <= hi)).all(1)]
     pts = np.concatenate([body, asset])
     colour = np.concatenate([np.tile([0.85, 0.8, 0.75], (body.shape[0], 1)),
                              np.where(inside[:, None], [[0.9, 0.05, 0.05]], [[0.25, 0.4, 0.75]])])
-    size = np.concatenate([np.full(body.shape[0], 1.0), np.where(inside, 4.0, 1.0)])
+    size = np.concatenate([np.full(body.shape[0], 2.0), np.where(inside, 6.0, 2.0)])
     order = np.argsort(pts[:, d])
     ax.scatter(pts[order, h], pts[order, v], c=colour[order], s=size[order], linewidths=0)
+    ax.set_xlim(lo[h], hi[h])
+    ax.set_ylim(lo[v], hi[v])
     ax.set_aspect("equal")
     ax.set_axis_off()
     ax.set_title(title, fontsize=8)
