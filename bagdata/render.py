@@ -36,7 +36,7 @@ import numpy as np
 
 from bagdata import conventions as C
 from bagdata.render_types import (ColorJitter, CondAugment, Lighting, RenderedSample, RenderMesh, RgbViews,
-                                  light_rotation)
+                                  lambert_shade, light_rotation)
 from bagdata.rasterize import (resize_rgba, resolve_face_ids, to_uint8, unpremultiply, vertex_face_incidence,
                                vertex_normals)
 
@@ -121,6 +121,8 @@ class _NoopRenderer:
         pass
 
 
+#: RGB shading: pyrender's metallic-roughness shader, or per-vertex Lambert through its flat shader.
+SHADINGS = ("pbr", "lambert")
 #: Face ids are coded as two base-4096 digits in the R and G channels (exact in float32).
 _ID_BASE = 4096
 
@@ -131,16 +133,20 @@ class RigRenderer:
     resolution: pixels per view (square); cond_resolution: pixels of ``cond`` (None: ``resolution``);
     lighting: :class:`Lighting`; cond_augment: :class:`CondAugment`; color_jitter: :class:`ColorJitter`
     applied to each asset's colour in :meth:`render_sample`; roughness: material roughness;
+    shading: ``"pbr"`` (pyrender's shader) or ``"lambert"`` (per-vertex diffuse, faster on CPU);
     platform: PyOpenGL platform (``egl`` everywhere here; ``osmesa`` where EGL is missing).
     One instance owns one GL context: create it inside the process that renders (not before a fork).
     """
 
     def __init__(self, resolution: int, cond_resolution: int | None = None, lighting: Lighting | None = None,
                  cond_augment: CondAugment | None = None, color_jitter: ColorJitter | None = None,
-                 roughness: float = 0.8, platform: str = "egl") -> None:
+                 roughness: float = 0.8, shading: str = "pbr", platform: str = "egl") -> None:
         C._check_resolution(resolution)
         if cond_resolution is not None:
             C._check_resolution(cond_resolution)
+        if shading not in SHADINGS:
+            raise ValueError(f"shading must be one of {SHADINGS}, got {shading!r}")
+        self.shading = shading
         if platform not in ("egl", "osmesa"):
             raise ValueError(f"platform must be 'egl' or 'osmesa', got {platform!r}")
         self.resolution = int(resolution)
@@ -179,6 +185,8 @@ class RigRenderer:
         if not meshes:
             raise ValueError("render_rgb needs at least one mesh")
         res = int(resolution or self.resolution)
+        if self.shading == "lambert":
+            return self._render_rgb_lambert(meshes, lighting or self.lighting, res, views)
         scene = self._pr.Scene(bg_color=np.zeros(4), ambient_light=np.full(3, float((lighting or self.lighting).ambient)))
         for m in meshes:
             scene.add(self._lit_mesh(m))
@@ -192,6 +200,36 @@ class RigRenderer:
             straight[straight[..., 3] == 0, :3] = C.BACKGROUND_RGB  # readers that drop alpha see white
             rgba.append(straight)
             depth.append(orthographic_depth(d, C.RIG_ZNEAR, C.RIG_ZFAR))  # workaround 2
+        return RgbViews(rgba=np.stack(rgba), depth=np.stack(depth))
+
+    def _render_rgb_lambert(self, meshes: Sequence[RenderMesh], lighting: Lighting, res: int,
+                            views: Sequence[int]) -> RgbViews:
+        """``shading="lambert"``: lighting per vertex on the CPU (:func:`lambert_shade`), drawn with
+        pyrender's unlit flat shader (4x MSAA); several times cheaper than its PBR shader on llvmpipe."""
+        geo = []
+        for m in meshes:
+            v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+            albedo = np.asarray(m.color, dtype=np.float64)
+            if m.vertex_colors is not None:
+                albedo = albedo * np.asarray(m.vertex_colors, dtype=np.float64)
+            geo.append((v.astype(np.float32), f.astype(np.uint32), vertex_normals(v, f), albedo))
+        flags = self._pr.RenderFlags.RGBA | self._pr.RenderFlags.FLAT
+        rgba, depth = [], []
+        for view in views:
+            scene = self._pr.Scene(bg_color=np.zeros(4), ambient_light=np.zeros(3))
+            for v, f, n, albedo in geo:
+                shade = lambert_shade(n, albedo, view, lighting)
+                colors = np.concatenate([shade, np.ones((len(v), 1))], axis=1).astype(np.float32)
+                scene.add(self._pr.Mesh([self._pr.Primitive(
+                    positions=v, indices=f, color_0=colors, material=self._pr.MetallicRoughnessMaterial(
+                        baseColorFactor=np.ones(4, dtype=np.float32), doubleSided=True, alphaMode="OPAQUE"))]))
+            cam, _ = self._add_rig(scene, None)
+            self._place(scene, cam, [], view)
+            color, d = self._render(self._offscreen, scene, flags, res)
+            straight = unpremultiply(color.astype(np.float32) / 255.0)
+            straight[straight[..., 3] == 0, :3] = C.BACKGROUND_RGB
+            rgba.append(straight)
+            depth.append(orthographic_depth(d, C.RIG_ZNEAR, C.RIG_ZFAR))
         return RgbViews(rgba=np.stack(rgba), depth=np.stack(depth))
 
     def render_xyz(self, vertices: np.ndarray, faces: np.ndarray, attributes: np.ndarray,
@@ -319,9 +357,7 @@ class RigRenderer:
                                                     znear=C.RIG_ZNEAR, zfar=C.RIG_ZFAR))
         lights = []
         if lighting is not None:
-            for intensity, az, el in ((lighting.key_intensity, lighting.key_azimuth_deg, lighting.key_elevation_deg),
-                                      (lighting.fill_intensity, -lighting.key_azimuth_deg * 1.5,
-                                       lighting.fill_elevation_deg)):
+            for intensity, az, el in lighting.directional():
                 node = scene.add(self._pr.DirectionalLight(color=np.ones(3), intensity=float(intensity)))
                 lights.append((node, light_rotation(az, el)))
         return cam, lights

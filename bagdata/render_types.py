@@ -9,6 +9,8 @@ from typing import Sequence
 
 import numpy as np
 
+from bagdata import conventions as C
+
 
 @dataclass(frozen=True)
 class RenderMesh:
@@ -56,6 +58,11 @@ class Lighting:
         for name in ("key_intensity", "fill_intensity", "ambient"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+    def directional(self) -> tuple[tuple[float, float, float], ...]:
+        """``(intensity, azimuth_deg, elevation_deg)`` of the key and the fill light (camera frame)."""
+        return ((self.key_intensity, self.key_azimuth_deg, self.key_elevation_deg),
+                (self.fill_intensity, -1.5 * self.key_azimuth_deg, self.fill_elevation_deg))
 
     def jittered(self, rng: np.random.Generator, amount: float) -> "Lighting":
         """A copy with intensities scaled by ``U(1-amount, 1+amount)`` and angles moved by up to ``amount*30`` deg."""
@@ -139,3 +146,27 @@ def light_rotation(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
     right /= np.linalg.norm(right)
     up = np.cross(back, right)
     return np.stack([right, up, back], axis=1)
+
+
+#: Diffuse share of the base colour in pyrender's metallic-roughness shader (1 - F0 = 0.96, metallic 0).
+_DIFFUSE = 0.96
+#: pyrender writes ``pow(colour, 1/2.2)``.
+_GAMMA = 2.2
+
+
+def lambert_shade(normals: np.ndarray, albedo: np.ndarray, view: int, lighting: Lighting) -> np.ndarray:
+    """Per-vertex key + fill + ambient shading of one view, as pyrender's shader computes its
+    diffuse and ambient terms (no specular), double-sided (normals turned towards the camera).
+
+    normals: (V, 3) unit, world frame; albedo: (V, 3) or (3,) base colour in [0, 1].
+    Returns (V, 3) display colours in [0, 1] (gamma 2.2, as pyrender writes them).
+    """
+    rot = C.view_rotation(view)  # rows: camera right, up, back in world coordinates
+    n = np.asarray(normals, dtype=np.float64)
+    n = n * np.where(n @ rot[2] < 0.0, -1.0, 1.0)[:, None]
+    albedo = np.broadcast_to(np.asarray(albedo, dtype=np.float64), n.shape)
+    radiance = lighting.ambient * albedo
+    for intensity, az, el in lighting.directional():
+        towards_light = rot.T @ light_rotation(az, el)[:, 2]
+        radiance = radiance + albedo * (_DIFFUSE * intensity / np.pi) * np.clip(n @ towards_light, 0.0, None)[:, None]
+    return np.clip(np.clip(radiance, 0.0, None) ** (1.0 / _GAMMA), 0.0, 1.0)

@@ -29,7 +29,7 @@ def compose(overrides: list[str]):
         return hydra_compose(config_name="build", overrides=overrides)
 
 
-def per_stage(resolution: int, samples: int, assets: str) -> dict:
+def per_stage(resolution: int, samples: int, assets: str, extra: list[str]) -> dict:
     """Time each stage of ``samples`` samples on one in-process worker."""
     import torch
     from omegaconf import OmegaConf
@@ -40,7 +40,7 @@ def per_stage(resolution: int, samples: int, assets: str) -> dict:
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
         cfg = compose([f"out_dir={tmp}", f"num_samples={samples + 2}", f"samples_per_shard={samples + 2}",
-                       f"render.resolution={resolution}", "test_fraction=0.0", f"assets={assets}"])
+                       f"render.resolution={resolution}", "test_fraction=0.0", f"assets={assets}", *extra])
         tasks, _ = plan_tasks(cfg)
         worker = BuildWorker(OmegaConf.to_container(cfg, resolve=True))
         plans = [p for t in tasks for p in t.samples]
@@ -64,14 +64,14 @@ def per_stage(resolution: int, samples: int, assets: str) -> dict:
             "bytes": size / n}
 
 
-def end_to_end(resolution: int, samples: int, workers: int, assets: str) -> dict:
+def end_to_end(resolution: int, samples: int, workers: int, assets: str, extra: list[str]) -> dict:
     """Run the whole job; samples/s with and without start-up."""
     from bagdata.build.job import run
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = compose([f"out_dir={tmp}", f"num_samples={samples}", f"samples_per_shard={max(1, samples // (4 * workers))}",
                        f"render.resolution={resolution}", f"num_workers={workers}", f"assets={assets}",
-                       "preview.samples=0"])
+                       "preview.samples=0", *extra])
         t0 = time.perf_counter()
         summary = run(cfg)
         wall = time.perf_counter() - t0
@@ -88,13 +88,16 @@ def main(argv=None) -> None:
     ap.add_argument("--samples", type=int, default=24, help="samples per measurement")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--assets", default="builtin")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="extra bag-build overrides, e.g. render.shading=lambert")
     args = ap.parse_args(argv)
-    print(f"bench_build: {args.samples} samples, assets={args.assets}, {args.workers} workers (machine may be shared)")
+    print(f"bench_build: {args.samples} samples, assets={args.assets}, {args.workers} workers, overrides {args.set} "
+          "(machine may be shared)")
     print(f"{'res/view':>8} {'body':>7} {'retgt':>7} {'render':>7} {'encode':>7} {'write':>7}  {'1 worker':>9}"
           f"  {'job e2e':>8} {'job steady':>10} {'MB/sample':>9}")
     for res in args.resolutions:
-        s = per_stage(res, args.samples, args.assets)
-        e = end_to_end(res, args.samples, args.workers, args.assets)
+        s = per_stage(res, args.samples, args.assets, args.set)
+        e = end_to_end(res, args.samples, args.workers, args.assets, args.set)
         ms = s["ms"]
         print(f"{res:>8} {ms['body']:>6.0f}ms {ms['retarget']:>5.0f}ms {ms['render']:>5.0f}ms {ms['encode']:>5.0f}ms "
               f"{ms['write']:>5.0f}ms  {s['samples_per_s']:>6.2f}/s  {e['samples_per_s']:>6.2f}/s {e['steady_samples_per_s']:>8.2f}/s"

@@ -170,3 +170,27 @@ def test_vertex_normals_of_a_sphere_are_radial():
     n = vertex_normals(v, f)
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-12)
     assert (np.einsum("ij,ij->i", n, v / 0.3) > 0.999).all()
+
+
+def test_lambert_shading_matches_the_analytic_value_and_pbr_coverage(posed):
+    verts, faces, _ = posed
+    cfg = compose("build", ["render.resolution=64", "render.shading=lambert"])
+    lit = instantiate(cfg.render.lighting)
+    albedo = np.array([0.6, 0.4, 0.2])
+    # a square facing the front camera: every interior pixel gets the same analytic colour
+    quad = RenderMesh(np.array([[-0.3, 0.7, 0.2], [0.3, 0.7, 0.2], [0.3, 1.3, 0.2], [-0.3, 1.3, 0.2]]),
+                      np.array([[0, 1, 2], [0, 2, 3]]), tuple(albedo))
+    cos = [np.cos(np.radians(az)) * np.cos(np.radians(el)) for _, az, el in lit.directional()]
+    irr = lit.ambient + 0.96 / np.pi * sum(i * c for (i, _, _), c in zip(lit.directional(), cos))
+    want = np.clip((albedo * irr) ** (1 / 2.2), 0, 1)
+    with instantiate(cfg.render) as r:
+        img = r.render_rgb([quad], views=(0,)).rgba[0]
+        inner = img[..., 3] == 1
+        assert inner.sum() > 200
+        np.testing.assert_allclose(img[inner][:, :3], np.broadcast_to(want, (inner.sum(), 3)), atol=1.5 / 255)
+        lam = r.render_rgb([RenderMesh(verts, faces, tuple(albedo))]).rgba
+    with instantiate(compose("build", ["render.resolution=64"]).render) as r:
+        pbr = r.render_rgb([RenderMesh(verts, faces, tuple(albedo))]).rgba
+    assert ((lam[..., 3] > 0.5) != (pbr[..., 3] > 0.5)).mean() < 0.002  # same geometry, same coverage
+    both = (lam[..., 3] == 1) & (pbr[..., 3] == 1)
+    assert np.abs(lam[both][:, :3] - pbr[both][:, :3]).mean() < 0.1  # diffuse-only vs PBR: close

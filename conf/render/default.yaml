@@ -4,6 +4,7 @@ _target_: bagdata.render.RigRenderer
 resolution: 320
 cond_resolution: null      # null: same as resolution
 roughness: 0.8
+shading: pbr               # pbr (pyrender's shader) | lambert (per-vertex key+fill+ambient, faster on CPU)
 platform: egl              # PyOpenGL platform: egl (Mesa llvmpipe on CPU, the GPU's EGL elsewhere) | osmesa
 lighting:
   _target_: bagdata.render_types.Lighting
