@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from bagdata.penetration.xpbd import depth_under_layer
+from bagdata.penetration.collision import depth_under_layer
 from bagdata.sdf import BodySDF, as_faces, as_points
 
 

@@ -97,12 +97,13 @@ class OutfitResult:
 
 def compile_kernels(device: str = "cpu") -> float:
     """Compile (or load from Warp's cache) every kernel of the pipeline; returns the seconds taken."""
+    import bagdata.penetration.collision as collision
     import bagdata.penetration.metrics as metrics
     import bagdata.penetration.proxy as proxy
     import bagdata.sdf as sdf
 
     t0 = time.perf_counter()
-    for module in (sdf, proxy, xpbd, metrics):
+    for module in (sdf, proxy, collision, xpbd, metrics):
         wp.load_module(module, device=device)
     return time.perf_counter() - t0
 

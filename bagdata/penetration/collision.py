@@ -1,0 +1,130 @@
+"""Collision kernels of the XPBD solver (:mod:`bagdata.penetration.xpbd`): body SDF, solved layers
+(both directions) and position-based friction. Metres, world frame."""
+
+import warp as wp
+
+
+@wp.func
+def _friction(x: wp.vec3, x_prev: wp.vec3, n: wp.vec3, depth: float, mu_s: float, mu_k: float):
+    dp = x - x_prev
+    dt = dp - n * wp.dot(dp, n)
+    lt = wp.length(dt)
+    if lt < mu_s * depth:
+        return x - dt
+    if lt > 1.0e-12:
+        return x - dt * wp.min(mu_k * depth / lt, 1.0)
+    return x
+
+
+@wp.kernel
+def body_collision_kernel(body: wp.uint64, x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3),
+                           margin0: float, extra: wp.array(dtype=float), max_push: float, mu_s: float,
+                           mu_k: float, contact: wp.array(dtype=int), inside: wp.array(dtype=int)):
+    tid = wp.tid()
+    p = x[tid]
+    margin = margin0 + extra[tid]
+    q = wp.mesh_query_point_sign_normal(body, p, 1.0e6)
+    if not q.result:
+        return
+    c = wp.mesh_eval_position(body, q.face, q.u, q.v)
+    dist = wp.length(p - c)
+    s = wp.where(q.sign < 0.0, -1.0, 1.0)
+    sdf = s * dist
+    if sdf < 0.0:
+        contact[tid] = 1
+        wp.atomic_add(inside, 0, 1)  # found inside
+    if contact[tid] == 1 and sdf < margin:
+        n = wp.mesh_eval_face_normal(body, q.face)
+        if dist > 1.0e-7:
+            n = (p - c) * (s / dist)
+        depth = wp.min(margin - sdf, max_push)
+        if sdf + depth < 0.0:
+            wp.atomic_add(inside, 1, 1)  # still inside after this push
+        p = p + n * depth
+        x[tid] = _friction(p, x_prev[tid], n, depth, mu_s, mu_k)
+
+
+@wp.func
+def body_normal(body: wp.uint64, p: wp.vec3):
+    """Outward unit normal of the body SDF at ``p`` (the closest face's normal on the surface)."""
+    q = wp.mesh_query_point_sign_normal(body, p, 1.0e6)
+    if not q.result:
+        return wp.vec3(0.0, 0.0, 0.0)
+    c = wp.mesh_eval_position(body, q.face, q.u, q.v)
+    dist = wp.length(p - c)
+    if dist > 1.0e-7:
+        return (p - c) * (wp.where(q.sign < 0.0, -1.0, 1.0) / dist)
+    return wp.mesh_eval_face_normal(body, q.face)
+
+
+@wp.func
+def depth_under_layer(body: wp.uint64, layer: wp.uint64, p: wp.vec3, band: float):
+    """How far (metres) ``p`` lies under an open layer: the distance to the layer along the body's
+    outward normal at ``p`` (``x = depth``, within ``band``, where the body normal at the hit is
+    within 60 degrees of it; -1 if the layer is not above ``p``), and that normal (``yzw``)."""
+    n = body_normal(body, p)
+    if wp.length(n) == 0.0:
+        return wp.vec4(-1.0, 0.0, 0.0, 0.0)
+    up = wp.mesh_query_ray(layer, p, n, band)
+    if up.result:
+        # the hit must belong to the same stretch of body: a ray from the inside of an arm that
+        # crosses the air to the torso's layer does not make the arm "under" it
+        if wp.dot(body_normal(body, p + n * up.t), n) > 0.5:
+            return wp.vec4(up.t, n[0], n[1], n[2])
+    return wp.vec4(-1.0, n[0], n[1], n[2])
+
+
+@wp.kernel
+def layer_collision_kernel(body: wp.uint64, layer: wp.uint64, x: wp.array(dtype=wp.vec3),
+                            x_prev: wp.array(dtype=wp.vec3), margin0: float, extra: wp.array(dtype=float),
+                            max_push: float, band: float, mu_s: float, mu_k: float, contact: wp.array(dtype=int),
+                            inside: wp.array(dtype=int)):
+    tid = wp.tid()
+    p = x[tid]
+    margin = margin0 + extra[tid]
+    r = depth_under_layer(body, layer, p, band)
+    n = wp.vec3(r[1], r[2], r[3])
+    depth = float(0.0)
+    if r[0] >= 0.0:
+        contact[tid] = 1
+        wp.atomic_add(inside, 0, 1)
+        depth = r[0] + margin
+        if max_push < r[0]:
+            wp.atomic_add(inside, 1, 1)
+    elif contact[tid] == 1 and wp.length(n) > 0.0:
+        down = wp.mesh_query_ray(layer, p, -n, margin)
+        if down.result:
+            depth = margin - down.t
+    if depth > 0.0:
+        depth = wp.min(depth, max_push)
+        x[tid] = _friction(p + n * depth, x_prev[tid], n, depth, mu_s, mu_k)
+
+
+@wp.kernel
+def layer_points_kernel(body: wp.uint64, proxy: wp.uint64, tris: wp.array(dtype=wp.vec3i),
+                         points: wp.array(dtype=wp.vec3), margin0: float, extra: wp.array(dtype=float),
+                         max_push: float, dx: wp.array(dtype=wp.vec3), count: wp.array(dtype=float)):
+    """A solved layer's vertex ``q`` must not stick out of the proxy: where the proxy lies between ``q``
+    and the body (a ray from ``q`` against the body normal hits it), the hit triangle is pushed out to
+    ``margin`` above ``q`` (vertex-triangle projection, barycentric weights)."""
+    tid = wp.tid()
+    q = points[tid]
+    b = wp.mesh_query_point_sign_normal(body, q, 1.0e6)
+    if not b.result or b.sign < 0.0:
+        return
+    c = wp.mesh_eval_position(body, b.face, b.u, b.v)
+    reach = wp.length(q - c)
+    if reach < 1.0e-7:
+        return
+    n = (q - c) / reach
+    hit = wp.mesh_query_ray(proxy, q, -n, reach)
+    if not hit.result:
+        return
+    t = tris[hit.face]
+    w = wp.vec3(hit.u, hit.v, 1.0 - hit.u - hit.v)
+    margin = margin0 + w[0] * extra[t[0]] + w[1] * extra[t[1]] + w[2] * extra[t[2]]
+    depth = wp.min(hit.t + margin, max_push)
+    s = depth / (w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    for k in range(3):
+        wp.atomic_add(dx, t[k], n * (s * w[k]))
+        wp.atomic_add(count, t[k], 1.0)
