@@ -11,6 +11,8 @@ fitter:
   crop_margin: 0.08         # metres kept around the targets at the later levels
   betas: [0.5, 0.9]         # Adam
   num_threads: 1            # torch CPU threads during a fit (small kernels: 1 is fastest)
+  tilt_init: true           # roll and pitch from the silhouettes' major axes (front, left)
+  min_elongation: 1.5       # ... only where both silhouettes are this elongated (second-moment ratio)
   seed: 0
   levels:                   # coarse to fine; the first level runs every yaw restart in one batch
     - {_target_: bagdata.fit.sim3.FitLevel, resolution: 64, sigma_px: 1.5, samples: 3000, steps: 40, lr: 0.03}

@@ -20,7 +20,7 @@ from bagdata.fit.silhouette import (
     silhouette_loss,
     soften_masks,
 )
-from bagdata.fit.sim3 import Sim3Fitter, mask_moments
+from bagdata.fit.sim3 import Sim3Fitter, mask_moments, principal_axes
 from bagdata.fit.targets import coverage_masks, silhouette_iou
 from bagdata.geometry import axis_angle_to_matrix, rotation_angle_deg
 from conftest import compose
@@ -111,6 +111,17 @@ def test_mask_moments_of_a_box():
     centre, _, area = mask_moments(torch.as_tensor(coverage_masks(box.vertices, box.faces, 128, 4))[None])
     assert np.allclose(centre[0].numpy(), (0.1, 1.0, -0.15), atol=2e-3)
     assert float(area[0]) == pytest.approx(2 * (0.4 * 0.6 + 0.2 * 0.6), rel=0.02)
+
+
+def test_principal_axes_of_a_tilted_box():
+    box = trimesh.creation.box(extents=(0.3, 1.2, 0.2))
+    tilt = np.deg2rad(20.0)
+    box.apply_transform(trimesh.transformations.rotation_matrix(tilt, (0, 0, 1)))  # roll about +Z
+    box.apply_translation((0.0, 0.95, 0.0))
+    direction, elongation = principal_axes(torch.as_tensor(coverage_masks(box.vertices, box.faces, 128, 2))[None])
+    assert np.allclose(direction[0, 0].numpy(), (-np.sin(tilt), np.cos(tilt), 0.0), atol=0.01)  # front view
+    assert np.allclose(direction[0, 1].numpy(), (0.0, 1.0, 0.0), atol=0.01)  # left view: still upright
+    assert float(elongation[0, 0]) > 5.0
 
 
 def test_fitter_rejects_bad_masks():

@@ -33,7 +33,7 @@ from bagdata.fit.silhouette import (
     view_axes,
 )
 from bagdata.fit.targets import silhouette_iou
-from bagdata.geometry import axis_angle_to_matrix
+from bagdata.geometry import axis_angle_to_matrix, matrix_to_axis_angle
 
 log = logging.getLogger(__name__)
 
@@ -126,6 +126,38 @@ def mask_moments(masks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch
     return centre, radius, area
 
 
+def principal_axes(masks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Major axis of each view's silhouette as a world direction.
+
+    masks: (B, 4, H, H) float coverage. Returns ``direction: (B, 4, 3)`` unit vectors in the view
+    planes (world frame, sign chosen to point up) and ``elongation: (B, 4)``, the ratio of the
+    larger to the smaller second moment (1 for a round silhouette).
+    """
+    h = masks.shape[-1]
+    a_mat, _ = projection_affine(h)
+    coords = torch.arange(h, dtype=torch.float64) + 0.5
+    m = masks.double()
+    mass = m.sum((-2, -1)).clamp_min(1e-9)
+    col = (m.sum(-2) * coords).sum(-1) / mass
+    row = (m.sum(-1) * coords).sum(-1) / mass
+    dc = coords.view(1, 1, 1, h) - col[..., None, None]
+    dr = coords.view(1, 1, h, 1) - row[..., None, None]
+    cov = torch.stack(
+        [
+            torch.stack([(m * dc * dc).sum((-2, -1)), (m * dc * dr).sum((-2, -1))], -1),
+            torch.stack([(m * dc * dr).sum((-2, -1)), (m * dr * dr).sum((-2, -1))], -1),
+        ],
+        -2,
+    ) / mass[..., None, None]
+    evals, evecs = torch.linalg.eigh(cov)  # ascending
+    major = evecs[..., :, 1]  # (B, 4, 2) in pixel coordinates
+    direction = torch.einsum("vij,bvj->bvi", torch.linalg.pinv(a_mat), major)
+    direction = direction / direction.norm(dim=-1, keepdim=True)
+    direction = torch.where(direction[..., 1:2] < 0, -direction, direction)
+    elongation = evals[..., 1] / evals[..., 0].clamp_min(1e-12)
+    return direction, elongation
+
+
 def _downsample(masks: torch.Tensor, resolution: int) -> torch.Tensor:
     """Area-average ``masks: (4, H, H)`` to ``(4, resolution, resolution)`` (H a multiple of it)."""
     h = masks.shape[-1]
@@ -144,7 +176,10 @@ class Sim3Fitter:
     the target silhouettes when levels after the first render only that window; betas: Adam's
     (a short second-moment memory keeps steps up when gradients shrink); num_threads: torch CPU
     threads during a fit (restored afterwards; None leaves torch's setting; the kernels are small,
-    so one thread is fastest, above all on a loaded machine); seed: sampling seed.
+    so one thread is fastest, above all on a loaded machine); tilt_init: also initialise roll and
+    pitch from the major axes of the front and left silhouettes, where both the target's and the
+    mesh's are longer than ``min_elongation`` times their width (second-moment ratio); seed:
+    sampling seed.
     """
 
     def __init__(
@@ -156,6 +191,8 @@ class Sim3Fitter:
         crop_margin: float = 0.08,
         betas: tuple[float, float] = (0.5, 0.9),
         num_threads: int | None = 1,
+        tilt_init: bool = True,
+        min_elongation: float = 1.5,
         seed: int = 0,
     ):
         if not levels:
@@ -175,6 +212,8 @@ class Sim3Fitter:
         if num_threads is not None and int(num_threads) < 1:
             raise ValueError(f"num_threads must be >= 1 or None, got {num_threads!r}")
         self.num_threads = None if num_threads is None else int(num_threads)
+        self.tilt_init = bool(tilt_init)
+        self.min_elongation = float(min_elongation)
         self.seed = int(seed)
 
     def fit(self, vertices: np.ndarray, faces: np.ndarray, masks: np.ndarray) -> Sim3Result:
@@ -203,7 +242,8 @@ class Sim3Fitter:
         yaw = torch.deg2rad(torch.tensor(self.yaw_restarts_deg))
         omega = torch.stack([torch.zeros_like(yaw), yaw, torch.zeros_like(yaw)], -1)
         weights = layer_weights(mesh, samples[0], axis_angle_to_matrix(omega), self.gain)
-        log_s, trans = self._initialise(samples[0], weights, centre, omega, target)
+        log_s, omega, trans = self._initialise(samples[0], weights, centre, omega, target)
+        weights = layer_weights(mesh, samples[0], axis_angle_to_matrix(omega), self.gain)
         iterations = 0
         chosen = 0
         for k, (lv, smp) in enumerate(zip(self.levels, samples)):
@@ -250,7 +290,9 @@ class Sim3Fitter:
         )
 
     def _initialise(self, samples: SurfaceSamples, weights, centre, omega, target):
-        """Log-scale (B,) and translation (B, 3) from silhouette moments for every restart (B = len(omega))."""
+        """Log-scale (B,), axis-angle (B, 3) and translation (B, 3) from silhouette moments for every
+        restart (B = len(omega)): centroids and areas give translation and scale; after the first
+        round the major axes of the front and left silhouettes tilt each restart (roll and pitch)."""
         n = omega.shape[0]
         t_centre, t_radius, _ = mask_moments(target[None])
         # First guess: the RMS in-plane radius of the projected samples against the target's.
@@ -266,14 +308,24 @@ class Sim3Fitter:
         lv = self.levels[0]
         render = SilhouetteRenderer(lv.resolution, lv.sigma_px)
         _, _, t_area = mask_moments(_downsample(target, lv.resolution)[None])
-        rot = axis_angle_to_matrix(omega)
-        for _ in range(self.init_rounds):  # match silhouette areas and centroids
+        t_axes, t_elong = principal_axes(_downsample(target, lv.resolution)[None])
+        rot = axis_angle_to_matrix(omega).double()
+        for k in range(self.init_rounds):  # match silhouette areas and centroids
             with torch.no_grad():
-                rendered = render(samples, log_s.exp().float(), rot, centre, trans.float(), weights)
-                r_centre, _, r_area = mask_moments((rendered > 0.5).float())
+                rendered = (render(samples, log_s.exp().float(), rot.float(), centre, trans.float(), weights) > 0.5).float()
+                r_centre, _, r_area = mask_moments(rendered)
             log_s = log_s + 0.5 * torch.log(t_area / r_area.clamp_min(1e-9))
             trans = trans + (t_centre - r_centre)
-        return log_s.float(), trans.float()
+            if k == 0 and self.tilt_init:
+                r_axes, r_elong = principal_axes(rendered)
+                for view in (0, 1):  # front: roll about the view axis, left: pitch
+                    axis = view_axes()[view]
+                    cross = torch.linalg.cross(r_axes[:, view], t_axes[:, view].expand_as(r_axes[:, view]))
+                    angle = torch.atan2(cross @ axis, (r_axes[:, view] * t_axes[:, view]).sum(-1))
+                    ok = (r_elong[:, view] > self.min_elongation) & (t_elong[:, view] > self.min_elongation)
+                    angle = torch.where(ok, angle, torch.zeros_like(angle))
+                    rot = axis_angle_to_matrix(axis[None] * angle[:, None]) @ rot
+        return log_s.float(), matrix_to_axis_angle(rot).float(), trans.float()
 
     def _optimise(self, lv: FitLevel, render: SilhouetteRenderer, samples, weights, centre, soft, log_s, omega, trans):
         """Adam on (log_s, omega, trans), batched over restarts. Returns them and the final loss (B,)."""
