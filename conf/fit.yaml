@@ -19,4 +19,3 @@ fitter:
     - {_target_: bagdata.fit.sim3.FitLevel, resolution: 128, sigma_px: 1.5, samples: 10000, steps: 30, lr: 0.01}
     - {_target_: bagdata.fit.sim3.FitLevel, resolution: 256, sigma_px: 2.0, samples: 20000, steps: 20, lr: 0.003}
     - {_target_: bagdata.fit.sim3.FitLevel, resolution: 256, sigma_px: 1.5, samples: 20000, steps: 20, lr: 0.002}
-alpha_threshold: 0.5        # view alpha above this is inside the silhouette

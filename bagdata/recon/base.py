@@ -84,13 +84,17 @@ def view_masks(views: np.ndarray, alpha_threshold: float = 0.5) -> np.ndarray:
     return as_views(views)[..., 3] > alpha_threshold
 
 
-def align_to_views(mesh: ReconMesh, views: np.ndarray, fitter, alpha_threshold: float = 0.5):
+def align_to_views(mesh: ReconMesh, views: np.ndarray, fitter, alpha_threshold: float | None = None):
     """Bring a mesh into the world frame of the views with ``fitter`` (a :class:`bagdata.fit.Sim3Fitter`).
 
-    Returns ``(aligned ReconMesh, Sim3Result or None)``; an already aligned mesh is returned as is.
+    The targets are the views' alpha as coverage (anti-aliased edges help the fit), or the masks
+    ``alpha > alpha_threshold`` when a threshold is given. Returns ``(aligned ReconMesh, Sim3Result
+    or None)``; an already aligned mesh is returned as is.
     """
     if mesh.aligned:
         return mesh, None
-    result = fitter.fit(mesh.vertices, mesh.faces, view_masks(views, alpha_threshold))
+    alpha = as_views(views)[..., 3]
+    targets = alpha if alpha_threshold is None else view_masks(views, alpha_threshold).astype(np.float32)
+    result = fitter.fit(mesh.vertices, mesh.faces, targets)
     log.info("Sim(3) fit: scale %.4f, IoU %s in %.2f s", result.scale, np.round(result.view_iou, 4), result.seconds)
     return replace(mesh, vertices=result.apply(mesh.vertices), aligned=True), result
