@@ -9,6 +9,7 @@ resolver:
   pair_tolerance: 0.001      # report: inner-layer vertices outside a covering outer layer beyond this
   refine: false              # a solve on the visual mesh itself for what the proxy missed (moves vertices one by one)
   rounds: 2                  # proxy re-solves with raised margins where the driven visual mesh is still inside
+  project_radius: 0.02       # the final projection moves neighbours within this radius too (Gaussian share)
   proxy:
     _target_: bagdata.penetration.proxy.ProxyBuilder
     num_directions: 26       # 26 = cube faces, edges, corners; otherwise a Fibonacci sphere

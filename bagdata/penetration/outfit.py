@@ -5,7 +5,8 @@ Per layer: proxy (:mod:`~bagdata.penetration.proxy`) -> XPBD solve of the proxy 
 mesh (up to ``rounds`` more proxy solves with raised margins where the driven mesh is still inside)
 -> optionally (``refine``) an XPBD solve of the visual mesh itself with the driven state as rest ->
 visual vertices still inside the body or under an inner layer are projected out along the body
-normal to ``visual_margin``; the report counts them (``projected``).
+normal to ``visual_margin``, their neighbours within ``project_radius`` by a Gaussian share; the
+report counts the fixed vertices (``projected``).
 """
 
 from __future__ import annotations
@@ -118,11 +119,14 @@ class PenetrationResolver:
         camera, features finer than the proxy. Vertices with nothing to fix do not move.
     rounds: extra proxy solves when the driven visual mesh still has vertices inside: the proxy
         vertices driving them get that much more margin, and the proxy is solved again.
+    project_radius: metres; the final projection also moves the neighbours of a fixed vertex within
+        this radius (Gaussian share), so close visual layers do not cross (0: the vertex alone).
     pair_tolerance: how far (metres) an inner vertex may stick out of a covering outer layer in the report.
     """
 
     def __init__(self, proxy: ProxyBuilder, solver: XPBDSolver, visual_margin: float = 0.0005,
-                 pair_tolerance: float = 0.001, refine: bool = False, rounds: int = 2) -> None:
+                 pair_tolerance: float = 0.001, refine: bool = False, rounds: int = 2,
+                 project_radius: float = 0.02) -> None:
         if visual_margin < 0 or pair_tolerance < 0:
             raise ValueError(f"visual_margin and pair_tolerance must be >= 0, got {visual_margin}, {pair_tolerance}")
         self.proxy = proxy
@@ -133,6 +137,9 @@ class PenetrationResolver:
         if rounds < 0:
             raise ValueError(f"rounds must be >= 0, got {rounds}")
         self.rounds = rounds
+        if project_radius < 0:
+            raise ValueError(f"project_radius must be >= 0, got {project_radius}")
+        self.project_radius = project_radius
 
     def resolve(self, body: BodySDF, layers: list[LayerInput]) -> OutfitResult:
         """Solve ``layers`` (ordered inner to outer) on ``body``."""
@@ -213,18 +220,32 @@ class PenetrationResolver:
         return need
 
     def _project(self, x: np.ndarray, f: np.ndarray, body: BodySDF, inner: list[tuple[np.ndarray, np.ndarray]]):
-        """Last resort: move what :meth:`_need` finds out along the body normal (a few passes);
-        returns the new positions and how many vertices moved."""
+        """Last resort for what :meth:`_need` still finds: move those vertices out along the body
+        normal, and their neighbours within ``project_radius`` by a Gaussian share of it, so that
+        close visual layers move together (a few passes). Returns the positions and how many
+        vertices had to be fixed."""
+        from scipy.spatial import cKDTree
+
         x = x.copy()
-        moved = np.zeros(x.shape[0], dtype=bool)
+        fixed = np.zeros(x.shape[0], dtype=bool)
+        sigma = max(self.project_radius, 1e-9) / 2
         for _ in range(3):
             need = self._need(x, f, body, inner)
-            todo = need > 0
-            if not todo.any():
+            todo = np.flatnonzero(need > 0)
+            if todo.size == 0:
                 break
-            x[todo] += body.query(x[todo]).normal * need[todo][:, None]
-            moved |= todo
-        return x, int(moved.sum())
+            fixed[todo] = True
+            push = np.zeros(x.shape[0])
+            push[todo] = need[todo]
+            if self.project_radius > 0:
+                near = cKDTree(x).query_ball_point(x[todo], self.project_radius)
+                for i, js in zip(todo, near):
+                    js = np.asarray(js)
+                    share = need[i] * np.exp(-0.5 * (np.linalg.norm(x[js] - x[i], axis=1) / sigma) ** 2)
+                    push[js] = np.maximum(push[js], share)
+            moving = np.flatnonzero(push > 0)
+            x[moving] += body.query(x[moving]).normal * push[moving][:, None]
+        return x, int(fixed.sum())
 
     def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, res, iterations, proxy_s, seconds) -> LayerReport:
         before = body.query(v).sdf
