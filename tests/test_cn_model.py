@@ -15,6 +15,14 @@ from bagtrain.models.reference_unet import ReferenceUNet
 from conftest import compose
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    from tiny_shards import single_thread
+
+    with single_thread():
+        yield
+
+
 @pytest.fixture(scope="module")
 def parts():
     c = instantiate(compose("train_cn", ["model=tiny"]).model).load(ZeroScalings())

@@ -16,6 +16,14 @@ from bagtrain.train_cn import build_task
 from conftest import compose
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    from tiny_shards import single_thread
+
+    with single_thread():
+        yield
+
+
 @pytest.fixture(scope="module")
 def pipe():
     c = instantiate(compose("train_cn", ["model=tiny"]).model).load(ZeroScalings())

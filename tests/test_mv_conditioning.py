@@ -13,6 +13,14 @@ from bagtrain.training.checkpoints import batch_seed
 from bagtrain.training.grid import image_grid
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    from tiny_shards import single_thread
+
+    with single_thread():
+        yield
+
+
 class IdentityVAE:
     """encode -> a 'distribution' whose sample and mode are the input; decode -> the input."""
 

@@ -16,6 +16,14 @@ from bagtrain.conditioning import ZeroScalings
 from bagtrain.models.loading import PretrainedModelSpec, RandomModelSpec, SavedMultiviewSpec
 from conftest import compose
 
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    from tiny_shards import single_thread
+
+    with single_thread():
+        yield
+
 CONFIGS = [("train_mv", m) for m in ("tiny", "sd2", "sd2_random")] + [("train_cn", m) for m in ("tiny", "sd2")]
 
 

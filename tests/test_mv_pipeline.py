@@ -13,6 +13,14 @@ from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
 from conftest import compose
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    from tiny_shards import single_thread
+
+    with single_thread():
+        yield
+
+
 @pytest.fixture(scope="module")
 def tiny():
     return instantiate(compose("train_mv", ["model=tiny"]).model).load(ZeroScalings())

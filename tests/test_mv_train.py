@@ -14,6 +14,14 @@ from conftest import compose
 from tiny_shards import write_tiny_shards
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    from tiny_shards import single_thread
+
+    with single_thread():
+        yield
+
+
 @pytest.fixture(scope="module")
 def shards(tmp_path_factory):
     root = tmp_path_factory.mktemp("mv_shards")
