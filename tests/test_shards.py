@@ -123,3 +123,11 @@ def test_reader_rejects_other_format_version(tmp_path):
     with pytest.raises(ValueError, match="format_version"):
         list(make_dataset(str(tmp_path / "train-000000.tar"), ReaderOptions(batch_size=1)))
     assert os.path.getsize(tmp_path / "train-000000.tar") > 0
+
+
+def test_loader_workers_split_shards_without_duplicates(tmp_path):
+    for k in range(4):
+        S.write_shard(tmp_path / S.shard_name("train", k), [make_sample(10 * k + i) for i in range(2)])
+    urls = str(tmp_path / "train-{000000..000003}.tar")
+    keys = [k for b in make_loader(urls, ReaderOptions(batch_size=2), num_workers=2) for k in b.keys]
+    assert sorted(keys) == sorted(f"s{10 * k + i:06d}" for k in range(4) for i in range(2))
