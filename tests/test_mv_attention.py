@@ -126,3 +126,22 @@ def test_cfg_dropout_drops_to_the_pipeline_negative(tiny):
     torch.testing.assert_close(dropped.hidden_states, tiny.global_condition.empty_prompt.expand(3, -1, -1))
     ramp = tiny.global_condition.ramp[:, 0]
     assert ramp[0] == 0.0 and ramp[-1] == 1.0 and (ramp.diff() > 0).all()
+
+
+def test_gradient_checkpointing_keeps_reference_gradients(tiny):
+    """The write pass's stored states are recomputed under checkpointing: same loss, same gradients."""
+    x, t, ehs, ref = _inputs(tiny.unet)
+    grads = []
+    for checkpointing in (False, True):
+        unet = copy.deepcopy(tiny.unet).train()
+        if checkpointing:
+            unet.enable_gradient_checkpointing()
+        model = ReferenceUNet(unet)
+        loss = model(x, t, ehs, reference_latents=ref).square().mean()
+        loss.backward()
+        grads.append((loss.detach(), [p.grad.clone() for p in unet.parameters()]))
+    (l0, g0), (l1, g1) = grads
+    torch.testing.assert_close(l1, l0)
+    for a, b in zip(g0, g1):
+        torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6)
+    assert sum(float(g.abs().sum()) for g in g0) > 0
