@@ -122,7 +122,7 @@ def main(overrides: list[str]) -> None:
                     layers.append(LayerInput(library[e].id, r.vertices, r.faces))
             res = resolver.resolve(sdf, layers)
             for p in res.pairs:
-                pair_rows.append((b, p))
+                pair_rows.append((b, p, res.layers))
                 print(f"body {b:2d} outfit {p.inner} under {p.outer}: inner vertices outside the covering outer "
                       f"layer (> {1e3 * p.tolerance:.0f} mm) {p.outside_before} -> {p.outside_after} of {p.covered}; "
                       + "; ".join(f"{r.name} inside {r.inside_before:.2%}->{r.inside_after:.2%} self-x "
@@ -148,14 +148,21 @@ def summarise(rows, pair_rows, compile_s: float, n_bodies: int) -> None:
               f"after {np.mean([r.inside_after for r in reps]):6.3%} | max depth after "
               f"{1e3 * max(r.max_depth_after for r in reps):.3f} mm | median disp(clear) worst "
               f"{1e3 * max(r.disp_median_clear for r in reps):.3f} mm | self-x grew in "
-              f"{sum(r.self_intersections_after > r.self_intersections_before for r in reps)} | "
+              f"{sum(r.self_intersections_after > r.self_intersections_before for r in reps)} (pairs "
+              f"{sum(r.self_intersections_before for r in reps)}->{sum(r.self_intersections_after for r in reps)}, "
+              f"worst +{max(r.self_intersections_after - r.self_intersections_before for r in reps)}) | "
               f"s/asset median {np.median(secs):.2f} max {secs.max():.2f} | proxy s {np.median([r.proxy_seconds for r in reps]):.2f}"
               f" solve s {np.median([r.solve_seconds for r in reps]):.2f} | iters med {np.median([r.iterations for r in reps]):.0f}")
-    for key in sorted({(p.inner, p.outer) for _, p in pair_rows}):
-        ps = [p for _, p in pair_rows if (p.inner, p.outer) == key]
+    for key in sorted({(p.inner, p.outer) for _, p, _ in pair_rows}):
+        ps = [p for _, p, _ in pair_rows if (p.inner, p.outer) == key]
+        lays = [la for _, p, la in pair_rows if (p.inner, p.outer) == key]
         print(f"two-layer outfit {key[0]} under {key[1]}: {len(ps)} bodies, inner vertices outside the covering "
               f"outer layer (> 1 mm) before {sum(p.outside_before for p in ps)} -> after {sum(p.outside_after for p in ps)}"
-              f" (worst body {max(p.outside_after for p in ps)})")
+              f" (worst body {max(p.outside_after for p in ps)}); max depth after "
+              f"{1e3 * max(r.max_depth_after for la in lays for r in la):.3f} mm; self-x per layer "
+              + ", ".join(f"{la_[k].name} {sum(la[k].self_intersections_before for la in lays)}->"
+                          f"{sum(la[k].self_intersections_after for la in lays)}" for la_ in lays[:1] for k in range(len(la_)))
+              + f"; s/outfit median {np.median([sum(r.seconds for r in la) for la in lays]):.2f}")
 
 
 if __name__ == "__main__":
