@@ -11,14 +11,15 @@ Sign
 point (``wp.mesh_query_point_sign_normal``): exact and fast, but only for a **closed**
 (watertight, consistently wound) mesh, which the constructor checks. ``sign="winding"`` uses the
 fast generalised winding number instead (``wp.mesh_query_point_sign_winding_number``): robust for
-meshes with holes or stray components, about 3-5x slower.
+meshes with holes or stray components, about 5x slower (20k points on the anny skin, one CPU
+core: 0.045 s with the pseudo normal, 0.26 s with winding numbers).
 
 The anny body: the hm08 skin (:attr:`BodyOutput.skin_faces`, the first 13,380 vertices) is a
 single closed, consistently wound component (checked by ``tests/test_sdf.py``). Eyes, teeth,
-tongue and the other helpers live above vertex 13,380 and are not part of ``skin_faces``; the
-mouth, nostril and ear cavities listed in anny's ``template_mesh_internal_cavities.pth`` are
-part of that closed surface (they open to the outside), so points in the mouth are correctly
-"outside". Hence the default pseudo-normal sign is used on ``skin_faces`` unchanged
+tongue and the other helpers (base-mesh groups ``helper-*``) live above vertex 13,380 and are not
+part of ``skin_faces``; the mouth, nostril and ear cavities listed in anny's
+``template_mesh_internal_cavities.pth`` are part of that closed surface (they open to the
+outside), so points in the mouth are correctly "outside". Hence the default pseudo-normal sign is used on ``skin_faces`` unchanged
 (:meth:`BodySDF.from_body`).
 
 Units: metres, in whatever frame the vertices are given (the toolkit's world frame).
