@@ -235,16 +235,20 @@ class PenetrationResolver:
             if todo.size == 0:
                 break
             fixed[todo] = True
+            normal = body.query(x[todo]).normal
             push = np.zeros(x.shape[0])
+            vec = np.zeros_like(x)
             push[todo] = need[todo]
-            if self.project_radius > 0:
+            vec[todo] = normal * need[todo][:, None]
+            if self.project_radius > 0:  # neighbours move along the fixed vertex's normal: a patch translates
                 near = cKDTree(x).query_ball_point(x[todo], self.project_radius)
-                for i, js in zip(todo, near):
+                for k, (i, js) in enumerate(zip(todo, near)):
                     js = np.asarray(js)
                     share = need[i] * np.exp(-0.5 * (np.linalg.norm(x[js] - x[i], axis=1) / sigma) ** 2)
-                    push[js] = np.maximum(push[js], share)
-            moving = np.flatnonzero(push > 0)
-            x[moving] += body.query(x[moving]).normal * push[moving][:, None]
+                    more = share > push[js]
+                    push[js[more]] = share[more]
+                    vec[js[more]] = normal[k] * share[more][:, None]
+            x += vec
         return x, int(fixed.sum())
 
     def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, res, iterations, proxy_s, seconds) -> LayerReport:
