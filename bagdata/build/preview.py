@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -82,6 +83,8 @@ def write_previews(out_dir: str | Path, num_samples: int, height: int) -> list[P
         if sheet is not None:
             (out_dir / "preview").mkdir(exist_ok=True)
             path = out_dir / "preview" / f"{split}.png"
-            sheet.save(path)
+            tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+            sheet.save(tmp, format="PNG")
+            os.replace(tmp, path)  # array jobs may write the sheets at the same time
             written.append(path)
     return written
