@@ -120,7 +120,7 @@ def test_malformed_asset_reported_in_manifest(tmp_path):
     lines[k] = "  99999999  5243  5244 0.60391 0.28706 0.10903 -0.00245 0.01323 0.03373"
     (broken / "broken.mhclo").write_text("\n".join(lines).replace("obj_file fedora.obj", "obj_file broken.obj") + "\n")
     out = tmp_path / "out"
-    cfg = compose("build", [f"out_dir={out}", "assets=makehuman", f"assets.library.makehuman_dir={lib}",
+    cfg = compose("build", [f"out_dir={out}", "assets=makehuman", f"assets.dir={lib}",
                             "num_samples=2", "samples_per_body=2", "samples_per_shard=2", "render.resolution=32",
                             "num_workers=1", "test_fraction=0.0", "preview.samples=1"])
     summary = run(cfg)

@@ -2,7 +2,7 @@
 
     bag-build                                               # embedded demo: anny + built-in garments
     bag-build out_dir=/data/bag num_samples=70000 render.resolution=320 num_workers=16
-    bag-build assets=makehuman assets.library.makehuman_dir=../shared/assets/makehuman
+    bag-build assets=makehuman assets.dir=../shared/assets/makehuman
     bag-build job.index=$SLURM_ARRAY_TASK_ID job.count=$SLURM_ARRAY_TASK_COUNT   # array job
     bag-build distributor=ray ray.address=auto                                    # Ray cluster
 

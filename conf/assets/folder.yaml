@@ -1,9 +1,10 @@
 # Generic assets: every mesh (OBJ/GLB/PLY...) in a folder with a JSON sidecar naming its source body
 # (see bagdata/assets/generic.py). Registered ClothCap-style on load, so broken ones are skipped.
-# Override dir on the command line: assets=folder assets.library.generic_dir=/path/to/meshes
+# Override dir on the command line: assets=folder assets.dir=/path/to/meshes
+dir: out/assets/generic
 library:
   _target_: bagdata.assets.load_library
-  generic_dir: out/assets/generic
+  generic_dir: ${..dir}
   retargeter: ${..retargeter}
 retargeter:
   _target_: bagdata.retarget.Retargeter

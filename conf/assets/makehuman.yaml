@@ -1,8 +1,10 @@
 # The real CC0 MakeHuman garments and hair beside the repository (never copied into it).
 # Relative paths resolve against the repository root.
+#   bag-build assets=makehuman assets.dir=/path/to/makehuman
+dir: ../shared/assets/makehuman
 library:
   _target_: bagdata.assets.load_library
-  makehuman_dir: ../shared/assets/makehuman
+  makehuman_dir: ${..dir}
 # How assets are bound and moved onto bodies: instantiate(cfg.retargeter)(body_model=...).
 retargeter:
   _target_: bagdata.retarget.Retargeter
