@@ -10,6 +10,7 @@ resolver:
   refine: false              # a solve on the visual mesh itself for what the proxy missed (moves vertices one by one)
   rounds: 2                  # proxy re-solves with raised margins where the driven visual mesh is still inside
   project_radius: 0.02       # the final projection moves neighbours within this radius too (Gaussian share)
+  untangle_rounds: 8         # rounds undoing self-intersections the solve created (halve or 1-ring-average their displacement)
   proxy:
     _target_: bagdata.penetration.proxy.ProxyBuilder
     num_directions: 26       # 26 = cube faces, edges, corners; otherwise a Fibonacci sphere

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from bagdata.penetration.metrics import layer_relation, self_intersections
+from bagdata.penetration.metrics import intersecting_pairs, layer_relation, self_intersections
 from bagdata.penetration.outfit import LayerInput, PenetrationResolver
 from bagdata.penetration.proxy import ProxyBuilder, VisualBinding, clean_mesh, view_directions
 from bagdata.penetration.xpbd import XPBDSolver, bending_pairs, mesh_edges
@@ -170,6 +170,9 @@ def test_self_intersections_brute_force():
     f = np.concatenate([a.faces, b.faces + a.vertices.shape[0]])
     n = self_intersections(v, f)
     assert n > 0 and n == _naive_self_intersections(v, f)
+    pairs = intersecting_pairs(v, f)
+    assert pairs.shape == (n, 2) and (pairs[:, 0] < pairs[:, 1]).all()
+    assert len({tuple(p) for p in pairs}) == n
     assert self_intersections(a.vertices, a.faces) == 0
 
 
@@ -201,3 +204,39 @@ def test_self_collision_keeps_sheets_apart():
     assert gap_off.min() < 0.002  # without self-collision the sheets close up
     assert gap_on.min() > 0.0035  # with it they keep about the collision radius
     assert on.inside_after == 0
+
+
+def _grid(n, half):
+    """Square grid: coordinates a, b (n*n,) in [-half, half] and faces (2 (n-1)^2, 3)."""
+    u = np.linspace(-half, half, n)
+    a, b = np.meshgrid(u, u, indexing="ij")
+    idx = np.arange(n * n).reshape(n, n)
+    f = np.concatenate([np.stack([idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:]], -1).reshape(-1, 3),
+                        np.stack([idx[:-1, :-1], idx[1:, 1:], idx[:-1, 1:]], -1).reshape(-1, 3)])
+    return a.ravel(), b.ravel(), f
+
+
+def test_untangle_undoes_crossings_of_naive_projection(sphere_body):
+    # card A lies flat 4 mm inside the top of the sphere; card B stands upright on the surface right
+    # above it, its lower edge 0.3 mm out: projecting A out to the margin pushes it through B
+    a, b, fa = _grid(13, 0.03)
+    card_a = np.stack([a, np.full_like(a, R - 0.004), b], 1)
+    card_b = np.stack([a, R + 0.0003 + (b + 0.03) / 0.06 * 0.02, np.zeros_like(a)], 1)
+    v = np.concatenate([card_a, card_b])
+    f = np.concatenate([fa, fa + card_a.shape[0]])
+    resolver = make_resolver()
+    inside = sphere_body.query(v).sdf < 0
+    naive = v.copy()  # every inside vertex out along the body normal to the margin
+    naive[inside] *= (R + resolver.visual_margin) / radii(v[inside])[:, None]
+    before = intersecting_pairs(v, f)
+    assert inside.sum() == card_a.shape[0] and before.shape[0] == 0
+    assert self_intersections(naive, f) > 10
+    x, pairs = resolver.untangle(v, naive, f, sphere_body, [], before)
+    assert pairs.shape[0] == 0 and self_intersections(x, f) == 0
+    s = sphere_body.query(x).sdf
+    assert s[inside].min() >= resolver.visual_margin - 1e-5 and s.min() >= 0.0003 - 1e-5  # still clear
+    moved = np.abs(x - naive).max(1) > 0
+    assert 0 < moved.sum() < 0.25 * v.shape[0]  # only around the crossings
+    out = resolver.resolve(sphere_body, [LayerInput("cards", v, f)])
+    assert out.layers[0].self_intersections_after <= out.layers[0].self_intersections_before
+    assert out.layers[0].inside_after == 0.0

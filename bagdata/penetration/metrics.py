@@ -37,9 +37,34 @@ def _segment_hits_triangle(p: wp.vec3, q: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp
     return 1
 
 
+@wp.func
+def _triangles_cross(x: wp.array(dtype=wp.vec3), ti: wp.vec3i, tj: wp.vec3i) -> int:
+    """1 when triangles ``ti`` and ``tj`` (vertex indices into ``x``) share no vertex and an edge of
+    one crosses the other."""
+    for r in range(3):
+        for s in range(3):
+            if ti[r] == tj[s]:
+                return 0
+    a = x[ti[0]]
+    b = x[ti[1]]
+    c = x[ti[2]]
+    d = x[tj[0]]
+    e = x[tj[1]]
+    f = x[tj[2]]
+    hit = (_segment_hits_triangle(a, b, d, e, f) + _segment_hits_triangle(b, c, d, e, f)
+           + _segment_hits_triangle(c, a, d, e, f) + _segment_hits_triangle(d, e, a, b, c)
+           + _segment_hits_triangle(e, f, a, b, c) + _segment_hits_triangle(f, d, a, b, c))
+    if hit > 0:
+        return 1
+    return 0
+
+
 @wp.kernel
 def _self_intersection_kernel(mesh: wp.uint64, x: wp.array(dtype=wp.vec3), tris: wp.array(dtype=wp.vec3i),
-                              hits: wp.array(dtype=int)):
+                              offsets: wp.array(dtype=int), write: int, hits: wp.array(dtype=int),
+                              pairs: wp.array(dtype=wp.vec2i)):
+    """Per triangle ``i``: how many triangles ``j > i`` it crosses (``write == 0``), or write those
+    pairs from ``offsets[i]`` on (``write == 1``)."""
     i = wp.tid()
     ti = tris[i]
     a = x[ti[0]]
@@ -53,39 +78,44 @@ def _self_intersection_kernel(mesh: wp.uint64, x: wp.array(dtype=wp.vec3), tris:
     while wp.mesh_query_aabb_next(query, j):
         if j <= i:
             continue
-        tj = tris[j]
-        shared = int(0)
-        for r in range(3):
-            for s in range(3):
-                if ti[r] == tj[s]:
-                    shared = 1
-        if shared == 1:
-            continue
-        d = x[tj[0]]
-        e = x[tj[1]]
-        f = x[tj[2]]
-        hit = (_segment_hits_triangle(a, b, d, e, f) + _segment_hits_triangle(b, c, d, e, f)
-               + _segment_hits_triangle(c, a, d, e, f) + _segment_hits_triangle(d, e, a, b, c)
-               + _segment_hits_triangle(e, f, a, b, c) + _segment_hits_triangle(f, d, a, b, c))
-        if hit > 0:
+        if _triangles_cross(x, ti, tris[j]) == 1:
+            if write == 1:
+                pairs[offsets[i] + n] = wp.vec2i(i, j)
             n += 1
-    hits[i] = n
+    if write == 0:
+        hits[i] = n
 
 
-def self_intersections(vertices, faces, device: str = "cpu") -> int:
-    """Number of intersecting pairs of triangles that share no vertex.
-
-    vertices: (V, 3) float, metres; faces: (F, 3) int. Coplanar overlaps are not counted.
-    """
+def intersecting_pairs(vertices, faces, device: str = "cpu") -> np.ndarray:
+    """(P, 2) int64 indices ``i < j`` of the pairs of triangles that share no vertex and intersect,
+    sorted. vertices: (V, 3) float, metres; faces: (F, 3) int. Coplanar overlaps are not counted."""
     v = as_points(vertices, "vertices")
     f = as_faces(faces, v.shape[0])
     x = wp.array(v.astype(np.float32), dtype=wp.vec3, device=device)
-    idx = wp.array(f.ravel(), dtype=wp.int32, device=device)
-    mesh = wp.Mesh(points=x, indices=idx)
+    mesh = wp.Mesh(points=x, indices=wp.array(f.ravel(), dtype=wp.int32, device=device))
     tris = wp.array(f, dtype=wp.vec3i, device=device)
     hits = wp.zeros(f.shape[0], dtype=int, device=device)
-    wp.launch(_self_intersection_kernel, dim=f.shape[0], inputs=[mesh.id, x, tris], outputs=[hits], device=device)
-    return int(hits.numpy().sum())
+    none = wp.zeros(1, dtype=wp.vec2i, device=device)
+    wp.launch(_self_intersection_kernel, dim=f.shape[0], inputs=[mesh.id, x, tris, hits, 0],
+              outputs=[hits, none], device=device)
+    count = hits.numpy()
+    total = int(count.sum())
+    if total == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    offsets = wp.array((np.cumsum(count) - count).astype(np.int32), dtype=int, device=device)
+    pairs = wp.zeros(total, dtype=wp.vec2i, device=device)
+    wp.launch(_self_intersection_kernel, dim=f.shape[0], inputs=[mesh.id, x, tris, offsets, 1],
+              outputs=[hits, pairs], device=device)
+    out = pairs.numpy().astype(np.int64)
+    return out[np.lexsort((out[:, 1], out[:, 0]))]
+
+
+def self_intersections(vertices, faces, device: str = "cpu") -> int:
+    """Number of intersecting pairs of triangles that share no vertex (:func:`intersecting_pairs`).
+
+    vertices: (V, 3) float, metres; faces: (F, 3) int. Coplanar overlaps are not counted.
+    """
+    return int(intersecting_pairs(vertices, faces, device).shape[0])
 
 
 @wp.kernel

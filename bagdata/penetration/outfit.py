@@ -6,7 +6,10 @@ mesh (up to ``rounds`` more proxy solves with raised margins where the driven me
 -> optionally (``refine``) an XPBD solve of the visual mesh itself with the driven state as rest ->
 visual vertices still inside the body or under an inner layer are projected out along the body
 normal to ``visual_margin``, their neighbours within ``project_radius`` by a Gaussian share; the
-report counts the fixed vertices (``projected``).
+report counts the fixed vertices (``projected``) -> up to ``untangle_rounds`` rounds undo the triangle
+crossings that the solve created (pairs absent from the input): the vertices of those triangles
+have their displacement halved or averaged over their mesh neighbours, where that leaves them
+clear of the body and the inner layers (:meth:`PenetrationResolver.untangle`).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import numpy as np
 import warp as wp
 
 from bagdata.penetration import xpbd
-from bagdata.penetration.metrics import layer_relation, self_intersections
+from bagdata.penetration.metrics import intersecting_pairs, layer_relation
 from bagdata.penetration.proxy import ProxyBuilder
 from bagdata.penetration.xpbd import XPBDSolver, layer_mesh
 from bagdata.sdf import BodySDF, as_faces, as_points
@@ -122,11 +125,12 @@ class PenetrationResolver:
     project_radius: metres; the final projection also moves the neighbours of a fixed vertex within
         this radius (Gaussian share), so close visual layers do not cross (0: the vertex alone).
     pair_tolerance: how far (metres) an inner vertex may stick out of a covering outer layer in the report.
+    untangle_rounds: rounds that undo new self-intersections of the visual mesh (0: none).
     """
 
     def __init__(self, proxy: ProxyBuilder, solver: XPBDSolver, visual_margin: float = 0.0005,
                  pair_tolerance: float = 0.001, refine: bool = False, rounds: int = 2,
-                 project_radius: float = 0.02) -> None:
+                 project_radius: float = 0.02, untangle_rounds: int = 8) -> None:
         if visual_margin < 0 or pair_tolerance < 0:
             raise ValueError(f"visual_margin and pair_tolerance must be >= 0, got {visual_margin}, {pair_tolerance}")
         self.proxy = proxy
@@ -140,6 +144,9 @@ class PenetrationResolver:
         if project_radius < 0:
             raise ValueError(f"project_radius must be >= 0, got {project_radius}")
         self.project_radius = project_radius
+        if untangle_rounds < 0:
+            raise ValueError(f"untangle_rounds must be >= 0, got {untangle_rounds}")
+        self.untangle_rounds = untangle_rounds
 
     def resolve(self, body: BodySDF, layers: list[LayerInput]) -> OutfitResult:
         """Solve ``layers`` (ordered inner to outer) on ``body``."""
@@ -174,9 +181,12 @@ class PenetrationResolver:
                 ref = self.solver.solve(driven, f, body, layers=solved_meshes)
                 driven, iterations = ref.vertices, iterations + ref.iterations
             final, projected = self._project(driven, f, body, solved_visual)
+            before_pairs = intersecting_pairs(v, f, self.solver.device)
+            final, after_pairs = self.untangle(v, final, f, body, solved_visual, before_pairs)
             seconds = time.perf_counter() - t0
             reports.append(self._layer_report(layer.name, v, f, final, body, solved_visual, proxy.vertices.shape[0],
-                                              projected, res, iterations, t1 - t0, seconds))
+                                              projected, res, iterations, t1 - t0, seconds,
+                                              before_pairs.shape[0], after_pairs.shape[0]))
             solved_visual.append((final, f))
             solved_meshes.append(layer_mesh(final, f, self.solver.device))
             out_v.append(final)
@@ -251,7 +261,91 @@ class PenetrationResolver:
             x += vec
         return x, int(fixed.sum())
 
-    def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, res, iterations, proxy_s, seconds) -> LayerReport:
+    def untangle(self, v: np.ndarray, x: np.ndarray, f: np.ndarray, body: BodySDF,
+                  inner: list[tuple[np.ndarray, np.ndarray]], before: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Undo triangle crossings that the solve created. ``v (V, 3)``: input visual vertices,
+        ``x (V, 3)``: solved ones (metres), ``f (F, 3)``, ``before (P, 2)``: the input's
+        :func:`intersecting_pairs`. Each round takes the vertices of the triangles in new pairs and
+        tries moves of their displacement ``d = x - v``: halved; averaged over the 1-ring once (on
+        those vertices, and on them with their 1-ring) or three times (the patch moves more
+        rigidly); and the less
+        displaced triangle of each new pair taking the other's mean displacement (it follows). A
+        vertex whose move would bring it closer to the body than ``min(visual_margin, its SDF)``
+        or under an inner layer (:meth:`_need` higher than before the move) keeps its position. The
+        move leaving fewer new pairs is kept; the rounds stop when none is left or neither move
+        helps. Returns the positions and their intersecting pairs."""
+        from scipy.sparse import coo_matrix
+
+        v, x = as_points(v, "v"), as_points(x, "x")
+        if v.shape != x.shape:
+            raise ValueError(f"v and x must have the same shape, got {v.shape} and {x.shape}")
+        f = as_faces(f, v.shape[0]).astype(np.int64)
+        before = np.asarray(before, dtype=np.int64).reshape(-1, 2)
+
+        dev, n_faces = self.solver.device, f.shape[0]
+        old = before[:, 0] * n_faces + before[:, 1]
+        pairs = intersecting_pairs(x, f, dev)
+
+        def fresh(p):
+            return p[~np.isin(p[:, 0] * n_faces + p[:, 1], old)]
+
+        new = fresh(pairs)
+        if new.shape[0] == 0 or self.untangle_rounds == 0:
+            return x, pairs
+        n = x.shape[0]
+        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        e = np.concatenate([e, e[:, ::-1], np.repeat(np.arange(n)[:, None], 2, 1)])
+        ring = coo_matrix((np.ones(e.shape[0]), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+        ring.data[:] = 1.0
+        ring = ring.multiply(1.0 / np.asarray(ring.sum(1))).tocsr()  # 1-ring average, the vertex included
+        for _ in range(self.untangle_rounds):
+            idx = np.unique(f[new].ravel())
+            grown = np.flatnonzero(ring[idx].sum(0).A1 > 0)  # idx and its 1-ring
+            d = x - v
+            need_now = self._need(x, f, body, inner)
+            floor = np.minimum(body.query(x).sdf, self.visual_margin) - 1e-7  # keep the margin from the body
+            best = None
+            smooth = [d]
+            for _ in range(3):
+                smooth.append(ring @ smooth[-1])
+            follow = d.copy()  # the less displaced triangle of each new pair takes the other's mean displacement
+            mean = d[f[new]].mean(2)  # (P, 2, 3)
+            lead = np.linalg.norm(mean[:, 0], axis=1) >= np.linalg.norm(mean[:, 1], axis=1)
+            trail = np.where(lead, new[:, 1], new[:, 0])
+            shift = np.where(lead[:, None], mean[:, 0], mean[:, 1])
+            for k in range(3):
+                vk = f[trail, k]
+                take = np.linalg.norm(shift, axis=1) > np.linalg.norm(follow[vk], axis=1)
+                follow[vk[take]] = shift[take]
+            for sel, target in ((idx, 0.5 * d[idx]), (idx, smooth[1][idx]), (grown, smooth[1][grown]),
+                                (grown, smooth[3][grown]), (idx, follow[idx])):
+                y = x.copy()
+                y[sel] = v[sel] + target
+                for _ in range(4):  # keep clear: revert the moved vertices of faces whose need rose
+                    rise = (self._need(y, f, body, inner) > need_now + 1e-7) | (body.query(y).sdf < floor)
+                    bad = rise.copy()
+                    bad[f[rise[f].any(1)].ravel()] = True
+                    bad &= np.abs(y - x).max(1) > 0
+                    if not bad.any():
+                        break
+                    y[bad] = x[bad]
+                else:
+                    continue
+                p = intersecting_pairs(y, f, dev)
+                q = fresh(p)
+                logger.debug("untangle: %d new pairs, %d vertices, move %d of them -> %d new pairs",
+                             new.shape[0], sel.size, int((np.abs(y - x).max(1) > 0).sum()), q.shape[0])
+                if q.shape[0] < new.shape[0] and (best is None or q.shape[0] < best[2].shape[0]):
+                    best = (y, p, q)
+            if best is None:
+                break
+            x, pairs, new = best
+            if new.shape[0] == 0:
+                break
+        return x, pairs
+
+    def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, res, iterations, proxy_s, seconds,
+                      pairs_before, pairs_after) -> LayerReport:
         before = body.query(v).sdf
         after = body.query(final).sdf
         clear = before >= 0
@@ -268,8 +362,7 @@ class PenetrationResolver:
             max_depth_before=float(max(0.0, -before.min())), max_depth_after=float(max(0.0, -after.min())),
             disp_median_clear=stat(disp[clear], 50), disp_p95_clear=stat(disp[clear], 95),
             disp_median_inside=stat(disp[~clear], 50), disp_max=float(disp.max()),
-            self_intersections_before=self_intersections(v, f, self.solver.device),
-            self_intersections_after=self_intersections(final, f, self.solver.device),
+            self_intersections_before=int(pairs_before), self_intersections_after=int(pairs_after),
             projected=projected, iterations=iterations, converged=res.converged,
             proxy_seconds=proxy_s, solve_seconds=res.seconds, seconds=seconds)
 
