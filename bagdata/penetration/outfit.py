@@ -292,16 +292,26 @@ class PenetrationResolver:
         new = fresh(pairs)
         if new.shape[0] == 0 or self.untangle_rounds == 0:
             return x, pairs
-        n = x.shape[0]
-        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        # coincident vertices (unwelded seams of hair cards, UV splits) move as one
+        _, weld = np.unique(np.round(v / 1e-6), axis=0, return_inverse=True)
+        weld = weld.ravel()
+        n = int(weld.max()) + 1
+        fw = weld[f]
+        copies = np.bincount(weld, minlength=n).astype(np.float64)
+
+        def welded(a):  # (V, 3) -> (n, 3), mean over coincident copies
+            return np.stack([np.bincount(weld, a[:, k], n) for k in range(3)], 1) / copies[:, None]
+
+        e = np.concatenate([fw[:, [0, 1]], fw[:, [1, 2]], fw[:, [2, 0]]])
         e = np.concatenate([e, e[:, ::-1], np.repeat(np.arange(n)[:, None], 2, 1)])
         ring = coo_matrix((np.ones(e.shape[0]), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
         ring.data[:] = 1.0
         ring = ring.multiply(1.0 / np.asarray(ring.sum(1))).tocsr()  # 1-ring average, the vertex included
+        vw = welded(v)
         for _ in range(self.untangle_rounds):
-            idx = np.unique(f[new].ravel())
+            idx = np.unique(fw[new].ravel())
             grown = np.flatnonzero(ring[idx].sum(0).A1 > 0)  # idx and its 1-ring
-            d = x - v
+            d = welded(x) - vw
             need_now = self._need(x, f, body, inner)
             floor = np.minimum(body.query(x).sdf, self.visual_margin) - 1e-7  # keep the margin from the body
             best = None
@@ -309,23 +319,30 @@ class PenetrationResolver:
             for _ in range(3):
                 smooth.append(ring @ smooth[-1])
             follow = d.copy()  # the less displaced triangle of each new pair takes the other's mean displacement
-            mean = d[f[new]].mean(2)  # (P, 2, 3)
+            mean = d[fw[new]].mean(2)  # (P, 2, 3)
             lead = np.linalg.norm(mean[:, 0], axis=1) >= np.linalg.norm(mean[:, 1], axis=1)
             trail = np.where(lead, new[:, 1], new[:, 0])
             shift = np.where(lead[:, None], mean[:, 0], mean[:, 1])
             for k in range(3):
-                vk = f[trail, k]
+                vk = fw[trail, k]
                 take = np.linalg.norm(shift, axis=1) > np.linalg.norm(follow[vk], axis=1)
                 follow[vk[take]] = shift[take]
-            for sel, target in ((idx, 0.5 * d[idx]), (idx, smooth[1][idx]), (grown, smooth[1][grown]),
-                                (grown, smooth[3][grown]), (idx, follow[idx])):
+            for sel, target in ((idx, 0.5 * d[idx]), (idx, 0.8 * d[idx]), (idx, smooth[1][idx]),
+                                (grown, smooth[1][grown]), (grown, smooth[3][grown]), (idx, follow[idx]),
+                                (idx, 0.5 * (d[idx] + follow[idx]))):
+                tw = np.zeros((n, 3))
+                tw[sel] = target
+                m = np.zeros(n, dtype=bool)
+                m[sel] = True
+                m = m[weld]
                 y = x.copy()
-                y[sel] = v[sel] + target
+                y[m] = v[m] + tw[weld[m]]
                 for _ in range(4):  # keep clear: revert the moved vertices of faces whose need rose
                     rise = (self._need(y, f, body, inner) > need_now + 1e-7) | (body.query(y).sdf < floor)
-                    bad = rise.copy()
-                    bad[f[rise[f].any(1)].ravel()] = True
-                    bad &= np.abs(y - x).max(1) > 0
+                    bad = np.zeros(n, dtype=bool)
+                    bad[fw[rise[f].any(1)].ravel()] = True
+                    bad[weld[rise]] = True
+                    bad = bad[weld] & (np.abs(y - x).max(1) > 0)
                     if not bad.any():
                         break
                     y[bad] = x[bad]
