@@ -315,6 +315,8 @@ class PenetrationResolver:
             need_now = self._need(x, f, body, inner)
             floor = np.minimum(body.query(x).sdf, self.visual_margin) - 1e-7  # keep the margin from the body
             best = None
+            lab = self._clusters(ring, fw, new, grown, n)  # (n,) cluster of each vertex that may move, else -1
+            tried = []
             smooth = [d]
             for _ in range(3):
                 smooth.append(ring @ smooth[-1])
@@ -352,7 +354,15 @@ class PenetrationResolver:
                 q = fresh(p)
                 logger.debug("untangle: %d new pairs, %d vertices, move %d of them -> %d new pairs",
                              new.shape[0], sel.size, int((np.abs(y - x).max(1) > 0).sum()), q.shape[0])
+                tried.append((y, q))
                 if q.shape[0] < new.shape[0] and (best is None or q.shape[0] < best[2].shape[0]):
+                    best = (y, p, q)
+            if len(tried) > 1:  # each cluster of new pairs takes the move that suits it best
+                y = self._combine(x, weld, fw, lab, new, tried)
+                p = intersecting_pairs(y, f, dev)
+                q = fresh(p)
+                clear = not ((self._need(y, f, body, inner) > need_now + 1e-7) | (body.query(y).sdf < floor)).any()
+                if clear and q.shape[0] < new.shape[0] and (best is None or q.shape[0] < best[2].shape[0]):
                     best = (y, p, q)
             if best is None:
                 break
@@ -360,6 +370,47 @@ class PenetrationResolver:
             if new.shape[0] == 0:
                 break
         return x, pairs
+
+    @staticmethod
+    def _clusters(ring, fw, new: np.ndarray, grown: np.ndarray, n: int) -> np.ndarray:
+        """(n,) int: the connected cluster of new pairs that each of the ``grown`` welded vertices
+        belongs to (triangles of a pair linked, 1-ring neighbours joined to it), -1 elsewhere."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        tri = fw[new]  # (P, 2, 3)
+        a = np.concatenate([tri[:, 0, 0], tri[:, 0, 0], tri[:, 0, 1], tri[:, 1, 0], tri[:, 1, 1]])
+        b = np.concatenate([tri[:, 1, 0], tri[:, 0, 1], tri[:, 0, 2], tri[:, 1, 1], tri[:, 1, 2]])
+        graph = coo_matrix((np.ones(a.size), (a, b)), shape=(n, n))
+        _, comp = connected_components(graph, directed=False)
+        lab = np.full(n, -1)
+        lab[tri.ravel()] = comp[tri.ravel()]
+        rest = grown[lab[grown] < 0]
+        rows = ring[rest].tocoo()
+        near = lab[rows.col]
+        ok = near >= 0
+        lab[rest[rows.row[ok]]] = near[ok]
+        return lab
+
+    @staticmethod
+    def _combine(x, weld, fw, lab, new, tried) -> np.ndarray:
+        """Positions where each cluster ``lab`` of new pairs takes, of the ``tried`` moves
+        ``[(y (V, 3), new pairs (Q, 2))]``, the one leaving it fewest new pairs (a pair belongs to
+        the cluster of its vertices); clusters that no move helps keep ``x``."""
+        k = int(lab.max()) + 1
+
+        def per_cluster(pairs):
+            pl = lab[fw[pairs].reshape(-1, 6)].max(1) if pairs.shape[0] else np.zeros(0, dtype=int)
+            return np.bincount(pl[pl >= 0], minlength=k)
+
+        now = per_cluster(new)
+        counts = np.stack([per_cluster(q) for _, q in tried])  # (T, k)
+        pick = counts.argmin(0)
+        y = x.copy()
+        for c in np.flatnonzero(counts.min(0) < now):
+            m = lab[weld] == c
+            y[m] = tried[pick[c]][0][m]
+        return y
 
     def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, res, iterations, proxy_s, seconds,
                       pairs_before, pairs_after) -> LayerReport:
