@@ -9,6 +9,7 @@ import trimesh
 from bagdata.penetration.metrics import intersecting_pairs, layer_relation, self_intersections
 from bagdata.penetration.outfit import LayerInput, PenetrationResolver
 from bagdata.penetration.proxy import ProxyBuilder, VisualBinding, clean_mesh, view_directions
+from bagdata.penetration.untangle import untangle, weld_index
 from bagdata.penetration.xpbd import XPBDSolver, bending_pairs, mesh_edges
 from bagdata.sdf import BodySDF, closed_surface_report
 
@@ -216,6 +217,12 @@ def _grid(n, half):
     return a.ravel(), b.ravel(), f
 
 
+def test_weld_index_joins_coincident_vertices():
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 0, 0], [1, 0, 2e-7], [0, 1, 0]])
+    w = weld_index(v)
+    assert w[0] == w[2] and w[1] == w[3] and len(set(w.tolist())) == 3
+
+
 def test_untangle_undoes_crossings_of_naive_projection(sphere_body):
     # card A lies flat 4 mm inside the top of the sphere; card B stands upright on the surface right
     # above it, its lower edge 0.3 mm out: projecting A out to the margin pushes it through B
@@ -231,6 +238,10 @@ def test_untangle_undoes_crossings_of_naive_projection(sphere_body):
     before = intersecting_pairs(v, f)
     assert inside.sum() == card_a.shape[0] and before.shape[0] == 0
     assert self_intersections(naive, f) > 10
+    kept, crossing = untangle(v, naive, f, before, lambda y: np.zeros(y.shape[0]), rounds=0)
+    assert crossing.shape[0] > 10 and np.array_equal(kept, naive)  # no rounds: the crossings stay
+    with pytest.raises(ValueError, match="same shape"):
+        untangle(v, naive[:-1], f, before, lambda y: np.zeros(y.shape[0]))
     x, pairs = resolver.untangle(v, naive, f, sphere_body, [], before)
     assert pairs.shape[0] == 0 and self_intersections(x, f) == 0
     s = sphere_body.query(x).sdf

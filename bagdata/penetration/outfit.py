@@ -8,8 +8,9 @@ visual vertices still inside the body or under an inner layer are projected out 
 normal to ``visual_margin``, their neighbours within ``project_radius`` by a Gaussian share; the
 report counts the fixed vertices (``projected``) -> up to ``untangle_rounds`` rounds undo the triangle
 crossings that the solve created (pairs absent from the input): the vertices of those triangles
-have their displacement halved or averaged over their mesh neighbours, where that leaves them
-clear of the body and the inner layers (:meth:`PenetrationResolver.untangle`).
+have their displacement shrunk, smoothed over their mesh neighbours or shared with the crossing
+triangle, where that leaves them clear of the body and the inner layers
+(:mod:`~bagdata.penetration.untangle`).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import warp as wp
 from bagdata.penetration import xpbd
 from bagdata.penetration.metrics import intersecting_pairs, layer_relation
 from bagdata.penetration.proxy import ProxyBuilder
+from bagdata.penetration.untangle import untangle
 from bagdata.penetration.xpbd import XPBDSolver, layer_mesh
 from bagdata.sdf import BodySDF, as_faces, as_points
 
@@ -262,155 +264,16 @@ class PenetrationResolver:
         return x, int(fixed.sum())
 
     def untangle(self, v: np.ndarray, x: np.ndarray, f: np.ndarray, body: BodySDF,
-                  inner: list[tuple[np.ndarray, np.ndarray]], before: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Undo triangle crossings that the solve created. ``v (V, 3)``: input visual vertices,
-        ``x (V, 3)``: solved ones (metres), ``f (F, 3)``, ``before (P, 2)``: the input's
-        :func:`intersecting_pairs`. Each round takes the vertices of the triangles in new pairs and
-        tries moves of their displacement ``d = x - v``: halved; averaged over the 1-ring once (on
-        those vertices, and on them with their 1-ring) or three times (the patch moves more
-        rigidly); and the less
-        displaced triangle of each new pair taking the other's mean displacement (it follows). A
-        vertex whose move would bring it closer to the body than ``min(visual_margin, its SDF)``
-        or under an inner layer (:meth:`_need` higher than before the move) keeps its position. The
-        move leaving fewer new pairs is kept; the rounds stop when none is left or neither move
-        helps. Returns the positions and their intersecting pairs."""
-        from scipy.sparse import coo_matrix
+                 inner: list[tuple[np.ndarray, np.ndarray]], before: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`~bagdata.penetration.untangle.untangle` of the solved visual vertices ``x (V, 3)``
+        against the input ``v (V, 3)`` (faces ``f``, input crossings ``before (P, 2)``): no move may
+        bring a vertex closer to the body than ``min(visual_margin, its SDF)`` or raise its
+        :meth:`_need` (inner layers ``inner``). Returns the positions and their intersecting pairs."""
 
-        v, x = as_points(v, "v"), as_points(x, "x")
-        if v.shape != x.shape:
-            raise ValueError(f"v and x must have the same shape, got {v.shape} and {x.shape}")
-        f = as_faces(f, v.shape[0]).astype(np.int64)
-        before = np.asarray(before, dtype=np.int64).reshape(-1, 2)
+        def shortfall(y):
+            return np.maximum(self._need(y, f, body, inner), self.visual_margin - body.query(y).sdf)
 
-        dev, n_faces = self.solver.device, f.shape[0]
-        old = before[:, 0] * n_faces + before[:, 1]
-        pairs = intersecting_pairs(x, f, dev)
-
-        def fresh(p):
-            return p[~np.isin(p[:, 0] * n_faces + p[:, 1], old)]
-
-        new = fresh(pairs)
-        if new.shape[0] == 0 or self.untangle_rounds == 0:
-            return x, pairs
-        # coincident vertices (unwelded seams of hair cards, UV splits) move as one
-        _, weld = np.unique(np.round(v / 1e-6), axis=0, return_inverse=True)
-        weld = weld.ravel()
-        n = int(weld.max()) + 1
-        fw = weld[f]
-        copies = np.bincount(weld, minlength=n).astype(np.float64)
-
-        def welded(a):  # (V, 3) -> (n, 3), mean over coincident copies
-            return np.stack([np.bincount(weld, a[:, k], n) for k in range(3)], 1) / copies[:, None]
-
-        e = np.concatenate([fw[:, [0, 1]], fw[:, [1, 2]], fw[:, [2, 0]]])
-        e = np.concatenate([e, e[:, ::-1], np.repeat(np.arange(n)[:, None], 2, 1)])
-        ring = coo_matrix((np.ones(e.shape[0]), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-        ring.data[:] = 1.0
-        ring = ring.multiply(1.0 / np.asarray(ring.sum(1))).tocsr()  # 1-ring average, the vertex included
-        vw = welded(v)
-        for _ in range(self.untangle_rounds):
-            idx = np.unique(fw[new].ravel())
-            grown = np.flatnonzero(ring[idx].sum(0).A1 > 0)  # idx and its 1-ring
-            d = welded(x) - vw
-            need_now = self._need(x, f, body, inner)
-            floor = np.minimum(body.query(x).sdf, self.visual_margin) - 1e-7  # keep the margin from the body
-            best = None
-            lab = self._clusters(ring, fw, new, grown, n)  # (n,) cluster of each vertex that may move, else -1
-            tried = []
-            smooth = [d]
-            for _ in range(3):
-                smooth.append(ring @ smooth[-1])
-            follow = d.copy()  # the less displaced triangle of each new pair takes the other's mean displacement
-            mean = d[fw[new]].mean(2)  # (P, 2, 3)
-            lead = np.linalg.norm(mean[:, 0], axis=1) >= np.linalg.norm(mean[:, 1], axis=1)
-            trail = np.where(lead, new[:, 1], new[:, 0])
-            shift = np.where(lead[:, None], mean[:, 0], mean[:, 1])
-            for k in range(3):
-                vk = fw[trail, k]
-                take = np.linalg.norm(shift, axis=1) > np.linalg.norm(follow[vk], axis=1)
-                follow[vk[take]] = shift[take]
-            for sel, target in ((idx, 0.5 * d[idx]), (idx, 0.8 * d[idx]), (idx, smooth[1][idx]),
-                                (grown, smooth[1][grown]), (grown, smooth[3][grown]), (idx, follow[idx]),
-                                (idx, 0.5 * (d[idx] + follow[idx]))):
-                tw = np.zeros((n, 3))
-                tw[sel] = target
-                m = np.zeros(n, dtype=bool)
-                m[sel] = True
-                m = m[weld]
-                y = x.copy()
-                y[m] = v[m] + tw[weld[m]]
-                for _ in range(4):  # keep clear: revert the moved vertices of faces whose need rose
-                    rise = (self._need(y, f, body, inner) > need_now + 1e-7) | (body.query(y).sdf < floor)
-                    bad = np.zeros(n, dtype=bool)
-                    bad[fw[rise[f].any(1)].ravel()] = True
-                    bad[weld[rise]] = True
-                    bad = bad[weld] & (np.abs(y - x).max(1) > 0)
-                    if not bad.any():
-                        break
-                    y[bad] = x[bad]
-                else:
-                    continue
-                p = intersecting_pairs(y, f, dev)
-                q = fresh(p)
-                logger.debug("untangle: %d new pairs, %d vertices, move %d of them -> %d new pairs",
-                             new.shape[0], sel.size, int((np.abs(y - x).max(1) > 0).sum()), q.shape[0])
-                tried.append((y, q))
-                if q.shape[0] < new.shape[0] and (best is None or q.shape[0] < best[2].shape[0]):
-                    best = (y, p, q)
-            if len(tried) > 1:  # each cluster of new pairs takes the move that suits it best
-                y = self._combine(x, weld, fw, lab, new, tried)
-                p = intersecting_pairs(y, f, dev)
-                q = fresh(p)
-                clear = not ((self._need(y, f, body, inner) > need_now + 1e-7) | (body.query(y).sdf < floor)).any()
-                if clear and q.shape[0] < new.shape[0] and (best is None or q.shape[0] < best[2].shape[0]):
-                    best = (y, p, q)
-            if best is None:
-                break
-            x, pairs, new = best
-            if new.shape[0] == 0:
-                break
-        return x, pairs
-
-    @staticmethod
-    def _clusters(ring, fw, new: np.ndarray, grown: np.ndarray, n: int) -> np.ndarray:
-        """(n,) int: the connected cluster of new pairs that each of the ``grown`` welded vertices
-        belongs to (triangles of a pair linked, 1-ring neighbours joined to it), -1 elsewhere."""
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
-        tri = fw[new]  # (P, 2, 3)
-        a = np.concatenate([tri[:, 0, 0], tri[:, 0, 0], tri[:, 0, 1], tri[:, 1, 0], tri[:, 1, 1]])
-        b = np.concatenate([tri[:, 1, 0], tri[:, 0, 1], tri[:, 0, 2], tri[:, 1, 1], tri[:, 1, 2]])
-        graph = coo_matrix((np.ones(a.size), (a, b)), shape=(n, n))
-        _, comp = connected_components(graph, directed=False)
-        lab = np.full(n, -1)
-        lab[tri.ravel()] = comp[tri.ravel()]
-        rest = grown[lab[grown] < 0]
-        rows = ring[rest].tocoo()
-        near = lab[rows.col]
-        ok = near >= 0
-        lab[rest[rows.row[ok]]] = near[ok]
-        return lab
-
-    @staticmethod
-    def _combine(x, weld, fw, lab, new, tried) -> np.ndarray:
-        """Positions where each cluster ``lab`` of new pairs takes, of the ``tried`` moves
-        ``[(y (V, 3), new pairs (Q, 2))]``, the one leaving it fewest new pairs (a pair belongs to
-        the cluster of its vertices); clusters that no move helps keep ``x``."""
-        k = int(lab.max()) + 1
-
-        def per_cluster(pairs):
-            pl = lab[fw[pairs].reshape(-1, 6)].max(1) if pairs.shape[0] else np.zeros(0, dtype=int)
-            return np.bincount(pl[pl >= 0], minlength=k)
-
-        now = per_cluster(new)
-        counts = np.stack([per_cluster(q) for _, q in tried])  # (T, k)
-        pick = counts.argmin(0)
-        y = x.copy()
-        for c in np.flatnonzero(counts.min(0) < now):
-            m = lab[weld] == c
-            y[m] = tried[pick[c]][0][m]
-        return y
+        return untangle(v, x, f, before, shortfall, self.untangle_rounds, self.solver.device)
 
     def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, res, iterations, proxy_s, seconds,
                       pairs_before, pairs_after) -> LayerReport:
