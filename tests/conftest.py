@@ -34,6 +34,19 @@ def anny_body():
     return instantiate(cfg.body.model)
 
 
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Run a module's tiny models on one torch thread (thread start-up costs more than it gives)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="session")
 def makehuman_dir() -> Path:
     if not MAKEHUMAN_DIR.is_dir():

@@ -15,12 +15,7 @@ from bagtrain.models.reference_unet import ReferenceUNet
 from conftest import compose
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    from tiny_shards import single_thread
-
-    with single_thread():
-        yield
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

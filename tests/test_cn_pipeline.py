@@ -16,12 +16,7 @@ from bagtrain.train_cn import build_task
 from conftest import compose
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    from tiny_shards import single_thread
-
-    with single_thread():
-        yield
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -14,12 +14,7 @@ from conftest import compose
 from tiny_shards import write_tiny_shards
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    from tiny_shards import single_thread
-
-    with single_thread():
-        yield
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -13,12 +13,7 @@ from bagtrain.training.checkpoints import batch_seed
 from bagtrain.training.grid import image_grid
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    from tiny_shards import single_thread
-
-    with single_thread():
-        yield
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 class IdentityVAE:

@@ -17,12 +17,7 @@ from bagtrain.models.loading import PretrainedModelSpec, RandomModelSpec, SavedM
 from conftest import compose
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    from tiny_shards import single_thread
-
-    with single_thread():
-        yield
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 CONFIGS = [("train_mv", m) for m in ("tiny", "sd2", "sd2_random")] + [("train_cn", m) for m in ("tiny", "sd2")]
 

@@ -13,12 +13,7 @@ from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
 from conftest import compose
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    from tiny_shards import single_thread
-
-    with single_thread():
-        yield
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -20,7 +20,7 @@ from bagdata.fit.silhouette import (
     silhouette_loss,
     soften_masks,
 )
-from bagdata.fit.sim3 import Sim3Fitter, mask_moments, principal_axes
+from bagdata.fit.sim3 import mask_moments, principal_axes
 from bagdata.fit.targets import coverage_masks, silhouette_iou
 from bagdata.geometry import axis_angle_to_matrix, rotation_angle_deg
 from conftest import compose

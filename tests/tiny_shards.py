@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from bagdata import conventions as C
 from bagdata import shards as S
@@ -48,14 +46,3 @@ def write_tiny_shards(folder: Path, num_samples: int = 8, resolution: int = 32, 
         samples = [tiny_sample(i, resolution, split) for i in range(s * per_shard, min(num_samples, (s + 1) * per_shard))]
         S.write_shard(folder / S.shard_name(split, s), samples)
     return str(folder / f"{split}-{{{0:06d}..{n - 1:06d}}}.tar")
-
-
-@contextlib.contextmanager
-def single_thread():
-    """Run torch on one thread (tiny models: thread start-up and a shared CPU cost more than they give)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
