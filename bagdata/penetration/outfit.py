@@ -2,11 +2,11 @@
 layers already solved; visual meshes driven from their proxies; a frozen report.
 
 Per layer: proxy (:mod:`~bagdata.penetration.proxy`) -> XPBD solve of the proxy -> drive the visual
-mesh (up to ``rounds`` more proxy solves with raised margins where the driven mesh is still inside)
+mesh, the displacement optionally smoothed over it (``drive_smooth``, :mod:`~bagdata.penetration.smooth`) (up to ``rounds`` more proxy solves with raised margins where the driven mesh is still inside)
 -> optionally (``refine``) an XPBD solve of the visual mesh itself with the driven state as rest ->
 visual vertices still inside the body or under an inner layer are projected out along the body
-normal to ``visual_margin``, their neighbours within ``project_radius`` by a Gaussian share; the
-report counts the fixed vertices (``projected``) -> up to ``untangle_rounds`` rounds undo the triangle
+normal to ``visual_margin``, their neighbours within ``project_radius`` by a Gaussian share or a
+smooth harmonic field (``project_fields``, each tried, the fewest crossings kept); the report counts the fixed vertices (``projected``) -> up to ``untangle_rounds`` rounds undo the triangle
 crossings that the solve created (pairs absent from the input): the vertices of those triangles
 have their displacement shrunk, smoothed over their mesh neighbours or shared with the crossing
 triangle, where that leaves them clear of the body and the inner layers
@@ -25,6 +25,7 @@ import warp as wp
 from bagdata.penetration import xpbd
 from bagdata.penetration.metrics import intersecting_pairs, layer_relation
 from bagdata.penetration.proxy import ProxyBuilder
+from bagdata.penetration.smooth import smooth_displacement, smooth_field
 from bagdata.penetration.untangle import untangle
 from bagdata.penetration.xpbd import XPBDSolver, layer_mesh
 from bagdata.sdf import BodySDF, as_faces, as_points
@@ -128,11 +129,21 @@ class PenetrationResolver:
         this radius (Gaussian share), so close visual layers do not cross (0: the vertex alone).
     pair_tolerance: how far (metres) an inner vertex may stick out of a covering outer layer in the report.
     untangle_rounds: rounds that undo new self-intersections of the visual mesh (0: none).
+    project_fields: how the final projection moves the neighbours, tried in turn, the layer keeping
+        the result with the fewest self-intersections after untangling: ``gaussian`` (the Gaussian
+        share above) and/or ``smooth`` (a screened harmonic field fading over ``project_radius``,
+        :func:`~bagdata.penetration.smooth.smooth_displacement`, so a coarse thick shell bends rather
+        than folds); project_couple: metres, vertices closer than that move together in the smooth
+        field even where the mesh does not link them.
+    drive_smooth: metres; > 0 smooths the displacement carried from the proxy to the visual mesh
+        over about that length (:func:`~bagdata.penetration.smooth.smooth_field`), vertices closer
+        than ``drive_couple`` linked, so the two sides of a thin thick-shell part (a hat brim) move as one.
     """
 
     def __init__(self, proxy: ProxyBuilder, solver: XPBDSolver, visual_margin: float = 0.0005,
                  pair_tolerance: float = 0.001, refine: bool = False, rounds: int = 2,
-                 project_radius: float = 0.02, untangle_rounds: int = 8) -> None:
+                 project_radius: float = 0.02, untangle_rounds: int = 8, project_fields: tuple[str, ...] = ("gaussian",),
+                 project_couple: float = 0.0, drive_smooth: float = 0.0, drive_couple: float = 0.0) -> None:
         if visual_margin < 0 or pair_tolerance < 0:
             raise ValueError(f"visual_margin and pair_tolerance must be >= 0, got {visual_margin}, {pair_tolerance}")
         self.proxy = proxy
@@ -149,6 +160,17 @@ class PenetrationResolver:
         if untangle_rounds < 0:
             raise ValueError(f"untangle_rounds must be >= 0, got {untangle_rounds}")
         self.untangle_rounds = untangle_rounds
+        if project_couple < 0:
+            raise ValueError(f"project_couple must be >= 0, got {project_couple}")
+        project_fields = tuple(project_fields)
+        if not project_fields or any(m not in ("gaussian", "smooth") for m in project_fields):
+            raise ValueError(f"project_fields must be a non-empty list of 'gaussian' / 'smooth', got {project_fields}")
+        self.project_fields = project_fields
+        self.project_couple = project_couple
+        if drive_smooth < 0 or drive_couple < 0:
+            raise ValueError(f"drive_smooth and drive_couple must be >= 0, got {drive_smooth}, {drive_couple}")
+        self.drive_smooth = drive_smooth
+        self.drive_couple = drive_couple
 
     def resolve(self, body: BodySDF, layers: list[LayerInput]) -> OutfitResult:
         """Solve ``layers`` (ordered inner to outer) on ``body``."""
@@ -168,7 +190,7 @@ class PenetrationResolver:
             for round_ in range(self.rounds + 1):
                 res = self.solver.solve(proxy.vertices, proxy.faces, body, layers=solved_meshes, extra_margin=extra)
                 iterations += res.iterations
-                driven = self._drive(proxy, res.vertices, v)
+                driven = self._drive(proxy, res.vertices, v, f)
                 need = self._need(driven, f, body, solved_visual)
                 if round_ == self.rounds or not (need > 0).any():
                     break
@@ -182,9 +204,16 @@ class PenetrationResolver:
             if self.refine:  # the same solver on the visual mesh, rest = driven: fixes what the proxy cannot see
                 ref = self.solver.solve(driven, f, body, layers=solved_meshes)
                 driven, iterations = ref.vertices, iterations + ref.iterations
-            final, projected = self._project(driven, f, body, solved_visual)
             before_pairs = intersecting_pairs(v, f, self.solver.device)
-            final, after_pairs = self.untangle(v, final, f, body, solved_visual, before_pairs)
+            best = None
+            for mode in self.project_fields:  # keep the projection that leaves the fewest crossings
+                y, n_proj = self._project(driven, f, body, solved_visual, mode)
+                y, y_pairs = self.untangle(v, y, f, body, solved_visual, before_pairs)
+                if best is None or y_pairs.shape[0] < best[2].shape[0]:
+                    best = (y, n_proj, y_pairs)
+                if n_proj == 0:  # nothing projected: every field gives the same
+                    break
+            final, projected, after_pairs = best
             seconds = time.perf_counter() - t0
             reports.append(self._layer_report(layer.name, v, f, final, body, solved_visual, proxy.vertices.shape[0],
                                               projected, res, iterations, t1 - t0, seconds,
@@ -200,10 +229,10 @@ class PenetrationResolver:
         return OutfitResult(names=tuple(la.name for la in layers), vertices=tuple(out_v), faces=tuple(out_f),
                             layers=tuple(reports), pairs=tuple(pairs))
 
-    @staticmethod
-    def _drive(proxy, solved: np.ndarray, visual: np.ndarray) -> np.ndarray:
+    def _drive(self, proxy, solved: np.ndarray, visual: np.ndarray, faces: np.ndarray) -> np.ndarray:
         """Visual vertices from the solved proxy; those driven only by proxy vertices that did not
-        move keep their exact input position."""
+        move keep their exact input position. With ``drive_smooth`` the displacement is smoothed over
+        the visual mesh ``faces`` (vertices closer than ``drive_couple`` linked), those held still."""
         driven = proxy.binding.drive(solved, proxy.faces)
         unchanged = np.abs(solved - proxy.vertices).max(1) < 1e-7
         b = proxy.binding
@@ -212,6 +241,8 @@ class PenetrationResolver:
         else:
             still = unchanged[proxy.faces[b.face]].all(1)
         driven[still] = visual[still]
+        if self.drive_smooth > 0:
+            driven = visual + smooth_field(visual, faces, driven - visual, still, self.drive_smooth, self.drive_couple)
         return driven
 
     def _need(self, x: np.ndarray, f: np.ndarray, body: BodySDF,
@@ -231,7 +262,8 @@ class PenetrationResolver:
                 np.maximum.at(need, tri.ravel(), np.repeat(rel.over[out] + self.visual_margin, 3))
         return need
 
-    def _project(self, x: np.ndarray, f: np.ndarray, body: BodySDF, inner: list[tuple[np.ndarray, np.ndarray]]):
+    def _project(self, x: np.ndarray, f: np.ndarray, body: BodySDF, inner: list[tuple[np.ndarray, np.ndarray]],
+                 mode: str = "gaussian"):
         """Last resort for what :meth:`_need` still finds: move those vertices out along the body
         normal, and their neighbours within ``project_radius`` by a Gaussian share of it, so that
         close visual layers move together (a few passes). Returns the positions and how many
@@ -252,7 +284,7 @@ class PenetrationResolver:
             vec = np.zeros_like(x)
             push[todo] = need[todo]
             vec[todo] = normal * need[todo][:, None]
-            if self.project_radius > 0:  # neighbours move along the fixed vertex's normal: a patch translates
+            if self.project_radius > 0 and mode == "gaussian":  # neighbours move along the fixed vertex's normal: a patch translates
                 near = cKDTree(x).query_ball_point(x[todo], self.project_radius)
                 for k, (i, js) in enumerate(zip(todo, near)):
                     js = np.asarray(js)
@@ -260,6 +292,8 @@ class PenetrationResolver:
                     more = share > push[js]
                     push[js[more]] = share[more]
                     vec[js[more]] = normal[k] * share[more][:, None]
+            if mode == "smooth" and self.project_radius > 0:
+                vec = smooth_displacement(x, f, todo, vec[todo], self.project_radius, self.project_couple)
             x += vec
         return x, int(fixed.sum())
 
