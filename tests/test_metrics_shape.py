@@ -12,6 +12,7 @@ import trimesh
 from bagdata.geometry import axis_angle_to_matrix
 from bagdata.metrics.alignment import AlignmentMetrics
 from bagdata.metrics.shape import ShapeMetrics, SurfaceQuery, TriMesh, sample_surface
+from oracles import brute_force_closest
 
 
 def _sphere(radius: float, subdivisions: int = 5) -> TriMesh:
@@ -23,46 +24,6 @@ def _square(rotation_deg: float = 0.0) -> TriMesh:
     v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=np.float64)
     rot = axis_angle_to_matrix(torch.tensor([math.radians(rotation_deg), 0.0, 0.0], dtype=torch.float64)).numpy()
     return TriMesh(v @ rot.T, np.array([[0, 1, 2], [0, 2, 3]]))
-
-
-def _closest_on_triangles_bruteforce(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Distance from every point (N, 3) to every triangle (F, 3) x 3 -> min over triangles (N,).
-
-    Ericson, Real-Time Collision Detection 5.1.5 (Voronoi regions), vectorised over N x F.
-    """
-    p = p[:, None]
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
-    bp = p - b
-    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
-    cp = p - c
-    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
-    vc = d1 * d4 - d3 * d2
-    vb = d5 * d2 - d1 * d6
-    va = d3 * d6 - d5 * d4
-    denom = va + vb + vc
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v = vb / denom
-        w = vc / denom
-        q = a + v[..., None] * ab + w[..., None] * ac  # interior
-        t_ab = d1 / (d1 - d3)
-        t_ac = d2 / (d2 - d6)
-        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-    cases = [
-        ((d1 <= 0) & (d2 <= 0), np.broadcast_to(a, q.shape)),
-        ((d3 >= 0) & (d4 <= d3), np.broadcast_to(b, q.shape)),
-        ((d6 >= 0) & (d5 <= d6), np.broadcast_to(c, q.shape)),
-        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + t_ab[..., None] * ab),
-        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + t_ac[..., None] * ac),
-        ((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), b + t_bc[..., None] * (c - b)),
-    ]
-    done = np.zeros(q.shape[:2], dtype=bool)
-    out = q.copy()
-    for cond, value in cases:
-        sel = cond & ~done
-        out[sel] = value[sel]
-        done |= sel
-    return np.linalg.norm(out - p, axis=-1).min(axis=1)
 
 
 def test_concentric_spheres_give_10_cm():
@@ -96,7 +57,7 @@ def test_fast_point_to_surface_matches_brute_force():
     points = rng.uniform(-0.9, 0.9, size=(600, 3))
     fast = SurfaceQuery(mesh).closest(points)
     a, b, c = (mesh.vertices[mesh.faces[:, i]] for i in range(3))
-    brute = _closest_on_triangles_bruteforce(points, a, b, c)
+    brute = np.linalg.norm(brute_force_closest(points, mesh.vertices, mesh.faces) - points, axis=1)
     np.testing.assert_allclose(fast.distance, brute, atol=2e-6)
     # the reported closest point lies on the reported face's plane
     n = np.cross(b - a, c - a)[fast.face]
