@@ -144,31 +144,25 @@ class PenetrationResolver:
                  pair_tolerance: float = 0.001, refine: bool = False, rounds: int = 2,
                  project_radius: float = 0.02, untangle_rounds: int = 8, project_fields: tuple[str, ...] = ("gaussian",),
                  project_couple: float = 0.0, drive_smooth: float = 0.0, drive_couple: float = 0.0) -> None:
-        if visual_margin < 0 or pair_tolerance < 0:
-            raise ValueError(f"visual_margin and pair_tolerance must be >= 0, got {visual_margin}, {pair_tolerance}")
-        self.proxy = proxy
-        self.solver = solver
-        self.visual_margin = visual_margin
-        self.pair_tolerance = pair_tolerance
-        self.refine = refine
-        if rounds < 0:
-            raise ValueError(f"rounds must be >= 0, got {rounds}")
-        self.rounds = rounds
-        if project_radius < 0:
-            raise ValueError(f"project_radius must be >= 0, got {project_radius}")
-        self.project_radius = project_radius
-        if untangle_rounds < 0:
-            raise ValueError(f"untangle_rounds must be >= 0, got {untangle_rounds}")
-        self.untangle_rounds = untangle_rounds
-        if project_couple < 0:
-            raise ValueError(f"project_couple must be >= 0, got {project_couple}")
+        non_negative = {"visual_margin": visual_margin, "pair_tolerance": pair_tolerance, "rounds": rounds,
+                        "project_radius": project_radius, "untangle_rounds": untangle_rounds,
+                        "project_couple": project_couple, "drive_smooth": drive_smooth, "drive_couple": drive_couple}
+        for name, value in non_negative.items():
+            if value < 0:
+                raise ValueError(f"{name} must be >= 0, got {value}")
         project_fields = tuple(project_fields)
         if not project_fields or any(m not in ("gaussian", "smooth") for m in project_fields):
             raise ValueError(f"project_fields must be a non-empty list of 'gaussian' / 'smooth', got {project_fields}")
+        self.proxy = proxy
+        self.solver = solver
+        self.refine = refine
         self.project_fields = project_fields
+        self.visual_margin = visual_margin
+        self.pair_tolerance = pair_tolerance
+        self.rounds = rounds
+        self.project_radius = project_radius
+        self.untangle_rounds = untangle_rounds
         self.project_couple = project_couple
-        if drive_smooth < 0 or drive_couple < 0:
-            raise ValueError(f"drive_smooth and drive_couple must be >= 0, got {drive_smooth}, {drive_couple}")
         self.drive_smooth = drive_smooth
         self.drive_couple = drive_couple
 
