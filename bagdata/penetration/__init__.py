@@ -8,7 +8,10 @@ Public API: :class:`PenetrationResolver` (built from ``conf/penetration.yaml``),
 from bagdata.penetration.outfit import (LayerInput, LayerPairReport, LayerReport, OutfitResult, PenetrationResolver,
                                         compile_kernels)
 from bagdata.penetration.proxy import ProxyBuilder
+from bagdata.penetration.surface import (LayerSurfaceFigures, SurfaceFigures, cross_pairs, layer_surface_figures,
+                                         surface_figures, surface_samples)
 from bagdata.penetration.xpbd import XPBDSolver
 
 __all__ = ["LayerInput", "LayerPairReport", "LayerReport", "OutfitResult", "PenetrationResolver", "ProxyBuilder",
-           "XPBDSolver", "compile_kernels"]
+           "XPBDSolver", "compile_kernels", "SurfaceFigures", "LayerSurfaceFigures", "surface_figures",
+           "layer_surface_figures", "surface_samples", "cross_pairs"]

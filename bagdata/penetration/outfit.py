@@ -107,10 +107,11 @@ def compile_kernels(device: str = "cpu") -> float:
     import bagdata.penetration.collision as collision
     import bagdata.penetration.metrics as metrics
     import bagdata.penetration.proxy as proxy
+    import bagdata.penetration.surface as surface
     import bagdata.sdf as sdf
 
     t0 = time.perf_counter()
-    for module in (sdf, proxy, collision, xpbd, metrics):
+    for module in (sdf, proxy, collision, xpbd, metrics, surface):
         wp.load_module(module, device=device)
     return time.perf_counter() - t0
 

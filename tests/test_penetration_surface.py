@@ -1,0 +1,84 @@
+"""Surface penetration figures against analytic oracles and a brute-force triangle-triangle test."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from bagdata.penetration import cross_pairs, surface_figures, surface_samples
+from bagdata.penetration.surface import layer_surface_figures
+from bagdata.sdf import BodySDF
+
+R = 0.3
+
+
+@pytest.fixture(scope="module")
+def sphere_body():
+    body = trimesh.creation.icosphere(subdivisions=5, radius=R)
+    return BodySDF(body.vertices, body.faces)
+
+
+def _sat_intersect(t1: np.ndarray, t2: np.ndarray) -> bool:
+    """Brute-force oracle: two triangles (3, 3) intersect iff no separating axis among the two
+    normals and the nine edge-edge cross products (float64)."""
+    e1 = [t1[1] - t1[0], t1[2] - t1[1], t1[0] - t1[2]]
+    e2 = [t2[1] - t2[0], t2[2] - t2[1], t2[0] - t2[2]]
+    axes = [np.cross(e1[0], e1[1]), np.cross(e2[0], e2[1])] + [np.cross(a, b) for a in e1 for b in e2]
+    for ax in axes:
+        if np.linalg.norm(ax) < 1e-14:
+            continue
+        p1, p2 = t1 @ ax, t2 @ ax
+        if p1.max() < p2.min() or p2.max() < p1.min():
+            return False
+    return True
+
+
+def test_cross_pairs_match_brute_force():
+    rng = np.random.default_rng(3)
+    va = rng.random((60, 3))
+    fa = rng.integers(0, 60, (40, 3))
+    fa = fa[(fa[:, 0] != fa[:, 1]) & (fa[:, 1] != fa[:, 2]) & (fa[:, 0] != fa[:, 2])]
+    vb = rng.random((50, 3)) * 0.8 + 0.1
+    fb = rng.integers(0, 50, (40, 3))
+    fb = fb[(fb[:, 0] != fb[:, 1]) & (fb[:, 1] != fb[:, 2]) & (fb[:, 0] != fb[:, 2])]
+    want = [(i, j) for i in range(fa.shape[0]) for j in range(fb.shape[0]) if _sat_intersect(va[fa[i]], vb[fb[j]])]
+    got = cross_pairs(va, fa, vb, fb)
+    assert len(want) > 10
+    assert [tuple(p) for p in got] == want
+
+
+def test_samples_cover_every_triangle():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1e-3, 1e-3, 0.0]], dtype=float)
+    f = np.array([[0, 1, 2], [0, 3, 1]])  # one big triangle, one tiny one
+    face, bary = surface_samples(v, f, samples_per_m2=1000, min_per_face=4, seed=0)
+    assert np.bincount(face).tolist() == [500, 4]
+    assert np.allclose(bary.sum(1), 1) and (bary >= 0).all()
+
+
+def test_plane_through_sphere_area_and_depth(sphere_body):
+    """A square z = h cut by the sphere: inside area pi (R^2 - h^2) of (2a)^2, deepest point R - h;
+    its two triangles have every vertex outside the body."""
+    h, a = 0.2, 0.5
+    v = np.array([[-a, -a, h], [a, -a, h], [a, a, h], [-a, a, h]])
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    assert (sphere_body.query(v).sdf > 0).all()
+    fig = surface_figures(sphere_body, v, f, samples_per_m2=200_000, seed=1)
+    assert fig.area_inside_fraction == pytest.approx(np.pi * (R**2 - h**2) / (2 * a) ** 2, rel=0.03)
+    assert fig.max_depth == pytest.approx(R - h, abs=0.003)
+    assert fig.num_samples >= 200_000
+    # the pairs: the body triangles cut by the plane (a ring round z = h), each crossing a square triangle
+    zb = sphere_body.vertices[sphere_body.faces][:, :, 2]
+    ring = int(((zb.min(1) < h) & (zb.max(1) > h)).sum())
+    assert fig.intersecting_pairs >= ring and fig.pairs.shape == (fig.intersecting_pairs, 2)
+    clear = surface_figures(sphere_body, v + [0, 0, 0.2], f)
+    assert clear.area_inside_fraction == 0 and clear.max_depth == 0 and clear.intersecting_pairs == 0
+
+
+def test_layer_surface_figures_inner_over_outer(sphere_body):
+    inner = trimesh.creation.icosphere(subdivisions=3, radius=R + 0.02)
+    outer = trimesh.creation.icosphere(subdivisions=3, radius=R + 0.01)
+    fig = layer_surface_figures(sphere_body, inner.vertices, inner.faces, outer.vertices, outer.faces)
+    assert fig.area_outside_fraction > 0.95 and fig.max_outside == pytest.approx(0.01, abs=0.002)
+    ok = layer_surface_figures(sphere_body, outer.vertices, outer.faces, inner.vertices, inner.faces)
+    assert ok.area_outside_fraction == 0 and ok.intersecting_pairs == 0
