@@ -37,6 +37,7 @@ import numpy as np
 from PIL import Image
 
 from bagdata import conventions as C
+from bagdata.shardspec import resolve_shard_urls  # noqa: F401 - the one resolver of shard specs (re-exported)
 
 #: Version of this format, stored in every sample's ``meta.json``.
 FORMAT_VERSION = 1
