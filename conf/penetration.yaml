@@ -4,7 +4,7 @@ defaults:
   - body: anny
   - _self_
 resolver:
-  _target_: bagdata.penetration.outfit.PenetrationResolver
+  _target_: bagdata.penetration.resolver.PenetrationResolver
   visual_margin: 0.0005      # final projection of leftover visual vertices, out to this margin
   pair_tolerance: 0.001      # report: inner-layer vertices outside a covering outer layer beyond this
   refine: false              # a solve on the visual mesh itself for what the proxy missed (moves vertices one by one)

@@ -25,7 +25,7 @@ from hydra.utils import instantiate
 
 from bagdata.assets.makehuman import base_mesh_path, load_makehuman_asset, read_base_mesh, read_obj_groups
 from bagdata.body.sampling import sample_bodies
-from bagdata.penetration.outfit import LayerInput, compile_kernels
+from bagdata.penetration.resolver import LayerInput, compile_kernels
 from bagdata.penetration.picture import before_after_picture
 from bagdata.sdf import BodySDF
 

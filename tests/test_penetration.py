@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from bagdata.penetration.metrics import intersecting_pairs, layer_relation, self_intersections
-from bagdata.penetration.outfit import LayerInput, PenetrationResolver
+from bagdata.penetration.resolver import LayerInput, PenetrationResolver
 from bagdata.penetration.proxy import ProxyBuilder, VisualBinding, clean_mesh, view_directions
 from bagdata.penetration.untangle import untangle, weld_index
 from bagdata.penetration.xpbd import XPBDSolver, bending_pairs, mesh_edges

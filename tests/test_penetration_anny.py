@@ -9,7 +9,7 @@ import torch
 from hydra.utils import instantiate
 
 from bagdata.penetration.metrics import layer_relation
-from bagdata.penetration.outfit import LayerInput
+from bagdata.penetration.resolver import LayerInput
 from bagdata.penetration.proxy import vertex_normals
 from bagdata.sdf import BodySDF
 from conftest import compose

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from bagdata.penetration.outfit import LayerInput, PenetrationResolver
+from bagdata.penetration.resolver import LayerInput, PenetrationResolver
 from bagdata.penetration.proxy import ProxyBuilder
 from bagdata.penetration.smooth import smooth_displacement, smooth_field
 from bagdata.penetration.xpbd import XPBDSolver

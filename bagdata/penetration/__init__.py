@@ -5,7 +5,7 @@ Public API: :class:`PenetrationResolver` (built from ``conf/penetration.yaml``),
 :class:`ProxyBuilder` and :class:`XPBDSolver`. The body SDF is :class:`bagdata.sdf.BodySDF`.
 """
 
-from bagdata.penetration.outfit import (LayerInput, LayerPairReport, LayerReport, OutfitResult, PenetrationResolver,
+from bagdata.penetration.resolver import (LayerInput, LayerPairReport, LayerReport, OutfitResult, PenetrationResolver,
                                         compile_kernels)
 from bagdata.penetration.proxy import ProxyBuilder
 from bagdata.penetration.surface import (LayerSurfaceFigures, SurfaceFigures, cross_pairs, layer_surface_figures,

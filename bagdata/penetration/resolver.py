@@ -1,4 +1,4 @@
-"""Penetration removal for an outfit: assets solved inner to outer, each against the body and the
+"""The penetration resolver of an outfit: assets solved inner to outer, each against the body and the
 layers already solved; visual meshes driven from their proxies; a frozen report.
 
 Per layer: proxy (:mod:`~bagdata.penetration.proxy`) -> XPBD solve of the proxy -> drive the visual
