@@ -27,7 +27,7 @@ import torch.nn.functional as F
 import webdataset as wds
 
 from bagdata import conventions as C
-from bagdata.shards import FORMAT_VERSION
+from bagdata.shards import check_format_version, decode_xyz
 
 
 @dataclass(frozen=True)
@@ -109,7 +109,7 @@ def image_to_tensors(rgba: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def xyz_to_tensor(xyz: np.ndarray) -> torch.Tensor:
-    """Stored xyz ``(2H, 2W, 4)`` float16 -> ``(4, 2H, 2W)`` float32 on [0, 1]."""
+    """Decoded xyz ``(2H, 2W, 4)`` (:func:`bagdata.shards.decode_xyz`) -> ``(4, 2H, 2W)`` float32 on [0, 1]."""
     if xyz.ndim != 3 or xyz.shape[2] != 4:
         raise ValueError(f"xyz must be (2H, 2W, 4), got {xyz.shape}")
     return torch.from_numpy(np.asarray(xyz, dtype=np.float32)).permute(2, 0, 1).clamp(0.0, 1.0)
@@ -138,11 +138,10 @@ def decode_sample(sample: dict, options: ReaderOptions) -> dict:
     if missing:
         raise ValueError(f"sample {key} lacks {missing} (from {sample.get('__url__', '?')})")
     meta = sample["meta.json"]
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"sample {key}: format_version {meta.get('format_version')!r}, reader reads {FORMAT_VERSION}")
+    check_format_version(meta.get("format_version"), f"sample {key}")
     rgb, rgb_alpha = image_to_tensors(sample["rgb.png"])
     cond, cond_alpha = image_to_tensors(sample["cond.png"])
-    xyz = xyz_to_tensor(sample["xyz.npz"]["xyz"])
+    xyz = xyz_to_tensor(decode_xyz(sample["xyz.npz"]))
     rgba = _resize_tile(torch.cat([rgb, rgb_alpha]), options.resolution, "bilinear")
     xyz = _resize_tile(xyz, options.resolution, "nearest")
     conda = _resize(torch.cat([cond, cond_alpha]), options.cond_resolution, "bilinear")

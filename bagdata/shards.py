@@ -9,12 +9,18 @@ member        content
 cond.png      RGBA uint8 (H, W, 4): the single input image (front view of the asset(s)).
 rgb.png       RGBA uint8 (2H, 2W, 4): the 2x2 tile of the asset(s) in the rig's view order
               (:func:`bagdata.conventions.tile`), white background, alpha = coverage.
-xyz.npz       compressed npz holding one array ``xyz``: float16 (2H, 2W, 4), canonical XYZ in
-              [0, 1] (:data:`~bagdata.conventions.CANONICAL_BOX`) + body coverage in {0, 1}.
-meta.json     :class:`SampleMeta` (body model, shape, pose lambda, assets, seeds, rig, box, version).
+xyz.npz       compressed npz holding one array ``xyz``: uint16 (2H, 2W, 4); ``value / 65535`` is the
+              canonical XYZ on [0, 1] (:data:`~bagdata.conventions.CANONICAL_BOX`) in channels 0-2
+              and body coverage in {0, 1} in channel 3 (format 1: float16 of the same values).
+meta.json     :class:`SampleMeta` (body model, shape, pose lambda, assets, seeds, rig, box, format
+              version and ``xyz_encoding``).
 asset.ply     test split only: the rendered asset(s) in the world frame (metres).
 body.ply      test split only: the posed body (skin faces) in the world frame (metres).
 ============  ===================================================================================
+
+Read ``xyz.npz`` with :func:`decode_xyz` (formats 1 and 2 alike, float32 on [0, 1]); 16-bit integers
+quantise the unit interval with a step of 1/65535 (1.5e-5 of the box, about 0.03 mm over 2 m),
+where float16 has a spacing of 4.9e-4 near 1.
 
 Shards are named ``{split}-{index:06d}.tar`` and written whole by :func:`write_shard` under a
 temporary name, then renamed atomically, so a shard either exists complete or not at all. Every
@@ -39,8 +45,14 @@ from PIL import Image
 from bagdata import conventions as C
 from bagdata.shardspec import resolve_shard_urls  # noqa: F401 - the one resolver of shard specs (re-exported)
 
-#: Version of this format, stored in every sample's ``meta.json``.
-FORMAT_VERSION = 1
+#: Version of this format, stored in every sample's ``meta.json`` (what :func:`write_shard` writes).
+FORMAT_VERSION = 2
+#: Versions :func:`decode_xyz`, :meth:`SampleMeta.from_dict` and the reader accept.
+READABLE_FORMAT_VERSIONS = (1, 2)
+#: ``meta.json`` ``xyz_encoding`` of each format: how ``xyz.npz`` stores the values on [0, 1].
+XYZ_ENCODINGS = {1: "float16", 2: "uint16/65535"}
+#: Largest uint16 value: the stored integer of 1.0.
+_XYZ_SCALE = 65535
 SPLITS = ("train", "test")
 #: Member extensions of every sample, and the extra ones of test samples.
 SAMPLE_KEYS = ("cond.png", "rgb.png", "xyz.npz", "meta.json")
@@ -96,6 +108,7 @@ class SampleMeta:
                                                          "hi": list(C.CANONICAL_BOX.hi)})
     units: str = C.UNITS
     format_version: int = FORMAT_VERSION
+    xyz_encoding: str = XYZ_ENCODINGS[FORMAT_VERSION]
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -108,15 +121,22 @@ class SampleMeta:
 
     @staticmethod
     def from_dict(d: dict) -> "SampleMeta":
-        if d.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"meta.json format_version {d.get('format_version')!r} != {FORMAT_VERSION}")
+        version = check_format_version(d.get("format_version"), "meta.json")
         return SampleMeta(
             key=d["key"], split=d["split"], body_model=d["body_model"],
             shape_labels=tuple(d["shape_labels"]), shape=tuple(float(x) for x in d["shape"]),
             arm_lambda=float(d["arm_lambda"]), assets=tuple(AssetRef(**a) for a in d["assets"]),
             seeds=dict(d["seeds"]), resolution=int(d["resolution"]), cond_resolution=int(d["cond_resolution"]),
             rig=dict(d["rig"]), canonical_box=dict(d["canonical_box"]), units=d["units"],
-            format_version=int(d["format_version"]))
+            format_version=version, xyz_encoding=str(d.get("xyz_encoding", XYZ_ENCODINGS[version])))
+
+
+def check_format_version(version, where: str) -> int:
+    """``version`` as an int if this code reads it (:data:`READABLE_FORMAT_VERSIONS`), else ``ValueError`` naming ``where``."""
+    if isinstance(version, bool) or version not in READABLE_FORMAT_VERSIONS:
+        raise ValueError(f"{where}: format_version {version!r} is not one this reader reads "
+                         f"{READABLE_FORMAT_VERSIONS}")
+    return int(version)
 
 
 @dataclass(frozen=True)
@@ -167,13 +187,21 @@ def encode_png(image: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def encode_xyz(xyz: np.ndarray) -> bytes:
-    """Compressed npz bytes holding one float16 array ``xyz`` (fixed zip timestamps: deterministic)."""
+def quantize_xyz(xyz: np.ndarray) -> np.ndarray:
+    """Format-2 storage of an xyz tile: ``(2H, 2W, 4)`` float on [0, 1] -> uint16 ``round(value * 65535)``."""
     if xyz.ndim != 3 or xyz.shape[2] != 4:
         raise ValueError(f"xyz must be (2H, 2W, 4), got {xyz.shape}")
-    if not np.isfinite(xyz).all():
+    x = np.asarray(xyz, dtype=np.float64)
+    if not np.isfinite(x).all():
         raise ValueError("xyz holds non-finite values")
-    arr = np.ascontiguousarray(xyz, dtype=np.float16)
+    if x.min() < 0.0 or x.max() > 1.0:
+        raise ValueError(f"xyz values must lie in [0, 1], got {x.min()}..{x.max()}")
+    return np.rint(x * _XYZ_SCALE).astype(np.uint16)
+
+
+def encode_xyz(xyz: np.ndarray) -> bytes:
+    """Compressed npz bytes holding one uint16 array ``xyz`` (format 2; fixed zip timestamps: deterministic)."""
+    arr = np.ascontiguousarray(quantize_xyz(xyz))
     npy = io.BytesIO()
     np.lib.format.write_array(npy, arr, allow_pickle=False)
     buf = io.BytesIO()
@@ -191,6 +219,9 @@ def encode_sample(sample: Sample) -> dict[str, bytes]:
         raise ValueError(f"sample key {key!r} must be non-empty [A-Za-z0-9_-] (no dots)")
     if sample.meta.split not in SPLITS:
         raise ValueError(f"sample {key}: split must be one of {SPLITS}, got {sample.meta.split!r}")
+    if sample.meta.format_version != FORMAT_VERSION or sample.meta.xyz_encoding != XYZ_ENCODINGS[FORMAT_VERSION]:
+        raise ValueError(f"sample {key}: meta says format {sample.meta.format_version} ({sample.meta.xyz_encoding}); "
+                         f"this writer writes format {FORMAT_VERSION} ({XYZ_ENCODINGS[FORMAT_VERSION]})")
     h2, w2 = sample.rgb.shape[:2]
     if sample.xyz.shape[:2] != (h2, w2) or h2 != 2 * sample.meta.resolution or w2 != h2:
         raise ValueError(f"sample {key}: rgb {sample.rgb.shape} / xyz {sample.xyz.shape} must both be "
@@ -267,10 +298,40 @@ def _add_member(tar: tarfile.TarFile, name: str, data: bytes) -> None:
     tar.addfile(info, io.BytesIO(data))
 
 
-def decode_xyz(data: bytes) -> np.ndarray:
-    """Inverse of :func:`encode_xyz`: the float16 ``(2H, 2W, 4)`` array."""
-    with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        return z["xyz"]
+def decode_xyz(data) -> np.ndarray:
+    """An ``xyz.npz`` member of format 1 or 2 -> float32 ``(2H, 2W, 4)`` on [0, 1].
+
+    data: the member's bytes (or the mapping stock webdataset's ``npz`` decoder returns).
+    Format 2 stores uint16 (divided by 65535 here), format 1 float16 (cast). Never unpickles;
+    raises ``ValueError`` for a member without an ``xyz`` array, another dtype or shape, or
+    values outside [0, 1].
+    """
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        data = bytes(data)
+        if not data.startswith(b"PK\x03\x04"):
+            raise ValueError(f"xyz.npz is not a readable npz (no zip header; {len(data)} bytes)")
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as z:
+                if "xyz" not in z.files:
+                    raise ValueError(f"xyz.npz holds {z.files}, not an array 'xyz'")
+                arr = z["xyz"]
+        except (OSError, zipfile.BadZipFile, EOFError, KeyError) as e:
+            raise ValueError(f"xyz.npz is not a readable npz ({type(e).__name__}: {e})") from None
+    else:
+        try:
+            arr = np.asarray(data["xyz"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"xyz.npz holds no array 'xyz' ({type(e).__name__}: {e})") from None
+    if arr.ndim != 3 or arr.shape[2] != 4:
+        raise ValueError(f"xyz.npz: xyz must be (2H, 2W, 4), got {arr.shape}")
+    if arr.dtype == np.uint16:
+        return arr.astype(np.float32) / np.float32(_XYZ_SCALE)
+    if arr.dtype == np.float16:
+        out = arr.astype(np.float32)
+        if not np.isfinite(out).all() or out.min() < 0.0 or out.max() > 1.0:
+            raise ValueError("xyz.npz: float16 xyz holds values outside [0, 1]")
+        return out
+    raise ValueError(f"xyz.npz: xyz dtype {arr.dtype} is neither uint16 (format 2) nor float16 (format 1)")
 
 
 def read_shard(path: str | Path) -> list[dict[str, bytes]]:

@@ -73,8 +73,9 @@ def test_build_reads_back_with_stock_webdataset(built):
     for s in samples:
         assert "." not in s["__key__"]
         assert s["cond.png"].shape == (RES, RES, 4) and s["rgb.png"].shape == (2 * RES, 2 * RES, 4)
-        xyz = s["xyz.npz"]["xyz"]
-        assert xyz.dtype == np.float16 and xyz.shape == (2 * RES, 2 * RES, 4)
+        assert s["xyz.npz"]["xyz"].dtype == np.uint16 and s["meta.json"]["format_version"] == S.FORMAT_VERSION
+        xyz = S.decode_xyz(s["xyz.npz"])
+        assert xyz.shape == (2 * RES, 2 * RES, 4)
         assert xyz.min() >= 0 and xyz.max() <= 1 and set(np.unique(xyz[..., 3])) == {0.0, 1.0}
         meta = S.SampleMeta.from_dict(s["meta.json"])
         assert meta.split in s["__url__"] and meta.assets and meta.rig["views"] == list(C.VIEW_NAMES)
@@ -88,6 +89,34 @@ def test_build_reads_back_with_stock_webdataset(built):
         assert (rgb[..., 3] > 127).sum() > 10
     test = [s for s in samples if s["meta.json"]["split"] == "test"]
     assert test and test[0]["body.ply"].startswith(b"ply")
+
+
+def test_stored_xyz_matches_an_independent_ray_cast(built, anny_body):
+    """Ray cast (trimesh, bagdata.raycast) of each test sample's body.ply, canonical XYZ interpolated
+    barycentrically: the stored tile agrees within 1e-4 of the box on >= 99.5 % of covered pixels."""
+    import io
+
+    import trimesh
+
+    from bagdata.raycast import cast_view
+
+    out, _ = built
+    canonical = anny_body.canonical_xyz().detach().cpu().numpy().astype(np.float64)
+    test = [r for p in S.list_shards(out, "test") for r in S.read_shard(p)]
+    assert test
+    for r in test:
+        body = trimesh.load(io.BytesIO(r["body.ply"]), file_type="ply", process=False)
+        stored = C.untile(S.decode_xyz(r["xyz.npz"]))
+        close, covered = 0, 0
+        for v in range(4):
+            hits = cast_view(np.asarray(body.vertices), np.asarray(body.faces), v, RES)
+            want = hits.interpolate(np.asarray(body.faces), canonical)
+            both = hits.mask & (stored[v][..., 3] > 0)
+            assert (hits.mask != (stored[v][..., 3] > 0)).sum() <= 0.005 * hits.mask.sum() + 1, (r["__key__"], v)
+            err = np.abs(stored[v][..., :3] - want).max(-1)[both]
+            close += int((err <= 1e-4).sum())
+            covered += int(both.sum())
+        assert covered > 0 and close >= 0.995 * covered, (r["__key__"], close / covered)
 
 
 def test_failing_sample_is_logged_and_skipped(built, tmp_path):

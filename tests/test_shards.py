@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import re
 
 import numpy as np
 import pytest
@@ -39,10 +41,13 @@ def test_stock_webdataset_reads_documented_keys(tmp_path):
         assert g["cond.png"].shape == (R, R, 4) and g["cond.png"].dtype == np.uint8
         assert g["rgb.png"].shape == (2 * R, 2 * R, 4)
         np.testing.assert_array_equal(g["rgb.png"], s.rgb)  # PNG is lossless
-        xyz = g["xyz.npz"]["xyz"]
-        assert list(g["xyz.npz"]) == ["xyz"] and xyz.dtype == np.float16 and xyz.shape == (2 * R, 2 * R, 4)
-        np.testing.assert_allclose(xyz, s.xyz, atol=5e-4)  # float16 on [0, 1]
-        assert 0.0 <= xyz.min() and xyz.max() <= 1.0
+        stored = g["xyz.npz"]["xyz"]
+        assert list(g["xyz.npz"]) == ["xyz"] and stored.dtype == np.uint16 and stored.shape == (2 * R, 2 * R, 4)
+        np.testing.assert_array_equal(stored, np.rint(s.xyz.astype(np.float64) * 65535))  # format 2: value * 65535
+        xyz = S.decode_xyz(g["xyz.npz"])
+        assert xyz.dtype == np.float32 and np.abs(xyz - s.xyz).max() <= 0.5 / 65535 + 1e-7
+        assert set(np.unique(xyz[..., 3])) <= {0.0, 1.0}
+        assert g["meta.json"]["format_version"] == 2 and g["meta.json"]["xyz_encoding"] == "uint16/65535"
         meta = S.SampleMeta.from_dict(g["meta.json"])
         assert meta == S.SampleMeta.from_dict(s.meta.to_dict())
         assert g["meta.json"]["rig"]["views"] == ["front", "left", "back", "right"]
@@ -82,7 +87,7 @@ def test_reader_batches_ranges_and_resize(tmp_path):
     assert b.cond.shape == (2, 3, R, R) and b.xyz.shape == (2, 4, 2 * R, 2 * R)
     assert b.rgb.min() >= -1 and b.rgb.max() <= 1 and b.xyz.min() >= 0 and b.xyz.max() <= 1
     ref = make_sample(0)
-    np.testing.assert_allclose(b.xyz[0].permute(1, 2, 0).numpy(), ref.xyz, atol=5e-4)
+    np.testing.assert_allclose(b.xyz[0].permute(1, 2, 0).numpy(), ref.xyz, atol=1e-5)
     rgb, alpha = image_to_tensors(ref.rgb)  # composited on white: transparent pixels read white
     a = ref.rgb[..., 3:] / 255.0
     want = (ref.rgb[..., :3] / 255.0 * a + (1 - a)) * 2 - 1
@@ -90,7 +95,7 @@ def test_reader_batches_ranges_and_resize(tmp_path):
     small = next(iter(make_dataset(urls, ReaderOptions(batch_size=1, resolution=4, cond_resolution=4))))
     assert small.rgb.shape == (1, 3, 8, 8) and small.xyz.shape == (1, 4, 8, 8) and small.cond.shape == (1, 3, 4, 4)
     # nearest resize keeps xyz values exact stored values (no blending across pixels or views)
-    stored = torch.from_numpy(ref.xyz.astype(np.float16).astype(np.float32))
+    stored = torch.from_numpy(S.decode_xyz(S.encode_xyz(ref.xyz)))
     assert set(small.xyz[0, 0].flatten().tolist()) <= set(stored[..., 0].flatten().tolist())
     assert batches[0].to("cpu", dtype=torch.float16).rgb.dtype == torch.float16
 
@@ -131,3 +136,53 @@ def test_loader_workers_split_shards_without_duplicates(tmp_path):
     urls = str(tmp_path / "train-{000000..000003}.tar")
     keys = [k for b in make_loader(urls, ReaderOptions(batch_size=2), num_workers=2) for k in b.keys]
     assert sorted(keys) == sorted(f"s{10 * k + i:06d}" for k in range(4) for i in range(2))
+
+
+def _format1_files(s: S.Sample) -> dict:
+    """The members a format-1 writer produced for ``s``: float16 ``xyz``, ``format_version`` 1, no encoding key."""
+    files = S.encode_sample(s)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, xyz=s.xyz.astype(np.float16))
+    files["xyz.npz"] = buf.getvalue()
+    meta = json.loads(files["meta.json"])
+    meta["format_version"] = 1
+    del meta["xyz_encoding"]
+    files["meta.json"] = json.dumps(meta).encode()
+    return {"__key__": s.key, **files}
+
+
+def test_formats_1_and_2_read_alike(tmp_path):
+    """A format-1 shard (float16) and a format-2 shard (uint16) of the same samples read as the same
+    float32 values up to each format's step; decode_xyz takes bytes or the stock-decoded mapping."""
+    samples = [make_sample(i) for i in range(3)]
+    S.write_shard(tmp_path / "train-000000.tar", samples)
+    S.write_shard(tmp_path / "train-000001.tar", [_format1_files(s) for s in samples])
+    new, old = (next(iter(make_dataset(str(tmp_path / f"train-00000{k}.tar"), ReaderOptions(batch_size=3))))
+                for k in (0, 1))
+    assert new.keys == old.keys and [m["format_version"] for m in new.meta + old.meta] == [2] * 3 + [1] * 3
+    want = torch.from_numpy(np.stack([s.xyz for s in samples])).permute(0, 3, 1, 2)
+    assert (new.xyz - want).abs().max() <= 0.5 / 65535 + 1e-7  # uint16 step
+    assert (old.xyz - want).abs().max() <= 2.5e-4  # float16 spacing near 1 is 4.9e-4
+    assert S.SampleMeta.from_dict(json.loads(_format1_files(samples[0])["meta.json"])).xyz_encoding == "float16"
+    raw = S.read_shard(tmp_path / "train-000001.tar")[0]["xyz.npz"]
+    np.testing.assert_array_equal(S.decode_xyz(raw), samples[0].xyz.astype(np.float16).astype(np.float32))
+
+
+@pytest.mark.parametrize("array, message", [
+    (np.zeros((4, 4, 4), np.float32), "neither uint16"),
+    (np.zeros((4, 4, 3), np.uint16), "must be (2H, 2W, 4)"),
+    (np.full((4, 4, 4), 2.0, np.float16), "outside [0, 1]"),
+])
+def test_decode_xyz_rejects_bad_members(array, message):
+    buf = io.BytesIO()
+    np.savez(buf, xyz=array)
+    with pytest.raises(ValueError, match=re.escape(message)):
+        S.decode_xyz(buf.getvalue())
+    buf = io.BytesIO()
+    np.savez(buf, other=np.zeros((4, 4, 4), np.uint16))
+    with pytest.raises(ValueError, match="not an array 'xyz'"):
+        S.decode_xyz(buf.getvalue())
+    with pytest.raises(ValueError, match="not a readable npz"):
+        S.decode_xyz(b"not a zip")
+    with pytest.raises(ValueError, match=re.escape("in [0, 1]")):
+        S.encode_xyz(np.full((4, 4, 4), 1.5))
