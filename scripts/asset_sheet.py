@@ -75,12 +75,12 @@ def main(argv: list[str] | None = None) -> None:
                            6, seed=args.seed)
     with torch.no_grad():
         bodies = model.forward_params(params)
-    from bagdata.outfit import dress
+    from bagdata.retarget_outfit import retarget_outfit
 
     skin = bodies.skin_faces.numpy()
     panels, labels = [], []
     for i, p in enumerate(params):
-        outfit = dress(retargeter, assets, bodies, i)
+        outfit = retarget_outfit(retargeter, assets, bodies, i)
         verts, faces, owner = outfit.merged()
         colours = np.stack([it.colour for it in outfit.items])[owner]
         verts = np.concatenate([bodies.vertices[i].numpy(), verts])

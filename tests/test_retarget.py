@@ -13,7 +13,7 @@ from bagdata.assets.generic import load_generic_asset, write_generic_asset
 from bagdata.assets.makehuman import base_mesh_world, read_base_mesh
 from bagdata.assets.types import Asset, AssetError
 from bagdata.body.base import BodyOutput, BodyParams
-from bagdata.outfit import dress, layer_order
+from bagdata.retarget_outfit import layer_order, retarget_outfit
 from bagdata.assets.surface import inpaint_weights, vertex_normals
 from bagdata.sdf import BodySDF
 
@@ -209,7 +209,7 @@ def test_bad_targets(anny_body, retargeter, library):
 def test_outfit_layers_by_depth(anny_body, retargeter, library):
     out = anny_body.forward_params([BODY_B])
     picks = [library[i] for i in ("makehuman/bob02", "builtin/trousers", "makehuman/shoes03", "builtin/tshirt")]
-    outfit = dress(retargeter, picks, out)
+    outfit = retarget_outfit(retargeter, picks, out)
     depths = [it.z_depth for it in outfit.items]
     assert depths == sorted(depths) and [it.asset_id for it in outfit.items] == [a.id for a in layer_order(picks)]
     assert {it.category for it in outfit.items} == {"hair", "bottom", "shoes", "top"}
@@ -217,4 +217,4 @@ def test_outfit_layers_by_depth(anny_body, retargeter, library):
     assert len(v) == sum(a.num_vertices for a in picks) and np.bincount(owner).tolist() == [
         len(it.retargeted.faces) for it in outfit.items]
     with pytest.raises(ValueError, match="each asset once"):
-        dress(retargeter, picks + picks[:1], out)
+        retarget_outfit(retargeter, picks + picks[:1], out)

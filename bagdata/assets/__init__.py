@@ -7,7 +7,7 @@ Public API::
     lib.skipped                              # broken assets: (path, reason)
 
 Move assets onto bodies with :class:`bagdata.retarget.Retargeter`; wear several at once with
-:func:`bagdata.outfit.dress`.
+:func:`bagdata.retarget_outfit.retarget_outfit`.
 """
 
 from bagdata.assets.library import AssetLibrary, SkippedAsset, load_library, resolve_path

@@ -1,4 +1,8 @@
-"""Outfits: several assets worn on one body, layered by ``z_depth`` (innermost first)."""
+"""Retargeting an outfit: several library assets moved onto one body and layered by ``z_depth``.
+
+:func:`retarget_outfit` binds and retargets each asset (:class:`bagdata.retarget.Retargeter`) and
+orders them innermost first. (Dressing a body from an *image* is :mod:`bagtrain.dress`.)
+"""
 
 from __future__ import annotations
 
@@ -45,8 +49,8 @@ def layer_order(assets: list[Asset]) -> list[Asset]:
     return sorted(assets, key=lambda a: (a.z_depth, a.id))
 
 
-def dress(retargeter: Retargeter, assets: list[Asset], bodies: BodyOutput, index: int = 0,
-          quality: bool = True) -> Outfit:
+def retarget_outfit(retargeter: Retargeter, assets: list[Asset], bodies: BodyOutput, index: int = 0,
+                    quality: bool = True) -> Outfit:
     """Retarget every asset onto body ``index`` of ``bodies`` and layer them by ``z_depth``.
 
     Raises ValueError for an empty outfit or the same asset twice.
