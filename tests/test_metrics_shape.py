@@ -79,14 +79,18 @@ def test_surface_sampling_is_uniform_by_area():
 
 def test_alignment_inside_fraction_and_depth():
     body = _sphere(1.0, subdivisions=4)
-    metrics = AlignmentMetrics(sign="winding")
+    metrics = AlignmentMetrics(sign="winding", samples_per_m2=20_000)
     outside = metrics(_sphere(1.1, 3), body)
     assert outside.inside_pct == 0.0 and outside.max_depth_cm == 0.0
     inner = metrics(_sphere(0.5, 3), body)
     assert inner.inside_pct == 100.0 and inner.max_depth_cm == pytest.approx(50.0, abs=0.3)
-    # a point cloud-like asset: 3 of 8 vertices inside, the deepest at the centre (1 m)
-    verts = np.array([[0, 0, 0], [0.5, 0, 0], [0, 0.9, 0], [1.5, 0, 0], [0, 2, 0], [0, 0, 3], [2, 2, 2], [-3, 0, 0.]])
-    asset = TriMesh(verts, np.array([[0, 1, 2], [3, 4, 5], [5, 6, 7]]))
-    mixed = metrics(asset, body)
-    assert mixed.inside_pct == pytest.approx(100 * 3 / 8)
-    assert mixed.max_depth_cm == pytest.approx(100.0, abs=0.3)
+    assert inner.intersecting_pairs == 0 and outside.intersecting_pairs == 0
+    # a square z = 0.6 whose vertices are all outside the unit sphere but whose surface cuts into it:
+    # inside area pi (1 - 0.36) of 3 x 3, deepest point 0.4 m, and triangle pairs that cross
+    a, h = 1.5, 0.6
+    square = TriMesh(np.array([[-a, -a, h], [a, -a, h], [a, a, h], [-a, a, h]]), np.array([[0, 1, 2], [0, 2, 3]]))
+    cut = metrics(square, body)
+    assert cut.vertices_inside_pct == 0.0
+    assert cut.inside_pct == pytest.approx(100 * np.pi * (1 - h**2) / (2 * a) ** 2, rel=0.03)
+    assert cut.max_depth_cm == pytest.approx(40.0, abs=0.5)
+    assert cut.intersecting_pairs > 0
