@@ -179,3 +179,22 @@ def test_yaw_restart_recovers_a_turned_garment(makehuman_dir):
     assert result.yaw_init_deg == 90.0
     assert rot_err <= 0.5 and scale_err <= 0.005 and shift_err <= 0.002, (rot_err, scale_err, shift_err)
     assert silhouette_iou(result.apply(perturbed), faces, masks > 0.5) == result.view_iou
+
+
+@pytest.mark.parametrize("resolution", [72, 100, 320])
+def test_default_levels_fit_any_view_resolution(resolution):
+    """conf/fit.yaml's levels (64 .. 256 px) work on views of any size: levels above the target are
+    capped at it and sizes that do not divide it are area-averaged (the 320 px default included)."""
+    body = trimesh.creation.box(extents=(0.5, 0.8, 0.3))
+    arm = trimesh.creation.box(extents=(0.15, 0.4, 0.15))
+    arm.apply_translation((0.3, 0.2, 0.2))  # an L shape: no symmetry for the fit to confuse
+    box = trimesh.util.concatenate([body, arm])
+    box.apply_translation((0.02, 1.1, 0.01))
+    masks = coverage_masks(box.vertices, box.faces, resolution, supersample=2)
+    rot = axis_angle_to_matrix(torch.tensor([0.0, 0.15, 0.05], dtype=torch.float64)).numpy()
+    moved = 0.8 * (box.vertices - box.vertices.mean(0)) @ rot.T + np.array([0.1, 0.2, -0.05])
+    result = instantiate(compose("fit").fitter).fit(moved, box.faces, masks)
+    pixel = 2 * C.RIG_HALF_EXTENT / resolution
+    assert min(result.view_iou) > 1 - 12 * pixel, result.view_iou
+    err = np.linalg.norm(result.apply(moved) - box.vertices, axis=1).max()
+    assert err < 1.5 * pixel + 0.005, err

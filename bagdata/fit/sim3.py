@@ -42,7 +42,8 @@ log = logging.getLogger(__name__)
 class FitLevel:
     """One level of the coarse-to-fine schedule.
 
-    resolution: pixels per view side (must divide the target resolution); sigma_px: blur in
+    resolution: pixels per view side (capped at the target's resolution; any target size works,
+    :func:`level_resolution`); sigma_px: blur in
     pixels; samples: surface samples; steps: Adam steps; lr: initial learning rate (decays by a
     cosine to ``lr * lr_final_ratio``).
     """
@@ -158,12 +159,28 @@ def principal_axes(masks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return direction, elongation
 
 
+def level_resolution(level: int, target: int) -> int:
+    """Pixels per view a fit level renders at for ``target``-pixel masks: the level's nominal
+    resolution, never above the target's (a finer render than the targets adds nothing)."""
+    if level <= 0 or target <= 0:
+        raise ValueError(f"resolutions must be positive, got level {level!r}, target {target!r}")
+    return min(int(level), int(target))
+
+
 def _downsample(masks: torch.Tensor, resolution: int) -> torch.Tensor:
-    """Area-average ``masks: (4, H, H)`` to ``(4, resolution, resolution)`` (H a multiple of it)."""
+    """Area-average ``masks: (4, H, H)`` to ``(4, resolution, resolution)`` (resolution <= H).
+
+    An exact box average where ``resolution`` divides H, else the adaptive area average
+    (``F.adaptive_avg_pool2d``: each output pixel the mean of the input pixels its window covers).
+    """
     h = masks.shape[-1]
-    if h % resolution:
-        raise ValueError(f"fit level resolution {resolution} must divide the target resolution {h}")
-    return F.avg_pool2d(masks[None], h // resolution)[0] if h != resolution else masks
+    if resolution > h:
+        raise ValueError(f"fit level resolution {resolution} is above the target resolution {h}")
+    if h == resolution:
+        return masks
+    if h % resolution == 0:
+        return F.avg_pool2d(masks[None], h // resolution)[0]
+    return F.adaptive_avg_pool2d(masks[None], resolution)[0]
 
 
 class Sim3Fitter:
@@ -249,14 +266,15 @@ class Sim3Fitter:
         for k, (lv, smp) in enumerate(zip(self.levels, samples)):
             if k > 0:  # layer counts along the current rotation's view lines
                 weights = layer_weights(mesh, smp, axis_angle_to_matrix(omega), self.gain)
-            soft = soften_masks(_downsample(target, lv.resolution), lv.sigma_px, self.gain)
+            res = level_resolution(lv.resolution, target.shape[-1])
+            soft = soften_masks(_downsample(target, res), lv.sigma_px, self.gain)
             crop = None if k == 0 else self._crop(soft)  # later levels start near the target
-            render = SilhouetteRenderer(lv.resolution, lv.sigma_px, crop)
+            render = SilhouetteRenderer(res, lv.sigma_px, crop)
             if crop is not None:
                 soft = soft[:, crop[0] : crop[1], crop[2] : crop[3]]
             log_s, omega, trans, loss = self._optimise(lv, render, smp, weights, centre, soft, log_s, omega, trans)
             iterations += lv.steps * log_s.shape[0]
-            log.debug("level %d (%d px): loss %s at %.2f s", k, lv.resolution, loss.tolist(), time.perf_counter() - start)
+            log.debug("level %d (%d px): loss %s at %.2f s", k, res, loss.tolist(), time.perf_counter() - start)
             if k == 0:  # keep the best restart only
                 chosen = int(torch.argmin(loss))
                 log.debug("restart losses %s; yaw %s wins", loss.tolist(), self.yaw_restarts_deg[chosen])
@@ -306,9 +324,10 @@ class Sim3Fitter:
         log_s = torch.full((n,), float(torch.log(t_radius[0] / torch.stack(radii).mean())), dtype=torch.float64)
         trans = t_centre.expand(n, 3).clone()
         lv = self.levels[0]
-        render = SilhouetteRenderer(lv.resolution, lv.sigma_px)
-        _, _, t_area = mask_moments(_downsample(target, lv.resolution)[None])
-        t_axes, t_elong = principal_axes(_downsample(target, lv.resolution)[None])
+        res = level_resolution(lv.resolution, target.shape[-1])
+        render = SilhouetteRenderer(res, lv.sigma_px)
+        _, _, t_area = mask_moments(_downsample(target, res)[None])
+        t_axes, t_elong = principal_axes(_downsample(target, res)[None])
         rot = axis_angle_to_matrix(omega).double()
         for k in range(self.init_rounds):  # match silhouette areas and centroids
             with torch.no_grad():
