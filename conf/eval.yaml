@@ -24,6 +24,9 @@ evaluator:
       k2: 0.03
     psnr_max_db: null # null: an exact match scores inf
     resize_target: true
+    silhouette:       # IoU masks: an RGB prediction's matte on white (max channel difference > threshold);
+      threshold: 0.05 #   RGBA predictions and the ground truth: alpha > alpha_threshold
+      alpha_threshold: 0.5
     lpips: ${lpips}
   shape:
     _target_: bagdata.metrics.shape.ShapeMetrics

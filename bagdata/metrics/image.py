@@ -14,6 +14,11 @@ Conventions (stated once, here):
   data_range=1)``. The defaults are the paper's setting: an 11x11 Gaussian window with
   ``sigma = 1.5`` and population covariance (``gaussian_weights=True,
   use_sample_covariance=False`` in scikit-image).
+* IoU (silhouette, per view): the prediction's matte against the ground truth's alpha, each
+  thresholded to a binary mask (:class:`SilhouetteConfig`): a pixel of an RGB prediction is
+  foreground where it differs from the background by more than ``threshold`` in some channel
+  (the matte of a view drawn on white); an RGBA image uses its alpha. ``|P & T| / |P | T|``, and
+  1 where both masks are empty.
 """
 
 from __future__ import annotations
@@ -167,6 +172,46 @@ def split_views(image) -> torch.Tensor:
 
 
 @dataclass(frozen=True)
+class SilhouetteConfig:
+    """How views become binary silhouettes for the IoU.
+
+    threshold: an RGB pixel is foreground where ``max_c |rgb_c - background_c| > threshold`` (on [0, 1]).
+    alpha_threshold: an RGBA pixel (and the ground truth) is foreground where ``alpha > alpha_threshold``.
+    """
+
+    threshold: float = 0.05
+    alpha_threshold: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("threshold", "alpha_threshold"):
+            v = getattr(self, name)
+            if not 0.0 <= v < 1.0:
+                raise ValueError(f"silhouette {name} must lie in [0, 1), got {v}")
+
+
+def silhouette(image, config: SilhouetteConfig = SilhouetteConfig()) -> torch.Tensor:
+    """Binary foreground mask of images ``(..., H, W, 3|4)`` -> ``(..., H, W)`` bool.
+
+    RGBA: ``alpha > alpha_threshold``; RGB: the matte on the background, ``max_c |rgb_c - bg_c| > threshold``.
+    """
+    x = to_float_image(image)
+    if x.shape[-1] == 4:
+        return x[..., 3] > config.alpha_threshold
+    bg = torch.as_tensor(BACKGROUND_RGB, dtype=x.dtype, device=x.device)
+    return (x - bg).abs().amax(dim=-1) > config.threshold
+
+
+def iou(pred_mask: torch.Tensor, target_mask: torch.Tensor) -> torch.Tensor:
+    """Intersection over union of boolean masks ``(..., H, W)`` -> ``(...)`` float64; 1 where both are empty."""
+    if pred_mask.shape != target_mask.shape:
+        raise ValueError(f"mask shapes differ: {tuple(pred_mask.shape)} vs {tuple(target_mask.shape)}")
+    p, t = pred_mask.bool(), target_mask.bool()
+    inter = (p & t).sum(dim=(-2, -1)).to(torch.float64)
+    union = (p | t).sum(dim=(-2, -1)).to(torch.float64)
+    return torch.where(union > 0, inter / union.clamp_min(1.0), torch.ones_like(union))
+
+
+@dataclass(frozen=True)
 class ViewScores:
     """Per-view values of one metric: ``values[i]`` for view ``i``; NaN where not computed."""
 
@@ -191,14 +236,16 @@ def _check_pair(pred: torch.Tensor, target: torch.Tensor) -> None:
 
 @dataclass(frozen=True)
 class ImageScores:
-    """PSNR (dB), SSIM and LPIPS of one predicted frame against the ground truth, per view.
+    """PSNR (dB), SSIM, LPIPS and silhouette IoU of one predicted frame against the ground truth, per view.
 
-    lpips is None when LPIPS was not computed (see :attr:`ImageMetrics.lpips_status`).
+    lpips is None when LPIPS was not computed (see :attr:`ImageMetrics.lpips_status`); iou is None
+    when no silhouettes were scored.
     """
 
     psnr: ViewScores
     ssim: ViewScores
     lpips: ViewScores | None
+    iou: ViewScores | None = None
 
 
 class ImageMetrics:
@@ -209,15 +256,21 @@ class ImageMetrics:
     lpips: a :class:`bagdata.metrics.lpips.LPIPSMetric` or None (then LPIPS is "not computed").
     resize_target: if the ground truth has another resolution than the prediction, resize it to the
         prediction's (area averaging after compositing); if False such a pair raises ValueError.
+    silhouette: a :class:`SilhouetteConfig` or its fields as a mapping (None: its defaults).
     """
 
     def __init__(self, ssim=None, psnr_max_db: float | None = None, lpips=None,
-                 resize_target: bool = True) -> None:
+                 resize_target: bool = True, silhouette=None) -> None:
         if ssim is None:
             ssim = SSIMConfig()
         elif not isinstance(ssim, SSIMConfig):
             ssim = SSIMConfig(**dict(ssim))
+        if silhouette is None:
+            silhouette = SilhouetteConfig()
+        elif not isinstance(silhouette, SilhouetteConfig):
+            silhouette = SilhouetteConfig(**dict(silhouette))
         self.ssim_config = ssim
+        self.silhouette_config = silhouette
         self.psnr_max_db = psnr_max_db
         self.lpips = lpips
         self.resize_target = bool(resize_target)
@@ -249,18 +302,23 @@ class ImageMetrics:
         t_views = split_views(t)
         p_views = p[None] if front_only else split_views(p)
         t_views = t_views[: p_views.shape[0]]
+        t_raw = split_views(to_float_image(target))[: p_views.shape[0]]  # the ground truth's alpha, if any
         if p_views.shape[1:] != t_views.shape[1:]:
             if not self.resize_target:
                 raise ValueError(f"prediction views {tuple(p_views.shape[1:])} and target views "
                                  f"{tuple(t_views.shape[1:])} differ and resize_target is off")
             t_views = resize_views(t_views, p_views.shape[1], p_views.shape[2])
+            t_raw = resize_views(t_raw, p_views.shape[1], p_views.shape[2])
         pad = [math.nan] * (len(VIEW_NAMES) - p_views.shape[0])
         ps = psnr(p_views, t_views, self.psnr_max_db).tolist() + pad
         ss = ssim(p_views, t_views, self.ssim_config).tolist() + pad
+        p_raw = to_float_image(pred)
+        p_raw = p_raw[None] if front_only else split_views(p_raw)
+        io = iou(silhouette(p_raw, self.silhouette_config), silhouette(t_raw, self.silhouette_config)).tolist() + pad
         lp = None
         if self.lpips is not None and self.lpips.available:
             lp = ViewScores(tuple(self.lpips(p_views, t_views).tolist() + pad))
-        return ImageScores(psnr=ViewScores(tuple(ps)), ssim=ViewScores(tuple(ss)), lpips=lp)
+        return ImageScores(psnr=ViewScores(tuple(ps)), ssim=ViewScores(tuple(ss)), lpips=lp, iou=ViewScores(tuple(io)))
 
 
 def resize_views(views: torch.Tensor, height: int, width: int) -> torch.Tensor:

@@ -1,6 +1,6 @@
 """Per-sample metric records and what ``bag-eval`` writes from them: CSV, Markdown tables, histograms.
 
-Columns (NaN where a metric was not computed): PSNR (dB) / SSIM / LPIPS per view
+Columns (NaN where a metric was not computed): PSNR (dB) / SSIM / LPIPS / silhouette IoU per view
 (``front, left, back, right``) and ``all`` (mean of the four); CD, P2S, S2P in centimetres; NC in
 percent; alignment: asset vertices inside the body (percent) and the maximum depth (cm).
 """
@@ -21,7 +21,7 @@ from bagdata.metrics.image import ImageScores
 from bagdata.metrics.shape import REPORT_UNIT, ShapeScores
 
 NAN = math.nan
-IMAGE_METRICS = ("psnr", "ssim", "lpips")
+IMAGE_METRICS = ("psnr", "ssim", "lpips", "iou")
 VIEW_COLUMNS = VIEW_NAMES + ("all",)
 
 
@@ -46,12 +46,18 @@ class SampleRecord:
     lpips_back: float = NAN
     lpips_right: float = NAN
     lpips_all: float = NAN
+    iou_front: float = NAN
+    iou_left: float = NAN
+    iou_back: float = NAN
+    iou_right: float = NAN
+    iou_all: float = NAN
     cd_cm: float = NAN
     nc_pct: float = NAN
     p2s_cm: float = NAN
     s2p_cm: float = NAN
     inside_pct: float = NAN
     max_depth_cm: float = NAN
+    intersecting_pairs: float = NAN
 
     @classmethod
     def build(cls, method: str, key: str, image: ImageScores | None = None, shape: ShapeScores | None = None,
@@ -68,7 +74,8 @@ class SampleRecord:
         if shape is not None:
             values.update(cd_cm=shape.cd_cm, nc_pct=shape.nc_pct, p2s_cm=shape.p2s_cm, s2p_cm=shape.s2p_cm)
         if alignment is not None:
-            values.update(inside_pct=alignment.inside_pct, max_depth_cm=alignment.max_depth_cm)
+            values.update(inside_pct=alignment.inside_pct, max_depth_cm=alignment.max_depth_cm,
+                          intersecting_pairs=float(alignment.intersecting_pairs))
         return cls(method=method, key=key, **values)
 
 
@@ -92,9 +99,10 @@ def write_csv(records: Sequence[SampleRecord], path: str | Path, lpips_label: st
 
 
 def read_csv(path: str | Path) -> list[SampleRecord]:
-    """Inverse of :func:`write_csv`."""
+    """Inverse of :func:`write_csv` (columns an older file lacks read as NaN)."""
     with Path(path).open(newline="") as fh:
-        return [SampleRecord(method=row["method"], key=row["key"], **{k: float(row[k]) for k in METRIC_COLUMNS})
+        return [SampleRecord(method=row["method"], key=row["key"],
+                             **{k: float(row.get(k) or "nan") for k in METRIC_COLUMNS})
                 for row in csv.DictReader(fh)]
 
 
@@ -150,7 +158,8 @@ def markdown_tables(summaries: Sequence[Summary], lpips_status: str, num_points:
         f"reported x100, i.e. in {REPORT_UNIT}.",
         "",
         "Image metrics: RGBA composited on white, values on [0, 1]; PSNR in dB (inf = exact match), "
-        "SSIM (Gaussian 11x11, sigma 1.5); Front = view 0, All = mean of the four views. "
+        "SSIM (Gaussian 11x11, sigma 1.5); IoU = silhouette IoU of the prediction's matte on white "
+        "against the ground-truth alpha; Front = view 0, All = mean of the four views. "
         + lpips_status,
         "",
         f"## Table 1: shape generation (CD, P2S in {REPORT_UNIT}; NC in %)",
@@ -163,17 +172,20 @@ def markdown_tables(summaries: Sequence[Summary], lpips_status: str, num_points:
     lines += ["", "## Table 2: multiview generation", ""]
     image_rows = [s for s in summaries if s.count["psnr_front"]]
     lines += _table(["Method", "PSNR ↑ Front", "PSNR ↑ All", "SSIM ↑ Front", "SSIM ↑ All", "LPIPS ↓ Front",
-                     "LPIPS ↓ All", "n (front/all)"],
+                     "LPIPS ↓ All", "IoU ↑ Front", "IoU ↑ All", "n (front/all)"],
                     [[s.method, _fmt(s.mean["psnr_front"], 3), _fmt(s.mean["psnr_all"], 3),
                       _fmt(s.mean["ssim_front"], 3), _fmt(s.mean["ssim_all"], 3), _fmt(s.mean["lpips_front"], 4),
-                      _fmt(s.mean["lpips_all"], 4), f'{s.count["psnr_front"]}/{s.count["psnr_all"]}']
+                      _fmt(s.mean["lpips_all"], 4), _fmt(s.mean["iou_front"], 3), _fmt(s.mean["iou_all"], 3),
+                      f'{s.count["psnr_front"]}/{s.count["psnr_all"]}']
                      for s in image_rows]
-                    or [["(no views scored)"] + ["-"] * 6 + ["0"]])
-    lines += ["", f"## Body alignment (asset vertices inside the body; max depth in {REPORT_UNIT})", ""]
+                    or [["(no views scored)"] + ["-"] * 8 + ["0"]])
+    lines += ["", f"## Body alignment (asset surface area inside the body; deepest surface point in {REPORT_UNIT}; "
+              "asset-body triangle pairs that intersect)", ""]
     align_rows = [s for s in summaries if s.count["inside_pct"]]
-    lines += _table(["Method", "Inside (%) ↓", f"Max depth ({REPORT_UNIT}) ↓", "n"],
+    lines += _table(["Method", "Inside (% area) ↓", f"Max depth ({REPORT_UNIT}) ↓", "Crossing pairs ↓", "n"],
                     [[s.method, _fmt(s.mean["inside_pct"], 3), _fmt(s.mean["max_depth_cm"], 3),
-                      str(s.count["inside_pct"])] for s in align_rows] or [["(no meshes scored)", "-", "-", "0"]])
+                      _fmt(s.mean["intersecting_pairs"], 1), str(s.count["inside_pct"])] for s in align_rows]
+                    or [["(no meshes scored)", "-", "-", "-", "0"]])
     return "\n".join(lines) + "\n"
 
 
@@ -181,8 +193,10 @@ def markdown_tables(summaries: Sequence[Summary], lpips_status: str, num_points:
 HISTOGRAMS = {
     "psnr_front": "PSNR front (dB)", "psnr_all": "PSNR all (dB)", "ssim_front": "SSIM front",
     "ssim_all": "SSIM all", "lpips_front": "LPIPS front", "lpips_all": "LPIPS all",
+    "iou_front": "silhouette IoU front", "iou_all": "silhouette IoU all",
     "cd_cm": f"CD ({REPORT_UNIT})", "nc_pct": "NC (%)", "p2s_cm": f"P2S ({REPORT_UNIT})",
-    "inside_pct": "asset vertices inside body (%)", "max_depth_cm": f"max depth ({REPORT_UNIT})",
+    "inside_pct": "asset surface inside body (% area)", "max_depth_cm": f"max depth ({REPORT_UNIT})",
+    "intersecting_pairs": "asset-body triangle pairs crossing",
 }
 
 
