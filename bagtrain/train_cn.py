@@ -3,20 +3,17 @@
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
-import hydra
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
+from bagdata.cli.app import hydra_app
 from bagtrain import train_mv
 from bagtrain.models.loading import RandomModelSpec, SavedMultiviewSpec
 from bagtrain.tasks.controlnet import ControlNetTask
 from bagtrain.training.loop import TrainResult
 
 log = logging.getLogger(__name__)
-#: The repository's conf/ (absolute: console scripts and ``python -m`` resolve it alike).
-CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 
 def load_multiview(cfg: DictConfig, scalings):
@@ -32,6 +29,9 @@ def load_multiview(cfg: DictConfig, scalings):
 
 
 def build_task(cfg: DictConfig, components=None) -> ControlNetTask:
+    if cfg.train.get("train_ramp", False):
+        raise ValueError("train.train_ramp=true: the ControlNet trainer keeps the multiview model (ramp included) "
+                         "frozen; train the ramp with bag-train-mv")
     scalings = instantiate(cfg.scalings)
     data = instantiate(cfg.data)
     if data.resolution is None or data.cond_resolution is None:
@@ -46,7 +46,7 @@ def run(cfg: DictConfig, task=None) -> TrainResult:
     return train_mv.run(cfg, task if task is not None else build_task(cfg))
 
 
-@hydra.main(config_path=CONF_DIR, config_name="train_cn", version_base="1.3")
+@hydra_app("train_cn")
 def main(cfg: DictConfig) -> None:
     result = run(cfg)
     log.info("done: %d steps, final pipeline in %s", max(result.losses, default=0), result.final_dir)

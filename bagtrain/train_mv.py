@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
-import hydra
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from bagdata.cli.app import hydra_app
 from bagtrain.tasks.multiview import MultiviewTask
 from bagtrain.training.loop import TrainResult, train
 
 log = logging.getLogger(__name__)
-#: The repository's conf/ (absolute: console scripts and ``python -m`` resolve it alike).
-CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 
 def build_task(cfg: DictConfig, components=None) -> MultiviewTask:
@@ -24,7 +21,8 @@ def build_task(cfg: DictConfig, components=None) -> MultiviewTask:
     if data.resolution is None or data.cond_resolution is None:
         raise ValueError("data.resolution and data.cond_resolution must be set (pixels per view / condition image)")
     components = components if components is not None else instantiate(cfg.model).load(scalings)
-    return MultiviewTask(components, scalings, instantiate(cfg.validation), 2 * data.resolution, data.cond_resolution)
+    return MultiviewTask(components, scalings, instantiate(cfg.validation), 2 * data.resolution, data.cond_resolution,
+                         train_ramp=bool(cfg.train.get("train_ramp", False)))
 
 
 def run(cfg: DictConfig, task=None) -> TrainResult:
@@ -40,7 +38,7 @@ def _flat(d: dict) -> dict:
     return {k: v for k, v in d.items() if not k.startswith("_")}
 
 
-@hydra.main(config_path=CONF_DIR, config_name="train_mv", version_base="1.3")
+@hydra_app("train_mv")
 def main(cfg: DictConfig) -> None:
     result = run(cfg)
     log.info("done: %d steps, final model in %s", max(result.losses, default=0), result.final_dir)

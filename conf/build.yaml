@@ -9,6 +9,7 @@ defaults:
   - render: default
   - _self_
 out_dir: out/build
+verbose: false            # true: a failing run prints its full traceback (as HYDRA_FULL_ERROR=1 does)
 num_samples: 300          # samples in train + test together
 samples_per_body: 4       # outfits drawn per sampled body (bodies = ceil(num_samples / this))
 samples_per_shard: 25

@@ -8,6 +8,7 @@ defaults:
 shards: null          # test shard paths/URLs: brace notation {000000..000003} and globs allowed
 predictions: null     # a folder (<key>.png 2x2 views, <key>.front.png, <key>.ply|obj|glb), or {name: folder}
 out_dir: out/eval
+verbose: false            # true: a failing run prints its full traceback (as HYDRA_FULL_ERROR=1 does)
 max_samples: null     # score only the first N test samples
 histogram_bins: 20
 num_threads: null      # torch intra-op threads (null: torch's default); 1 is far faster on an oversubscribed CPU
@@ -37,6 +38,9 @@ evaluator:
     _target_: bagdata.metrics.alignment.AlignmentMetrics
     sign: winding
     device: cpu
+    samples_per_m2: 100000   # area-weighted surface samples (at least min_per_face on every triangle)
+    min_per_face: 4
+    seed: 0
   ground_truth_alignment: true
 hydra:
   run:

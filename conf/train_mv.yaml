@@ -8,6 +8,7 @@ defaults:
   - _self_
 
 out_dir: outputs/train_mv
+verbose: false            # true: a failing run prints its full traceback (as HYDRA_FULL_ERROR=1 does)
 resume: null  # latest | a checkpoint folder (out_dir/checkpoints/step-XXXXXXXX)
 seed: 0
 

@@ -12,14 +12,9 @@ from bagdata.assets.types import Asset, AssetError
 
 logger = logging.getLogger(__name__)
 
-#: Relative paths in configs are resolved against the repository root (the folder holding conf/).
-REPO_ROOT = Path(__file__).resolve().parents[2]
-
-
 def resolve_path(path: str | Path) -> Path:
-    """Absolute paths as they are (``~`` expanded); relative ones against :data:`REPO_ROOT`."""
-    p = Path(path).expanduser()
-    return p if p.is_absolute() else (REPO_ROOT / p).resolve()
+    """Absolute paths as they are (``~`` expanded); relative ones against the working directory, like any CLI path."""
+    return Path(path).expanduser().resolve()
 
 
 @dataclass(frozen=True)

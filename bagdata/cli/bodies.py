@@ -10,7 +10,6 @@ import json
 import logging
 from pathlib import Path
 
-import hydra
 import numpy as np
 import trimesh
 from hydra.utils import instantiate
@@ -19,10 +18,10 @@ from tqdm import tqdm
 
 from bagdata import conventions as C
 from bagdata.body.sampling import sample_bodies
+from bagdata.cli.app import hydra_app
 from bagdata.preview import body_sheet, canonical_view
 
 logger = logging.getLogger(__name__)
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
 def describe(labels: tuple[str, ...], shape: tuple[float, ...], arm_lambda: float) -> str:
@@ -65,7 +64,7 @@ def run(cfg: DictConfig) -> Path:
     return out_dir
 
 
-@hydra.main(config_path=CONF_DIR, config_name="bodies", version_base=None)
+@hydra_app("bodies")
 def main(cfg: DictConfig) -> None:
     logger.info("config:\n%s", OmegaConf.to_yaml(cfg))
     run(cfg)

@@ -12,18 +12,16 @@ Rerunning the same command resumes (existing shards are skipped). See ``conf/bui
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
-import hydra
 from omegaconf import DictConfig
 
 from bagdata.build.job import run
+from bagdata.cli.app import hydra_app
 
 logger = logging.getLogger(__name__)
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
-@hydra.main(config_path=CONF_DIR, config_name="build", version_base=None)
+@hydra_app("build")
 def main(cfg: DictConfig) -> None:
     summary = run(cfg)
     if summary.shard_errors:

@@ -13,15 +13,14 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-import hydra
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from bagdata.cli.app import hydra_app
 from bagdata.metrics.report import markdown_tables, summarize, write_csv, write_histograms
 
 logger = logging.getLogger(__name__)
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
 @dataclass(frozen=True)
@@ -56,7 +55,7 @@ def run(cfg: DictConfig) -> EvalOutputs:
     return EvalOutputs(csv=csv_path, table=table_path, plots=tuple(plots))
 
 
-@hydra.main(config_path=CONF_DIR, config_name="eval", version_base=None)
+@hydra_app("eval")
 def main(cfg: DictConfig) -> None:
     run(cfg)
 

@@ -1,0 +1,112 @@
+"""One Hydra entry point for every console command: packaged configs and one-line errors.
+
+    @hydra_app("build")
+    def main(cfg: DictConfig) -> None:
+        run(cfg)
+
+Configs come from the installed package ``bag_conf`` (the repository's ``conf/``, shipped in the wheel
+by ``setup.py``), so a command runs from any directory however the toolkit was installed. Users edit
+``conf/`` in a checkout, or add their own folder with ``--config-dir DIR --config-name NAME`` (a primary
+config of theirs whose defaults may name the packaged groups), or replace the whole folder with
+``--config-path DIR``.
+
+An exception in the command (or a bad override) ends the run with ONE last line on stderr,
+``error: <message>``, and exit status 1. The full traceback is printed when Hydra's documented
+``HYDRA_FULL_ERROR=1`` is set or the run is given the override ``verbose=true``.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+import traceback
+from collections.abc import Callable
+from typing import Any
+
+import hydra
+from omegaconf import DictConfig
+
+#: Hydra's search-path address of the packaged configs (``conf/`` in a checkout).
+CONFIG_PATH = "pkg://bag_conf"
+#: Hydra's documented switch for full tracebacks; honoured here as well.
+FULL_ERROR_ENV = "HYDRA_FULL_ERROR"
+#: Exceptions whose message says all (others are printed with their type name).
+_PLAIN = (ValueError, OSError)
+
+
+def error_line(err: BaseException) -> str:
+    """The one line ``error: ...`` for an exception (Hydra's composition messages folded onto one line)."""
+    lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+    cause = err.__cause__
+    if type(err).__module__.startswith(("hydra.", "omegaconf.")) and cause is not None and str(cause).strip():
+        lines.append(f"({str(cause).strip().splitlines()[0]})")  # e.g. "Key 'x' is not in struct"
+    message = " ".join(lines)
+    plain = isinstance(err, _PLAIN) or type(err).__module__.startswith(("hydra.", "omegaconf."))
+    if not message:
+        return f"error: {type(err).__name__}"
+    return f"error: {message}" if plain else f"error: {type(err).__name__}: {message}"
+
+
+def _verbose_requested(cfg: DictConfig | None, argv: list[str]) -> bool:
+    """``verbose=true`` in the composed config, or (when composition failed) on the command line."""
+    if cfg is not None:
+        return bool(cfg.get("verbose", False))
+    return any(a.lstrip("+").lower() in ("verbose=true", "verbose=1") for a in argv[1:])
+
+
+def hydra_app(config_name: str) -> Callable[[Callable[[DictConfig], Any]], Callable[[], Any]]:
+    """Decorator for a console command's ``main(cfg)``; the packaged config ``config_name`` is its primary config.
+
+    Replaces ``@hydra.main(config_path=..., config_name=config_name, version_base=None)``; every Hydra
+    command-line feature (overrides, ``--cfg job``, ``-m``, ``--config-dir``) is kept.
+    """
+
+    def decorate(task: Callable[[DictConfig], Any]) -> Callable[[], Any]:
+        failure: dict[str, bool] = {}  # set by a failing task: whether its config asked for verbose
+
+        @functools.wraps(task)
+        def guarded(cfg: DictConfig) -> Any:
+            try:
+                return task(cfg)
+            except Exception:
+                failure["verbose"] = _verbose_requested(cfg, sys.argv)
+                raise
+
+        hydra_main = hydra.main(config_path=CONFIG_PATH, config_name=config_name, version_base=None)(guarded)
+
+        @functools.wraps(task)
+        def main() -> Any:
+            previous = os.environ.get(FULL_ERROR_ENV)
+            user_full = previous == "1"
+            failure.clear()
+            # Hydra prints its own multi-line report unless HYDRA_FULL_ERROR=1; set it for this call only so
+            # every error reaches the handler below, then restore what the user had.
+            os.environ[FULL_ERROR_ENV] = "1"
+            try:
+                return hydra_main()
+            except SystemExit as stop:
+                if isinstance(stop.code, str):  # raise SystemExit("message") inside a command
+                    _fail(f"error: {stop.code}", None)
+                raise
+            except Exception as err:
+                verbose = failure.get("verbose") if "verbose" in failure else _verbose_requested(None, sys.argv)
+                _fail(error_line(err), err if (user_full or verbose) else None)
+            finally:
+                if previous is None:
+                    os.environ.pop(FULL_ERROR_ENV, None)
+                else:
+                    os.environ[FULL_ERROR_ENV] = previous
+
+        return main
+
+    return decorate
+
+
+def _fail(line: str, err: BaseException | None) -> None:
+    """Print the traceback of ``err`` (when given), then the one error line, and exit with status 1."""
+    if err is not None:
+        traceback.print_exception(err)
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()
+    raise SystemExit(1)

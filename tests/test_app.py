@@ -1,0 +1,139 @@
+"""The console commands' Hydra app: packaged configs (a built wheel runs from any directory), one-line errors."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import venv
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from bagdata.cli.app import FULL_ERROR_ENV, error_line, hydra_app
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _run_app(monkeypatch, capsys, task, *overrides: str) -> tuple[int, list[str]]:
+    """Run ``hydra_app("bodies")(task)`` in process with ``overrides``; its exit status and stderr lines."""
+    monkeypatch.setattr(sys, "argv", ["bag-test", *overrides])
+    code = 0
+    try:
+        hydra_app("bodies")(task)()
+    except SystemExit as stop:
+        code = stop.code
+    return code, [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+
+
+def _fails(cfg):
+    raise ValueError(f"num_bodies must be even, got {cfg.num_bodies}")
+
+
+def test_task_error_is_one_last_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv(FULL_ERROR_ENV, raising=False)
+    code, err = _run_app(monkeypatch, capsys, _fails, f"out_dir={tmp_path}", "num_bodies=3")
+    assert code == 1
+    assert err[-1] == "error: num_bodies must be even, got 3"
+    assert not any("Traceback" in ln for ln in err)
+    assert FULL_ERROR_ENV not in os.environ  # the app leaves the environment as it found it
+
+
+@pytest.mark.parametrize("switch", ["verbose", "env"])
+def test_full_traceback_on_request(tmp_path, monkeypatch, capsys, switch):
+    overrides = [f"out_dir={tmp_path}", "num_bodies=3"]
+    if switch == "verbose":
+        monkeypatch.delenv(FULL_ERROR_ENV, raising=False)
+        overrides.append("verbose=true")
+    else:
+        monkeypatch.setenv(FULL_ERROR_ENV, "1")
+    code, err = _run_app(monkeypatch, capsys, _fails, *overrides)
+    assert code == 1
+    assert any(ln.startswith("Traceback") for ln in err) and "_fails" in "\n".join(err)
+    assert err[-1] == "error: num_bodies must be even, got 3"
+    assert os.environ.get(FULL_ERROR_ENV) == ("1" if switch == "env" else None)
+
+
+def test_success_and_system_exit_message(tmp_path, monkeypatch, capsys):
+    seen = []
+    code, err = _run_app(monkeypatch, capsys, lambda cfg: seen.append(cfg.num_bodies), f"out_dir={tmp_path}",
+                         "num_bodies=5")
+    assert (code, seen) == (0, [5])
+
+    def stops(cfg):
+        raise SystemExit("2 shards could not be written")
+
+    code, err = _run_app(monkeypatch, capsys, stops, f"out_dir={tmp_path}")
+    assert code == 1 and err[-1] == "error: 2 shards could not be written"
+
+
+def test_error_line_folds_messages():
+    assert error_line(ValueError("a\n  b")) == "error: a b"
+    assert error_line(KeyError("k")) == "error: KeyError: 'k'"
+    assert error_line(RuntimeError()) == "error: RuntimeError"
+
+
+def test_bad_override_is_one_line_naming_the_key(tmp_path):
+    """A console command (a fresh process) given an unknown key: exactly one stderr line, status 1."""
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    env.pop(FULL_ERROR_ENV, None)
+    proc = subprocess.run([sys.executable, "-m", "bagdata.cli.bodies", "num_bodiez=2"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=120)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 1
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "'num_bodiez'" in lines[0], proc.stderr
+    assert not (tmp_path / "outputs").exists()  # nothing written where the user stood
+
+
+#: What a wheel is built from (everything setup.py and pyproject.toml read).
+SOURCES = ("pyproject.toml", "setup.py", "README.md", "bagdata", "bagtrain", "conf")
+
+
+def test_wheel_runs_commands_from_any_directory(tmp_path):
+    """Build a wheel, install it into a fresh venv (the machine's packages, torch included, seen through
+    --system-site-packages) and run ``bag-build --cfg job`` and a one-body ``bag-bodies`` from elsewhere."""
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in SOURCES:
+        copy = shutil.copytree if (REPO / name).is_dir() else shutil.copy2
+        copy(REPO / name, src / name, **({"ignore": shutil.ignore_patterns("__pycache__")}
+                                          if (REPO / name).is_dir() else {}))
+    wheels = tmp_path / "wheels"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
+                    "-w", str(wheels), str(src)], check=True, capture_output=True, timeout=300)
+    (wheel,) = wheels.glob("bag_toolkit-*.whl")
+    packed = {n for n in zipfile.ZipFile(wheel).namelist() if n.startswith("bag_conf/") and n.endswith(".yaml")}
+    assert packed == {"bag_conf/" + p.relative_to(REPO / "conf").as_posix() for p in (REPO / "conf").rglob("*.yaml")}
+
+    env_dir = tmp_path / "venv"
+    venv.create(env_dir, system_site_packages=True, with_pip=False)
+    py = env_dir / "bin" / "python"
+    subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "--no-index", "-q",
+                    str(wheel)], check=True, capture_output=True, timeout=300)
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "PYOPENGL_PLATFORM": "egl"}
+    env.pop(FULL_ERROR_ENV, None)
+    env.pop("PYTHONPATH", None)
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(args, cwd=elsewhere, env=env, capture_output=True, text=True, timeout=300)
+
+    where = run(str(py), "-c", "import bagdata, bag_conf; print(bagdata.__file__); print(bag_conf.__file__)")
+    assert where.returncode == 0, where.stderr
+    assert all(Path(p).is_relative_to(env_dir) for p in where.stdout.split()), where.stdout  # not the checkout
+
+    job = run(str(env_dir / "bin" / "bag-build"), "--cfg", "job")
+    assert job.returncode == 0, job.stderr
+    assert "num_samples:" in job.stdout and "render:" in job.stdout
+
+    out = elsewhere / "bodies"
+    made = run(str(env_dir / "bin" / "bag-bodies"), "num_bodies=1", "preview_resolution=32", f"out_dir={out}")
+    assert made.returncode == 0, made.stderr
+    assert (out / "body_0000.ply").stat().st_size > 0 and (out / "preview.png").exists()
+
+    bad = run(str(env_dir / "bin" / "bag-build"), "num_samplez=1")
+    assert bad.returncode == 1 and bad.stderr.strip().splitlines()[-1].startswith("error: ")
