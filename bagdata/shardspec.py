@@ -26,6 +26,7 @@ from __future__ import annotations
 import glob
 import os
 import re
+from collections.abc import Mapping
 from pathlib import Path
 
 import braceexpand
@@ -108,7 +109,7 @@ def resolve_shard_urls(spec, split: str | None = None) -> list[str]:
         raise ValueError("no shards given (the shard spec is None): pass a directory, a glob or a list of shards")
     if isinstance(spec, (str, os.PathLike)):
         parts = split_spec(os.fspath(spec))
-    elif isinstance(spec, dict) or not hasattr(spec, "__iter__"):
+    elif isinstance(spec, Mapping) or not hasattr(spec, "__iter__"):
         raise ValueError(f"shard spec {spec!r}: expected a string, a path or a list of them, "
                          f"got {type(spec).__name__}")
     else:

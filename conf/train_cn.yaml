@@ -18,6 +18,9 @@ controlnet:
 train:
   lr: 1.0e-5
 
+data:
+  require_xyz: true  # the control image is the XYZ tile: object shards are refused
+
 hydra:
   run:
     dir: ${out_dir}/hydra/${now:%Y%m%d-%H%M%S}
