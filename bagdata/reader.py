@@ -9,6 +9,15 @@
 Value ranges follow :mod:`bagdata.conventions`: images are RGB composited on white and mapped to
 [-1, 1]; alphas are [0, 1]; the control tile ``xyz`` stays on [0, 1] (:data:`CONTROL_RANGE`).
 
+Shards are untrusted input. Only the members the format defines are read, each by its own
+decoder (:data:`MEMBER_DECODERS`: PNG through PIL, ``xyz.npz`` through
+:func:`bagdata.shards.decode_xyz` with ``allow_pickle=False``, JSON); any other member
+(``.pyd``, ``.pth``, ``.pkl``, ...) is skipped unread, so nothing is unpickled and no code in a
+shard runs. Sample keys are checked (:func:`check_key`) before anything uses them. ``pipe:`` URLs
+(which run a shell command) are refused unless ``ReaderOptions(allow_pipe=True)``. A truncated or
+corrupt shard (or sample) stops the read with a ``ValueError`` naming the file and the samples read
+from it (``corrupt="error"``), or is skipped with a warning saying the same (``corrupt="skip"``).
+
 Distribution: shards are split across nodes by the torch.distributed rank (``split_by_node``)
 and across DataLoader workers (``split_by_worker``); with ``resample=True`` every worker draws
 shards with replacement forever (use ``epoch_length`` to bound an epoch), the usual setting for
@@ -19,15 +28,263 @@ multi-node training. Build one loader per process and do not hand it to ``accele
 from __future__ import annotations
 
 import functools
+import io
+import json
+import logging
+import os
+import re
+import tarfile
+import zlib
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, fields
+from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 import webdataset as wds
+from PIL import Image
 
 from bagdata import conventions as C
-from bagdata.shards import check_format_version, decode_xyz
+from bagdata.shards import SAMPLE_KEYS, TEST_EXTRA_KEYS, check_format_version, decode_xyz
+
+logger = logging.getLogger(__name__)
+
+#: What to do with a truncated or corrupt shard or sample: stop with an error, or skip it with a warning.
+CORRUPT_POLICIES = ("error", "skip")
+#: Tar block size: a complete tar ends with (at least) one all-zero header block.
+_BLOCK = 512
+
+
+def decode_rgba_png(data: bytes) -> np.ndarray:
+    """PNG bytes -> RGBA uint8 ``(H, W, 4)`` (any PNG mode converted; nothing but PIL's PNG decoder runs)."""
+    if not bytes(data[:8]) == b"\x89PNG\r\n\x1a\n":
+        raise ValueError(f"not a PNG ({len(data)} bytes, no PNG signature)")
+    with Image.open(io.BytesIO(data), formats=["PNG"]) as im:
+        if im.mode in ("I;16", "I;16B", "I;16L", "I"):  # 16-bit grey: scale, do not clip to white
+            grey = np.asarray(im, dtype=np.float64)
+            top = 65535.0 if im.mode != "I" or grey.max() > 255 else 255.0
+            g = np.clip(np.round(grey / top * 255.0), 0, 255).astype(np.uint8)
+            return np.dstack([g, g, g, np.full_like(g, 255)])
+        return np.asarray(im.convert("RGBA")).copy()
+
+
+def decode_json(data: bytes) -> dict:
+    """UTF-8 JSON bytes -> a dict (``ValueError`` for anything else)."""
+    value = json.loads(bytes(data).decode("utf-8"))
+    if not isinstance(value, dict):
+        raise ValueError(f"meta.json must hold an object, got {type(value).__name__}")
+    return value
+
+
+#: The members of the shard format and the one decoder of each; the PLY meshes stay bytes.
+MEMBER_DECODERS: dict[str, Callable[[bytes], object]] = {
+    "cond.png": decode_rgba_png,
+    "rgb.png": decode_rgba_png,
+    "xyz.npz": decode_xyz,
+    "meta.json": decode_json,
+    "asset.ply": bytes,
+    "body.ply": bytes,
+}
+#: Members the training reader reads (the test split's meshes are left unread).
+TRAINING_MEMBERS = ("cond.png", "rgb.png", "xyz.npz", "meta.json")
+assert set(SAMPLE_KEYS) | set(TEST_EXTRA_KEYS) <= set(MEMBER_DECODERS)
+
+_BAD_KEY_CHARS = re.compile(r"[/\\\x00-\x1f:]")
+
+
+def check_key(key, where: str = "sample") -> str:
+    """``key`` if it is a plain sample name safe to build a file path from, else ``ValueError``.
+
+    Refused: empty, not a string, path separators (``/`` ``\\``), ``..``, an absolute or
+    drive path, control characters, a leading ``~`` or ``.``.
+    """
+    if not isinstance(key, str) or not key:
+        raise ValueError(f"{where}: sample key {key!r} is empty or not a string")
+    if _BAD_KEY_CHARS.search(key) or ".." in key or key.startswith(("~", ".")) or os.path.isabs(key):
+        raise ValueError(f"{where}: sample key {key!r} is not a plain name (no path separators, '..', "
+                         f"absolute paths or control characters)")
+    return key
+
+
+def check_urls(urls: Iterable[str], allow_pipe: bool = False) -> list[str]:
+    """The shard URLs, refusing ``pipe:`` ones (shell commands) unless ``allow_pipe``."""
+    out = []
+    for url in urls:
+        url = str(url)
+        if url.startswith("pipe:") and not allow_pipe:
+            raise ValueError(f"shard URL {url!r} runs a shell command; pass allow_pipe=True "
+                             f"(data.allow_pipe=true) to allow pipe: URLs")
+        out.append(url)
+    if not out:
+        raise ValueError("no shard URLs given")
+    return out
+
+
+def expand_urls(urls) -> list[str]:
+    """Brace patterns and ``::``-joined strings expanded (webdataset's own rules); lists as they are."""
+    if isinstance(urls, (str, Path)):
+        return list(wds.shardlists.expand_urls(str(urls)))
+    return [str(u) for u in urls]
+
+
+class _TailStream(io.RawIOBase):
+    """A read-only stream that remembers the last bytes it delivered (to find the tar's end marker)."""
+
+    def __init__(self, raw, keep: int = 64 * 1024) -> None:
+        self.raw, self.total, self.keep = raw, 0, keep
+        self.chunks: deque[tuple[int, bytes]] = deque()
+        self.kept = 0
+
+    def readable(self) -> bool:
+        return True
+
+    def read(self, n: int = -1) -> bytes:
+        data = self.raw.read(n)
+        if data:
+            self.chunks.append((self.total, bytes(data)))
+            self.total += len(data)
+            self.kept += len(data)
+            while self.chunks and self.kept - len(self.chunks[0][1]) >= self.keep:
+                self.kept -= len(self.chunks.popleft()[1])
+        return data
+
+    def readinto(self, b) -> int:
+        data = self.read(len(b))
+        b[: len(data)] = data
+        return len(data)
+
+    def bytes_at(self, start: int, n: int) -> bytes | None:
+        """Bytes ``[start, start + n)`` of the stream if still remembered."""
+        out = b""
+        for pos, chunk in self.chunks:
+            lo, hi = max(start, pos), min(start + n, pos + len(chunk))
+            if lo < hi:
+                out += chunk[lo - pos: hi - pos]
+        return out if len(out) == n else None
+
+    def close(self) -> None:
+        try:
+            self.raw.close()
+        finally:
+            super().close()
+
+
+def _open_shard(url: str) -> _TailStream:
+    if re.match(r"^[A-Za-z][A-Za-z0-9+.-]+://", url) or url.startswith("pipe:"):
+        return _TailStream(wds.gopen(url, "rb"))
+    return _TailStream(open(url.removeprefix("file:"), "rb"))
+
+
+def split_member(name: str) -> tuple[str, str]:
+    """A tar member name -> (key, extension), webdataset's rule: the key ends at the first dot of the base name."""
+    head, _, base = name.rpartition("/")
+    stem, dot, ext = base.partition(".")
+    return (f"{head}/{stem}" if head else stem), (ext if dot else "")
+
+
+@dataclass(frozen=True)
+class ShardProblem:
+    """A truncated or corrupt shard: the file, how many samples were read from it, and why."""
+
+    url: str
+    samples_read: int
+    reason: str
+
+    def message(self) -> str:
+        return f"shard {self.url} is truncated or corrupt after {self.samples_read} samples: {self.reason}"
+
+
+def iter_shard(url: str, members: Iterable[str] = tuple(MEMBER_DECODERS), decode: bool = True,
+               on_problem: Callable[[ShardProblem], None] | None = None) -> Iterator[dict]:
+    """The samples of one shard as ``{"__key__", "__url__", member: value}``, in file order.
+
+    Only the members in ``members`` (a subset of :data:`MEMBER_DECODERS`) are read, each decoded by
+    its decoder when ``decode`` (else raw bytes); every other member is skipped unread. A sample
+    whose key is not a plain name (:func:`check_key`), a member that fails to decode, a sample that
+    appears twice, or a tar that is truncated (no end-of-archive block) or unreadable is a
+    :class:`ShardProblem`: passed to ``on_problem`` (which may raise) and the rest of the shard
+    is not read. Default ``on_problem``: raise ``ValueError`` with :meth:`ShardProblem.message`.
+    """
+    wanted = set(members)
+    unknown = wanted - set(MEMBER_DECODERS)
+    if unknown:
+        raise ValueError(f"members {sorted(unknown)} are not in the shard format {sorted(MEMBER_DECODERS)}")
+
+    def fail(problem: ShardProblem) -> None:
+        if on_problem is None:
+            raise ValueError(problem.message())
+        on_problem(problem)
+
+    count, current, seen, ignored = 0, None, set(), set()
+    try:
+        stream = _open_shard(url)
+    except OSError as e:
+        fail(ShardProblem(url, 0, f"cannot open ({type(e).__name__}: {e})"))
+        return
+    with stream:
+        try:
+            tar = tarfile.open(fileobj=stream, mode="r|")
+            for info in tar:
+                if not info.isreg():
+                    continue
+                key, ext = split_member(info.name)
+                check_key(key, f"shard {url}")
+                if current is not None and key != current["__key__"]:
+                    yield current
+                    count += 1
+                    current = None
+                if current is None:
+                    if key in seen:
+                        raise ValueError(f"sample {key!r} appears twice")
+                    seen.add(key)
+                    current = {"__key__": key, "__url__": url}
+                if ext not in wanted:
+                    if ext not in MEMBER_DECODERS and ext not in ignored:
+                        ignored.add(ext)
+                        logger.warning("shard %s: ignoring member %r (not in the shard format; not read)",
+                                       url, info.name)
+                    continue
+                if ext in current:
+                    raise ValueError(f"sample {key!r} has two {ext} members")
+                data = tar.extractfile(info).read()
+                if len(data) != info.size:
+                    raise tarfile.ReadError(f"member {info.name} is cut short")
+                try:
+                    current[ext] = MEMBER_DECODERS[ext](data) if decode else data
+                except Exception as e:  # noqa: BLE001 - any decoder failure is a corrupt member
+                    raise ValueError(f"member {info.name}: {type(e).__name__}: {e}") from None
+            if count == 0 and current is None and stream.total == 0:
+                raise tarfile.ReadError("empty file (0 bytes)")
+            end = stream.bytes_at(tar.offset, _BLOCK)
+            if end is None or end.count(0) != _BLOCK:
+                raise tarfile.ReadError(f"no end-of-archive block after {stream.total} bytes (truncated)")
+        except (tarfile.TarError, OSError, EOFError, zlib.error, ValueError) as e:
+            reason = str(e) if isinstance(e, ValueError) else f"{type(e).__name__}: {e}"
+            fail(ShardProblem(url, count, reason))
+            return
+    if current is not None:
+        yield current
+
+
+def count_samples(path: str | Path) -> int:
+    """Samples in a local shard (members unread); ``ValueError`` naming it if it is truncated or corrupt."""
+    return sum(1 for _ in iter_shard(str(path), members=(), decode=False))
+
+
+def decode_members(sample: dict) -> dict:
+    """Stock webdataset's raw sample ``{"__key__", ext: bytes}`` -> the format's members decoded by
+    :data:`MEMBER_DECODERS`; any other member is dropped undecoded. Use instead of ``.decode()``::
+
+        wds.WebDataset(urls, shardshuffle=False).map(decode_members)
+    """
+    key = check_key(sample.get("__key__"), f"shard {sample.get('__url__', '?')}")
+    out = {"__key__": key, "__url__": sample.get("__url__")}
+    for ext, fn in MEMBER_DECODERS.items():
+        if ext in sample:
+            out[ext] = fn(sample[ext])
+    return out
 
 
 @dataclass(frozen=True)
@@ -41,6 +298,9 @@ class ReaderOptions:
     seed. split_by_node: split shards by torch.distributed rank. partial: keep a last short batch.
     require_xyz: a sample without ``xyz.npz`` (an object sample, ``bag-build task=objects``) is an
     error; when False it gets an all-zero ``xyz`` tile (coverage 0: no body).
+    corrupt: a truncated or corrupt shard or sample stops the read (``"error"``: ``ValueError``
+    naming the file and the samples read from it) or is skipped with a warning (``"skip"``).
+    allow_pipe: accept ``pipe:`` URLs (they run shell commands).
     """
 
     batch_size: int = 4
@@ -53,6 +313,8 @@ class ReaderOptions:
     split_by_node: bool = True
     partial: bool = True
     require_xyz: bool = True
+    corrupt: str = "error"
+    allow_pipe: bool = False
 
     def __post_init__(self) -> None:
         if self.batch_size < 1:
@@ -63,6 +325,8 @@ class ReaderOptions:
                 raise ValueError(f"{name} must be None or >= 1, got {v}")
         if self.shuffle < 0:
             raise ValueError(f"shuffle must be >= 0, got {self.shuffle}")
+        if self.corrupt not in CORRUPT_POLICIES:
+            raise ValueError(f"corrupt must be one of {CORRUPT_POLICIES}, got {self.corrupt!r}")
 
 
 @dataclass(frozen=True)
@@ -135,7 +399,7 @@ def _resize_tile(x: torch.Tensor, per_view: int | None, mode: str) -> torch.Tens
 
 
 def decode_sample(sample: dict, options: ReaderOptions) -> dict:
-    """One sample as decoded by stock webdataset (``.decode("rgba8")``) -> tensors (see :class:`Batch`)."""
+    """One sample with its members decoded (:func:`iter_shard` or :func:`decode_members`) -> tensors (see :class:`Batch`)."""
     key = sample.get("__key__", "?")
     missing = [k for k in ("cond.png", "rgb.png", "meta.json") if k not in sample]
     if "xyz.npz" not in sample and options.require_xyz:
@@ -149,7 +413,9 @@ def decode_sample(sample: dict, options: ReaderOptions) -> dict:
     rgb, rgb_alpha = image_to_tensors(sample["rgb.png"])
     cond, cond_alpha = image_to_tensors(sample["cond.png"])
     if "xyz.npz" in sample:
-        xyz = xyz_to_tensor(decode_xyz(sample["xyz.npz"]))
+        xyz = xyz_to_tensor(sample["xyz.npz"])
+        if xyz.shape[1:] != rgb.shape[1:]:
+            raise ValueError(f"sample {key}: xyz tile {tuple(xyz.shape[1:])} != rgb tile {tuple(rgb.shape[1:])}")
     else:
         xyz = torch.zeros((4, *rgb.shape[1:]), dtype=torch.float32)
     rgba = _resize_tile(torch.cat([rgb, rgb_alpha]), options.resolution, "bilinear")
@@ -165,21 +431,41 @@ def collate(samples: list[dict]) -> Batch:
     return Batch(**stack, keys=tuple(s["key"] for s in samples), meta=tuple(s["meta"] for s in samples))
 
 
-def make_dataset(urls, options: ReaderOptions) -> wds.WebDataset:
+def _read_stage(shards: Iterable[dict], options: ReaderOptions) -> Iterator[dict]:
+    """Pipeline stage: ``{"url": ...}`` shard records -> decoded sample tensors (see :func:`iter_shard`)."""
+
+    def report(problem: ShardProblem) -> None:
+        if options.corrupt == "error":
+            raise ValueError(f"{problem.message()} (data.corrupt_shards=skip reads on past it)")
+        logger.warning("skipping the rest of %s (data.corrupt_shards=skip)", problem.message())
+
+    for shard in shards:
+        url = shard["url"]
+        n = 0
+        for sample in iter_shard(url, TRAINING_MEMBERS, on_problem=report):
+            try:
+                out = decode_sample(sample, options)
+            except ValueError as e:
+                report(ShardProblem(url, n, str(e)))
+                break
+            n += 1
+            yield out
+
+
+def make_dataset(urls, options: ReaderOptions) -> wds.DataPipeline:
     """An iterable of :class:`Batch` over shard ``urls`` (brace pattern, list, or ``::``-joined)."""
-    dataset = wds.WebDataset(
-        urls,
-        resampled=options.resample,
-        shardshuffle=False if options.resample or not options.shuffle else max(1, options.shuffle // 8),
-        nodesplitter=wds.split_by_node if options.split_by_node else wds.single_node_only,
-        workersplitter=wds.split_by_worker,
-        seed=options.seed,
-        empty_check=False,
-    )
+    urls = check_urls(expand_urls(urls), options.allow_pipe)
+    stages: list = [wds.ResampledShards(urls, seed=options.seed, deterministic=True) if options.resample
+                    else wds.SimpleShardList(urls)]
+    stages.append(wds.split_by_node if options.split_by_node else wds.single_node_only)
+    stages.append(wds.split_by_worker)
+    if not options.resample and options.shuffle:
+        stages.append(wds.filters.shuffle(max(1, options.shuffle // 8), seed=options.seed))
+    stages.append(wds.filters.pipelinefilter(_read_stage)(options))
     if options.shuffle:
-        dataset = dataset.shuffle(options.shuffle, seed=options.seed)
-    dataset = dataset.decode("rgba8").map(functools.partial(decode_sample, options=options))
-    dataset = dataset.batched(options.batch_size, collation_fn=collate, partial=options.partial)
+        stages.append(wds.filters.shuffle(options.shuffle, seed=options.seed))
+    stages.append(wds.filters.batched(options.batch_size, collation_fn=collate, partial=options.partial))
+    dataset = wds.DataPipeline(*stages)
     if options.epoch_length is not None:
         dataset = dataset.with_epoch(options.epoch_length)
     return dataset
