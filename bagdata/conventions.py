@@ -203,6 +203,24 @@ def _check_resolution(resolution: int) -> None:
 
 
 # --------------------------------------------------------------------------------------------
+# Compositing
+# --------------------------------------------------------------------------------------------
+def composite_on_background(rgba):
+    """Straight-alpha RGBA ``(..., 4)`` -> RGB ``(..., 3)`` on :data:`BACKGROUND_RGB` (numpy or torch).
+
+    ``rgb * a + background * (1 - a)``. Float input on [0, 1] gives float output of the same dtype;
+    numpy uint8 input (0..255) gives uint8 output, rounded.
+    """
+    if rgba.shape[-1] != 4:
+        raise ValueError(f"expected straight RGBA on the last axis (..., 4), got shape {tuple(rgba.shape)}")
+    if isinstance(rgba, np.ndarray) and rgba.dtype == np.uint8:
+        rgb = composite_on_background(rgba.astype(np.float32) / 255.0)
+        return np.round(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8)
+    alpha = rgba[..., 3:4]
+    return rgba[..., :3] * alpha + _like(BACKGROUND_RGB, rgba) * (1.0 - alpha)
+
+
+# --------------------------------------------------------------------------------------------
 # Tiles
 # --------------------------------------------------------------------------------------------
 def tile(views):

@@ -78,3 +78,22 @@ def test_canonical_box_round_trip_and_window():
     assert torch.allclose(C.CANONICAL_BOX.normalize(t), torch.from_numpy(C.CANONICAL_BOX.normalize(pts)))
     assert C.inside_rig_window(np.array([[0.0, 0.0, 0.0], [1.0, 1.9, -1.0]]))
     assert not C.inside_rig_window(np.array([[0.0, 2.1, 0.0]]))
+
+
+def test_composite_on_background_matches_per_pixel_blend():
+    """Oracle: a per-pixel loop of ``a * rgb + (1 - a) * background`` (alpha 0 -> background, 1 -> colour)."""
+    rgba = np.random.default_rng(1).uniform(0, 1, (3, 5, 4))
+    rgba[0, 0, 3], rgba[0, 1, 3] = 0.0, 1.0
+    bg = np.asarray(C.BACKGROUND_RGB)
+    expected = np.array([[p[3] * p[:3] + (1 - p[3]) * bg for p in row] for row in rgba])
+    np.testing.assert_allclose(C.composite_on_background(rgba), expected, atol=1e-12)
+    np.testing.assert_allclose(expected[0, 0], bg)
+    np.testing.assert_allclose(expected[0, 1], rgba[0, 1, :3])
+    t = C.composite_on_background(torch.from_numpy(rgba).float())
+    assert t.dtype == torch.float32 and torch.allclose(t, torch.from_numpy(expected).float(), atol=1e-6)
+    u8 = np.round(rgba * 255).astype(np.uint8)
+    out = C.composite_on_background(u8)
+    assert out.dtype == np.uint8 and out.shape == (3, 5, 3)
+    assert np.abs(out.astype(int) - np.round(C.composite_on_background(u8 / 255.0) * 255)).max() <= 1
+    with pytest.raises(ValueError, match="RGBA"):
+        C.composite_on_background(rgba[..., :3])

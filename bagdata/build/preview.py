@@ -9,19 +9,14 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from bagdata import conventions as C
 from bagdata import shards as S
-
-
-def composite_on_white(rgba: np.ndarray) -> np.ndarray:
-    """(H, W, 4) uint8 straight RGBA -> (H, W, 3) uint8 composited on white."""
-    a = rgba[..., 3:4].astype(np.float32) / 255.0
-    return np.round(rgba[..., :3] * a + 255.0 * (1.0 - a)).astype(np.uint8)
 
 
 def xyz_picture(xyz: np.ndarray) -> np.ndarray:
     """(H, W, 4) canonical XYZ + coverage -> (H, W, 3) uint8: XYZ as colour, uncovered white."""
     rgb = np.clip(np.asarray(xyz[..., :3], dtype=np.float32), 0, 1) * 255
-    rgb[xyz[..., 3] < 0.5] = 255
+    rgb[xyz[..., 3] < 0.5] = np.asarray(C.BACKGROUND_RGB, np.float32) * 255
     return np.round(rgb).astype(np.uint8)
 
 
@@ -32,11 +27,11 @@ def sample_row(files: dict[str, bytes], height: int) -> np.ndarray:
     cond = np.asarray(Image.open(io.BytesIO(files["cond.png"])).convert("RGBA"))
     rgb = np.asarray(Image.open(io.BytesIO(files["rgb.png"])).convert("RGBA"))
     xyz = S.decode_xyz(files["xyz.npz"])
-    panels = [composite_on_white(cond), composite_on_white(rgb), xyz_picture(xyz)]
+    panels = [C.composite_on_background(cond), C.composite_on_background(rgb), xyz_picture(xyz)]
     sizes = [(height // 2, height // 2), (height, height), (height, height)]
     ims = [np.asarray(Image.fromarray(p).resize(s, Image.NEAREST if i == 2 else Image.BILINEAR))
            for i, (p, s) in enumerate(zip(panels, sizes))]
-    cond_col = np.full((height, height // 2, 3), 255, np.uint8)
+    cond_col = np.full((height, height // 2, 3), np.round(np.asarray(C.BACKGROUND_RGB) * 255), np.uint8)
     cond_col[: height // 2] = ims[0]
     sep = np.full((height, 4, 3), 200, np.uint8)
     return np.concatenate([cond_col, sep, ims[1], sep, ims[2]], axis=1)

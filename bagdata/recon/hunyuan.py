@@ -43,9 +43,7 @@ def views_to_pil(views: np.ndarray) -> dict:
     views = as_views(views)
     out = {}
     for name, view in zip(C.VIEW_NAMES, views):
-        alpha = view[..., 3:4]
-        rgb = view[..., :3] * alpha + np.asarray(C.BACKGROUND_RGB, dtype=np.float32) * (1.0 - alpha)
-        rgba = np.concatenate([rgb, alpha], -1)
+        rgba = np.concatenate([C.composite_on_background(view), view[..., 3:4]], -1)
         out[name] = Image.fromarray(np.round(np.clip(rgba, 0.0, 1.0) * 255.0).astype(np.uint8), mode="RGBA")
     return out
 
