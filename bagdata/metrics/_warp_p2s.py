@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from bagdata.warp_mesh import warp_mesh
+
 
 @wp.kernel
 def _closest_kernel(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), max_dist: float,
@@ -24,10 +26,7 @@ class WarpMesh:
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, device: str = "cpu") -> None:
         self.device = device
-        self._points = wp.array(np.ascontiguousarray(vertices, dtype=np.float32), dtype=wp.vec3, device=device)
-        self._indices = wp.array(np.ascontiguousarray(faces, dtype=np.int32).reshape(-1), dtype=wp.int32,
-                                 device=device)
-        self.mesh = wp.Mesh(points=self._points, indices=self._indices)
+        self.mesh = warp_mesh(vertices, faces, device)
 
     def closest(self, points: np.ndarray, max_dist: float) -> tuple[np.ndarray, np.ndarray]:
         """points (N, 3) -> closest surface points (N, 3) float64 and face ids (N,) int64 (-1: none)."""
