@@ -82,3 +82,31 @@ def test_layer_surface_figures_inner_over_outer(sphere_body):
     assert fig.area_outside_fraction > 0.95 and fig.max_outside == pytest.approx(0.01, abs=0.002)
     ok = layer_surface_figures(sphere_body, outer.vertices, outer.faces, inner.vertices, inner.faces)
     assert ok.area_outside_fraction == 0 and ok.intersecting_pairs == 0
+
+
+def test_coarse_shell_cutting_the_sphere_is_solved_at_the_surface(sphere_body):
+    """Every vertex of a coarse icosahedral shell outside the sphere, its faces cutting ~1 cm into it:
+    solved, the whole surface is outside. Oracle: the exact distance from the centre to the shell
+    (closest point on every triangle, no sampling) is at least R."""
+    from oracles import brute_force_closest
+
+    from bagdata.penetration import LayerInput, PenetrationResolver, ProxyBuilder, XPBDSolver
+
+    shell = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
+    v = shell.vertices * (R + 0.004)
+    f = np.asarray(shell.faces)
+    origin = np.zeros((1, 3))
+
+    def surface_radius(x):
+        return float(np.linalg.norm(brute_force_closest(origin, x, f)))
+
+    assert np.linalg.norm(v, axis=1).min() > R and surface_radius(v) < R - 0.008  # vertices out, faces in
+    resolver = PenetrationResolver(ProxyBuilder(target_edge=0.03, min_vertices=100), XPBDSolver())
+    out = resolver.resolve(sphere_body, [LayerInput("shell", v, f)])
+    x = out.vertices[0]
+    assert surface_radius(x) >= R
+    rep = out.layers[0]
+    assert rep.inside_before == 0 and rep.surface_before.area_inside_fraction > 0.3
+    assert rep.converged and rep.surface_after.area_inside_fraction == 0 and rep.surface_after.intersecting_pairs == 0
+    # a closed shell has to grow to clear the sphere (its faces were ~9 mm inside), not be blown away
+    assert np.linalg.norm(x, axis=1).max() < R + 0.04 and rep.area_change > 0

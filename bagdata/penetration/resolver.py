@@ -26,14 +26,16 @@ from bagdata.penetration import xpbd
 from bagdata.penetration.metrics import intersecting_pairs, layer_relation
 from bagdata.penetration.proxy import ProxyBuilder
 from bagdata.penetration.smooth import smooth_displacement, smooth_field
+from bagdata.penetration.surface import (LayerSurfaceFigures, SurfaceFigures, SurfaceProbe, face_areas,
+                                         layer_surface_figures, surface_figures)
 from bagdata.penetration.untangle import untangle
-from bagdata.penetration.xpbd import XPBDSolver, layer_mesh
+from bagdata.penetration.xpbd import XPBDSolver, layer_mesh, mesh_edges
 from bagdata.sdf import BodySDF, as_faces, as_points
 
 logger = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class LayerInput:
     """One asset of an outfit: ``name``, visual ``vertices (V, 3)`` metres and ``faces (F, 3)``."""
 
@@ -42,18 +44,27 @@ class LayerInput:
     faces: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class LayerReport:
     """Figures of one solved layer (lengths in metres; ``depth`` = how far inside the body, >= 0).
 
     inside_before / inside_after: fraction of visual vertices inside the body.
     max_depth_before / max_depth_after: deepest visual vertex inside the body (0 if none).
-    disp_median_clear, disp_p95_clear: displacement of the visual vertices that were not inside
-    the body (nor under an inner layer) before; disp_median_inside: of those that were; disp_max: all.
+    surface_before / surface_after: :class:`~bagdata.penetration.surface.SurfaceFigures` of the
+    visual surface against the body (area inside, deepest sample, crossing triangle pairs), the
+    after figures from samples laid out independently of the solver's own (another seed).
+    disp_median_clear, disp_p95_clear: displacement of the visual vertices that were clear before
+    (outside the body, not under an inner layer, on no face cutting into the body);
+    disp_median_inside: of the others; disp_max: all.
+    area_change: relative change of the surface area (after / before - 1); edge_change_median,
+    edge_change_max: of ``|length after / length before - 1|`` over the mesh edges.
     self_intersections_before / after: intersecting triangle pairs of the visual mesh.
-    projected: visual vertices moved by the final projection.
-    iterations, converged: of the XPBD solve; proxy_vertices: proxy size.
-    proxy_seconds, solve_seconds, seconds: proxy build, XPBD solve, whole layer (warm kernels).
+    projected: visual vertices moved by the final surface projection.
+    converged: the final surface constraint holds (no surface sample of the solver inside the body
+    or under an inner layer, no crossing triangle pair); xpbd_converged: every XPBD solve stopped on
+    its tolerance. solve_rounds: XPBD solves run (proxy rounds, plus the refine solve);
+    iterations: their iterations in all; proxy_vertices: proxy size.
+    proxy_seconds, solve_seconds, seconds: proxy build, all XPBD solves, whole layer (warm kernels).
     """
 
     name: str
@@ -63,25 +74,35 @@ class LayerReport:
     inside_after: float
     max_depth_before: float
     max_depth_after: float
+    surface_before: SurfaceFigures
+    surface_after: SurfaceFigures
     disp_median_clear: float
     disp_p95_clear: float
     disp_median_inside: float
     disp_max: float
+    area_change: float
+    edge_change_median: float
+    edge_change_max: float
     self_intersections_before: int
     self_intersections_after: int
     projected: int
-    iterations: int
     converged: bool
+    xpbd_converged: bool
+    solve_rounds: int
+    iterations: int
     proxy_seconds: float
     solve_seconds: float
     seconds: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class LayerPairReport:
     """Inner-layer visual vertices sticking out of an outer layer: the outer layer lies more than
     ``tolerance`` metres below them along the body normal (:class:`~bagdata.penetration.metrics.LayerRelation`);
-    ``covered``: inner vertices with the outer layer above or below them after the solve."""
+    ``covered``: inner vertices with the outer layer above or below them after the solve;
+    surface_before / surface_after: the same for the inner layer's surface
+    (:class:`~bagdata.penetration.surface.LayerSurfaceFigures`: area outside, farthest sample out,
+    crossing inner-outer triangle pairs)."""
 
     inner: str
     outer: str
@@ -89,9 +110,11 @@ class LayerPairReport:
     outside_before: int
     outside_after: int
     covered: int
+    surface_before: LayerSurfaceFigures
+    surface_after: LayerSurfaceFigures
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class OutfitResult:
     """Solved visual meshes (``vertices[k]`` for layer ``k``, faces unchanged) and the report."""
 
@@ -144,13 +167,20 @@ class PenetrationResolver:
     def __init__(self, proxy: ProxyBuilder, solver: XPBDSolver, visual_margin: float = 0.0005,
                  pair_tolerance: float = 0.001, refine: bool = False, rounds: int = 2,
                  project_radius: float = 0.02, untangle_rounds: int = 8, project_fields: tuple[str, ...] = ("gaussian",),
-                 project_couple: float = 0.0, drive_smooth: float = 0.0, drive_couple: float = 0.0) -> None:
+                 project_couple: float = 0.0, drive_smooth: float = 0.0, drive_couple: float = 0.0,
+                 project_rounds: int = 8, samples_per_m2: float = 100_000.0, min_per_face: int = 4,
+                 report_samples_per_m2: float = 100_000.0, seed: int = 0) -> None:
         non_negative = {"visual_margin": visual_margin, "pair_tolerance": pair_tolerance, "rounds": rounds,
                         "project_radius": project_radius, "untangle_rounds": untangle_rounds,
                         "project_couple": project_couple, "drive_smooth": drive_smooth, "drive_couple": drive_couple}
         for name, value in non_negative.items():
             if value < 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
+        positive = {"project_rounds": project_rounds, "samples_per_m2": samples_per_m2, "min_per_face": min_per_face,
+                    "report_samples_per_m2": report_samples_per_m2}
+        for name, value in positive.items():
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
         project_fields = tuple(project_fields)
         if not project_fields or any(m not in ("gaussian", "smooth") for m in project_fields):
             raise ValueError(f"project_fields must be a non-empty list of 'gaussian' / 'smooth', got {project_fields}")
@@ -166,6 +196,18 @@ class PenetrationResolver:
         self.project_couple = project_couple
         self.drive_smooth = drive_smooth
         self.drive_couple = drive_couple
+        self.project_rounds = int(project_rounds)
+        self.samples_per_m2 = float(samples_per_m2)
+        self.min_per_face = int(min_per_face)
+        self.report_samples_per_m2 = float(report_samples_per_m2)
+        self.seed = int(seed)
+
+    def probe(self, v: np.ndarray, f: np.ndarray, body: BodySDF,
+              inner: list[tuple[np.ndarray, np.ndarray]]) -> SurfaceProbe:
+        """The surface constraint of a layer ``v (V, 3)``, ``f (F, 3)`` over ``body`` and the solved
+        ``inner`` layers (:class:`~bagdata.penetration.surface.SurfaceProbe`)."""
+        return SurfaceProbe(f, v, body, self.visual_margin, inner, self.visual_margin, self.solver.layer_band,
+                            self.samples_per_m2, self.min_per_face, self.seed)
 
     def resolve(self, body: BodySDF, layers: list[LayerInput]) -> OutfitResult:
         """Solve ``layers`` (ordered inner to outer) on ``body``."""
@@ -178,40 +220,46 @@ class PenetrationResolver:
             v = as_points(layer.vertices, f"{layer.name} vertices")
             f = as_faces(layer.faces, v.shape[0], f"{layer.name} faces").astype(np.int64)
             t0 = time.perf_counter()
+            probe = self.probe(v, f, body, solved_visual)
             proxy = self.proxy.build(v, f, body, occluders=solved_visual)
             t1 = time.perf_counter()
             extra = proxy.depth.copy()
-            iterations = 0
-            for round_ in range(self.rounds + 1):
-                res = self.solver.solve(proxy.vertices, proxy.faces, body, layers=solved_meshes, extra_margin=extra)
-                iterations += res.iterations
-                driven = self._drive(proxy, res.vertices, v, f)
-                need = self._need(driven, f, body, solved_visual)
-                if round_ == self.rounds or not (need > 0).any():
-                    break
-                # the smooth drive left some visual vertices inside: raise the margins of the proxy
-                # vertices that drive them by what is missing, and solve again from the rest state
-                bound = (proxy.binding.neighbors if proxy.binding.neighbors is not None
-                         else proxy.faces[proxy.binding.face])[need > 0]
-                add = np.zeros(proxy.vertices.shape[0])
-                np.maximum.at(add, bound.ravel(), np.repeat(need[need > 0], bound.shape[1]))
-                extra = extra + add
-            if self.refine:  # the same solver on the visual mesh, rest = driven: fixes what the proxy cannot see
-                ref = self.solver.solve(driven, f, body, layers=solved_meshes)
-                driven, iterations = ref.vertices, iterations + ref.iterations
+            solves = []
+            driven = v
+            if (self._need(v, f, body, solved_visual, probe) > 0).any():
+                for round_ in range(self.rounds + 1):
+                    res = self.solver.solve(proxy.vertices, proxy.faces, body, layers=solved_meshes, extra_margin=extra)
+                    solves.append(res)
+                    driven = self._drive(proxy, res.vertices, v, f)
+                    need = self._need(driven, f, body, solved_visual, probe)
+                    if round_ == self.rounds or not (need > 0).any():
+                        break
+                    # the smooth drive left some visual surface inside: raise the margins of the proxy
+                    # vertices that drive those vertices by what is missing, and solve again from the rest state
+                    bound = (proxy.binding.neighbors if proxy.binding.neighbors is not None
+                             else proxy.faces[proxy.binding.face])[need > 0]
+                    add = np.zeros(proxy.vertices.shape[0])
+                    np.maximum.at(add, bound.ravel(), np.repeat(need[need > 0], bound.shape[1]))
+                    extra = extra + add
+                if self.refine:  # the same solver on the visual mesh, rest = driven: fixes what the proxy cannot see
+                    ref = self.solver.solve(driven, f, body, layers=solved_meshes)
+                    driven = ref.vertices
+                    solves.append(ref)
             before_pairs = intersecting_pairs(v, f, self.solver.device)
             best = None
             for mode in self.project_fields:  # keep the projection that leaves the fewest crossings
-                y, n_proj = self._project(driven, f, body, solved_visual, mode)
-                y, y_pairs = self.untangle(v, y, f, body, solved_visual, before_pairs)
-                if best is None or y_pairs.shape[0] < best[2].shape[0]:
-                    best = (y, n_proj, y_pairs)
+                y, n_proj = self._project(driven, f, body, solved_visual, probe, mode)
+                y, y_pairs = self.untangle(v, y, f, body, solved_visual, before_pairs, probe)
+                clear = not (self._need(y, f, body, solved_visual, probe) > 0).any()
+                key = (not clear, y_pairs.shape[0])
+                if best is None or key < best[3]:
+                    best = (y, n_proj, y_pairs, key)
                 if n_proj == 0:  # nothing projected: every field gives the same
                     break
-            final, projected, after_pairs = best
+            final, projected, after_pairs, key = best
             seconds = time.perf_counter() - t0
             reports.append(self._layer_report(layer.name, v, f, final, body, solved_visual, proxy.vertices.shape[0],
-                                              projected, res, iterations, t1 - t0, seconds,
+                                              projected, solves, not key[0], t1 - t0, seconds,
                                               before_pairs.shape[0], after_pairs.shape[0]))
             solved_visual.append((final, f))
             solved_meshes.append(layer_mesh(final, f, self.solver.device))
@@ -241,9 +289,10 @@ class PenetrationResolver:
         return driven
 
     def _need(self, x: np.ndarray, f: np.ndarray, body: BodySDF,
-              inner: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+              inner: list[tuple[np.ndarray, np.ndarray]], probe: SurfaceProbe | None = None) -> np.ndarray:
         """(V,) metres each visual vertex ``x`` (faces ``f``) still has to move out: inside the body,
-        under a layer below, or on a triangle that a vertex of a layer below sticks out through."""
+        under a layer below, on a triangle that a vertex of a layer below sticks out through, or on a
+        triangle whose surface cuts into the body or dips under a layer below (``probe``)."""
         sdf = body.query(x).sdf
         need = np.where(sdf < 0, self.visual_margin - sdf, 0.0)
         band, dev = self.solver.layer_band, self.solver.device
@@ -255,21 +304,24 @@ class PenetrationResolver:
             if out.any():
                 tri = f[rel.over_face[out]]
                 np.maximum.at(need, tri.ravel(), np.repeat(rel.over[out] + self.visual_margin, 3))
+        if probe is not None:
+            need = np.maximum(need, probe.need(x))
         return need
 
     def _project(self, x: np.ndarray, f: np.ndarray, body: BodySDF, inner: list[tuple[np.ndarray, np.ndarray]],
-                 mode: str = "gaussian"):
-        """Last resort for what :meth:`_need` still finds: move those vertices out along the body
-        normal, and their neighbours within ``project_radius`` by a Gaussian share of it, so that
-        close visual layers move together (a few passes). Returns the positions and how many
+                 probe: SurfaceProbe | None = None, mode: str = "gaussian"):
+        """Last resort for what :meth:`_need` still finds (surface included): move those vertices
+        out along the body normal, and their neighbours within ``project_radius`` by a Gaussian share
+        of it or a smooth field, so that close visual layers move together; up to ``project_rounds``
+        passes, stopping when the surface constraint holds. Returns the positions and how many
         vertices had to be fixed."""
         from scipy.spatial import cKDTree
 
         x = x.copy()
         fixed = np.zeros(x.shape[0], dtype=bool)
         sigma = max(self.project_radius, 1e-9) / 2
-        for _ in range(3):
-            need = self._need(x, f, body, inner)
+        for _ in range(self.project_rounds):
+            need = self._need(x, f, body, inner, probe)
             todo = np.flatnonzero(need > 0)
             if todo.size == 0:
                 break
@@ -293,25 +345,40 @@ class PenetrationResolver:
         return x, int(fixed.sum())
 
     def untangle(self, v: np.ndarray, x: np.ndarray, f: np.ndarray, body: BodySDF,
-                 inner: list[tuple[np.ndarray, np.ndarray]], before: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                 inner: list[tuple[np.ndarray, np.ndarray]], before: np.ndarray,
+                 probe: SurfaceProbe | None = None) -> tuple[np.ndarray, np.ndarray]:
         """:func:`~bagdata.penetration.untangle.untangle` of the solved visual vertices ``x (V, 3)``
         against the input ``v (V, 3)`` (faces ``f``, input crossings ``before (P, 2)``): no move may
         bring a vertex closer to the body than ``min(visual_margin, its SDF)`` or raise its
-        :meth:`_need` (inner layers ``inner``). Returns the positions and their intersecting pairs."""
+        :meth:`_need` (inner layers ``inner``, surface ``probe``). Returns the positions and their
+        intersecting pairs."""
 
         def shortfall(y):
-            return np.maximum(self._need(y, f, body, inner), self.visual_margin - body.query(y).sdf)
+            return np.maximum(self._need(y, f, body, inner, probe), self.visual_margin - body.query(y).sdf)
 
         return untangle(v, x, f, before, shortfall, self.untangle_rounds, self.solver.device)
 
-    def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, res, iterations, proxy_s, seconds,
-                      pairs_before, pairs_after) -> LayerReport:
+    def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, solves, clear_after, proxy_s,
+                      seconds, pairs_before, pairs_after) -> LayerReport:
         before = body.query(v).sdf
         after = body.query(final).sdf
+        s_before = surface_figures(body, v, f, samples_per_m2=self.report_samples_per_m2,
+                                   min_per_face=self.min_per_face, seed=self.seed + 1)
+        s_after = surface_figures(body, final, f, samples_per_m2=self.report_samples_per_m2,
+                                  min_per_face=self.min_per_face, seed=self.seed + 2)
+        bad_face = s_before.inside_faces.copy()
+        bad_face[s_before.pairs[:, 0]] = True
         clear = before >= 0
+        clear[f[bad_face].ravel()] = False
         for lv, lf in inner:
             clear &= layer_relation(v, lv, lf, body, self.solver.layer_band, self.solver.device).under < 0
         disp = np.linalg.norm(final - v, axis=1)
+        a0, a1 = face_areas(v, f).sum(), face_areas(final, f).sum()
+        e = mesh_edges(f)
+        l0 = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
+        l1 = np.linalg.norm(final[e[:, 0]] - final[e[:, 1]], axis=1)
+        ok = l0 > 1e-9
+        strain = np.abs(l1[ok] / l0[ok] - 1.0)
 
         def stat(a, q):
             return float(np.percentile(a, q)) if a.size else 0.0
@@ -320,17 +387,25 @@ class PenetrationResolver:
             name=name, num_vertices=int(v.shape[0]), proxy_vertices=int(proxy_n),
             inside_before=float((before < 0).mean()), inside_after=float((after < 0).mean()),
             max_depth_before=float(max(0.0, -before.min())), max_depth_after=float(max(0.0, -after.min())),
+            surface_before=s_before, surface_after=s_after,
             disp_median_clear=stat(disp[clear], 50), disp_p95_clear=stat(disp[clear], 95),
             disp_median_inside=stat(disp[~clear], 50), disp_max=float(disp.max()),
+            area_change=float(a1 / a0 - 1.0) if a0 > 0 else 0.0,
+            edge_change_median=stat(strain, 50), edge_change_max=float(strain.max()) if strain.size else 0.0,
             self_intersections_before=int(pairs_before), self_intersections_after=int(pairs_after),
-            projected=projected, iterations=iterations, converged=res.converged,
-            proxy_seconds=proxy_s, solve_seconds=res.seconds, seconds=seconds)
+            projected=projected, converged=bool(clear_after), xpbd_converged=all(r.converged for r in solves),
+            solve_rounds=len(solves), iterations=sum(r.iterations for r in solves),
+            proxy_seconds=proxy_s, solve_seconds=sum(r.seconds for r in solves), seconds=seconds)
 
     def _pair_report(self, body: BodySDF, inner: LayerInput, outer: LayerInput, inner_after: np.ndarray,
                      outer_after: np.ndarray) -> LayerPairReport:
         band, dev, tol = self.solver.layer_band, self.solver.device, self.pair_tolerance
         before = layer_relation(inner.vertices, outer.vertices, outer.faces, body, band, dev)
         after = layer_relation(inner_after, outer_after, outer.faces, body, band, dev)
+        kw = dict(band=band, tolerance=tol, samples_per_m2=self.report_samples_per_m2, min_per_face=self.min_per_face)
+        s_before = layer_surface_figures(body, inner.vertices, inner.faces, outer.vertices, outer.faces,
+                                         seed=self.seed + 1, **kw)
+        s_after = layer_surface_figures(body, inner_after, inner.faces, outer_after, outer.faces, seed=self.seed + 2, **kw)
         return LayerPairReport(inner=inner.name, outer=outer.name, tolerance=tol,
                                outside_before=int((before.over > tol).sum()), outside_after=int((after.over > tol).sum()),
-                               covered=int(after.covered.sum()))
+                               covered=int(after.covered.sum()), surface_before=s_before, surface_after=s_after)

@@ -213,3 +213,82 @@ def layer_surface_figures(body: BodySDF, inner_vertices, inner_faces, outer_vert
     return LayerSurfaceFigures(area_outside_fraction=float(weight[out].sum() / total) if total > 0 else 0.0,
                                max_outside=float(max(0.0, rel.over.max())), intersecting_pairs=int(pairs.shape[0]),
                                num_samples=int(face.size), tolerance=float(tolerance), pairs=pairs)
+
+
+class SurfaceProbe:
+    """How far (metres) each vertex of a mesh must move out for its *surface* to clear the body and
+    the layers below: the solver's surface constraint (:class:`~bagdata.penetration.PenetrationResolver`).
+
+    Samples (:func:`surface_samples`, fixed barycentric positions on the faces) inside the body ask
+    for ``margin - sdf``; samples under an inner layer (along the body normal, within ``band``) for
+    the distance up to it plus ``layer_margin``. A sample's demand ``d`` with weights ``w`` becomes
+    ``d w_k / |w|^2`` on the face's vertex ``k`` (the smallest equal move of the three vertices that
+    satisfies it), each vertex taking the largest over its faces. A face crossing a body triangle
+    (or an inner layer's) that no sample caught asks ``margin`` (``layer_margin``) of all its vertices.
+
+    faces: (F, 3); rest: (V, 3) the positions the samples are laid out on (areas); body: the
+    :class:`~bagdata.sdf.BodySDF`; inner: solved layers ``[(vertices, faces)]``. Demands are cached per
+    face and recomputed only for faces whose vertices moved since the last call (cheap for the many
+    small trial moves of the untangle pass).
+    """
+
+    def __init__(self, faces, rest, body: BodySDF, margin: float, inner=(), layer_margin: float = 0.0,
+                 band: float = 0.03, samples_per_m2: float = DEFAULT_SAMPLES_PER_M2,
+                 min_per_face: int = DEFAULT_MIN_PER_FACE, seed: int = 0) -> None:
+        rest = as_points(rest, "rest vertices")
+        self.faces = as_faces(faces, rest.shape[0]).astype(np.int64)
+        self.num_vertices = rest.shape[0]
+        self.body = body
+        self.margin = float(margin)
+        self.layer_margin = float(layer_margin)
+        self.band = float(band)
+        self.inner = [(as_points(lv, "inner layer vertices"), np.asarray(lf, dtype=np.int64)) for lv, lf in inner]
+        self.face, self.bary = surface_samples(rest, self.faces, samples_per_m2, min_per_face, seed)
+        self.share = self.bary / np.sum(self.bary ** 2, axis=1, keepdims=True)
+        self._x: np.ndarray | None = None
+        self._req = np.zeros((self.faces.shape[0], 3))
+
+    def face_demand(self, x: np.ndarray) -> np.ndarray:
+        """(F, 3) metres each face asks of its three vertices at positions ``x (V, 3)``."""
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape != (self.num_vertices, 3):
+            raise ValueError(f"positions must have shape ({self.num_vertices}, 3), got {x.shape}")
+        if self._x is None:
+            changed = np.ones(self.faces.shape[0], dtype=bool)
+        else:
+            changed = (x != self._x).any(1)[self.faces].any(1)
+        if changed.any():
+            self._update(x, changed)
+        self._x = x.copy()
+        return self._req
+
+    def need(self, x: np.ndarray) -> np.ndarray:
+        """(V,) metres each vertex must move out (0: its faces are clear)."""
+        req = self.face_demand(x)
+        out = np.zeros(self.num_vertices)
+        for k in range(3):
+            np.maximum.at(out, self.faces[:, k], req[:, k])
+        return out
+
+    def _update(self, x: np.ndarray, changed: np.ndarray) -> None:
+        fids = np.flatnonzero(changed)
+        sel = changed[self.face]
+        face, bary, share = self.face[sel], self.bary[sel], self.share[sel]
+        p = sample_points(x, self.faces, face, bary)
+        sdf = self.body.query(p).sdf
+        demand = np.where(sdf < 0, self.margin - sdf, 0.0)
+        for lv, lf in self.inner:
+            under = layer_relation(p, lv, lf, self.body, self.band, self.body.device).under
+            demand = np.maximum(demand, np.where(under >= 0, under + self.layer_margin, 0.0))
+        req = np.zeros((self.faces.shape[0], 3))
+        hit = demand > 0
+        for k in range(3):
+            np.maximum.at(req[:, k], face[hit], demand[hit] * share[hit, k])
+        sub = self.faces[fids]
+        crossing = [(cross_pairs(x, sub, self.body.vertices, self.body.faces, self.body.device), self.margin)]
+        crossing += [(cross_pairs(x, sub, lv, lf, self.body.device), self.layer_margin) for lv, lf in self.inner]
+        for pairs, m in crossing:
+            if pairs.shape[0]:
+                f = fids[np.unique(pairs[:, 0])]
+                req[f] = np.maximum(req[f], max(m, 1e-4))
+        self._req[fids] = req[fids]
