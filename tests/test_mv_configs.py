@@ -50,7 +50,7 @@ def test_missing_model_folders_are_named(tmp_path):
     with pytest.raises(FileNotFoundError, match="nowhere"):
         PretrainedModelSpec(str(tmp_path / "nowhere")).load(ZeroScalings())
     (tmp_path / "sd" / "unet").mkdir(parents=True)
-    with pytest.raises(FileNotFoundError, match="'vae'"):
+    with pytest.raises(ValueError, match=r"holds the folders \['unet'\].*expected one of.*zero123plus"):
         PretrainedModelSpec(str(tmp_path / "sd")).load(ZeroScalings())
     with pytest.raises(FileNotFoundError, match="mv_model"):
         SavedMultiviewSpec(str(tmp_path / "nowhere")).load()

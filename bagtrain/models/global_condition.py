@@ -1,7 +1,10 @@
 """The global condition: the "" prompt embedding plus the CLIP image embedding times a ramp.
 
 FlexDiffuse-style, as Zero123++ does it: ``ehs = empty_prompt + image_embeds[:, None, :] * ramp``
-with ``ramp: (L, 1)`` rising linearly from ``ramp_start`` to ``ramp_end`` over the L prompt tokens.
+with ``ramp: (L, 1)`` one coefficient per prompt token. The ramp is a parameter: it starts as a
+linear rise from ``ramp_start`` to ``ramp_end`` (a Stable Diffusion start) or as the learned
+``ramping_coefficients`` of a Zero123++ folder (:meth:`GlobalCondition.set_ramp`), trains when
+``train.train_ramp`` is set, and is saved with the weights (the state-dict key ``ramp``).
 Holding the "" embedding here means neither training nor inference needs a text encoder after
 the embedding was made once (:mod:`bagtrain.models.loading`).
 """
@@ -17,7 +20,7 @@ class GlobalCondition(ModelMixin, ConfigMixin):
     """Builds the UNet's ``encoder_hidden_states`` from CLIP image embeddings.
 
     seq_len, dim: the prompt embedding's shape (77, cross_attention_dim).
-    ramp_start, ramp_end: the linear ramp's end values.
+    ramp_start, ramp_end: end values of the initial linear ramp (the saved weights hold the ramp itself).
     """
 
     @register_to_config
@@ -26,7 +29,7 @@ class GlobalCondition(ModelMixin, ConfigMixin):
         if seq_len < 1 or dim < 1:
             raise ValueError(f"seq_len and dim must be >= 1, got {seq_len}, {dim}")
         self.register_buffer("empty_prompt", torch.zeros(seq_len, dim))
-        self.register_buffer("ramp", torch.linspace(ramp_start, ramp_end, seq_len)[:, None])
+        self.ramp = torch.nn.Parameter(torch.linspace(ramp_start, ramp_end, seq_len)[:, None], requires_grad=False)
 
     def set_empty_prompt(self, embeds: torch.Tensor) -> None:
         """Store the "" prompt embedding ``(1, L, D)`` or ``(L, D)`` made by the text encoder."""
@@ -34,6 +37,15 @@ class GlobalCondition(ModelMixin, ConfigMixin):
         if tuple(embeds.shape) != tuple(self.empty_prompt.shape):
             raise ValueError(f"empty prompt embedding {tuple(embeds.shape)} != {tuple(self.empty_prompt.shape)}")
         self.empty_prompt.copy_(embeds.detach())
+
+    @torch.no_grad()
+    def set_ramp(self, coefficients) -> None:
+        """Store ramp coefficients: a sequence or tensor of ``seq_len`` finite numbers (e.g. Zero123++'s)."""
+        values = torch.as_tensor(coefficients, dtype=torch.float32).reshape(-1)
+        if values.numel() != self.config.seq_len or not torch.isfinite(values).all():
+            raise ValueError(f"ramp coefficients must be {self.config.seq_len} finite numbers, got "
+                             f"{values.numel()} values")
+        self.ramp.copy_(values[:, None].to(self.ramp))
 
     def forward(self, image_embeds: torch.Tensor, keep: torch.Tensor | None = None) -> torch.Tensor:
         """image_embeds: (B, D) CLIP projections; keep: (B,) bool, False = null condition (zero embedding).

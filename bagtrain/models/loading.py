@@ -1,4 +1,5 @@
-"""Loading the multiview model's components: a local SD2-format folder, a saved multiview folder, or random.
+"""Loading the multiview model's components: a local model folder (SD2, SD2-unCLIP, Zero123++ v1.2, a saved
+multiview model), or random.
 
 Every spec is a plain, cheap object (Hydra instantiates it from ``conf/model/*.yaml``); the weights
 are read only by :meth:`load`, which returns :class:`MultiviewComponents`. Nothing is downloaded:
@@ -119,14 +120,117 @@ def _require_dir(path: Path, what: str) -> Path:
     return path
 
 
+# -- the folder layouts model.pretrained accepts -------------------------------------------------
+#: layout name -> (the sub-folders it must have, what it is)
+LAYOUTS = {
+    "bag_multiview": (("unet", "vae", "image_encoder", "feature_extractor", "global_condition"),
+                      "a multiview model saved by bag-train-mv (its final/ folder)"),
+    "zero123plus": (("unet", "vae", "text_encoder", "tokenizer", "vision_encoder", "feature_extractor_clip"),
+                    "sudo-ai/zero123plus-v1.2 (also feature_extractor_vae/, scheduler/, ramping_coefficients "
+                    "in model_index.json)"),
+    "sd2_unclip": (("unet", "vae", "text_encoder", "tokenizer", "image_encoder", "feature_extractor"),
+                   "stabilityai/stable-diffusion-2-1-unclip (its UNet's class embedding is dropped)"),
+    "sd2": (("unet", "vae", "text_encoder", "tokenizer"),
+            "stabilityai/stable-diffusion-2 / 2-1 / 2-1-base, with the CLIP image encoder from model.image_encoder=DIR"),
+}
+
+
+def read_model_index(root: Path) -> dict:
+    """``root/model_index.json`` as a dict ({} when the folder has none); a ValueError names a broken one."""
+    path = root / "model_index.json"
+    if not path.is_file():
+        return {}
+    try:
+        index = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path} is not valid JSON: {e}") from e
+    if not isinstance(index, dict):
+        raise ValueError(f"{path} must hold a JSON object, got {type(index).__name__}")
+    return index
+
+
+def detect_layout(root: Path) -> str:
+    """Which of :data:`LAYOUTS` the folder ``root`` is (the first whose sub-folders all exist).
+
+    Raises ValueError listing the folder's sub-folders and ``model_index.json`` keys and every
+    layout's expected sub-folders when it is none of them.
+    """
+    found = sorted(p.name for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    for name, (subs, _) in LAYOUTS.items():
+        if all(s in found for s in subs):
+            return name
+    keys = sorted(k for k in read_model_index(root) if not k.startswith("_"))
+    expected = "; ".join(f"{what}: {'/ '.join(subs)}/" for subs, what in LAYOUTS.values())
+    raise ValueError(f"model.pretrained={root} is not a model folder this trainer knows: it holds the folders "
+                     f"{found or 'none'} and model_index.json keys {keys or 'none'}; expected one of: {expected}")
+
+
+def _drop_class_embedding(unet: UNet2DConditionModel, root: Path) -> None:
+    """Remove a class-conditioned UNet's class embedding (stable-diffusion-2-1-unclip's image-embedding input)."""
+    cfg = unet.config
+    if unet.class_embedding is None and cfg.get("class_embed_type") is None and cfg.get("num_class_embeds") is None:
+        return
+    unet.class_embedding = None
+    unet.register_to_config(class_embed_type=None, num_class_embeds=None, projection_class_embeddings_input_dim=None)
+    log.warning("%s: the UNet's class embedding (class_embed_type=%r, the unCLIP noise-augmented image embedding) is "
+                "dropped; the multiview model takes the image through the global condition and reference attention",
+                root / "unet", cfg.get("class_embed_type"))
+
+
+def _check_unet(unet: UNet2DConditionModel, root: Path) -> None:
+    if unet.config.get("addition_embed_type") is not None:
+        raise ValueError(f"{root / 'unet'}: addition_embed_type={unet.config.addition_embed_type!r} (an SDXL-style "
+                         "UNet) is not supported; expected a Stable Diffusion 2 UNet")
+    if unet.config.in_channels != unet.config.out_channels:
+        raise ValueError(f"{root / 'unet'}: in_channels={unet.config.in_channels} != out_channels="
+                         f"{unet.config.out_channels}; expected a text-to-image UNet (latents in, latents out)")
+
+
+#: scheduler_config.json keys that must agree with the ``scalings`` the model trains with
+_SCHEDULE_KEYS = ("num_train_timesteps", "beta_start", "beta_end", "beta_schedule", "prediction_type")
+
+
+def _compare_schedule(root: Path, scalings: ZeroScalings) -> None:
+    """Warn, naming the override, where the folder's scheduler differs from the training schedule."""
+    path = root / "scheduler" / "scheduler_config.json"
+    if not path.is_file():
+        return
+    try:
+        cfg = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path} is not valid JSON: {e}") from e
+    ours = scalings.scheduler_config()
+    diffs = [f"{k}={cfg[k]!r} (scalings.{k}={ours[k]!r})" for k in _SCHEDULE_KEYS
+             if k in cfg and cfg[k] != ours[k] and not (isinstance(cfg[k], float) and abs(cfg[k] - ours[k]) < 1e-12)]
+    if diffs:
+        log.warning("%s (%s) differs from the training schedule: %s; training uses the scalings",
+                    path, cfg.get("_class_name", "scheduler"), ", ".join(diffs))
+
+
+def _stored_ramp(root: Path, index: dict):
+    """Zero123++'s ``ramping_coefficients`` from model_index.json (None when absent)."""
+    ramp = index.get("ramping_coefficients")
+    if ramp is None:
+        return None
+    if not isinstance(ramp, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in ramp):
+        raise ValueError(f"{root / 'model_index.json'}: ramping_coefficients must be a list of numbers")
+    return ramp
+
+
 @dataclass(frozen=True)
 class PretrainedModelSpec:
-    """An SD2-format diffusers folder (``unet/ vae/ text_encoder/ tokenizer/``) and a CLIP image encoder.
+    """A local model folder: stable-diffusion-2 / 2-1 / 2-1-base, stable-diffusion-2-1-unclip, zero123plus-v1.2.
 
-    pretrained: the diffusers folder. image_encoder: a ``CLIPVisionModelWithProjection`` folder
-    (default ``<pretrained>/image_encoder``, as in stable-diffusion-2-1-unclip). feature_extractor:
-    its image processor folder (default: the image encoder folder if it holds
-    ``preprocessor_config.json``, else ``<pretrained>/feature_extractor``).
+    pretrained: the folder (its layout is found from its sub-folders, :func:`detect_layout`; a
+    bag-train-mv ``final/`` folder is accepted too). image_encoder: a
+    ``CLIPVisionModelWithProjection`` folder; required for the plain SD2 layout, otherwise it
+    replaces the folder's own (``image_encoder/`` or Zero123++'s ``vision_encoder/``).
+    feature_extractor: its image processor folder (default: the image encoder folder if it holds
+    ``preprocessor_config.json``, else the folder's ``feature_extractor/`` or ``feature_extractor_clip/``).
+
+    The "" prompt embedding is made with the folder's tokenizer and text encoder; the ramp is
+    Zero123++'s stored ``ramping_coefficients`` where the folder has them, else the scalings'
+    linear ramp. A class-conditioned (unCLIP) UNet loses its class embedding (logged).
     """
 
     pretrained: str | None = None
@@ -137,17 +241,35 @@ class PretrainedModelSpec:
         from transformers import CLIPTokenizer
 
         if not self.pretrained:
-            raise ValueError("model.pretrained is not set: pass model.pretrained=/path/to/a/local/sd2/diffusers/folder")
+            raise ValueError("model.pretrained is not set: pass model.pretrained=/path/to/a/local/model/folder "
+                             "(stable-diffusion-2-1-base, stable-diffusion-2-1-unclip or zero123plus-v1.2)")
         root = _require_dir(Path(self.pretrained), "model.pretrained")
-        for sub in ("unet", "vae", "text_encoder", "tokenizer"):
-            _require_dir(root / sub, f"component {sub!r} of model.pretrained:")
-        enc = _require_dir(Path(self.image_encoder) if self.image_encoder else root / "image_encoder",
-                           "CLIP image encoder (model.image_encoder)")
+        layout = detect_layout(root)
+        if layout == "bag_multiview":
+            if self.image_encoder or self.feature_extractor:
+                raise ValueError(f"model.pretrained={root} is a saved multiview model: it brings its own image "
+                                 "encoder; leave model.image_encoder and model.feature_extractor unset")
+            log.info("model.pretrained=%s: a saved multiview model", root)
+            return SavedMultiviewSpec(str(root)).load(scalings)
+        index = read_model_index(root)
+        own_encoder = {"zero123plus": "vision_encoder", "sd2_unclip": "image_encoder"}.get(layout)
+        if self.image_encoder:
+            enc = _require_dir(Path(self.image_encoder), "CLIP image encoder (model.image_encoder)")
+        elif own_encoder is None:
+            raise ValueError(f"model.pretrained={root} is a Stable Diffusion 2 folder without an image encoder: pass "
+                             "model.image_encoder=DIR, a CLIPVisionModelWithProjection folder with projection_dim "
+                             "equal to the UNet's cross_attention_dim (e.g. stable-diffusion-2-1-unclip/image_encoder)")
+        else:
+            enc = root / own_encoder
+        own_fe = root / ("feature_extractor_clip" if layout == "zero123plus" else "feature_extractor")
         fe = Path(self.feature_extractor) if self.feature_extractor else (
-            enc if (enc / "preprocessor_config.json").is_file() else root / "feature_extractor")
+            enc if (enc / "preprocessor_config.json").is_file() else own_fe)
         _require_dir(fe, "CLIP image processor (model.feature_extractor)")
+        _compare_schedule(root, scalings)
         kw = {"local_files_only": True}
         unet = UNet2DConditionModel.from_pretrained(root, subfolder="unet", **kw)
+        _check_unet(unet, root)
+        _drop_class_embedding(unet, root)
         vae = AutoencoderKL.from_pretrained(root, subfolder="vae", **kw)
         image_encoder = CLIPVisionModelWithProjection.from_pretrained(enc, **kw)
         processor = ImageProcessor.from_pretrained(fe, **kw)
@@ -158,7 +280,18 @@ class PretrainedModelSpec:
         ids = tokenizer("", padding="max_length", max_length=length, return_tensors="pt").input_ids
         gc = _global_condition(text_encoder, ids, scalings)
         del text_encoder
-        log.info("loaded SD2 components from %s, image encoder from %s", root, enc)
+        ramp = _stored_ramp(root, index)
+        if ramp is not None:
+            if len(ramp) != gc.config.seq_len:
+                raise ValueError(f"{root / 'model_index.json'}: {len(ramp)} ramping_coefficients, but the prompt "
+                                 f"embedding has {gc.config.seq_len} tokens")
+            gc.set_ramp(ramp)
+        log.info("loaded the %s layout from %s (image encoder %s, image processor %s, ramp %s)", layout, root, enc,
+                 fe, "from model_index.json ramping_coefficients" if ramp is not None else
+                 f"linear {scalings.ramp_start}..{scalings.ramp_end}")
+        if layout == "zero123plus" and (root / "feature_extractor_vae").is_dir():
+            log.info("%s unused: condition images reach the VAE at data.cond_resolution on [-1, 1]",
+                     root / "feature_extractor_vae")
         return MultiviewComponents(unet, vae, image_encoder.eval(), processor, gc)
 
 

@@ -1,6 +1,6 @@
 """The XYZ-ControlNet training task: the multiview task with a frozen UNet and a trained ControlNet.
 
-Only the ControlNet's parameters train. The frozen UNet keeps reference attention; its reference
+Only the ControlNet's parameters train (the multiview model, ramp included, is frozen). The frozen UNet keeps reference attention; its reference
 latent is noised with the same DDPM scheduler as in the UNet's own training (the wrapper has no
 train/eval-dependent noising), and the ControlNet residuals enter only its read pass.
 """
@@ -27,7 +27,7 @@ class ControlNetTask(MultiviewTask):
             build_controlnet(components.unet, vae_factor, controlnet)
 
     def frozen_modules(self) -> list[torch.nn.Module]:
-        return super().frozen_modules() + [self.c.unet]
+        return super().frozen_modules() + [self.c.unet, self.c.global_condition]
 
     def trainable_module(self) -> torch.nn.Module:
         for m in self.frozen_modules():

@@ -4,6 +4,10 @@ The loss, per sample: drop the condition to the null condition with probability 
 encode the 2x2 target with Zero123++'s scalings; draw a DDPM timestep and noise; noise the
 reference latent to the same timestep with the same DDPM scheduler; run the reference UNet (write
 then read pass); regress the v-target (MSE).
+
+What trains is a :class:`MultiviewModel`: the reference UNet and the global condition, whose ramp
+trains only with ``train_ramp``. VAE and CLIP stay frozen; when they run in half precision the
+task keeps their float32 originals, so ``final/`` holds them bit for bit as they were loaded.
 """
 
 from __future__ import annotations
@@ -31,44 +35,82 @@ class ValidationSettings:
     guidance_scale: float = 4.0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Conditioning:
-    """A batch's conditioning: reference latents (B, C, h, w), encoder_hidden_states (B, L, D), keep mask (B,)."""
+    """A batch's conditioning: reference latents (B, C, h, w), encoder_hidden_states (B, L, D), keep mask (B,),
+    and the CLIP image embeddings (B, D) the hidden states were made from."""
 
     reference: torch.Tensor
     hidden_states: torch.Tensor
     keep: torch.Tensor
+    image_embeds: torch.Tensor
+
+
+class MultiviewModel(torch.nn.Module):
+    """What ``bag-train-mv`` trains: the reference UNet and the global condition (its ramp, by option).
+
+    Owns no weights of its own; ``reference_unet.unet`` and ``global_condition`` are the components.
+    """
+
+    def __init__(self, reference_unet: ReferenceUNet, global_condition) -> None:
+        super().__init__()
+        self.reference_unet = reference_unet
+        self.global_condition = global_condition
+
+    def forward(self, sample: torch.Tensor, timestep: torch.Tensor, image_embeds: torch.Tensor, keep: torch.Tensor,
+                reference_latents: torch.Tensor) -> torch.Tensor:
+        """sample (B, C, H, W), timestep (B,), image_embeds (B, D), keep (B,) bool, reference_latents
+        (B, C, h, w) noised -> the UNet's prediction (B, C, H, W). The global condition runs in float32."""
+        ehs = self.global_condition(image_embeds.float(), keep)
+        return self.reference_unet(sample, timestep, ehs, reference_latents=reference_latents)
 
 
 class MultiviewTask:
-    """Trains the UNet (in a :class:`ReferenceUNet`); VAE, CLIP and the global condition stay frozen."""
+    """Trains the UNet (in a :class:`MultiviewModel`) and optionally the ramp; VAE and CLIP stay frozen.
+
+    train_ramp: also train the global condition's ramp.
+    """
 
     def __init__(self, components: MultiviewComponents, scalings: ZeroScalings, validation: ValidationSettings,
-                 frame_size: int, cond_size: int) -> None:
+                 frame_size: int, cond_size: int, train_ramp: bool = False) -> None:
         self.c, self.s, self.validation = components, scalings, validation
         self.frame_size, self.cond_size = frame_size, cond_size
+        self.train_ramp = bool(train_ramp)
         self.noise_scheduler = DDPMScheduler(**scalings.scheduler_config())
         self.reference_unet = ReferenceUNet(components.unet)
+        self.model = MultiviewModel(self.reference_unet, components.global_condition)
         self._clip = processor_geometry(components.feature_extractor)
+        self._originals: dict[int, tuple[torch.dtype, dict]] = {}  # id(module) -> its float32 state before a cast
 
     # -- what the loop needs ------------------------------------------------------------------
     def frozen_modules(self) -> list[torch.nn.Module]:
-        return [self.c.vae, self.c.image_encoder, self.c.global_condition]
+        return [self.c.vae, self.c.image_encoder]
 
     def trainable_module(self) -> torch.nn.Module:
         for m in self.frozen_modules():
             m.requires_grad_(False).eval()
         self.c.unet.requires_grad_(True).train()
-        return self.reference_unet
+        self.c.global_condition.requires_grad_(self.train_ramp).train()
+        return self.model
 
     def enable_gradient_checkpointing(self) -> None:
         self.c.unet.enable_gradient_checkpointing()
 
     def place_frozen(self, device, dtype) -> None:
+        """Move the frozen modules to ``device`` in ``dtype``, keeping a CPU copy of what a cast rounds."""
         for m in self.frozen_modules():
-            m.to(device)
-            if m.dtype != dtype:
+            if m.dtype != dtype and id(m) not in self._originals:
+                self._originals[id(m)] = (m.dtype, {k: v.detach().to("cpu", copy=True) for k, v in m.state_dict().items()})
+            m.to(device=device, dtype=dtype)
+
+    def restore_frozen(self) -> None:
+        """Put back the frozen modules' weights as loaded (undoes :meth:`place_frozen`'s casts exactly)."""
+        for m in self.frozen_modules():
+            original = self._originals.pop(id(m), None)
+            if original is not None:
+                dtype, state = original
                 m.to(dtype=dtype)
+                m.load_state_dict(state)
 
     def condition(self, batch, generator: torch.Generator, dropout: float) -> Conditioning:
         """CFG dropout (per sample, to the null condition) and the condition encodings of a batch."""
@@ -80,11 +122,11 @@ class MultiviewTask:
             embeds = self.c.image_encoder(clip_pixels(batch.cond, *self._clip).to(dtype)).image_embeds
             ehs = self.c.global_condition(embeds, keep)
             ref = encode_condition(self.c.vae, cond)
-        return Conditioning(ref, ehs, keep)
+        return Conditioning(ref, ehs, keep, embeds)
 
     def predict(self, model, noisy, t, cond: Conditioning, batch) -> torch.Tensor:
-        """One prediction; ``model`` is the prepared trainable module (here the reference UNet)."""
-        return model(noisy, t, cond.hidden_states, reference_latents=cond.reference)
+        """One prediction; ``model`` is the prepared trainable module (here the :class:`MultiviewModel`)."""
+        return model(noisy, t, cond.image_embeds, cond.keep, reference_latents=cond.reference)
 
     def loss(self, model, batch, generator: torch.Generator) -> torch.Tensor:
         cond = self.condition(batch, generator, self.s.cfg_dropout)
@@ -95,15 +137,14 @@ class MultiviewTask:
         ref_noise = torch.randn(cond.reference.shape, generator=generator, device=generator.device).to(dev)
         noisy = self.noise_scheduler.add_noise(latents, noise, t)
         ref = noise_reference(self.noise_scheduler, cond.reference.float(), ref_noise, t)
-        cond = Conditioning(ref, cond.hidden_states, cond.keep)
+        cond = Conditioning(ref, cond.hidden_states, cond.keep, cond.image_embeds)
         pred = self.predict(model, noisy, t, cond, batch)
         target = velocity_target(self.noise_scheduler, latents, noise, t, self.s.prediction_type)
         return F.mse_loss(pred.float(), target.float())
 
     def pipeline(self, model) -> MultiviewPipeline:
-        """An inference pipeline sharing the trained module's weights."""
-        unet = model.unet if isinstance(model, ReferenceUNet) else self.c.unet
-        return MultiviewPipeline(self.c.vae, unet, self.c.image_encoder, self.c.feature_extractor,
+        """An inference pipeline sharing the trained module's weights (``model``: the unwrapped trainable module)."""
+        return MultiviewPipeline(self.c.vae, self.c.unet, self.c.image_encoder, self.c.feature_extractor,
                                  self.c.global_condition, make_scheduler(self.validation.scheduler, self.s),
                                  image_scale=self.s.image_scale, latent_shift=self.s.latent_shift,
                                  latent_scale=self.s.latent_scale, frame_size=self.frame_size, cond_size=self.cond_size)
@@ -119,8 +160,6 @@ class MultiviewTask:
         return [(batch.cond.cpu() + 1) / 2, pred, (batch.rgb.cpu() + 1) / 2]
 
     def save_final(self, model, folder: Path) -> None:
-        """Save the inference pipeline (frozen parts back in float32 first, as they were loaded)."""
-        for m in self.frozen_modules():
-            if m.dtype != torch.float32:
-                m.to(dtype=torch.float32)
+        """Save the inference pipeline; the frozen parts go back to their weights as loaded first."""
+        self.restore_frozen()
         self.pipeline(model).save_pretrained(folder)

@@ -1,17 +1,93 @@
-"""Checkpoint folders of a run: ``out_dir/checkpoints/step-XXXXXXXX`` (accelerate ``save_state``)."""
+"""Checkpoint folders of a run: ``out_dir/checkpoints/step-XXXXXXXX``.
+
+A checkpoint holds accelerate's ``save_state`` (model, optimizer, scheduler, RNG states), the EMA
+shadow weights as ``ema.safetensors`` (tensors only: nothing in a checkpoint is unpickled on
+resume) and, written last, ``train_state.json`` (step and data position), which marks it complete.
+Every file this module writes is written to a temporary name and renamed.
+"""
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 import re
 import shutil
-from dataclasses import dataclass
+import tempfile
 from pathlib import Path
 
 import numpy as np
+import torch
+from safetensors.torch import load_file, save
 
 log = logging.getLogger(__name__)
 _STEP_RE = re.compile(r"^step-(\d{8})$")
+#: the EMA shadow weights of a checkpoint (safetensors; keys: the trained module's parameter names)
+EMA_FILE = "ema.safetensors"
+TRAIN_STATE_FILE = "train_state.json"
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_train_state(folder: Path, step: int, batches: int) -> None:
+    """Mark a checkpoint folder complete: ``train_state.json`` with the step and the batches consumed."""
+    write_atomic(Path(folder) / TRAIN_STATE_FILE, json.dumps({"step": int(step), "batches": int(batches)}).encode())
+
+
+def read_train_state(folder: Path) -> tuple[int, int]:
+    """(step, batches) of a checkpoint folder; a ValueError names a broken ``train_state.json``."""
+    path = Path(folder) / TRAIN_STATE_FILE
+    try:
+        state = json.loads(path.read_text())
+        return int(state["step"]), int(state["batches"])
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{path}: expected {{\"step\": int, \"batches\": int}}, got a broken file ({e})") from e
+
+
+def save_ema(ema, names: list[str], path: Path) -> None:
+    """Save an ``EMAModel``'s shadow weights (named ``names``, the module's parameter names) as safetensors."""
+    if len(names) != len(ema.shadow_params):
+        raise ValueError(f"{len(names)} parameter names for {len(ema.shadow_params)} EMA weights")
+    tensors = {n: p.detach().to("cpu").contiguous().clone() for n, p in zip(names, ema.shadow_params)}
+    meta = {"optimization_step": str(int(ema.optimization_step)), "decay": repr(float(ema.decay))}
+    write_atomic(Path(path), save(tensors, metadata=meta))
+
+
+def load_ema(ema, names: list[str], path: Path) -> None:
+    """Load :func:`save_ema`'s file into ``ema`` (in place, on the shadow weights' devices).
+
+    Raises ValueError naming the file when it is missing or its names or shapes differ from the model's.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path} is missing: the run has train.ema=true but this checkpoint holds no EMA weights")
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+    tensors = load_file(str(path))
+    if set(tensors) != set(names):
+        missing, extra = sorted(set(names) - set(tensors)), sorted(set(tensors) - set(names))
+        raise ValueError(f"{path} does not match the model: missing {missing[:3]}, unexpected {extra[:3]}")
+    for n, p in zip(names, ema.shadow_params):
+        if tuple(tensors[n].shape) != tuple(p.shape):
+            raise ValueError(f"{path}: {n} has shape {tuple(tensors[n].shape)}, the model {tuple(p.shape)}")
+        with torch.no_grad():
+            p.copy_(tensors[n])
+    ema.optimization_step = int(meta.get("optimization_step", 0))
 
 
 def checkpoint_dir(out_dir: str | Path, step: int) -> Path:
@@ -23,7 +99,7 @@ def list_checkpoints(out_dir: str | Path) -> list[Path]:
     root = Path(out_dir) / "checkpoints"
     if not root.is_dir():
         return []
-    found = [p for p in root.iterdir() if _STEP_RE.match(p.name) and (p / "train_state.json").is_file()]
+    found = [p for p in root.iterdir() if _STEP_RE.match(p.name) and (p / TRAIN_STATE_FILE).is_file()]
     return sorted(found, key=lambda p: int(_STEP_RE.match(p.name).group(1)))
 
 
@@ -52,20 +128,6 @@ def prune_checkpoints(out_dir: str | Path, keep: int | None) -> list[Path]:
         shutil.rmtree(p)
         log.info("removed old checkpoint %s", p)
     return doomed
-
-
-@dataclass
-class TrainState:
-    """Registered with ``accelerator.register_for_checkpointing``: the step and the data position."""
-
-    step: int = 0
-    batches: int = 0
-
-    def state_dict(self) -> dict:
-        return {"step": self.step, "batches": self.batches}
-
-    def load_state_dict(self, d: dict) -> None:
-        self.step, self.batches = int(d["step"]), int(d["batches"])
 
 
 def batch_seed(seed: int, rank: int, batch_index: int) -> int:

@@ -5,14 +5,17 @@ A trainer supplies a *task* (:class:`bagtrain.tasks.multiview.MultiviewTask` or 
 ``loss(model, batch, generator)``, ``validation_columns(model, batch, generator)`` and
 ``save_final(model, folder)``. Everything else — mixed precision, accumulation, EMA, the LR
 schedule, checkpoints and ``resume``, validation grids, TensorBoard, the progress bar — lives here.
+
+With ``ema`` the shadow weights are saved as safetensors in each checkpoint
+(:func:`~bagtrain.training.checkpoints.save_ema`, never pickled), moved to the device after a
+resume, and used for validation grids and for ``final/``.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -24,24 +27,32 @@ from diffusers.training_utils import EMAModel
 from PIL import Image
 from tqdm.auto import tqdm
 
-from bagtrain.training.checkpoints import batch_seed, checkpoint_dir, prune_checkpoints, resolve_resume
+from bagtrain.training.checkpoints import EMA_FILE, batch_seed, checkpoint_dir, load_ema, prune_checkpoints, \
+    read_train_state, resolve_resume, save_ema, write_train_state
 from bagtrain.training.grid import image_grid
 from bagtrain.training.settings import TrainSettings
 
 log = logging.getLogger(__name__)
 
 
-@dataclass
+@dataclass(frozen=True)
 class TrainResult:
-    """What a run did: the mean loss of every optimizer step it ran (gathered over processes), step times, folders."""
+    """What a run did.
 
-    losses: dict = field(default_factory=dict)  # step -> mean loss of that optimizer step
-    step_seconds: list = field(default_factory=list)
-    step_cpu_seconds: list = field(default_factory=list)  # process CPU time (steadier on a shared CPU)
-    checkpoints: list = field(default_factory=list)
-    validation_grids: list = field(default_factory=list)
-    final_dir: Path | None = None
-    start_step: int = 0
+    losses: step -> mean loss of that optimizer step (gathered over processes), for the steps this run ran.
+    step_seconds / step_cpu_seconds: wall / process CPU time of each of those steps (CPU time is
+    steadier on a shared machine). checkpoints, validation_grids: the folders / images written.
+    final_dir: the saved pipeline (None on processes other than the main one). start_step: the
+    step it resumed at (0 for a fresh run).
+    """
+
+    losses: dict[int, float]
+    step_seconds: tuple[float, ...]
+    step_cpu_seconds: tuple[float, ...]
+    checkpoints: tuple[Path, ...]
+    validation_grids: tuple[Path, ...]
+    final_dir: Path | None
+    start_step: int
 
 
 def make_optimizer(params, s: TrainSettings) -> torch.optim.Optimizer:
@@ -74,18 +85,21 @@ def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_d
         acc.state.deepspeed_plugin.deepspeed_config["train_micro_batch_size_per_gpu"] = s.batch_size
     model, optimizer, sched = acc.prepare(model, optimizer, sched)
     task.place_frozen(acc.device, weight_dtype)
-    ema = EMAModel(acc.unwrap_model(model).parameters(), decay=s.ema_decay) if s.ema else None
-    if ema is not None:
-        ema.to(acc.device)
-        acc.register_for_checkpointing(ema)
-    result, step, consumed = TrainResult(), 0, 0
+    unwrapped = acc.unwrap_model(model)
+    ema = EMAModel(unwrapped.parameters(), decay=s.ema_decay) if s.ema else None
+    names = [n for n, _ in unwrapped.named_parameters()]
+    step, consumed = 0, 0
     ckpt = resolve_resume(out_dir, resume)
     if ckpt is not None:
         acc.load_state(str(ckpt))
-        state = json.loads((ckpt / "train_state.json").read_text())
-        step, consumed = int(state["step"]), int(state["batches"])
+        step, consumed = read_train_state(ckpt)
+        if ema is not None:
+            load_ema(ema, names, ckpt / EMA_FILE)
         log.info("resumed from %s at step %d (%d batches consumed)", ckpt, step, consumed)
-    result.start_step = step
+    if ema is not None:
+        ema.to(acc.device)  # after loading: the shadow weights live where the model does
+        log.info("EMA of the trained weights (decay %g): validation grids and final/ use the EMA weights", s.ema_decay)
+    start_step, losses, walls, cpus, ckpts, grids = step, {}, [], [], [], []
     if acc.is_main_process:
         acc.init_trackers("tb", config={k: v for k, v in (hparams or {}).items() if isinstance(v, (int, float, str, bool))})
     data = batches(seed, consumed)
@@ -110,53 +124,64 @@ def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_d
             continue
         step += 1
         if ema is not None:
-            ema.step(acc.unwrap_model(model).parameters())
+            ema.step(unwrapped.parameters())
         step_loss = sum(running) / len(running)
         running = []
-        result.losses[step] = step_loss
-        result.step_seconds.append(time.perf_counter() - t0)
-        result.step_cpu_seconds.append(time.process_time() - c0)
+        losses[step] = step_loss
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
         bar.update(1)
         bar.set_postfix(loss=f"{step_loss:.4f}", lr=f"{sched.get_last_lr()[0]:.2e}")
         if step % s.log_every == 0 or step == s.max_steps:
             acc.log({"train/loss": step_loss, "train/lr": sched.get_last_lr()[0]}, step=step)
         if step % s.checkpoint_every == 0 or step == s.max_steps:
-            result.checkpoints.append(_save_checkpoint(acc, out_dir, step, consumed, s.checkpoint_limit))
+            ckpts.append(_save_checkpoint(acc, out_dir, step, consumed, s.checkpoint_limit, ema, names))
         if val_batch is not None and acc.is_main_process and (step % s.validate_every == 0 or step == s.max_steps):
-            result.validation_grids.append(_validate(task, acc, model, val_batch, out_dir, step, seed))
+            grids.append(_validate(task, acc, model, val_batch, out_dir, step, seed, ema))
         t0, c0 = time.perf_counter(), time.process_time()
     bar.close()
     acc.wait_for_everyone()
+    final_dir = None
     if acc.is_main_process:
-        unwrapped = acc.unwrap_model(model)
         if ema is not None:
             ema.copy_to(unwrapped.parameters())
-        result.final_dir = out_dir / "final"
-        task.save_final(unwrapped, result.final_dir)
-        log.info("saved %s", result.final_dir)
+        final_dir = out_dir / "final"
+        task.save_final(unwrapped, final_dir)
+        log.info("saved %s%s", final_dir, " (EMA weights)" if ema is not None else "")
     acc.end_training()
-    return result
+    return TrainResult(losses, tuple(walls), tuple(cpus), tuple(ckpts), tuple(grids), final_dir, start_step)
 
 
-def _save_checkpoint(acc: Accelerator, out_dir: Path, step: int, consumed: int, limit: int | None) -> Path:
+def _save_checkpoint(acc: Accelerator, out_dir: Path, step: int, consumed: int, limit: int | None, ema,
+                     names: list[str]) -> Path:
     path = checkpoint_dir(out_dir, step)
     if acc.is_main_process and limit is not None:
         prune_checkpoints(out_dir, limit - 1)
     acc.wait_for_everyone()
     acc.save_state(str(path))
-    if acc.is_main_process:  # written last: marks the checkpoint complete
-        (path / "train_state.json").write_text(json.dumps({"step": step, "batches": consumed}))
+    if acc.is_main_process:
+        if ema is not None:
+            save_ema(ema, names, path / EMA_FILE)
+        write_train_state(path, step, consumed)  # written last: marks the checkpoint complete
     acc.wait_for_everyone()
     return path
 
 
 @torch.no_grad()
-def _validate(task, acc: Accelerator, model, batch, out_dir: Path, step: int, seed: int) -> Path:
+def _validate(task, acc: Accelerator, model, batch, out_dir: Path, step: int, seed: int, ema=None) -> Path:
     was_training = model.training
     model.eval()
-    gen = torch.Generator(acc.device).manual_seed(seed)
-    columns = task.validation_columns(acc.unwrap_model(model), batch.to(acc.device), gen)
-    model.train(was_training)
+    unwrapped = acc.unwrap_model(model)
+    if ema is not None:  # sample with the EMA weights, then put the trained ones back exactly
+        ema.store(unwrapped.parameters())
+        ema.copy_to(unwrapped.parameters())
+    try:
+        gen = torch.Generator(acc.device).manual_seed(seed)
+        columns = task.validation_columns(unwrapped, batch.to(acc.device), gen)
+    finally:
+        if ema is not None:
+            ema.restore(unwrapped.parameters())
+        model.train(was_training)
     grid = image_grid(columns)
     path = out_dir / "validation" / f"step-{step:08d}.png"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -165,4 +190,3 @@ def _validate(task, acc: Accelerator, model, batch, out_dir: Path, step: int, se
     if hasattr(tracker, "log_images"):
         tracker.log_images({"validation": grid[None]}, step=step, dataformats="NHWC")
     return path
-

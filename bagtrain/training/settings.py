@@ -16,7 +16,8 @@ class TrainSettings:
     max_grad_norm: AdamW. use_8bit_adam: bitsandbytes' AdamW8bit (must be installed).
     lr_scheduler, warmup_steps: a diffusers ``get_scheduler`` name and its warm-up.
     mixed_precision: no | fp16 | bf16. gradient_checkpointing: on the trained model.
-    ema, ema_decay: an exponential moving average of the trained weights (saved in ``final``).
+    ema, ema_decay: an exponential moving average of the trained weights (validation and ``final`` use it).
+    train_ramp: bag-train-mv also trains the global condition's ramp (bag-train-cn refuses it).
     checkpoint_every, checkpoint_limit: ``save_state`` every N steps, keeping at most this many.
     validate_every, log_every: steps between validation grids / scalar logs.
     """
@@ -37,6 +38,7 @@ class TrainSettings:
     gradient_checkpointing: bool = False
     ema: bool = False
     ema_decay: float = 0.9999
+    train_ramp: bool = False
     checkpoint_every: int = 1000
     checkpoint_limit: int | None = 3
     validate_every: int = 1000

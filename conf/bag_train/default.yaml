@@ -16,6 +16,7 @@ mixed_precision: "no"
 gradient_checkpointing: false
 ema: false
 ema_decay: 0.9999
+train_ramp: false  # bag-train-mv: also train the global condition's ramp (Zero123++'s ramping_coefficients)
 checkpoint_every: 1000
 checkpoint_limit: 3
 validate_every: 1000
