@@ -6,7 +6,10 @@ image, zero CLIP embedding) — the same one training drops to.
 
 from __future__ import annotations
 
+import json
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -17,7 +20,12 @@ from PIL import Image
 
 from bagtrain.conditioning import ZeroScalings, clip_pixels, decode_latents, encode_condition, \
     null_condition_image, processor_geometry
+from bagtrain.models.global_condition import GlobalCondition  # noqa: F401 - model_index.json names it
 from bagtrain.models.reference_unet import ReferenceUNet, noise_reference
+
+#: transformers classes that a saved model_index.json names by a name every supported transformers
+#: resolves (transformers 5 maps "CLIPImageProcessor" to its PIL or torchvision backend itself)
+_PORTABLE_CLASS_NAMES = {"CLIPImageProcessorPil": "CLIPImageProcessor", "CLIPImageProcessorFast": "CLIPImageProcessor"}
 
 
 def make_scheduler(kind: str, scalings: ZeroScalings):
@@ -62,8 +70,9 @@ class MultiviewPipeline(DiffusionPipeline):
     """Zero123++-style image -> 4 views tiled 2x2 (front, left / back, right).
 
     Components: ``unet`` (reference attention installed), ``vae``, ``image_encoder`` (CLIP vision
-    with projection), ``feature_extractor`` (its processor: size, mean, std), ``global_condition``,
-    ``scheduler``. Config: Zero123++ scalings, the frame size and the condition image size.
+    with projection), ``feature_extractor`` (its processor: size, mean, std), ``global_condition``
+    (the "" prompt embedding and the ramp, saved with its weights), ``scheduler``. Config: Zero123++
+    scalings, the frame size and the condition image size.
     """
 
     model_cpu_offload_seq = "image_encoder->unet->vae"
@@ -77,6 +86,20 @@ class MultiviewPipeline(DiffusionPipeline):
         self.register_to_config(image_scale=image_scale, latent_shift=latent_shift, latent_scale=latent_scale,
                                 frame_size=frame_size, cond_size=cond_size)
         self.reference_unet = ReferenceUNet(unet)
+
+    def save_pretrained(self, save_directory, **kwargs) -> None:
+        """``DiffusionPipeline.save_pretrained``, then class names in model_index.json that older
+        transformers lack (``CLIPImageProcessorPil``) written as the name they all know."""
+        super().save_pretrained(save_directory, **kwargs)
+        path = Path(save_directory) / "model_index.json"
+        index = json.loads(path.read_text())
+        renamed = {k: ["transformers", _PORTABLE_CLASS_NAMES[v[1]]] for k, v in index.items()
+                   if isinstance(v, list) and len(v) == 2 and v[0] == "transformers" and v[1] in _PORTABLE_CLASS_NAMES}
+        if renamed:
+            index.update(renamed)
+            tmp = path.with_name(f".{path.name}.tmp")
+            tmp.write_text(json.dumps(index, indent=2, sort_keys=True) + "\n")
+            os.replace(tmp, path)
 
     @property
     def scalings(self) -> ZeroScalings:
