@@ -12,8 +12,17 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "conf"
-#: The real CC0 MakeHuman assets, beside the repository (never copied into it).
+#: The real CC0 MakeHuman assets, beside the repository (never copied into it); ``--makehuman-dir`` overrides.
 MAKEHUMAN_DIR = REPO.parent / "shared" / "assets" / "makehuman"
+#: Why a test that needs the real MakeHuman library is skipped, and how to get the library.
+MAKEHUMAN_HOWTO = ("get it from the public makehumancommunity/makehuman-assets repository (its folder base/, which "
+                   "holds clothes/ and hair/), then pass --makehuman-dir=PATH/base to pytest (bag-build takes "
+                   "assets=makehuman assets.dir=PATH/base)")
+
+
+def pytest_addoption(parser):
+    parser.addoption("--makehuman-dir", default=str(MAKEHUMAN_DIR),
+                     help="folder of the real MakeHuman assets (clothes/, hair/); tests that need it skip when absent")
 
 
 def compose(config_name: str, overrides: list[str] | None = None):
@@ -48,7 +57,18 @@ def one_torch_thread():
 
 
 @pytest.fixture(scope="session")
-def makehuman_dir() -> Path:
-    if not MAKEHUMAN_DIR.is_dir():
-        pytest.fail(f"the MakeHuman asset folder {MAKEHUMAN_DIR} is missing")
-    return MAKEHUMAN_DIR
+def makehuman_dir(request) -> Path:
+    """The real MakeHuman library (``--makehuman-dir``, default ``../shared/assets/makehuman``); skips when absent."""
+    folder = Path(request.config.getoption("--makehuman-dir")).expanduser()
+    if not (folder / "clothes").is_dir():
+        pytest.skip(f"the MakeHuman asset library is not at {folder}: {MAKEHUMAN_HOWTO}")
+    return folder
+
+
+@pytest.fixture(scope="session")
+def synthetic_makehuman_dir(tmp_path_factory) -> Path:
+    """A MakeHuman-layout folder the tests write themselves (tests/synthetic_mhclo.py): clothes/ and hair/
+    with .mhclo + .obj + .mhmat (+ a generated texture) registered to anny's hm08 base mesh."""
+    from synthetic_mhclo import write_synthetic_library
+
+    return write_synthetic_library(tmp_path_factory.mktemp("synthetic_makehuman"))

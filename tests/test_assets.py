@@ -17,8 +17,10 @@ from bagdata.assets.makehuman import (HM08_TO_ANNY_NATIVE, HM08_TO_WORLD, load_m
                                       parse_mhclo, read_base_mesh, read_obj)
 from bagdata.body.base import BodyParams
 from bagdata.sdf import BodySDF
+from synthetic_mhclo import SYNTHETIC_ASSETS
 
 FEDORA = Path("clothes/fedora01/fedora.mhclo")
+SYNTH_VEST = Path("clothes/synthvest/synthvest.mhclo")
 
 
 def test_base_mesh_frame_is_anny_template(anny_body):
@@ -36,6 +38,37 @@ def test_fedora_from_mhclo_matches_shipped_obj(makehuman_dir):
     shipped, _ = read_obj(makehuman_dir / "clothes/fedora01/fedora.obj")
     assert rebuilt.shape == shipped.shape
     assert np.abs(rebuilt - shipped).max() < 1e-3  # decimetres
+
+
+@pytest.mark.parametrize("name", sorted(SYNTHETIC_ASSETS))
+def test_generated_mhclo_matches_its_obj(synthetic_makehuman_dir, name):
+    """The .mhclo rows the tests wrote (nine-number rows with negative weights, single-index rows,
+    scaled offsets) rebuild the points written independently into the .obj."""
+    sub = SYNTHETIC_ASSETS[name][0]
+    header, binding = parse_mhclo(synthetic_makehuman_dir / sub / name / f"{name}.mhclo")
+    written, faces = read_obj(synthetic_makehuman_dir / sub / name / f"{name}.obj")
+    assert np.abs(mhclo_vertices(binding, read_base_mesh()) - written).max() < 1e-5  # decimetres
+    assert header["name"] == name and header["z_depth"] == SYNTHETIC_ASSETS[name][5]
+    assert binding.weights.min() < 0 and (binding.weights[:, 0] == 1.0).any()
+    assert binding.delete_vertices.tolist() == list(range(10, 21)) + [33]
+
+
+def test_generated_makehuman_library(synthetic_makehuman_dir, anny_body):
+    """The loader on a MakeHuman layout written by the tests: categories from tags and folders, layer
+    depths, colours from the .mhmat, metres on the ground."""
+    cfg = compose("assets/makehuman", [f"assets.dir={synthetic_makehuman_dir}"])
+    lib = instantiate(cfg.assets.library)
+    assert sorted(lib.ids) == sorted(f"makehuman/{n}" for n in SYNTHETIC_ASSETS) and not lib.skipped
+    assert [lib[f"makehuman/{n}"].category for n in ("synthvest", "synthcap", "synthbob")] == ["suit", "hat", "hair"]
+    np.testing.assert_allclose(lib["makehuman/synthcap"].colour, [0.1, 0.2, 0.7])
+    cap = lib["makehuman/synthcap"]
+    assert 1.55 < cap.vertices[:, 1].min() and cap.vertices[:, 1].max() < 1.9
+    base = read_base_mesh() * 0.1
+    base[:, 1] -= base[:13380, 1].min()
+    sdf = BodySDF(base, anny_body.skin_faces)
+    for a in lib:
+        assert a.vertices.shape[0] == a.mhclo.ref_vertices.shape[0] and a.faces.max() < a.num_vertices
+        assert (sdf.query(a.vertices).sdf < 0).mean() < 0.01, a.id  # pushed out from their shells
 
 
 def test_suits_differ_from_their_obj(makehuman_dir):
@@ -71,15 +104,20 @@ def test_makehuman_library(makehuman_dir):
     assert 1.5 < fedora.vertices[:, 1].mean() < 1.9
 
 
-def _copy_fedora(makehuman_dir: Path, dst: Path, name: str) -> Path:
+def _copy_asset(src_mhclo: Path, dst: Path, name: str) -> Path:
+    """A renamed copy of one MakeHuman asset (``.mhclo`` + ``.obj``) in ``dst/name/``."""
     d = dst / name
     d.mkdir(parents=True)
-    src = makehuman_dir / FEDORA.parent
-    shutil.copy(src / "fedora.obj", d / f"{name}.obj")
-    text = (src / "fedora.mhclo").read_text().replace("obj_file fedora.obj", f"obj_file {name}.obj")
-    text = text.replace("name fedora", f"name {name}")
+    stem = src_mhclo.stem
+    shutil.copy(src_mhclo.with_suffix(".obj"), d / f"{name}.obj")
+    text = src_mhclo.read_text().replace(f"obj_file {stem}.obj", f"obj_file {name}.obj")
+    text = text.replace(f"name {stem}", f"name {name}")
     (d / f"{name}.mhclo").write_text(text)
     return d / f"{name}.mhclo"
+
+
+def _copy_fedora(makehuman_dir: Path, dst: Path, name: str) -> Path:
+    return _copy_asset(makehuman_dir / FEDORA, dst, name)
 
 
 def _edit_first_row(path: Path, new_row: str) -> None:
@@ -99,17 +137,17 @@ def _edit_first_row(path: Path, new_row: str) -> None:
     ("count_mismatch", lambda p: (p.parent / f"{p.stem}.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
      "vertex rows but"),
 ])
-def test_bad_mhclo_is_named(makehuman_dir, tmp_path, problem, edit, message):
-    path = _copy_fedora(makehuman_dir, tmp_path, problem)
+def test_bad_mhclo_is_named(synthetic_makehuman_dir, tmp_path, problem, edit, message):
+    path = _copy_asset(synthetic_makehuman_dir / SYNTH_VEST, tmp_path, problem)
     edit(path)
     with pytest.raises(AssetError) as err:
         load_makehuman_asset(path, read_base_mesh())
     assert str(path) in str(err.value) and message in str(err.value)
 
 
-def test_library_skips_and_reports_broken(makehuman_dir, tmp_path):
-    _copy_fedora(makehuman_dir, tmp_path / "clothes", "good")
-    bad = _copy_fedora(makehuman_dir, tmp_path / "clothes", "bad")
+def test_library_skips_and_reports_broken(synthetic_makehuman_dir, tmp_path):
+    _copy_asset(synthetic_makehuman_dir / SYNTH_VEST, tmp_path / "clothes", "good")
+    bad = _copy_asset(synthetic_makehuman_dir / SYNTH_VEST, tmp_path / "clothes", "bad")
     _edit_first_row(bad, "  251  5243  99999 0.6 0.3 0.1 0 0 0")
     lib = load_library(makehuman_dir=tmp_path)
     assert lib.ids == ["makehuman/good"]
@@ -177,8 +215,8 @@ def test_builtin_garments(anny_body):
     assert not all(np.array_equal(a.colour, b.colour) for a, b in zip(assets, other))
 
 
-def test_asset_configs_instantiate(makehuman_dir, tmp_path):
-    for name, overrides in [("makehuman", [f"assets.library.makehuman_dir={makehuman_dir}"]),
+def test_asset_configs_instantiate(synthetic_makehuman_dir, tmp_path):
+    for name, overrides in [("makehuman", [f"assets.library.makehuman_dir={synthetic_makehuman_dir}"]),
                             ("folder", [f"assets.library.generic_dir={tmp_path}"])]:
         cfg = compose(f"assets/{name}", overrides)
         out = instantiate(cfg.assets)

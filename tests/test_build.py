@@ -16,7 +16,7 @@ from bagdata.body.base import BodyParams
 from bagdata.build.job import run
 from bagdata.build.plan import CatalogEntry, OutfitSampler, SamplePlan, ShardTask, job_share, make_plan
 from bagdata.build.worker import BuildWorker, log_path
-from conftest import MAKEHUMAN_DIR, compose
+from conftest import compose
 
 RES = 48
 
@@ -137,17 +137,17 @@ def test_failing_sample_is_logged_and_skipped(built, tmp_path):
     assert json.loads(log_path(tmp_path, "train-000000.tar").read_text())["failures"][0]["key"] == "k1"
 
 
-def test_malformed_asset_reported_in_manifest(tmp_path):
+def test_malformed_asset_reported_in_manifest(tmp_path, synthetic_makehuman_dir):
     lib = tmp_path / "mh"
-    shutil.copytree(MAKEHUMAN_DIR / "clothes" / "fedora01", lib / "clothes" / "fedora01")
+    src = synthetic_makehuman_dir / "clothes" / "synthcap"
+    shutil.copytree(src, lib / "clothes" / "synthcap")
     broken = lib / "clothes" / "broken01"
     broken.mkdir(parents=True)
-    shutil.copy(MAKEHUMAN_DIR / "clothes" / "fedora01" / "fedora.obj", broken / "broken.obj")
-    text = (MAKEHUMAN_DIR / "clothes" / "fedora01" / "fedora.mhclo").read_text()
-    lines = text.splitlines()
+    shutil.copy(src / "synthcap.obj", broken / "broken.obj")
+    lines = (src / "synthcap.mhclo").read_text().splitlines()
     k = lines.index("verts 0") + 1
     lines[k] = "  99999999  5243  5244 0.60391 0.28706 0.10903 -0.00245 0.01323 0.03373"
-    (broken / "broken.mhclo").write_text("\n".join(lines).replace("obj_file fedora.obj", "obj_file broken.obj") + "\n")
+    (broken / "broken.mhclo").write_text("\n".join(lines).replace("obj_file synthcap.obj", "obj_file broken.obj") + "\n")
     out = tmp_path / "out"
     cfg = compose("build", [f"out_dir={out}", "assets=makehuman", f"assets.dir={lib}",
                             "num_samples=2", "samples_per_body=2", "samples_per_shard=2", "render.resolution=32",
@@ -159,7 +159,7 @@ def test_malformed_asset_reported_in_manifest(tmp_path):
     assert "broken.mhclo" in manifest["skipped_assets"][0]["reason"]
     assert summary.samples_built == 2
     assert {a["id"] for r in S.read_shard(out / "train-000000.tar") for a in json.loads(r["meta.json"])["assets"]} \
-        == {"makehuman/fedora"}
+        == {"makehuman/synthcap"}
 
 
 def _dilate(mask, k):

@@ -26,11 +26,28 @@ def retargeter(anny_body):
     return instantiate(compose("assets/makehuman").assets.retargeter)(body_model=anny_body)
 
 
-@pytest.fixture(scope="module")
-def library(makehuman_dir, anny_body):
+def _library(folder, anny_body):
     cfg = compose("assets/builtin")
     builtin = instantiate(cfg.assets.library.builtin, body_model=anny_body)
-    return load_library(makehuman_dir=makehuman_dir, builtin=builtin)
+    return load_library(makehuman_dir=folder, builtin=builtin)
+
+
+@pytest.fixture(scope="module")
+def library(makehuman_dir, anny_body):
+    """The real MakeHuman library (skips when absent) and the built-in garments."""
+    return _library(makehuman_dir, anny_body)
+
+
+@pytest.fixture(scope="module")
+def synthetic(synthetic_makehuman_dir, anny_body):
+    """The .mhclo assets the tests write themselves (tests/synthetic_mhclo.py) and the built-in garments."""
+    return _library(synthetic_makehuman_dir, anny_body)
+
+
+#: Per library: a hat, a suit, a hair asset, shoes (or None) for the tests that run on both.
+PICKS = {"synthetic": ("makehuman/synthcap", "makehuman/synthvest", "makehuman/synthbob", None),
+         "library": ("makehuman/fedora", "makehuman/male_casualsuit02", "makehuman/bob02", "makehuman/shoes03")}
+BOTH = pytest.mark.parametrize("which", ["synthetic", "library"])
 
 
 def _top_asset(anny_body, params: BodyParams, offset: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
@@ -58,8 +75,9 @@ def test_same_body_reproduces_generic_asset(anny_body, retargeter, tmp_path):
     assert np.abs(r.vertices - asset.vertices).max() < 1e-6
 
 
+@BOTH
 @pytest.mark.parametrize("mode", ["makehuman", "local"])
-def test_same_body_reproduces_mhclo_assets(anny_body, library, mode):
+def test_same_body_reproduces_mhclo_assets(anny_body, request, which, mode):
     """On the unchanged base mesh (identity pose) the .mhclo binding gives back the asset."""
     overrides = ["assets.retargeter.clearance=0", f"assets.retargeter.mhclo_offsets={mode}"]
     rt = instantiate(compose("assets/makehuman", overrides).assets.retargeter)(body_model=anny_body)
@@ -69,7 +87,8 @@ def test_same_body_reproduces_mhclo_assets(anny_body, library, mode):
     out = BodyOutput(vertices=rest, rest_vertices=rest, joints=torch.zeros(1, nj, 3),
                      joint_transforms=torch.eye(4, dtype=torch.float64).repeat(1, nj, 1, 1), faces=anny_body.faces,
                      skin_faces=anny_body.skin_faces, skinning_weights=anny_body.skinning_weights)
-    for aid in ("makehuman/fedora", "makehuman/male_casualsuit02", "builtin/skirt"):
+    library = request.getfixturevalue(which)
+    for aid in (*PICKS[which][:3], "builtin/skirt"):
         r = rt.retarget(rt.bind(library[aid]), out, quality=False)
         assert np.abs(r.vertices - library[aid].vertices).max() < 1e-6, aid
 
@@ -86,16 +105,18 @@ def test_generic_round_trip(anny_body, retargeter, tmp_path):
     assert err.max() < 1e-3, f"round trip error {err.max() * 1000:.2f} mm"
 
 
-def test_weights_nonnegative_and_normalised(library, retargeter, anny_body, tmp_path):
+@pytest.mark.parametrize("which, suit, hair", [("synthetic", "makehuman/synthvest", "makehuman/synthbob"),
+                                               ("library", "makehuman/male_casualsuit03", "makehuman/long01")])
+def test_weights_nonnegative_and_normalised(request, retargeter, anny_body, tmp_path, which, suit, hair):
+    library = request.getfixturevalue(which)
     verts, faces = _top_asset(anny_body, BODY_A)
     generic = load_generic_asset(write_generic_asset(tmp_path / "w.ply", verts, faces, BODY_A, "top"))
-    for asset in (library["makehuman/male_casualsuit03"], library["makehuman/long01"], library["builtin/skirt"],
-                  generic):
+    for asset in (library[suit], library[hair], library["builtin/skirt"], generic):
         w = retargeter.bind(asset).skinning_weights
         assert w.shape == (asset.num_vertices, anny_body.skinning_weights.shape[1])
         assert w.min() >= 0.0 and np.abs(w.sum(1) - 1.0).max() < 1e-9, asset.id
     # the suit's raw .mhclo weights do go negative: clamping is exercised
-    assert library["makehuman/male_casualsuit03"].mhclo.weights.min() < 0
+    assert library[suit].mhclo.weights.min() < 0
 
 
 def test_inpainting_is_harmonic_on_a_strip():
@@ -153,19 +174,23 @@ def test_quality_inside_fraction_by_signed_distance(anny_body, retargeter, tmp_p
                                              abs=2e-4)
 
 
-def test_suits_stay_outside_thin_and_heavy_bodies(anny_body, retargeter, library):
+@pytest.mark.parametrize("which, suits", [("synthetic", ("makehuman/synthvest",)),
+                                          ("library", ("makehuman/male_casualsuit02", "makehuman/female_casualsuit02"))])
+def test_suits_stay_outside_thin_and_heavy_bodies(anny_body, retargeter, request, which, suits):
+    library = request.getfixturevalue(which)
     lab = anny_body.shape_labels
     shapes = torch.full((2, len(lab)), 0.5, dtype=torch.float64)
     shapes[0, lab.index("weight")] = 0.0
     shapes[1, lab.index("weight")] = 1.0
     out = anny_body.forward(shapes, torch.tensor([0.0, 1.0], dtype=torch.float64))
-    for aid in ("makehuman/male_casualsuit02", "makehuman/female_casualsuit02"):
+    for aid in suits:
         for i in range(2):
             q = retargeter.retarget(retargeter.bind(library[aid]), out, i).quality
             assert q.inside_fraction < 0.03, (aid, i, q)
 
 
-def test_pose_comes_through_lbs(anny_body, retargeter, library):
+def test_pose_comes_through_lbs(anny_body, retargeter, synthetic):
+    library = synthetic
     """T-pose vs A-pose: the long sleeve follows the arm down; the trousers do not move."""
     out = anny_body.forward(anny_body.default_shape().repeat(2, 1), torch.tensor([0.0, 1.0], dtype=torch.float64))
     sleeve = retargeter.bind(library["builtin/longsleeve"])
@@ -180,8 +205,8 @@ def test_pose_comes_through_lbs(anny_body, retargeter, library):
         assert r.quality.inside_fraction < 0.01
 
 
-def test_binding_is_cached(retargeter, library):
-    a = library["makehuman/fedora"]
+def test_binding_is_cached(retargeter, synthetic):
+    a = synthetic["makehuman/synthcap"]
     assert retargeter.bind(a) is retargeter.bind(a)
 
 
@@ -195,8 +220,8 @@ def test_far_generic_asset_is_refused(anny_body, retargeter, tmp_path):
     assert len(lib) == 0 and "more than 10 cm" in lib.skipped[0].reason
 
 
-def test_bad_targets(anny_body, retargeter, library):
-    b = retargeter.bind(library["makehuman/fedora"])
+def test_bad_targets(anny_body, retargeter, synthetic):
+    b = retargeter.bind(synthetic["makehuman/synthcap"])
     out = anny_body.forward(None, 1.0)
     with pytest.raises(ValueError, match="index 3 outside"):
         retargeter.retarget(b, out, 3)
@@ -206,9 +231,12 @@ def test_bad_targets(anny_body, retargeter, library):
         retargeter.bind(wrong)
 
 
-def test_outfit_layers_by_depth(anny_body, retargeter, library):
+@BOTH
+def test_outfit_layers_by_depth(anny_body, retargeter, request, which):
+    library = request.getfixturevalue(which)
     out = anny_body.forward_params([BODY_B])
-    picks = [library[i] for i in ("makehuman/bob02", "builtin/trousers", "makehuman/shoes03", "builtin/tshirt")]
+    shoes = PICKS[which][3] or "builtin/shoes"
+    picks = [library[i] for i in (PICKS[which][2], "builtin/trousers", shoes, "builtin/tshirt")]
     outfit = retarget_outfit(retargeter, picks, out)
     depths = [it.z_depth for it in outfit.items]
     assert depths == sorted(depths) and [it.asset_id for it in outfit.items] == [a.id for a in layer_order(picks)]
