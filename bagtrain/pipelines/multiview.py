@@ -59,6 +59,23 @@ def images_to_tensor(images, size: int) -> torch.Tensor:
     return x
 
 
+def draw_noise(shape: tuple[int, ...], generator, repeats: int = 1) -> torch.Tensor:
+    """Gaussian noise ``(repeats * B, ...)`` on the generator's device, float32.
+
+    generator: None, one ``torch.Generator`` (one draw for the whole batch) or a list of B of them,
+    one per sample: sample ``i`` then draws its own ``(repeats, ...)`` block, so its noise does not
+    depend on the batch it is in. Rows are ordered ``[repeat 0 of all samples, repeat 1, ...]``.
+    """
+    if not isinstance(generator, (list, tuple)):
+        dev = generator.device if generator is not None else "cpu"
+        return torch.randn(shape, generator=generator, device=dev)
+    b = shape[0] // repeats
+    if len(generator) != b or b * repeats != shape[0]:
+        raise ValueError(f"got {len(generator)} generators for a batch of {b} samples: give one per sample")
+    per = [torch.randn((repeats, *shape[1:]), generator=g, device=g.device) for g in generator]
+    return torch.stack([x.to(per[0].device) for x in per], dim=1).reshape(shape)
+
+
 @dataclass
 class MultiviewPipelineOutput(BaseOutput):
     """images: 2x2 frames (list of PIL, or (B, 3, 2H, 2W) on [0, 1] for ``output_type="pt"``)."""
@@ -132,8 +149,13 @@ class MultiviewPipeline(DiffusionPipeline):
 
     @torch.no_grad()
     def sample(self, cond: torch.Tensor, control=None, num_inference_steps: int = 28, guidance_scale: float = 4.0,
-               generator: torch.Generator | None = None, output_type: str = "pil", progress: bool = True):
-        """The denoising loop for condition images ``cond`` (B, 3, Hc, Wc) on [-1, 1]."""
+               generator: torch.Generator | list[torch.Generator] | None = None, output_type: str = "pil",
+               progress: bool = True):
+        """The denoising loop for condition images ``cond`` (B, 3, Hc, Wc) on [-1, 1].
+
+        generator: one for the batch, or a list of B (one per sample: each sample's images then do
+        not depend on the batch it is sampled in; see :func:`draw_noise`).
+        """
         if num_inference_steps < 1:
             raise ValueError(f"num_inference_steps must be >= 1, got {num_inference_steps}")
         if output_type not in ("pil", "pt", "np"):
@@ -143,14 +165,13 @@ class MultiviewPipeline(DiffusionPipeline):
         ref_lat, ehs = self.encode_condition(cond, guided)
         side = self.config.frame_size // self.vae_scale_factor
         shape = (len(cond), self.unet.config.in_channels, side, side)
-        latents = torch.randn(shape, generator=generator, device=generator.device if generator else "cpu")
-        latents = latents.to(dev, dtype) * self.scheduler.init_noise_sigma
+        latents = draw_noise(shape, generator).to(dev, dtype) * self.scheduler.init_noise_sigma
         self.scheduler.set_timesteps(num_inference_steps, device=dev)
         reps = 2 if guided else 1
         for t in self.progress_bar(self.scheduler.timesteps) if progress else self.scheduler.timesteps:
             x = torch.cat([latents] * reps)
             x = self.scheduler.scale_model_input(x, t)
-            noise = torch.randn(ref_lat.shape, generator=generator, device=generator.device if generator else "cpu")
+            noise = draw_noise(ref_lat.shape, generator, reps)
             tt = t.reshape(1).expand(len(x)).to(dev)
             ref = noise_reference(self.scheduler, ref_lat, noise.to(dev, dtype), tt)
             pred = self.predict(x, tt, ehs, ref, control)
