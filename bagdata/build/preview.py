@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +10,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from bagdata import conventions as C
 from bagdata import shards as S
+from bagdata.io import atomic_path
 
 
 def xyz_picture(xyz: np.ndarray) -> np.ndarray:
@@ -26,15 +26,16 @@ def sample_row(files: dict[str, bytes], height: int) -> np.ndarray:
 
     cond = np.asarray(Image.open(io.BytesIO(files["cond.png"])).convert("RGBA"))
     rgb = np.asarray(Image.open(io.BytesIO(files["rgb.png"])).convert("RGBA"))
-    xyz = S.decode_xyz(files["xyz.npz"])
-    panels = [C.composite_on_background(cond), C.composite_on_background(rgb), xyz_picture(xyz)]
-    sizes = [(height // 2, height // 2), (height, height), (height, height)]
+    panels = [C.composite_on_background(cond), C.composite_on_background(rgb)]
+    if "xyz.npz" in files:  # object samples (bag-build task=objects) have no xyz tile
+        panels.append(xyz_picture(S.decode_xyz(files["xyz.npz"])))
+    sizes = [(height // 2, height // 2), (height, height), (height, height)][: len(panels)]
     ims = [np.asarray(Image.fromarray(p).resize(s, Image.NEAREST if i == 2 else Image.BILINEAR))
            for i, (p, s) in enumerate(zip(panels, sizes))]
     cond_col = np.full((height, height // 2, 3), np.round(np.asarray(C.BACKGROUND_RGB) * 255), np.uint8)
     cond_col[: height // 2] = ims[0]
     sep = np.full((height, 4, 3), 200, np.uint8)
-    return np.concatenate([cond_col, sep, ims[1], sep, ims[2]], axis=1)
+    return np.concatenate([cond_col, sep, ims[1]] + ([sep, ims[2]] if len(ims) > 2 else []), axis=1)
 
 
 def contact_sheet(shard_paths: list[Path], num_samples: int, height: int, title: str) -> Image.Image | None:
@@ -46,6 +47,9 @@ def contact_sheet(shard_paths: list[Path], num_samples: int, height: int, title:
                 break
             meta = json.loads(files["meta.json"])
             rows.append(sample_row(files, height))
+            if meta.get("kind") == "object":
+                labels.append(f"{meta['key']}  object {meta['object_id']} ({meta['file_format']})")
+                continue
             labels.append(f"{meta['key']}  {meta['body_model']} lam={meta['arm_lambda']:.2f}  "
                           + " + ".join(a["id"] for a in meta["assets"]))
         if len(rows) >= num_samples:
@@ -78,8 +82,7 @@ def write_previews(out_dir: str | Path, num_samples: int, height: int) -> list[P
         if sheet is not None:
             (out_dir / "preview").mkdir(exist_ok=True)
             path = out_dir / "preview" / f"{split}.png"
-            tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-            sheet.save(tmp, format="PNG")
-            os.replace(tmp, path)  # array jobs may write the sheets at the same time
+            with atomic_path(path) as tmp:  # array jobs may write the sheets at the same time
+                sheet.save(tmp, format="PNG")
             written.append(path)
     return written

@@ -11,7 +11,6 @@ from __future__ import annotations
 import io
 import json
 import logging
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -25,6 +24,7 @@ from omegaconf import OmegaConf
 
 from bagdata import shards as S
 from bagdata.build.plan import SamplePlan, ShardTask
+from bagdata.io import write_atomic
 from bagdata.render import RenderMesh
 from bagdata.sdf import BodySDF
 
@@ -53,6 +53,7 @@ class ShardResult:
     failures: tuple[SampleFailure, ...]
     seconds: dict = field(default_factory=dict)
     bytes: int = 0
+    config_digest: str = ""  # the build's content digest (bagdata.build.record): what made the shard
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -63,7 +64,8 @@ class ShardResult:
     def from_dict(d: dict) -> "ShardResult":
         return ShardResult(name=d["name"], split=d["split"], skipped=bool(d["skipped"]),
                            num_samples=int(d["num_samples"]), failures=tuple(SampleFailure(**f) for f in d["failures"]),
-                           seconds=dict(d["seconds"]), bytes=int(d["bytes"]))
+                           seconds=dict(d["seconds"]), bytes=int(d["bytes"]),
+                           config_digest=str(d.get("config_digest") or ""))
 
 
 class _SampleError(Exception):
@@ -84,6 +86,7 @@ class BuildWorker:
     def __init__(self, cfg, library=None) -> None:
         cfg = OmegaConf.create(cfg) if isinstance(cfg, dict) else cfg
         self.out_dir = Path(cfg.out_dir)
+        self.digest = str(cfg.get("content_digest") or "")  # set by the job (bagdata.build.record)
         self.body = instantiate(cfg.body.model)
         self.library = library if library is not None else instantiate(cfg.assets.library)
         self.retargeter = instantiate(cfg.assets.retargeter)
@@ -121,8 +124,9 @@ class BuildWorker:
 
         def write_log(_: int) -> None:  # the tar is complete, not yet renamed: the log lands first
             seconds["write"] += time.perf_counter() - t
-            result = ShardResult(task.name, task.split, False, len(encoded), tuple(failures), seconds, size)
-            _write_atomic(log, json.dumps(result.to_dict(), indent=1).encode())
+            result = ShardResult(task.name, task.split, False, len(encoded), tuple(failures), seconds, size,
+                                 self.digest)
+            write_atomic(log, json.dumps(result.to_dict(), indent=1))
 
         S.write_shard(path, encoded, before_rename=write_log)
         return ShardResult(task.name, task.split, False, len(encoded), tuple(failures), seconds, size)
@@ -194,12 +198,6 @@ def _ply(meshes: list[RenderMesh], colors) -> bytes:
     buf = io.BytesIO()
     mesh.export(buf, file_type="ply", encoding="binary")
     return buf.getvalue()
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
 
 
 def worker_threads() -> None:
