@@ -8,6 +8,7 @@ defaults:
   - assets: builtin
   - render: default
   - _self_
+  - task: wearables       # task=objects: object shards from any mesh collection (conf/task/objects.yaml)
 out_dir: out/build
 verbose: false            # true: a failing run prints its full traceback (as HYDRA_FULL_ERROR=1 does)
 num_samples: 300          # samples in train + test together

@@ -23,13 +23,24 @@ logger = logging.getLogger(__name__)
 DISTRIBUTORS = ("local", "ray")
 
 
+def make_worker(cfg: dict, library=None):
+    """The worker of the job's sample source (``cfg["source"]``, e.g. ``bag-build task=objects``), else a
+    wearable :class:`BuildWorker`; built in the process that runs it."""
+    source = cfg.get("source")
+    if source is not None:
+        from hydra.utils import instantiate
+
+        return instantiate(source).make_worker(cfg, library)
+    return BuildWorker(cfg, library)
+
+
 def run_inprocess(cfg: dict, tasks: list[ShardTask], progress: Callable[[int], None],
                   library=None) -> Iterator[ShardResult]:
     """Build the shards one after the other in this process (torch on one thread meanwhile, as in
     every worker, so the bytes written do not depend on the backend or the number of workers)."""
     threads = torch.get_num_threads()
     worker_threads()
-    worker = BuildWorker(cfg, library)
+    worker = make_worker(cfg, library)
     try:
         for task in tasks:
             result = worker.run_shard(task, on_sample=lambda: progress(1))
@@ -47,7 +58,7 @@ def _process_main(cfg: dict, library, tasks: mp.Queue, results: mp.Queue) -> Non
 
     _logging.basicConfig(level=_logging.WARNING)
     worker_threads()
-    worker = BuildWorker(cfg, library)
+    worker = make_worker(cfg, library)
     try:
         while (task := tasks.get()) is not None:
             try:
@@ -130,7 +141,7 @@ def run_ray(cfg: dict, tasks: list[ShardTask], num_workers: int, address: str | 
     class _Actor:
         def __init__(self, cfg: dict, library) -> None:
             worker_threads()
-            self.worker = BuildWorker(cfg, library)
+            self.worker = make_worker(cfg, library)
 
         def run(self, task: ShardTask) -> ShardResult:
             return self.worker.run_shard(task)

@@ -46,6 +46,8 @@ def default_workers() -> int:
 
 def plan_tasks(cfg: DictConfig) -> tuple[list[ShardTask], object]:
     """The full shard list of the config, and the asset library it was planned from."""
+    if cfg.get("source") is not None:  # a task's own sample source (bag-build task=objects)
+        return instantiate(cfg.source).plan(cfg)
     body = instantiate(cfg.body.model)
     n_bodies = num_bodies_for(int(cfg.num_samples), int(cfg.samples_per_body))
     bodies = sample_bodies(body, instantiate(cfg.body.shape_sampler), instantiate(cfg.body.pose_sampler),
