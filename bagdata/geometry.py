@@ -1,11 +1,13 @@
-"""Small pure-math helpers shared across the toolkit (rotations, rigid transforms).
+"""Small pure-math helpers shared across the toolkit: rotations and rigid transforms (torch), and
+triangle-mesh vertex normals (numpy).
 
-All functions are batched over leading dimensions and work in float32 or float64 torch tensors.
+The torch functions are batched over leading dimensions and work in float32 or float64 tensors.
 Frames and units are those of :mod:`bagdata.conventions` (metres, world frame, +Y up).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 
@@ -89,13 +91,28 @@ def arm_swing_rotation(direction: torch.Tensor, angle_below_deg: torch.Tensor, u
     return axis_angle_to_matrix(axis * delta[..., None])
 
 
-def angle_below_horizontal_deg(direction: torch.Tensor, up: torch.Tensor) -> torch.Tensor:
-    """Angle of ``direction: (..., 3)`` below the horizontal plane of ``up: (3,)``, degrees."""
-    d = direction / direction.norm(dim=-1, keepdim=True)
-    return torch.rad2deg(torch.asin((-(d @ up)).clamp(-1.0, 1.0)))
-
-
 def transform_points(transform: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """Apply ``transform: (..., 4, 4)`` to ``points: (..., N, 3)``."""
     return points @ transform[..., :3, :3].transpose(-1, -2) + transform[..., None, :3, 3]
 
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals: ``vertices (V, 3)`` float, ``faces (F, 3)`` int -> ``(V, 3)`` float.
+
+    Each vertex gets the normalised sum of the (area-scaled) normals of its faces, wound
+    counter-clockwise. A vertex with no face area around it (unreferenced, or only on degenerate
+    faces, or whose face normals cancel exactly) gets the **zero vector**: callers that need a
+    direction there choose their own.
+    """
+    vertices = np.asarray(vertices)
+    faces = np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise ValueError(f"vertices must be (V, 3), got shape {vertices.shape}")
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise ValueError(f"faces must be (F, 3), got shape {faces.shape}")
+    tri = vertices[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    idx = faces.reshape(-1)
+    n = np.stack([np.bincount(idx, weights=np.repeat(fn[:, c], 3), minlength=len(vertices)) for c in range(3)], 1)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)

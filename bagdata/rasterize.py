@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from bagdata import conventions as C
+from bagdata.geometry import vertex_normals  # noqa: F401 - re-exported: render.py imports it from here
 
 
 def pixel_barycentrics(triangles: np.ndarray, cols: np.ndarray, rows: np.ndarray, view: int,
@@ -95,16 +96,6 @@ def _nearest_containing(cand, rows, cols, vertices, faces, view, resolution):
     hit = np.isfinite(depth[np.arange(n), best])
     face = np.where(hit, cand[np.arange(n), best], -1)
     return face, b.reshape(n, k, 3)[np.arange(n), best]
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals. vertices: (V, 3) float; faces: (F, 3) int -> (V, 3)."""
-    tri = vertices[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    idx = np.asarray(faces).ravel()
-    n = np.stack([np.bincount(idx, weights=np.repeat(fn[:, c], 3), minlength=len(vertices)) for c in range(3)], axis=1)
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.where(norm > 0, n / np.maximum(norm, 1e-20), np.array([0.0, 0.0, 1.0]))
 
 
 def unpremultiply(rgba: np.ndarray) -> np.ndarray:
