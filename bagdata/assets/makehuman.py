@@ -30,13 +30,12 @@ import numpy as np
 
 from bagdata import conventions as C
 from bagdata.assets.types import Asset, AssetError, MhcloBinding, check_mesh
+from bagdata.body.anny_body import HM08_SKIN_VERTEX_COUNT  # hm08 skin first, helper shells after
 
 logger = logging.getLogger(__name__)
 
 #: hm08 vertex count (skin + helper shells), the only base mesh supported.
 HM08_NUM_VERTICES = 19158
-#: hm08 skin vertices come first; helper shells (tights, skirt, hair, ...) follow.
-HM08_SKIN_VERTEX_COUNT = 13380
 #: The helper shells that garments bind to (base-mesh ``g`` groups).
 HELPER_SHELLS = ("helper-tights", "helper-skirt", "helper-hair")
 #: anny's load transform of the base mesh (``anny.models.full_model.load_data``): dm, Y-up -> m, Z-up.
