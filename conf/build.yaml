@@ -18,6 +18,8 @@ test_fraction: 0.1        # share of bodies (and so of samples) in the test spli
 seed: 0
 num_workers: null         # local worker processes; null: the machine's cores
 distributor: local        # local | ray
+overwrite: false          # true: an out_dir holding another config's build is deleted and rebuilt (else refused)
+max_failure_fraction: 0.25  # the job fails (non-zero exit, manifest complete: false) when more of its samples fail
 job:
   index: 0                # this job's share of the shard list: shards index, index+count, ...
   count: 1

@@ -88,3 +88,27 @@ def test_job_array_shares_compose_the_whole_dataset(reference, tmp_path):
     for i in range(2):  # two array tasks, one after the other, into one folder
         run(compose("build", [f"out_dir={tmp_path}", "num_workers=1", f"job.index={i}", "job.count=2"] + ARGS))
     _same_as_reference(tmp_path, reference)
+
+
+def test_damaged_shards_are_rebuilt_to_the_same_bytes(reference, tmp_path):
+    import shutil
+
+    from bagdata.build import record as R
+    from bagdata.build.worker import log_path
+
+    out = tmp_path / "out"
+    shutil.copytree(reference, out)
+    names = sorted(_tars(reference))
+    digest = json.loads((out / "build.json").read_text())["digest"]
+    truncated, empty, no_log, foreign = (out / n for n in names[:4])
+    truncated.write_bytes(truncated.read_bytes()[: truncated.stat().st_size // 2])
+    empty.write_bytes(b"")
+    log_path(out, no_log.name).unlink()
+    entry = json.loads(log_path(out, foreign.name).read_text())
+    log_path(out, foreign.name).write_text(json.dumps({**entry, "config_digest": "0" * 20}))
+    reasons = {p.name: R.verify_shard(out, p.name, digest) for p in (truncated, empty, no_log, foreign)}
+    assert all(reasons.values()), reasons
+    assert all(R.verify_shard(out, n, digest) is None for n in names[4:])
+    summary = run(compose("build", [f"out_dir={out}", "num_workers=1"] + ARGS))
+    assert summary.shards_built == 4 and summary.shards_skipped == len(names) - 4
+    _same_as_reference(out, reference)
