@@ -15,6 +15,11 @@ resolver:
   project_couple: 0.0        # smooth field: also link vertices closer than this that the mesh does not connect
   drive_smooth: 0.01         # smooth the proxy->visual displacement over about this length (0: off)
   drive_couple: 0.008        # ... linking vertices closer than this, so both sides of a thick shell (a hat brim) move as one
+  project_rounds: 8          # surface projection passes at most (stops once no surface sample is inside / under an inner layer)
+  samples_per_m2: 100000     # the solver's surface samples (area-weighted, at least min_per_face on every triangle)
+  min_per_face: 4
+  report_samples_per_m2: 100000  # the report's surface figures (laid out with other seeds than the solver's)
+  seed: 0
   proxy:
     _target_: bagdata.penetration.proxy.ProxyBuilder
     num_directions: 26       # 26 = cube faces, edges, corners; otherwise a Fibonacci sphere

@@ -327,6 +327,10 @@ class PenetrationResolver:
                 break
             fixed[todo] = True
             normal = body.query(x[todo]).normal
+            if probe is not None:  # where the surface asks most, move along the body normal where it is inside
+                surf = probe.direction(x)[todo]
+                take = (np.linalg.norm(surf, axis=1) > 0) & (probe.need(x)[todo] >= need[todo])
+                normal[take] = surf[take]
             push = np.zeros(x.shape[0])
             vec = np.zeros_like(x)
             push[todo] = need[todo]

@@ -160,13 +160,23 @@ def surface_figures(sdf: BodySDF, vertices, faces, *, samples_per_m2: float = DE
     v = as_points(vertices, "vertices")
     f = as_faces(faces, v.shape[0]).astype(np.int64)
     face, bary = surface_samples(v, f, samples_per_m2, min_per_face, seed)
-    d = sdf.query(sample_points(v, f, face, bary)).sdf
     area = face_areas(v, f)
     weight = area[face] / np.bincount(face, minlength=f.shape[0])[face]
+    # only faces with a vertex within their longest edge of the body can reach into it (the SDF is
+    # 1-Lipschitz): the samples of the others are outside, and they cross no body triangle
+    near = sdf.query(v).sdf[f].min(1) <= longest_edges(v, f)
+    d = np.ones(face.size)
+    sel = near[face]
+    if sel.any():
+        d[sel] = sdf.query(sample_points(v, f, face[sel], bary[sel])).sdf
     inside = d < 0
     total = float(area.sum())
     frac = float(weight[inside].sum() / total) if total > 0 else float(inside.mean())
-    pairs = cross_pairs(v, f, sdf.vertices, sdf.faces, sdf.device)
+    pairs = np.zeros((0, 2), dtype=np.int64)
+    if near.any():
+        ids = np.flatnonzero(near)
+        pairs = cross_pairs(v, f[ids], sdf.vertices, sdf.faces, sdf.device)
+        pairs[:, 0] = ids[pairs[:, 0]]
     inside_faces = np.zeros(f.shape[0], dtype=bool)
     inside_faces[face[inside]] = True
     return SurfaceFigures(area_inside_fraction=frac, max_depth=float(max(0.0, -d.min())),
@@ -247,6 +257,7 @@ class SurfaceProbe:
         self.share = self.bary / np.sum(self.bary ** 2, axis=1, keepdims=True)
         self._x: np.ndarray | None = None
         self._req = np.zeros((self.faces.shape[0], 3))
+        self._dir = np.zeros((self.faces.shape[0], 3))  # demand-weighted body normal at the face's demanding samples
 
     def face_demand(self, x: np.ndarray) -> np.ndarray:
         """(F, 3) metres each face asks of its three vertices at positions ``x (V, 3)``."""
@@ -270,12 +281,35 @@ class SurfaceProbe:
             np.maximum.at(out, self.faces[:, k], req[:, k])
         return out
 
+    def direction(self, x: np.ndarray) -> np.ndarray:
+        """(V, 3) unit direction each vertex should move: the body normal at the samples of its faces
+        that ask most, weighted by what they ask (zero where nothing is asked or only crossings)."""
+        req = self.face_demand(x)
+        d = np.zeros((self.num_vertices, 3))
+        for k in range(3):
+            np.add.at(d, self.faces[:, k], self._dir * req[:, k:k + 1])
+        n = np.linalg.norm(d, axis=1, keepdims=True)
+        return np.where(n > 1e-12, d / np.maximum(n, 1e-12), 0.0)
+
     def _update(self, x: np.ndarray, changed: np.ndarray) -> None:
-        fids = np.flatnonzero(changed)
-        sel = changed[self.face]
+        # a face can reach into the body (or cross it) only if a vertex lies within its longest edge
+        # of the body (the SDF is 1-Lipschitz); likewise within that plus the band of an inner layer
+        reach = longest_edges(x, self.faces)
+        near_body = changed & (self.body.query(x).sdf[self.faces].min(1) <= reach + self.margin)
+        near = near_body.copy()
+        for lv, lf in self.inner:
+            near |= changed & (_unsigned_distance(lv, lf, x, self.body.device)[self.faces].min(1)
+                               <= reach + self.band + self.layer_margin)
+        self._req[changed & ~near] = 0.0
+        self._dir[changed & ~near] = 0.0
+        if not near.any():
+            return
+        fids = np.flatnonzero(near)
+        sel = near[self.face]
         face, bary, share = self.face[sel], self.bary[sel], self.share[sel]
         p = sample_points(x, self.faces, face, bary)
-        sdf = self.body.query(p).sdf
+        q = self.body.query(p)
+        sdf = q.sdf
         demand = np.where(sdf < 0, self.margin - sdf, 0.0)
         for lv, lf in self.inner:
             under = layer_relation(p, lv, lf, self.body, self.band, self.body.device).under
@@ -284,11 +318,69 @@ class SurfaceProbe:
         hit = demand > 0
         for k in range(3):
             np.maximum.at(req[:, k], face[hit], demand[hit] * share[hit, k])
-        sub = self.faces[fids]
-        crossing = [(cross_pairs(x, sub, self.body.vertices, self.body.faces, self.body.device), self.margin)]
-        crossing += [(cross_pairs(x, sub, lv, lf, self.body.device), self.layer_margin) for lv, lf in self.inner]
-        for pairs, m in crossing:
-            if pairs.shape[0]:
-                f = fids[np.unique(pairs[:, 0])]
-                req[f] = np.maximum(req[f], max(m, 1e-4))
+        dirs = np.zeros((self.faces.shape[0], 3))
+        np.add.at(dirs, face[hit], q.normal[hit] * demand[hit, None])
+        norm = np.linalg.norm(dirs, axis=1, keepdims=True)
+        dirs = np.where(norm > 1e-12, dirs / np.maximum(norm, 1e-12), 0.0)
+        crossing = []
+        if near_body.any():
+            body_ids = np.flatnonzero(near_body)
+            crossing.append((body_ids, cross_pairs(x, self.faces[body_ids], self.body.vertices, self.body.faces,
+                                                   self.body.device), self.body.vertices, self.body.faces,
+                             self.margin))
+        crossing += [(fids, cross_pairs(x, self.faces[fids], lv, lf, self.body.device), lv, lf, self.layer_margin)
+                     for lv, lf in self.inner]
+        for ids, pairs, ov, of, m in crossing:
+            if not pairs.shape[0]:
+                continue
+            # the other mesh's triangle pokes through this face: the face moves along its normal (turned
+            # to the body's outside) past the highest vertex of that triangle, plus the margin
+            f = ids[pairs[:, 0]]
+            tri = x[self.faces[f]]
+            centre = tri.mean(1)
+            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
+            n *= np.where(np.einsum("pc,pc->p", n, self.body.query(centre).normal) < 0, -1.0, 1.0)[:, None]
+            high = _height_over(tri, n, ov[of[pairs[:, 1]]])
+            lift = np.zeros(self.faces.shape[0])
+            np.maximum.at(lift, f, np.maximum(high, 0.0) + max(m, 1e-4))
+            up = np.zeros((self.faces.shape[0], 3))
+            np.add.at(up, f, n)
+            hit_f = np.unique(f)
+            req[hit_f] = np.maximum(req[hit_f], lift[hit_f, None])
+            none = np.linalg.norm(dirs[hit_f], axis=1) == 0
+            u = up[hit_f[none]]
+            dirs[hit_f[none]] = u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-20)
         self._req[fids] = req[fids]
+        self._dir[fids] = dirs[fids]
+
+
+def _height_over(tri: np.ndarray, n: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """(P,) metres: the largest height along ``n (P, 3)`` above triangle ``tri (P, 3, 3)`` of the
+    points ``pts (P, K, 3)`` whose projection falls inside it (0 if none)."""
+    a = tri[:, 0][:, None]
+    h = np.einsum("pkc,pc->pk", pts - a, n)
+    q = pts - h[..., None] * n[:, None] - a  # projected, relative to vertex a
+    e1, e2 = (tri[:, 1] - tri[:, 0])[:, None], (tri[:, 2] - tri[:, 0])[:, None]
+    d11, d12, d22 = (e1 * e1).sum(-1), (e1 * e2).sum(-1), (e2 * e2).sum(-1)
+    q1, q2 = (q * e1).sum(-1), (q * e2).sum(-1)
+    det = np.maximum(d11 * d22 - d12 ** 2, 1e-30)
+    u, w = (d22 * q1 - d12 * q2) / det, (d11 * q2 - d12 * q1) / det
+    inside = (u >= 0) & (w >= 0) & (u + w <= 1)
+    return np.where(inside, h, 0.0).max(1)
+
+
+def longest_edges(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) metres, the longest edge of each triangle."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    return np.maximum(np.maximum(np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1)),
+                      np.linalg.norm(a - c, axis=1))
+
+
+def _unsigned_distance(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, device: str) -> np.ndarray:
+    """(N,) metres from ``points`` to the mesh ``vertices``, ``faces`` (closest point, Warp BVH)."""
+    from bagdata.penetration.proxy import closest_on_mesh
+
+    face, bary = closest_on_mesh(vertices, faces, points, device)
+    on = np.einsum("nk,nkc->nc", bary, vertices[faces[np.maximum(face, 0)]])
+    return np.where(face >= 0, np.linalg.norm(points - on, axis=1), np.inf)
