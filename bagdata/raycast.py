@@ -14,7 +14,7 @@ import trimesh
 from bagdata import conventions as C
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RayHits:
     """face: (H, W) int64 hit face index, -1 where the ray misses; bary: (H, W, 3) float64."""
 

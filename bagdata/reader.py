@@ -329,7 +329,7 @@ class ReaderOptions:
             raise ValueError(f"corrupt must be one of {CORRUPT_POLICIES}, got {self.corrupt!r}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Batch:
     """A batch of B samples (float32, channels first).
 

@@ -12,7 +12,7 @@ import numpy as np
 from bagdata import conventions as C
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RenderMesh:
     """One coloured mesh to render.
 
@@ -94,7 +94,7 @@ class CondAugment:
             raise ValueError(f"light_jitter must be in [0, 1], got {self.light_jitter}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RgbViews:
     """rgba: (4, R, R, 4) float32 on [0, 1], straight alpha = coverage, background colour (white)
     where alpha is 0; depth: (4, R, R) float32 metres from the camera plane (0 where uncovered)."""
@@ -125,7 +125,7 @@ class ColorJitter:
         return tuple(float(c) for c in colorsys.hsv_to_rgb(h, s, v))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RenderedSample:
     """One sample's images. rgb: (2R, 2R, 4) uint8 tile; xyz: (2R, 2R, 4) float32 tile (canonical
     XYZ on [0, 1] + coverage); cond: (Rc, Rc, 4) uint8; colors: the jittered asset colours used."""

@@ -38,7 +38,7 @@ logger = logging.getLogger(__name__)
 SIGN_METHODS = ("normal", "winding")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SDFResult:
     """Signed-distance query results for N points (numpy, float64, metres).
 

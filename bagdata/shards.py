@@ -139,7 +139,7 @@ def check_format_version(version, where: str) -> int:
     return int(version)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Sample:
     """One rendered sample in memory.
 

@@ -34,7 +34,7 @@ class BodyParams:
                           arm_lambda=float(d["arm_lambda"]))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class BodyOutput:
     """A batch of posed bodies, metres, world frame (see :mod:`bagdata.conventions`).
 
@@ -57,7 +57,7 @@ class BodyOutput:
     skinning_weights: torch.Tensor = field(repr=False)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class NativeOutput:
     """What an implementation returns before placement (world axes, model origin)."""
 

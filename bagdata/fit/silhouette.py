@@ -30,7 +30,7 @@ from bagdata import conventions as C
 _TENT_VARIANCE = 1.0 / 6.0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SurfaceSamples:
     """Surface samples of a mesh in its own frame.
 

@@ -60,7 +60,7 @@ class FitLevel:
             raise ValueError(f"invalid fit level {self}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Sim3Result:
     """A fitted similarity ``x -> scale * rotation @ x + translation`` (mesh units -> metres, world frame).
 

@@ -57,7 +57,7 @@ def load_image(source) -> np.ndarray:
         return np.asarray(im).copy()
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class GroundTruth:
     """One test sample: the key, the RGBA frame (2H, 2W, 4) uint8, the asset and body meshes."""
 

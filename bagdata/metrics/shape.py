@@ -29,7 +29,7 @@ REPORT_SCALE = 100.0
 REPORT_UNIT = "cm"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class TriMesh:
     """A triangle mesh: vertices (V, 3) float64 metres, world frame; faces (F, 3) int64.
 
@@ -79,7 +79,7 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SurfaceSamples:
     """Points on a surface: points (N, 3) metres, normals (N, 3) unit, face (N,) int64."""
 
@@ -103,7 +103,7 @@ def sample_surface(mesh: TriMesh, num_points: int, rng: np.random.Generator) -> 
     return SurfaceSamples(points=points, normals=normals, face=face.astype(np.int64))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ClosestPoints:
     """Closest points on a surface for N query points: distance (N,) metres, point (N, 3), face (N,)."""
 

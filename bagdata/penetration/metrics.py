@@ -139,7 +139,7 @@ def _under_kernel(body: wp.uint64, layer: wp.uint64, points: wp.array(dtype=wp.v
             over_face[tid] = down.face
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class LayerRelation:
     """Where points stand against an open layer, along the body's outward normal at each point (metres).
 

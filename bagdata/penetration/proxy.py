@@ -203,7 +203,7 @@ def rotate_between(v: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return v + cv + np.cross(c, cv) / np.maximum(1.0 + d, 1e-9)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class VisualBinding:
     """Each visual vertex follows the proxy (LBS-style).
 
@@ -268,7 +268,7 @@ class VisualBinding:
         return anchor + rotate_between(self.offset, self.normal, normal)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Proxy:
     """A single-layer proxy: ``vertices (P, 3)``, ``faces (G, 3)`` oriented away from the body, the
     ``visible`` mask over the visual faces it was built from, the visual ``binding``, and ``depth``

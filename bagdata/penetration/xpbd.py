@@ -118,7 +118,7 @@ def mesh_edges(faces: np.ndarray) -> np.ndarray:
     return np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SolveResult:
     """One XPBD solve. vertices: (P, 3) solved positions (the new rest state), metres.
     iterations: iterations run; converged: stopped on the tolerance with nothing inside;

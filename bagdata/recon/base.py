@@ -21,7 +21,7 @@ from bagdata import conventions as C
 log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ReconMesh:
     """A reconstructed mesh.
 

@@ -19,7 +19,7 @@ from bagtrain.models.controlnet import check_control
 from bagtrain.pipelines.multiview import MultiviewPipeline, images_to_tensor
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ControlInput:
     """Control tiles ``xyz: (B, 4, 2H, 2W)`` on [0, 1] and the residual scale."""
 
