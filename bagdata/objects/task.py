@@ -47,6 +47,17 @@ class ObjectPlan:
     entry: ObjectEntry
     yaw_deg: float
     seed: int
+    object_index: int = 0
+
+    @property
+    def asset_ids(self) -> tuple[str, ...]:
+        """The object, as the build's split record counts assets."""
+        return (self.entry.id,)
+
+    @property
+    def body_index(self) -> int:
+        """The object's index: each object is its own split unit (there is no body)."""
+        return self.object_index
 
 
 def plan_objects(collection: ObjectCollection, num_samples: int, samples_per_object: int, samples_per_shard: int,
@@ -65,7 +76,7 @@ def plan_objects(collection: ObjectCollection, num_samples: int, samples_per_obj
         s = sample_seed(seed, i)
         yaw = float(np.random.default_rng(np.random.SeedSequence([s, 2])).uniform(0.0, 360.0)) if random_yaw else 0.0
         split = "test" if is_test[o] else "train"
-        by_split[split].append(ObjectPlan(i, f"o{int(seed)}_{i:08d}", split, entries[o], yaw, s))
+        by_split[split].append(ObjectPlan(i, f"o{int(seed)}_{i:08d}", split, entries[o], yaw, s, o))
     tasks = []
     for split in ("train", "test"):
         plans = by_split[split]
