@@ -130,9 +130,15 @@ def processor_geometry(processor) -> tuple[int, tuple, tuple]:
     return int(h), tuple(processor.image_mean), tuple(processor.image_std)
 
 
-def velocity_target(scheduler, latents: torch.Tensor, noise: torch.Tensor, timesteps: torch.Tensor,
-                    prediction_type: str) -> torch.Tensor:
-    """The regression target: ``v = alpha_t * noise - sigma_t * x0`` (v-prediction) or ``noise``."""
+def prediction_target(scheduler, latents: torch.Tensor, noise: torch.Tensor, timesteps: torch.Tensor,
+                      prediction_type: str) -> torch.Tensor:
+    """The regression target of the scheduler's ``prediction_type`` (diffusers' names), ``(B, C, h, w)``:
+    ``v = alpha_t * noise - sigma_t * x0`` for ``v_prediction``, the ``noise`` for ``epsilon``, the clean
+    ``latents`` for ``sample``."""
     if prediction_type == "v_prediction":
         return scheduler.get_velocity(latents, noise, timesteps)
-    return noise
+    if prediction_type == "epsilon":
+        return noise
+    if prediction_type == "sample":
+        return latents
+    raise ValueError(f"prediction_type must be 'v_prediction', 'epsilon' or 'sample', got {prediction_type!r}")

@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from diffusers import DDPMScheduler
 
 from bagtrain.conditioning import ZeroScalings, clip_pixels, encode_condition, encode_target, null_condition_image, \
-    processor_geometry, velocity_target
+    prediction_target, processor_geometry
 from bagtrain.models.loading import MultiviewComponents
 from bagtrain.models.reference_unet import ReferenceUNet, noise_reference
 from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
@@ -139,7 +139,7 @@ class MultiviewTask:
         ref = noise_reference(self.noise_scheduler, cond.reference.float(), ref_noise, t)
         cond = Conditioning(ref, cond.hidden_states, cond.keep, cond.image_embeds)
         pred = self.predict(model, noisy, t, cond, batch)
-        target = velocity_target(self.noise_scheduler, latents, noise, t, self.s.prediction_type)
+        target = prediction_target(self.noise_scheduler, latents, noise, t, self.s.prediction_type)
         return F.mse_loss(pred.float(), target.float())
 
     def pipeline(self, model) -> MultiviewPipeline:
