@@ -68,7 +68,10 @@ def load_generic_asset(mesh_path: str | Path) -> Asset:
     if colour is None:
         vc = getattr(mesh.visual, "vertex_colors", None)
         colour = (np.asarray(vc)[:, :3].mean(0) / 255.0) if vc is not None and len(vc) else (0.6, 0.6, 0.6)
-    colour = np.clip(np.asarray(colour, dtype=np.float64).reshape(3), 0.0, 1.0)
+    try:
+        colour = np.clip(np.asarray(colour, dtype=np.float64).reshape(3), 0.0, 1.0)
+    except (TypeError, ValueError):
+        raise AssetError(f"{side}: colour must be 3 numbers (RGB in [0, 1]), got {meta.get('colour')!r}") from None
     return Asset(id=f"generic/{mesh_path.stem}", category=category, z_depth=int(meta.get("z_depth", DEFAULT_Z_DEPTH)),
                  vertices=verts, faces=faces, colour=colour, source=str(mesh_path), body=params, mhclo=None,
                  thumbnail=None, tags=tuple(meta.get("tags", ())))

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bagdata.assets.budget import check_face_count, check_file_size
 from bagdata.assets.types import Asset, AssetError
 
 logger = logging.getLogger(__name__)
@@ -62,16 +63,23 @@ class AssetLibrary:
         return AssetLibrary(list(self) + list(other), list(self.skipped) + list(other.skipped))
 
 
-def _try(loader, path: Path, assets: list, skipped: list) -> None:
+def _try(loader, path: Path, assets: list, skipped: list, max_faces: int | None = None) -> None:
+    """Load one asset file; any failure (and a file over the face budget) is a skip with the file and reason."""
     try:
-        assets.append(loader(path))
-    except AssetError as e:
-        logger.warning("skipping broken asset: %s", e)
-        skipped.append(SkippedAsset(path=str(path), reason=str(e)))
+        check_file_size(path, max_faces)
+        asset = loader(path)
+        check_face_count(len(asset.faces), max_faces, str(path))
+        assets.append(asset)
+    except Exception as e:  # noqa: BLE001 - one bad file never stops a build: it is listed, not raised
+        reason = str(e) if isinstance(e, AssetError) else f"{path}: {type(e).__name__}: {e}"
+        logger.warning("skipping broken asset: %s", reason)
+        skipped.append(SkippedAsset(path=str(path), reason=reason))
 
 
-def load_makehuman_folder(folder: str | Path, base_dm: np.ndarray | None = None) -> AssetLibrary:
-    """Every ``*.mhclo`` under ``folder`` (its ``clothes/`` and ``hair/`` subfolders, or any layout)."""
+def load_makehuman_folder(folder: str | Path, base_dm: np.ndarray | None = None,
+                          max_faces: int | None = None) -> AssetLibrary:
+    """Every ``*.mhclo`` under ``folder`` (its ``clothes/`` and ``hair/`` subfolders, or any layout);
+    max_faces: the face budget (:mod:`bagdata.assets.budget`)."""
     from bagdata.assets.makehuman import load_makehuman_asset, read_base_mesh
 
     folder = resolve_path(folder)
@@ -83,11 +91,11 @@ def load_makehuman_folder(folder: str | Path, base_dm: np.ndarray | None = None)
     skipped: list[SkippedAsset] = []
     for path in sorted(folder.rglob("*.mhclo")):
         kind = "hair" if "hair" in path.relative_to(folder).parts[:-1] else "clothes"
-        _try(lambda p: load_makehuman_asset(p, base, kind), path, assets, skipped)
+        _try(lambda p: load_makehuman_asset(p, base, kind), path, assets, skipped, max_faces)
     return AssetLibrary(assets, skipped)
 
 
-def load_generic_folder(folder: str | Path, retargeter=None) -> AssetLibrary:
+def load_generic_folder(folder: str | Path, retargeter=None, max_faces: int | None = None) -> AssetLibrary:
     """Every mesh under ``folder`` with a JSON sidecar (:mod:`bagdata.assets.generic`).
 
     retargeter: a :class:`bagdata.retarget.Retargeter`; if given, each asset is registered
@@ -102,6 +110,7 @@ def load_generic_folder(folder: str | Path, retargeter=None) -> AssetLibrary:
 
     def load(p: Path) -> Asset:
         a = load_generic_asset(p)
+        check_face_count(len(a.faces), max_faces, str(p))  # before binding, the expensive part
         if retargeter is not None:
             retargeter.bind(a)
         return a
@@ -110,26 +119,29 @@ def load_generic_folder(folder: str | Path, retargeter=None) -> AssetLibrary:
     skipped: list[SkippedAsset] = []
     for path in sorted(folder.rglob("*")):
         if path.suffix.lower() in MESH_SUFFIXES and path.is_file():
-            _try(load, path, assets, skipped)
+            _try(load, path, assets, skipped, max_faces)
     return AssetLibrary(assets, skipped)
 
 
 def load_library(makehuman_dir: str | Path | None = None, generic_dir: str | Path | None = None,
-                 builtin=None, retargeter=None) -> AssetLibrary:
+                 builtin=None, retargeter=None, max_faces: int | None = None) -> AssetLibrary:
     """Load the configured asset sources into one :class:`AssetLibrary`.
 
     makehuman_dir: folder of ``.mhclo`` assets (relative paths: against the repository root).
     generic_dir: folder of meshes with JSON sidecars.
     builtin: a :class:`bagdata.assets.builtin.BuiltinGarments` (procedural garments), or None.
     retargeter: registers generic assets on load (see :func:`load_generic_folder`).
+    max_faces: the face budget (:mod:`bagdata.assets.budget`; None: none): a larger mesh is skipped.
     Broken assets (and a missing folder) are skipped and listed in ``library.skipped``.
     """
+    if max_faces is not None and (isinstance(max_faces, bool) or not isinstance(max_faces, int) or max_faces < 1):
+        raise ValueError(f"assets.library.max_faces={max_faces!r}: expected an integer >= 1 or null")
     lib = AssetLibrary([])
     if builtin is not None:
         lib = lib.merged(AssetLibrary(builtin.build()))
     if makehuman_dir is not None:
-        lib = lib.merged(load_makehuman_folder(makehuman_dir))
+        lib = lib.merged(load_makehuman_folder(makehuman_dir, max_faces=max_faces))
     if generic_dir is not None:
-        lib = lib.merged(load_generic_folder(generic_dir, retargeter))
+        lib = lib.merged(load_generic_folder(generic_dir, retargeter, max_faces=max_faces))
     logger.info("asset library: %d assets, %d skipped", len(lib), len(lib.skipped))
     return lib

@@ -1,6 +1,7 @@
 # Built-in procedural garments cut from anny's helper shells: the embedded default (no files).
 library:
   _target_: bagdata.assets.load_library
+  max_faces: 300000   # face budget: a larger mesh is skipped (reason in the manifest) before binding
   builtin:
     _target_: bagdata.assets.builtin.BuiltinGarments
     body_model:

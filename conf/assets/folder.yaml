@@ -4,6 +4,7 @@
 dir: out/assets/generic
 library:
   _target_: bagdata.assets.load_library
+  max_faces: 300000   # face budget: a larger mesh is skipped (reason in the manifest) before binding
   generic_dir: ${..dir}
   retargeter: ${..retargeter}
 retargeter:

@@ -4,6 +4,7 @@
 dir: ../shared/assets/makehuman
 library:
   _target_: bagdata.assets.load_library
+  max_faces: 300000   # face budget: a larger mesh is skipped (reason in the manifest) before binding
   makehuman_dir: ${..dir}
 # How assets are bound and moved onto bodies: instantiate(cfg.retargeter)(body_model=...).
 retargeter:
