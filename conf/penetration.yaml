@@ -20,6 +20,9 @@ resolver:
   min_per_face: 4
   report_samples_per_m2: 100000  # the report's surface figures (laid out with other seeds than the solver's)
   seed: 0
+  lift_max: 0.05             # a layer over solved layers first moves as a whole (a hat rises on the hair), at most this far
+  lift_gain: 0.5             # ... kept when it removes at least this share of the push needed
+  lift_stop: 0.9             # ... stops once this share is gone (the solve deforms the cloth for the rest)
   proxy:
     _target_: bagdata.penetration.proxy.ProxyBuilder
     num_directions: 26       # 26 = cube faces, edges, corners; otherwise a Fibonacci sphere

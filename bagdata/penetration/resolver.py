@@ -60,6 +60,7 @@ class LayerReport:
     edge_change_max: of ``|length after / length before - 1|`` over the mesh edges.
     self_intersections_before / after: intersecting triangle pairs of the visual mesh.
     projected: visual vertices moved by the final surface projection.
+    lift: metres the layer was first moved as a whole off the layers below (0: not).
     converged: the final surface constraint holds (no surface sample of the solver inside the body
     or under an inner layer, no crossing triangle pair); xpbd_converged: every XPBD solve stopped on
     its tolerance. solve_rounds: XPBD solves run (proxy rounds, plus the refine solve);
@@ -86,6 +87,7 @@ class LayerReport:
     self_intersections_before: int
     self_intersections_after: int
     projected: int
+    lift: float
     converged: bool
     xpbd_converged: bool
     solve_rounds: int
@@ -162,6 +164,15 @@ class PenetrationResolver:
     drive_smooth: metres; > 0 smooths the displacement carried from the proxy to the visual mesh
         over about that length (:func:`~bagdata.penetration.smooth.smooth_field`), vertices closer
         than ``drive_couple`` linked, so the two sides of a thin thick-shell part (a hat brim) move as one.
+    project_rounds: passes of the final surface projection at most; it stops as soon as the surface
+        constraint holds (:class:`~bagdata.penetration.surface.SurfaceProbe`).
+    samples_per_m2, min_per_face: the solver's surface samples; report_samples_per_m2: the report's
+        (laid out with other seeds, ``seed + 1`` and ``seed + 2``, than the solver's ``seed``).
+    lift_max, lift_gain: a layer over solved layers is first moved as a whole, as cloth resting on
+        them does (a hat rises on the hair instead of inflating): the translation, at most
+        ``lift_max`` metres, follows the mean push of the vertices under them until ``lift_stop`` of
+        the area-weighted push needed is gone (the solve deforms the cloth for the rest); it is kept
+        when it removes at least ``lift_gain`` of it (0 ``lift_max``: never).
     """
 
     def __init__(self, proxy: ProxyBuilder, solver: XPBDSolver, visual_margin: float = 0.0005,
@@ -169,8 +180,11 @@ class PenetrationResolver:
                  project_radius: float = 0.02, untangle_rounds: int = 8, project_fields: tuple[str, ...] = ("gaussian",),
                  project_couple: float = 0.0, drive_smooth: float = 0.0, drive_couple: float = 0.0,
                  project_rounds: int = 8, samples_per_m2: float = 100_000.0, min_per_face: int = 4,
-                 report_samples_per_m2: float = 100_000.0, seed: int = 0) -> None:
-        non_negative = {"visual_margin": visual_margin, "pair_tolerance": pair_tolerance, "rounds": rounds,
+                 report_samples_per_m2: float = 100_000.0, seed: int = 0, lift_max: float = 0.05,
+                 lift_gain: float = 0.5, lift_stop: float = 0.9) -> None:
+        if not 0 < lift_gain <= lift_stop <= 1:
+            raise ValueError(f"need 0 < lift_gain <= lift_stop <= 1, got {lift_gain}, {lift_stop}")
+        non_negative = {"visual_margin": visual_margin, "pair_tolerance": pair_tolerance, "rounds": rounds, "lift_max": lift_max,
                         "project_radius": project_radius, "untangle_rounds": untangle_rounds,
                         "project_couple": project_couple, "drive_smooth": drive_smooth, "drive_couple": drive_couple}
         for name, value in non_negative.items():
@@ -201,6 +215,9 @@ class PenetrationResolver:
         self.min_per_face = int(min_per_face)
         self.report_samples_per_m2 = float(report_samples_per_m2)
         self.seed = int(seed)
+        self.lift_max = float(lift_max)
+        self.lift_gain = float(lift_gain)
+        self.lift_stop = float(lift_stop)
 
     def probe(self, v: np.ndarray, f: np.ndarray, body: BodySDF,
               inner: list[tuple[np.ndarray, np.ndarray]]) -> SurfaceProbe:
@@ -221,16 +238,17 @@ class PenetrationResolver:
             f = as_faces(layer.faces, v.shape[0], f"{layer.name} faces").astype(np.int64)
             t0 = time.perf_counter()
             probe = self.probe(v, f, body, solved_visual)
-            proxy = self.proxy.build(v, f, body, occluders=solved_visual)
+            start, lift = self._lift(v, f, body, solved_visual)
+            proxy = self.proxy.build(start, f, body, occluders=solved_visual)
             t1 = time.perf_counter()
             extra = proxy.depth.copy()
             solves = []
-            driven = v
-            if (self._need(v, f, body, solved_visual, probe) > 0).any():
+            driven = start
+            if (self._need(start, f, body, solved_visual, probe) > 0).any():
                 for round_ in range(self.rounds + 1):
                     res = self.solver.solve(proxy.vertices, proxy.faces, body, layers=solved_meshes, extra_margin=extra)
                     solves.append(res)
-                    driven = self._drive(proxy, res.vertices, v, f)
+                    driven = self._drive(proxy, res.vertices, start, f)
                     need = self._need(driven, f, body, solved_visual, probe)
                     if round_ == self.rounds or not (need > 0).any():
                         break
@@ -249,7 +267,7 @@ class PenetrationResolver:
             best = None
             for mode in self.project_fields:  # keep the projection that leaves the fewest crossings
                 y, n_proj = self._project(driven, f, body, solved_visual, probe, mode)
-                y, y_pairs = self.untangle(v, y, f, body, solved_visual, before_pairs, probe)
+                y, y_pairs = self.untangle(start, y, f, body, solved_visual, before_pairs, probe)
                 clear = not (self._need(y, f, body, solved_visual, probe) > 0).any()
                 key = (not clear, y_pairs.shape[0])
                 if best is None or key < best[3]:
@@ -260,7 +278,7 @@ class PenetrationResolver:
             seconds = time.perf_counter() - t0
             reports.append(self._layer_report(layer.name, v, f, final, body, solved_visual, proxy.vertices.shape[0],
                                               projected, solves, not key[0], t1 - t0, seconds,
-                                              before_pairs.shape[0], after_pairs.shape[0]))
+                                              before_pairs.shape[0], after_pairs.shape[0], lift))
             solved_visual.append((final, f))
             solved_meshes.append(layer_mesh(final, f, self.solver.device))
             out_v.append(final)
@@ -271,6 +289,43 @@ class PenetrationResolver:
                 pairs.append(self._pair_report(body, layers[i], layers[j], out_v[i], out_v[j]))
         return OutfitResult(names=tuple(la.name for la in layers), vertices=tuple(out_v), faces=tuple(out_f),
                             layers=tuple(reports), pairs=tuple(pairs))
+
+    def _lift(self, v: np.ndarray, f: np.ndarray, body: BodySDF,
+              inner: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, float]:
+        """The layer ``v (V, 3)`` (faces ``f``) moved as a whole off the solved ``inner`` layers
+        (see ``lift_max``, ``lift_gain``), and the length of that move (metres; 0 if none is kept)."""
+        if not inner or self.lift_max <= 0:
+            return v, 0.0
+        area = np.zeros(v.shape[0])
+        for k in range(3):
+            np.add.at(area, f[:, k], face_areas(v, f) / 3)
+        need0 = self._need(v, f, body, inner)
+        if not (need0 > 0).any():
+            return v, 0.0
+        t = np.zeros(3)
+        before = float(area @ need0)
+        for _ in range(40):
+            need = self._need(v + t, f, body, inner)
+            bad = need > 0
+            if not bad.any() or area @ need <= (1 - self.lift_stop) * before:
+                break
+            n = body.query(v[bad] + t).normal
+            step = np.average(n * need[bad, None], axis=0, weights=area[bad] + 1e-12)
+            if np.linalg.norm(step) < 1e-5:
+                break
+            t = t + step
+            if np.linalg.norm(t) > self.lift_max:
+                t *= self.lift_max / np.linalg.norm(t)
+                break
+        moved = v + t
+        need1 = self._need(moved, f, body, inner)
+        after = float(area @ need1)
+        body_in = (body.query(moved).sdf < 0).sum() > (body.query(v).sdf < 0).sum()
+        if after > (1 - self.lift_gain) * before or body_in:
+            logger.debug("lift %.1f mm refused: push %.3g -> %.3g", 1e3 * np.linalg.norm(t), before, after)
+            return v, 0.0
+        logger.info("layer lifted by %.1f mm (push %.3g -> %.3g)", 1e3 * np.linalg.norm(t), before, after)
+        return moved, float(np.linalg.norm(t))
 
     def _drive(self, proxy, solved: np.ndarray, visual: np.ndarray, faces: np.ndarray) -> np.ndarray:
         """Visual vertices from the solved proxy; those driven only by proxy vertices that did not
@@ -363,7 +418,7 @@ class PenetrationResolver:
         return untangle(v, x, f, before, shortfall, self.untangle_rounds, self.solver.device)
 
     def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, solves, clear_after, proxy_s,
-                      seconds, pairs_before, pairs_after) -> LayerReport:
+                      seconds, pairs_before, pairs_after, lift) -> LayerReport:
         before = body.query(v).sdf
         after = body.query(final).sdf
         s_before = surface_figures(body, v, f, samples_per_m2=self.report_samples_per_m2,
@@ -397,7 +452,7 @@ class PenetrationResolver:
             area_change=float(a1 / a0 - 1.0) if a0 > 0 else 0.0,
             edge_change_median=stat(strain, 50), edge_change_max=float(strain.max()) if strain.size else 0.0,
             self_intersections_before=int(pairs_before), self_intersections_after=int(pairs_after),
-            projected=projected, converged=bool(clear_after), xpbd_converged=all(r.converged for r in solves),
+            projected=projected, lift=float(lift), converged=bool(clear_after), xpbd_converged=all(r.converged for r in solves),
             solve_rounds=len(solves), iterations=sum(r.iterations for r in solves),
             proxy_seconds=proxy_s, solve_seconds=sum(r.seconds for r in solves), seconds=seconds)
 
