@@ -101,7 +101,9 @@ class MultiviewTask:
         for m in self.frozen_modules():
             if m.dtype != dtype and id(m) not in self._originals:
                 self._originals[id(m)] = (m.dtype, {k: v.detach().to("cpu", copy=True) for k, v in m.state_dict().items()})
-            m.to(device=device, dtype=dtype)
+            m.to(device)
+            if m.dtype != dtype:
+                m.to(dtype=dtype)
 
     def restore_frozen(self) -> None:
         """Put back the frozen modules' weights as loaded (undoes :meth:`place_frozen`'s casts exactly)."""
