@@ -2,8 +2,17 @@
 
     python scripts/bench_train.py                  # tiny model, CPU: ratio trainer / plain loop (goal <= 1.0)
     python scripts/bench_train.py --task cn
-    python scripts/bench_train.py --sd2 --task mv  # GPU only: SD2-size UNet, bf16, batch 8, 640^2 frames,
-                                                   # gradient checkpointing: it/s and peak memory (goal <= 40 GB)
+    python scripts/bench_train.py --sd2            # CUDA only: real SD2 shapes from random weights (UNet,
+                                                   # VAE, OpenCLIP ViT-H), bf16, batch 8, 640^2 frames, the
+                                                   # trainer's loop with gradient checkpointing off and on
+    python scripts/bench_train.py --sd2 --task cn  # the same for the ControlNet trainer
+
+``--sd2`` prints exactly one line per configuration (goal: <= 40 GB peak at batch 8 in bf16)::
+
+    sd2 <task> bf16 batch=8 frame=640 checkpointing=<off|on> steps=<N>: <X.XX> it/s, peak <Y.Y> GB, <card>
+
+(``out of memory`` in place of the figures when the configuration does not fit; GB = 1e9 bytes
+of ``torch.cuda.max_memory_allocated``). On a machine without CUDA it refuses with exit code 2.
 
 Both loops run the same model, batch and in-memory data; the plain loop inlines every step the
 way diffusers' examples/controlnet/train_controlnet.py writes it (one prepare, accumulate, clip,
@@ -139,32 +148,68 @@ def plain_step_times(task_name: str, task, batches, settings) -> tuple[list[floa
     return times, cpu
 
 
+def sd2_line(task: str, checkpointing: bool, steps: int, it_s: float | None, peak_bytes: int | None, card: str,
+             batch: int = 8, frame: int = 640) -> str:
+    """The fixed ``--sd2`` output line of one configuration (``it_s`` None: out of memory)."""
+    head = f"sd2 {task} bf16 batch={batch} frame={frame} checkpointing={'on' if checkpointing else 'off'} steps={steps}"
+    figures = "out of memory" if it_s is None else f"{it_s:.2f} it/s, peak {peak_bytes / 1e9:.1f} GB"
+    return f"{head}: {figures}, {card}"
+
+
+def sd2_figures(task_name: str, steps: int, warmup: int) -> int:
+    """Time the trainer's loop on SD2-size random weights, checkpointing off then on (CUDA only)."""
+    from bagtrain.training.settings import TrainSettings
+
+    view, bs = 320, 8
+    card = torch.cuda.get_device_name()
+    batches = make_batches(2, bs, view)
+    _, base = build_task(task_name, "sd2_random", view)
+    for checkpointing in (False, True):
+        settings = TrainSettings(max_steps=steps, batch_size=bs, lr=1e-5, warmup_steps=0, checkpoint_every=10**6,
+                                 validate_every=10**6, log_every=10**6, mixed_precision="bf16",
+                                 gradient_checkpointing=checkpointing)
+        _, task = build_task(task_name, "sd2_random", view, components=copy.deepcopy(base.c))
+        gc.collect()
+        torch.cuda.empty_cache()
+        torch.cuda.reset_peak_memory_stats()
+        try:
+            with tempfile.TemporaryDirectory() as tmp:
+                wall, _ = trainer_step_times(task, batches, settings, tmp)
+            it_s, peak = 1.0 / statistics.median(wall[warmup:]), torch.cuda.max_memory_allocated()
+        except torch.cuda.OutOfMemoryError:
+            it_s = peak = None
+        print(sd2_line(task_name, checkpointing, steps, it_s, peak, card), flush=True)
+        del task
+    return 0
+
+
 def main(argv=None) -> int:
     from bagtrain.training.settings import TrainSettings
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", choices=["mv", "cn"], default="mv")
     p.add_argument("--sd2", action="store_true",
-                   help="CUDA only: --model sd2_random --view 320 --batch-size 8 --mixed-precision bf16 "
-                        "--gradient-checkpointing")
+                   help="CUDA only: the trainer's loop on SD2-size random weights, bf16, batch 8, 640^2 frames, "
+                        "gradient checkpointing off and on; one line per configuration")
     p.add_argument("--model", choices=["tiny", "sd2_random"], default="tiny")
     p.add_argument("--view", type=int, default=32, help="pixels per view (the frame is twice that)")
     p.add_argument("--batch-size", type=int, default=2)
     p.add_argument("--mixed-precision", choices=["no", "fp16", "bf16"], default="no")
     p.add_argument("--gradient-checkpointing", action="store_true")
-    p.add_argument("--steps", type=int, default=20)
+    p.add_argument("--steps", type=int, default=20, help="optimizer steps per run (--sd2: 12 is plenty)")
     p.add_argument("--warmup", type=int, default=2)
     p.add_argument("--repeats", type=int, default=3, help="alternate trainer/plain this many times")
     p.add_argument("--threads", type=int, default=1, help="CPU threads (a shared machine times steadier with 1)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.steps <= args.warmup:
+        raise SystemExit(f"--steps ({args.steps}) must exceed --warmup ({args.warmup})")
     if args.sd2:
         if not torch.cuda.is_available():
-            print("--sd2 needs a CUDA GPU (SD2-size UNet, bf16, batch 8, 640^2 frames); none here. "
-                  "Run without --sd2 for the tiny CPU ratio.", file=sys.stderr)
+            print("error: --sd2 needs a CUDA GPU (SD2-size UNet, bf16, batch 8, 640^2 frames) and this machine has "
+                  "none; run without --sd2 for the tiny CPU ratio", file=sys.stderr)
             return 2
-        args.model, args.view, args.batch_size = "sd2_random", 320, 8
-        args.mixed_precision, args.gradient_checkpointing = "bf16", True
+        return sd2_figures(args.task, args.steps, args.warmup)
     if args.steps <= args.warmup:
         raise SystemExit(f"--steps ({args.steps}) must exceed --warmup ({args.warmup})")
     model, view, bs, steps, cuda = args.model, args.view, args.batch_size, args.steps, torch.cuda.is_available()
