@@ -13,7 +13,9 @@ offset ``d`` kept in the surface's **local orthonormal frame** ``F = [t1, t2, n]
   base mesh. With ``mhclo_offsets="makehuman"`` the offset follows MakeHuman itself (per-axis
   scale measured on the target, world axes); with ``"local"`` it is the base-mesh offset carried
   in the local frame (rotated, not scaled).
-* Generic assets made on a posed anny body are bound to the skin: first by **closest point** on
+* Generic assets made on a posed body of the selected model (anny, or SMPL-X when their sidecar says
+  so; the source body is computed by the selected model, or by the model file the sidecar names) are
+  bound to the skin: first by **closest point** on
   the posed source body, to transfer skinning weights and unpose the asset by inverse LBS; then
   on the source body's rest (bind-pose) mesh by **normal projection** (the point whose
   interpolated vertex normal passes through the vertex, :func:`normal_projection`, falling back
@@ -58,6 +60,7 @@ binding and the posed target, measured in each triangle's local frame.
 from __future__ import annotations
 
 import logging
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -134,6 +137,32 @@ class RetargetedAsset:
     quality: RetargetQuality | None
 
 
+_SMPLX_FILE = re.compile(r"^SMPLX_(NEUTRAL|MALE|FEMALE)\.npz$", re.IGNORECASE)
+
+
+def _load_source_model(asset: Asset, path, target: BodyModel) -> BodyModel:
+    """An SMPL-X model from a sidecar's ``body.model_file`` (``SMPLX_<GENDER>.npz``) with the asset's number
+    of betas; :class:`AssetError` naming the asset and the file when it cannot serve as the source."""
+    from pathlib import Path
+
+    from bagdata.body.smplx_body import SMPLXBody
+
+    path = Path(path)
+    m = _SMPLX_FILE.match(path.name)
+    if asset.body.model != "smplx" or m is None:
+        raise AssetError(f"{asset.source}: body.model_file {path} is supported for SMPL-X sources only, named "
+                         f"SMPLX_NEUTRAL.npz, SMPLX_MALE.npz or SMPLX_FEMALE.npz")
+    flat = bool(getattr(target, "hand_mean", torch.ones(1)).abs().max() == 0)
+    try:
+        model = SMPLXBody(path.parent, gender=m.group(1).lower(), num_betas=len(asset.body.shape), flat_hands=flat)
+    except (OSError, ValueError) as e:
+        raise AssetError(f"{asset.source}: cannot load its source body model {path} ({type(e).__name__}: {e})") from None
+    if model.num_vertices != target.num_vertices:
+        raise AssetError(f"{asset.source}: its source model {path} has {model.num_vertices} vertices, the selected "
+                         f"{target.name!r} model {target.num_vertices}")
+    return model
+
+
 # ------------------------------------------------------------------------------------------------
 # Retargeter
 # ------------------------------------------------------------------------------------------------
@@ -184,6 +213,7 @@ class Retargeter:
             groups = hm08_helper_faces()
             self._faces = np.concatenate([self._faces] + [groups[g] for g in HELPER_SHELLS])
         self._cache: dict[str, Binding] = {}
+        self._source_models: dict[str, BodyModel] = {}
         self._base_world: np.ndarray | None = None
         self._face_nbrs: np.ndarray | None = None
 
@@ -255,7 +285,7 @@ class Retargeter:
             raise AssetError(f"{asset.source}: modelled on body model {asset.body.model!r}, retargeter has "
                              f"{self.body.name!r}")
         with torch.no_grad():
-            src = self.body.forward_params([asset.body])
+            src = self.source_model(asset).forward_params([asset.body])
         posed = src.vertices[0].detach().cpu().numpy().astype(np.float64)
         rest = src.rest_vertices[0].detach().cpu().numpy().astype(np.float64)
         x = asset.vertices
@@ -282,6 +312,17 @@ class Retargeter:
         local = np.einsum("nji,nj->ni", frames, x_rest - anchor)
         return Binding(asset_id=asset.id, faces=asset.faces, triangles=rtris, weights=rbary, local_offsets=local,
                        frame_ok=ok, skinning_weights=w, matched=matched, source_distance=res.sdf)
+
+    def source_model(self, asset: Asset) -> BodyModel:
+        """The model that computes an asset's source body: the selected one, or the SMPL-X model file its
+        sidecar names (loaded once per file; it must have the selected model's vertex count)."""
+        path = asset.body_model_file
+        if path is None:
+            return self.body
+        key = f"{path}:{len(asset.body.shape)}"
+        if key not in self._source_models:
+            self._source_models[key] = _load_source_model(asset, path, self.body)
+        return self._source_models[key]
 
     def _transfer_weights(self, body_verts, tris, bary, dist, asset_normals, asset_faces):
         """Body weights at the closest points; rows with a poor match inpainted. Returns (w, matched)."""

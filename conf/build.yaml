@@ -14,7 +14,9 @@ verbose: false            # true: a failing run prints its full traceback (as HY
 num_samples: 300          # samples in train + test together
 samples_per_body: 4       # outfits drawn per sampled body (bodies = ceil(num_samples / this))
 samples_per_shard: 25
-test_fraction: 0.1        # share of bodies (and so of samples) in the test split
+split: by_body            # what the test split holds unseen: by_body (bodies) | by_asset (assets) | both
+test_fraction: 0.1        # share held out for the test split: of bodies (by_body), of samples and assets
+                          # (by_asset), of bodies and assets (both)
 seed: 0
 num_workers: null         # local worker processes; null: the machine's cores
 distributor: local        # local | ray

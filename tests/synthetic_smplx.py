@@ -1,8 +1,8 @@
 """A synthetic SMPL-X model file with the exact layout of the real ones, built by the test suite.
 
 Geometry: a capsule-free stick figure in the SMPL-X frame (Y up, facing +Z, +X left) whose 55 joints
-sit at human-like places, with a ring of vertices around every bone (rigidly skinned to the bone's
-parent joint). V = 10,475 like the real model (``smplx`` hard-codes vertex ids up to 9,929).
+sit at human-like places, with a closed tube (rings of vertices, capped ends, outward faces) around
+every bone (rigidly skinned to the bone's parent joint), so signed distances to it are defined. V = 10,475 like the real model (``smplx`` hard-codes vertex ids up to 9,929).
 """
 
 from __future__ import annotations
@@ -66,6 +66,9 @@ def make_synthetic_smplx(folder: Path, gender: str = "NEUTRAL", seed: int = 0) -
                 i0 = start + r * ring + k
                 i1 = start + r * ring + (k + 1) % ring
                 faces += [(i0, i1, i0 + ring), (i1, i1 + ring, i0 + ring)]
+        end = start + (rows - 1) * ring  # caps (fans over the end rings): each tube is a closed, outward surface
+        faces += [(start, start + k + 1, start + k) for k in range(1, ring - 1)]
+        faces += [(end, end + k, end + k + 1) for k in range(1, ring - 1)]
     # One vertex exactly at each joint, skinned to the joint's parent, regressed one-hot.
     joint_vertex = []
     for jn in range(55):

@@ -11,6 +11,15 @@ body, :class:`bagdata.retarget.Retargeter`)::
       "colour": [0.8, 0.2, 0.2],  # RGB in [0, 1], optional (default: the mesh's mean vertex colour, else grey)
       "units": "m"                # "m" (default), "dm", "cm" or "mm"; the mesh is in world axes
     }
+
+An asset made on an SMPL-X body names that body's parameters and, optionally, its model file (absolute,
+or relative to the sidecar); without a file the selected SMPL-X model is taken as the source::
+
+    {"body": {"model": "smplx", "shape": [0.3, -0.5, 0, 0, 0, 0, 0, 0, 0, 0], "arm_lambda": 1.0,
+              "model_file": "models/SMPLX_NEUTRAL.npz"}, "category": "top"}
+
+Such assets retarget onto SMPL-X bodies only (``body=smplx``); planning a build with another body model
+is an error naming them (:func:`bagdata.build.plan.catalog_for`).
 """
 
 from __future__ import annotations
@@ -50,9 +59,13 @@ def load_generic_asset(mesh_path: str | Path) -> Asset:
         body = meta["body"]
         params = BodyParams(model=str(body["model"]), shape=tuple(float(x) for x in body["shape"]),
                             arm_lambda=float(body.get("arm_lambda", 1.0)))
-    except (OSError, ValueError, KeyError, TypeError) as e:
+        model_file = body.get("model_file")
+        model_file = None if model_file is None else (side.parent / Path(str(model_file)).expanduser())
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise AssetError(f"{side}: malformed sidecar ({type(e).__name__}: {e}); it needs "
-                         f"body.model, body.shape and optionally body.arm_lambda") from None
+                         f"body.model, body.shape and optionally body.arm_lambda and body.model_file") from None
+    if model_file is not None and not model_file.is_file():
+        raise AssetError(f"{side}: body.model_file {model_file} does not exist (the source body's model file)")
     if not 0.0 <= params.arm_lambda <= 1.0:
         raise AssetError(f"{side}: body.arm_lambda must lie in [0, 1], got {params.arm_lambda}")
     units = meta.get("units", "m")
@@ -74,18 +87,23 @@ def load_generic_asset(mesh_path: str | Path) -> Asset:
         raise AssetError(f"{side}: colour must be 3 numbers (RGB in [0, 1]), got {meta.get('colour')!r}") from None
     return Asset(id=f"generic/{mesh_path.stem}", category=category, z_depth=int(meta.get("z_depth", DEFAULT_Z_DEPTH)),
                  vertices=verts, faces=faces, colour=colour, source=str(mesh_path), body=params, mhclo=None,
-                 thumbnail=None, tags=tuple(meta.get("tags", ())))
+                 thumbnail=None, tags=tuple(meta.get("tags", ())),
+                 body_model_file=None if model_file is None else model_file.resolve())
 
 
 def write_generic_asset(mesh_path: str | Path, vertices: np.ndarray, faces: np.ndarray, body: BodyParams,
-                        category: str, z_depth: int = DEFAULT_Z_DEPTH, colour=None) -> Path:
-    """Write a mesh (metres, world frame) and its sidecar; returns the mesh path."""
+                        category: str, z_depth: int = DEFAULT_Z_DEPTH, colour=None,
+                        model_file: str | Path | None = None) -> Path:
+    """Write a mesh (metres, world frame) and its sidecar; returns the mesh path.
+    model_file: the source body's model file to name in the sidecar (SMPL-X), or None."""
     import trimesh
 
     mesh_path = Path(mesh_path)
     mesh_path.parent.mkdir(parents=True, exist_ok=True)
     trimesh.Trimesh(np.asarray(vertices), np.asarray(faces), process=False).export(mesh_path)
     meta = {"body": body.to_dict(), "category": category, "z_depth": int(z_depth), "units": "m"}
+    if model_file is not None:
+        meta["body"]["model_file"] = str(model_file)
     if colour is not None:
         meta["colour"] = [float(c) for c in colour]
     sidecar_path(mesh_path).write_text(json.dumps(meta, indent=2))

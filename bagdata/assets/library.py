@@ -98,8 +98,10 @@ def load_makehuman_folder(folder: str | Path, base_dm: np.ndarray | None = None,
 def load_generic_folder(folder: str | Path, retargeter=None, max_faces: int | None = None) -> AssetLibrary:
     """Every mesh under ``folder`` with a JSON sidecar (:mod:`bagdata.assets.generic`).
 
-    retargeter: a :class:`bagdata.retarget.Retargeter`; if given, each asset is registered
-    (bound) on load, so an asset too far from its source body is skipped here.
+    retargeter: a :class:`bagdata.retarget.Retargeter`; if given, each asset registered to its body
+    model is bound on load, so an asset too far from its source body is skipped here. An asset
+    registered to another body model is kept unbound: planning a build with it is the error
+    (:func:`bagdata.build.plan.catalog_for`), not a skipped asset.
     """
     from bagdata.assets.generic import MESH_SUFFIXES, load_generic_asset
 
@@ -111,7 +113,7 @@ def load_generic_folder(folder: str | Path, retargeter=None, max_faces: int | No
     def load(p: Path) -> Asset:
         a = load_generic_asset(p)
         check_face_count(len(a.faces), max_faces, str(p))  # before binding, the expensive part
-        if retargeter is not None:
+        if retargeter is not None and a.source_model == retargeter.body.name:
             retargeter.bind(a)
         return a
 
@@ -124,18 +126,23 @@ def load_generic_folder(folder: str | Path, retargeter=None, max_faces: int | No
 
 
 def load_library(makehuman_dir: str | Path | None = None, generic_dir: str | Path | None = None,
-                 builtin=None, retargeter=None, max_faces: int | None = None) -> AssetLibrary:
+                 builtin=None, retargeter=None, body_model=None, max_faces: int | None = None) -> AssetLibrary:
     """Load the configured asset sources into one :class:`AssetLibrary`.
 
     makehuman_dir: folder of ``.mhclo`` assets (relative paths: against the repository root).
     generic_dir: folder of meshes with JSON sidecars.
     builtin: a :class:`bagdata.assets.builtin.BuiltinGarments` (procedural garments), or None.
-    retargeter: registers generic assets on load (see :func:`load_generic_folder`).
+    retargeter: registers generic assets on load (see :func:`load_generic_folder`): a
+        :class:`~bagdata.retarget.Retargeter`, or a factory ``retargeter(body_model=...)`` (a Hydra
+        ``_partial_``) called with ``body_model``, the selected body model (without one, nothing is
+        bound on load).
     max_faces: the face budget (:mod:`bagdata.assets.budget`; None: none): a larger mesh is skipped.
     Broken assets (and a missing folder) are skipped and listed in ``library.skipped``.
     """
     if max_faces is not None and (isinstance(max_faces, bool) or not isinstance(max_faces, int) or max_faces < 1):
         raise ValueError(f"assets.library.max_faces={max_faces!r}: expected an integer >= 1 or null")
+    if retargeter is not None and not hasattr(retargeter, "bind"):
+        retargeter = retargeter(body_model=body_model) if body_model is not None else None
     lib = AssetLibrary([])
     if builtin is not None:
         lib = lib.merged(AssetLibrary(builtin.build()))

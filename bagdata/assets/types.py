@@ -56,9 +56,13 @@ class Asset:
     source: where it came from (a file path or ``"builtin:<name>"``).
     body: the source body (model, shape, arm pose) for closest-surface binding; ``None`` for a
         MakeHuman asset, whose source is the hm08 base mesh and whose binding is :attr:`mhclo`.
+    body_model_file: the model file of the source body where its sidecar names one (an SMPL-X
+        ``SMPLX_<GENDER>.npz``), else ``None`` (the selected body model is the source model).
     mhclo: the ``.mhclo`` registration, or ``None``.
     thumbnail: path of a preview image (MakeHuman ``.thumb``, a 128x128 RGBA PNG), or ``None``.
     tags: free-form tags from the source.
+    texture: the diffuse texture and UVs (:class:`AssetTexture`) where the material names an existing
+        image, else ``None`` (rendered in :attr:`colour`).
     """
 
     id: str
@@ -72,10 +76,47 @@ class Asset:
     mhclo: MhcloBinding | None = None
     thumbnail: Path | None = None
     tags: tuple[str, ...] = ()
+    body_model_file: Path | None = None
+    texture: "AssetTexture | None" = None
 
     @property
     def num_vertices(self) -> int:
         return int(self.vertices.shape[0])
+
+    @property
+    def source_model(self) -> str:
+        """The body model the asset is registered to: its sidecar's, or ``"anny"`` for a ``.mhclo``
+        registration (the hm08 base mesh is anny's MakeHuman topology)."""
+        return self.body.model if self.body is not None else MHCLO_BODY_MODEL
+
+
+#: The body model a ``.mhclo`` registration (hm08 base mesh) belongs to.
+MHCLO_BODY_MODEL = "anny"
+
+
+@dataclass(frozen=True, eq=False)
+class AssetTexture:
+    """A diffuse texture mapped through per-corner texture coordinates.
+
+    uvs: (T, 2) float64 texture coordinates (OBJ ``vt``: u right, v up, 0..1; values outside repeat).
+    face_uvs: (F, 3) int64 indices into ``uvs`` for each corner of the asset's faces (a UV seam has
+        two ``vt`` for one vertex). path: the image file (loaded when rendering), or ``None`` when
+        ``image`` holds the pixels (a texture embedded in a GLB). image: (H, W, 3|4) uint8 or ``None``.
+    """
+
+    uvs: np.ndarray
+    face_uvs: np.ndarray
+    path: Path | None = None
+    image: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if (self.path is None) == (self.image is None):
+            raise ValueError("an AssetTexture needs exactly one of path and image")
+        if self.uvs.ndim != 2 or self.uvs.shape[1] != 2 or not np.isfinite(self.uvs).all():
+            raise ValueError(f"texture uvs must be finite (T, 2), got {self.uvs.shape}")
+        if self.face_uvs.ndim != 2 or self.face_uvs.shape[1] != 3 or (self.face_uvs.size and (
+                self.face_uvs.min() < 0 or self.face_uvs.max() >= len(self.uvs))):
+            raise ValueError(f"texture face_uvs must be (F, 3) indices into {len(self.uvs)} uvs")
 
 
 def check_mesh(vertices, faces, where: str) -> tuple[np.ndarray, np.ndarray]:

@@ -3,10 +3,21 @@
 Everything here is a pure function of the seed, the sampled bodies and the asset catalogue, so
 every job of an array (and every rerun) computes the same plan and the same shard list.
 
-Split: bodies, not samples, are assigned to ``train`` or ``test`` (a deterministic ``test_fraction``
-of them, at least one when there are two or more bodies); all samples of a body share its split,
-so no asset-body pair can occur in both splits, and the test split holds bodies never seen in
-training.
+Splits (``split=``, :data:`SPLIT_MODES`), each a seeded choice of ``test_fraction`` of something (at
+least one when there are two or more):
+
+* ``by_body``: bodies are assigned to ``train`` or ``test``; all samples of a body share its split, so
+  the test split holds bodies never seen in training (every asset may appear in both).
+* ``by_asset``: assets are assigned to ``train`` or ``test``, and so are samples; a train sample wears
+  train assets only and a test sample test assets only, so no test asset is ever seen in training
+  (bodies may appear in both).
+* ``both``: test bodies wear test assets only: unseen bodies and unseen assets at once.
+
+:func:`split_record` says what a plan holds per split (asset ids, body counts, what is shared), for
+the manifest.
+
+Every asset must be registered to the selected body model (:func:`catalog_for`): a mismatch is an
+error here, at planning time, not a failure of every sample.
 """
 
 from __future__ import annotations
@@ -18,6 +29,9 @@ import numpy as np
 
 from bagdata.body.base import BodyParams
 from bagdata.shards import shard_name
+
+#: What the test split holds unseen (see the module docstring).
+SPLIT_MODES = ("by_body", "by_asset", "both")
 
 #: Categories that cover what ``top`` and ``bottom`` cover, so they are never worn with them.
 _FULL_BODY = ("suit", "dress")
@@ -110,6 +124,36 @@ def split_bodies(num_bodies: int, test_fraction: float, seed: int) -> np.ndarray
     return is_test
 
 
+def split_assets(asset_ids: list[str], test_fraction: float, seed: int) -> frozenset[str]:
+    """The test assets: a seeded choice of ``round(test_fraction * n)`` of ``asset_ids`` (at least one, and
+    at least one left for training). Raises ``ValueError`` with fewer than two assets."""
+    if len(asset_ids) < 2:
+        raise ValueError(f"split by asset needs at least 2 assets (one for each split), the library has "
+                         f"{len(asset_ids)}: {list(asset_ids)}")
+    n_test = min(len(asset_ids) - 1, max(1, int(round(test_fraction * len(asset_ids)))))
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xA55E7]))
+    order = sorted(asset_ids)
+    return frozenset(order[int(i)] for i in rng.permutation(len(order))[:n_test])
+
+
+def catalog_for(library, body_model) -> list["CatalogEntry"]:
+    """The planner's catalogue of ``library`` (its stable order), checked against the selected body model.
+
+    Every asset must be registered to ``body_model`` (:attr:`bagdata.assets.types.Asset.source_model`:
+    ``.mhclo`` and built-in assets to anny's hm08 mesh, generic ones to their sidecar's body). Raises
+    ``ValueError`` naming each mismatched asset (id and file), the model it is registered to and the
+    selected one, instead of letting every sample fail.
+    """
+    wrong = [a for a in library if a.source_model != body_model.name]
+    if wrong:
+        listed = "; ".join(f"{a.id} ({a.source}) is registered to body model {a.source_model!r}" for a in wrong[:5])
+        more = f" and {len(wrong) - 5} more" if len(wrong) > 5 else ""
+        raise ValueError(f"{len(wrong)} of {len(library)} assets do not fit the selected body model "
+                         f"{body_model.name!r}: {listed}{more}. Use assets registered to {body_model.name!r} "
+                         f"(a generic asset's sidecar names its body model) or select the body they were made on")
+    return [CatalogEntry(a.id, a.category, int(a.z_depth)) for a in library]
+
+
 def sample_seed(seed: int, index: int) -> int:
     """The RNG seed of sample ``index`` of a dataset with ``seed`` (independent per sample)."""
     return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1, dtype=np.uint64)[0] >> 1)
@@ -122,25 +166,39 @@ def num_bodies_for(num_samples: int, samples_per_body: int) -> int:
 
 
 def make_plan(bodies: list[BodyParams], catalog: list[CatalogEntry], num_samples: int, samples_per_body: int,
-              samples_per_shard: int, test_fraction: float, seed: int, outfit: OutfitSampler) -> list[ShardTask]:
+              samples_per_shard: int, test_fraction: float, seed: int, outfit: OutfitSampler,
+              split: str = "by_body") -> list[ShardTask]:
     """Every shard of the dataset, train shards first, each in sample-index order.
 
     bodies: ``num_bodies_for(num_samples, samples_per_body)`` sampled bodies; catalog: the library's
-    assets in its stable order. Sample ``i`` wears body ``i // samples_per_body``.
+    assets in its stable order (:func:`catalog_for`). Sample ``i`` wears body ``i // samples_per_body``.
+    split: one of :data:`SPLIT_MODES` (see the module docstring).
     """
+    if split not in SPLIT_MODES:
+        raise ValueError(f"split must be one of {SPLIT_MODES}, got {split!r}")
     if len(bodies) != num_bodies_for(num_samples, samples_per_body):
         raise ValueError(f"need {num_bodies_for(num_samples, samples_per_body)} bodies for {num_samples} samples "
                          f"at {samples_per_body} per body, got {len(bodies)}")
     if samples_per_shard < 1:
         raise ValueError(f"samples_per_shard must be >= 1, got {samples_per_shard}")
-    is_test = split_bodies(len(bodies), test_fraction, seed)
+    if split != "by_body" and not test_fraction > 0:
+        raise ValueError(f"split={split} holds assets out for the test split: it needs test_fraction > 0, "
+                         f"got {test_fraction}")
+    if split == "by_asset":  # samples, not bodies, are split
+        test_sample = split_bodies(num_samples, test_fraction, seed)
+    else:
+        test_sample = np.repeat(split_bodies(len(bodies), test_fraction, seed), samples_per_body)[:num_samples]
+    catalogs = {"train": catalog, "test": catalog}
+    if split in ("by_asset", "both"):
+        test_ids = split_assets([e.id for e in catalog], test_fraction, seed)
+        catalogs = {"train": [e for e in catalog if e.id not in test_ids], "test": [e for e in catalog if e.id in test_ids]}
     by_split: dict[str, list[SamplePlan]] = {"train": [], "test": []}
     for i in range(num_samples):
         b = i // samples_per_body
         s = sample_seed(seed, i)
-        assets = outfit(catalog, np.random.default_rng(np.random.SeedSequence([s, 1])))
-        split = "test" if is_test[b] else "train"
-        by_split[split].append(SamplePlan(index=i, key=f"s{int(seed)}_{i:08d}", split=split, body_index=b,
+        which = "test" if test_sample[i] else "train"
+        assets = outfit(catalogs[which], np.random.default_rng(np.random.SeedSequence([s, 1])))
+        by_split[which].append(SamplePlan(index=i, key=f"s{int(seed)}_{i:08d}", split=which, body_index=b,
                                           body=bodies[b], asset_ids=assets, seed=s))
     tasks = []
     for split in ("train", "test"):
@@ -149,6 +207,22 @@ def make_plan(bodies: list[BodyParams], catalog: list[CatalogEntry], num_samples
             tasks.append(ShardTask(split=split, index=k // samples_per_shard,
                                    samples=tuple(plans[k:k + samples_per_shard])))
     return tasks
+
+
+def split_record(tasks: list[ShardTask], split: str) -> dict:
+    """What the plan holds per split, for the manifest: the mode, each split's asset ids and body and sample
+    counts, and the asset ids and body indices found in both splits (empty for what the mode holds out)."""
+    seen = {w: {"assets": set(), "bodies": set(), "samples": 0} for w in ("train", "test")}
+    for t in tasks:
+        for p in t.samples:
+            seen[p.split]["assets"].update(p.asset_ids)
+            seen[p.split]["bodies"].add(p.body_index)
+            seen[p.split]["samples"] += 1
+    return {"mode": split,
+            **{w: {"assets": sorted(v["assets"]), "bodies": len(v["bodies"]), "samples": v["samples"]}
+               for w, v in seen.items()},
+            "shared_assets": sorted(seen["train"]["assets"] & seen["test"]["assets"]),
+            "shared_bodies": sorted(int(b) for b in seen["train"]["bodies"] & seen["test"]["bodies"])}
 
 
 def job_share(tasks: list[ShardTask], index: int, count: int) -> list[ShardTask]:
