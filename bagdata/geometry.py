@@ -1,11 +1,13 @@
 """Small pure-math helpers shared across the toolkit: rotations and rigid transforms (torch), and
-triangle-mesh vertex normals (numpy).
+triangle-mesh areas, normals and surface samples (numpy).
 
 The torch functions are batched over leading dimensions and work in float32 or float64 tensors.
 Frames and units are those of :mod:`bagdata.conventions` (metres, world frame, +Y up).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -116,3 +118,71 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     n = np.stack([np.bincount(idx, weights=np.repeat(fn[:, c], 3), minlength=len(vertices)) for c in range(3)], 1)
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+
+
+def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Triangle areas ``(F,)`` (mesh units squared) of ``vertices (V, 3)`` and ``faces (F, 3)``."""
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit face normals ``(F, 3)`` (counter-clockwise winding; zero for degenerate faces)."""
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    n = np.cross(b - a, c - a)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceSamples:
+    """Points on a triangle mesh: ``points (N, 3)`` float64 (mesh units), ``normals (N, 3)`` the unit
+    normals of their faces, ``face (N,)`` int64 the face each lies on, and ``area``: the surface area
+    each sample stands for (total area / N)."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    face: np.ndarray
+    area: float
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, rng: np.random.Generator, *,
+                   stratified: bool = False) -> SurfaceSamples:
+    """``count`` points uniform by area on the mesh ``vertices (V, 3)``, ``faces (F, 3)``.
+
+    ``stratified=False`` (metrics): independent draws, a face with probability proportional to its
+    area, then a uniform point in it. ``stratified=True`` (fitting, less noise): systematic sampling
+    along the cumulative area (each face gets the floor or ceiling of its expected count), a face's
+    first sample at its centroid and further ones uniform in it.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or not np.isfinite(v).all():
+        raise ValueError(f"vertices must be a finite (V, 3) array, got shape {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3 or f.size == 0:
+        raise ValueError(f"faces must be a non-empty (F, 3) array, got shape {f.shape}")
+    if not isinstance(count, (int, np.integer)) or count <= 0:
+        raise ValueError(f"count must be a positive int, got {count!r}")
+    f = f.astype(np.int64)
+    areas = face_areas(v, f)
+    total = float(areas.sum())
+    if total <= 0.0:
+        raise ValueError("the mesh has zero surface area")
+    count = int(count)
+    if stratified:
+        cum = np.cumsum(areas)
+        positions = (np.arange(count) + rng.random()) / count * cum[-1]
+        face = np.minimum(np.searchsorted(cum, positions), len(f) - 1)
+    else:
+        face = rng.choice(len(areas), size=count, p=areas / total)
+    u, w = rng.random(count), rng.random(count)
+    flip = u + w > 1.0
+    u[flip], w[flip] = 1.0 - u[flip], 1.0 - w[flip]
+    if stratified:
+        first = np.ones(count, dtype=bool)
+        first[1:] = face[1:] != face[:-1]
+        u[first], w[first] = 1.0 / 3.0, 1.0 / 3.0
+    a, b, c = (v[f[face, i]] for i in range(3))
+    points = a + u[:, None] * (b - a) + w[:, None] * (c - a)
+    return SurfaceSamples(points=points, normals=face_normals(v, f)[face], face=face.astype(np.int64),
+                          area=total / count)

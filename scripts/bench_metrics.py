@@ -45,7 +45,7 @@ def main() -> None:
     from hydra.utils import instantiate
 
     from bagdata.metrics.image import ImageMetrics, psnr, split_views, ssim
-    from bagdata.metrics.shape import ShapeMetrics, SurfaceQuery, TriMesh, sample_surface
+    from bagdata.metrics.shape import MetricMesh, ShapeMetrics, SurfaceQuery, sample_surface
 
     conf = Path(__file__).resolve().parents[1] / "conf"
     with initialize_config_dir(config_dir=str(conf), version_base=None):
@@ -58,19 +58,19 @@ def main() -> None:
     used = np.unique(faces)
     remap = np.full(len(verts), -1)
     remap[used] = np.arange(len(used))
-    body = TriMesh(verts[used], remap[faces])
+    body = MetricMesh(verts[used], remap[faces])
     vn = trimesh.Trimesh(body.vertices, body.faces, process=False).vertex_normals
-    shell = TriMesh(body.vertices + 0.01 * vn, body.faces)
-    sphere_a = TriMesh.from_trimesh(trimesh.creation.icosphere(subdivisions=6, radius=1.0))
-    sphere_b = TriMesh.from_trimesh(trimesh.creation.icosphere(subdivisions=6, radius=1.1))
+    shell = MetricMesh(body.vertices + 0.01 * vn, body.faces)
+    sphere_a = MetricMesh.from_trimesh(trimesh.creation.icosphere(subdivisions=6, radius=1.0))
+    sphere_b = MetricMesh.from_trimesh(trimesh.creation.icosphere(subdivisions=6, radius=1.1))
     rng = np.random.default_rng(0)
     print("machine: 2 shared CPU cores (other developers' jobs were running); best of", args.repeats)
     for name, gt, pred in (("anny body vs 1 cm shell", body, shell), ("spheres r=1 / 1.1 m", sphere_a, sphere_b)):
         print(f"\n[{name}] faces: {len(gt.faces):,} / {len(pred.faces):,}")
         t_build = _best(lambda: SurfaceQuery(pred), args.repeats)
         q_pred, q_gt = SurfaceQuery(pred), SurfaceQuery(gt)
-        gt_pts = sample_surface(gt, args.points, rng).points
-        pred_pts = sample_surface(pred, args.points, rng).points
+        gt_pts = sample_surface(gt.vertices, gt.faces, args.points, rng).points
+        pred_pts = sample_surface(pred.vertices, pred.faces, args.points, rng).points
         q_pred.closest(gt_pts[:10])  # kernel load
         t_fwd = _best(lambda: q_pred.closest(gt_pts), args.repeats)
         t_bwd = _best(lambda: q_gt.closest(pred_pts), args.repeats)

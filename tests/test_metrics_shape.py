@@ -11,19 +11,19 @@ import trimesh
 
 from bagdata.geometry import axis_angle_to_matrix
 from bagdata.metrics.alignment import AlignmentMetrics
-from bagdata.metrics.shape import ShapeMetrics, SurfaceQuery, TriMesh, sample_surface
+from bagdata.metrics.shape import MetricMesh, ShapeMetrics, SurfaceQuery, sample_surface
 from oracles import brute_force_closest
 
 
-def _sphere(radius: float, subdivisions: int = 5) -> TriMesh:
-    return TriMesh.from_trimesh(trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius))
+def _sphere(radius: float, subdivisions: int = 5) -> MetricMesh:
+    return MetricMesh.from_trimesh(trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius))
 
 
-def _square(rotation_deg: float = 0.0) -> TriMesh:
+def _square(rotation_deg: float = 0.0) -> MetricMesh:
     """The square [-1, 1]^2 in the plane z = 0, rotated about the x axis."""
     v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=np.float64)
     rot = axis_angle_to_matrix(torch.tensor([math.radians(rotation_deg), 0.0, 0.0], dtype=torch.float64)).numpy()
-    return TriMesh(v @ rot.T, np.array([[0, 1, 2], [0, 2, 3]]))
+    return MetricMesh(v @ rot.T, np.array([[0, 1, 2], [0, 2, 3]]))
 
 
 def test_concentric_spheres_give_10_cm():
@@ -34,7 +34,7 @@ def test_concentric_spheres_give_10_cm():
 
 
 def test_identical_meshes_have_full_normal_consistency():
-    mesh = TriMesh.from_trimesh(trimesh.creation.torus(0.5, 0.2))
+    mesh = MetricMesh.from_trimesh(trimesh.creation.torus(0.5, 0.2))
     scores = ShapeMetrics(num_points=5_000, seed=1)(mesh, mesh)
     assert scores.nc_pct == pytest.approx(100.0, abs=1e-3)
     assert scores.cd_cm < 1e-3 and scores.p2s_cm < 1e-3
@@ -53,7 +53,7 @@ def test_fast_point_to_surface_matches_brute_force():
     rng = np.random.default_rng(0)
     tm = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
     tm.vertices += 0.05 * rng.standard_normal(tm.vertices.shape)  # an irregular, non-convex surface
-    mesh = TriMesh.from_trimesh(tm)
+    mesh = MetricMesh.from_trimesh(tm)
     points = rng.uniform(-0.9, 0.9, size=(600, 3))
     fast = SurfaceQuery(mesh).closest(points)
     a, b, c = (mesh.vertices[mesh.faces[:, i]] for i in range(3))
@@ -66,15 +66,22 @@ def test_fast_point_to_surface_matches_brute_force():
 
 
 def test_surface_sampling_is_uniform_by_area():
-    mesh = TriMesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [3, 0, 0], [5, 0, 0], [3, 2, 0]], float),
+    mesh = MetricMesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [3, 0, 0], [5, 0, 0], [3, 2, 0]], float),
                    np.array([[0, 1, 2], [3, 4, 5]]))  # areas 0.5 and 2.0
-    s = sample_surface(mesh, 50_000, np.random.default_rng(0))
-    assert (s.face == 1).mean() == pytest.approx(0.8, abs=0.01)
-    np.testing.assert_allclose(s.normals, np.tile([0, 0, 1.0], (50_000, 1)))
-    with pytest.raises(ValueError, match="num_points"):
-        sample_surface(mesh, 0, np.random.default_rng(0))
+    for stratified in (False, True):
+        s = sample_surface(mesh.vertices, mesh.faces, 50_000, np.random.default_rng(0), stratified=stratified)
+        assert (s.face == 1).mean() == pytest.approx(0.8, abs=0.01 if not stratified else 1e-4)
+        np.testing.assert_allclose(s.normals, np.tile([0, 0, 1.0], (50_000, 1)))
+        assert s.area == pytest.approx(2.5 / 50_000)
+        # every point lies in its face (barycentric coordinates in [0, 1])
+        tri = mesh.vertices[mesh.faces[s.face]]
+        uv = np.linalg.solve(np.stack([tri[:, 1, :2] - tri[:, 0, :2], tri[:, 2, :2] - tri[:, 0, :2]], 2),
+                             (s.points[:, :2] - tri[:, 0, :2])[..., None])[..., 0]
+        assert (uv >= -1e-9).all() and (uv.sum(1) <= 1 + 1e-9).all()
+    with pytest.raises(ValueError, match="count"):
+        sample_surface(mesh.vertices, mesh.faces, 0, np.random.default_rng(0))
     with pytest.raises(ValueError, match="face indices"):
-        TriMesh(mesh.vertices, np.array([[0, 1, 9]]))
+        MetricMesh(mesh.vertices, np.array([[0, 1, 9]]))
 
 
 def test_alignment_inside_fraction_and_depth():
@@ -88,7 +95,7 @@ def test_alignment_inside_fraction_and_depth():
     # a square z = 0.6 whose vertices are all outside the unit sphere but whose surface cuts into it:
     # inside area pi (1 - 0.36) of 3 x 3, deepest point 0.4 m, and triangle pairs that cross
     a, h = 1.5, 0.6
-    square = TriMesh(np.array([[-a, -a, h], [a, -a, h], [a, a, h], [-a, a, h]]), np.array([[0, 1, 2], [0, 2, 3]]))
+    square = MetricMesh(np.array([[-a, -a, h], [a, -a, h], [a, a, h], [-a, a, h]]), np.array([[0, 1, 2], [0, 2, 3]]))
     cut = metrics(square, body)
     assert cut.vertices_inside_pct == 0.0
     assert cut.inside_pct == pytest.approx(100 * np.pi * (1 - h**2) / (2 * a) ** 2, rel=0.03)

@@ -7,11 +7,11 @@ Units and definitions are stated in the modules: :mod:`.image`, :mod:`.lpips`, :
 from bagdata.metrics.alignment import AlignmentMetrics, AlignmentScores, alignment_scores
 from bagdata.metrics.image import ImageMetrics, ImageScores, SSIMConfig, ViewScores, composite, psnr, ssim
 from bagdata.metrics.lpips import LPIPSMetric, LPIPSNet, load_alex, load_alex_shift_tolerant, resolve_weight_file
-from bagdata.metrics.shape import ShapeMetrics, ShapeScores, SurfaceQuery, TriMesh, sample_surface
+from bagdata.metrics.shape import MetricMesh, ShapeMetrics, ShapeScores, SurfaceQuery, TriMesh, sample_surface
 
 __all__ = [
     "AlignmentMetrics", "AlignmentScores", "alignment_scores", "ImageMetrics", "ImageScores", "SSIMConfig",
     "ViewScores", "composite", "psnr", "ssim", "LPIPSMetric", "LPIPSNet", "load_alex",
     "load_alex_shift_tolerant", "resolve_weight_file", "ShapeMetrics", "ShapeScores", "SurfaceQuery",
-    "TriMesh", "sample_surface",
+    "MetricMesh", "TriMesh", "sample_surface",
 ]

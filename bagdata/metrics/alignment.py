@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bagdata.metrics.shape import REPORT_SCALE, TriMesh
+from bagdata.metrics.shape import REPORT_SCALE, MetricMesh
 
 
 @dataclass(frozen=True)
@@ -68,14 +68,14 @@ class AlignmentMetrics:
         self.min_per_face = int(min_per_face)
         self.seed = int(seed)
 
-    def body_sdf(self, body: TriMesh):
+    def body_sdf(self, body: MetricMesh):
         """The body's :class:`bagdata.sdf.BodySDF` (build once, score many assets)."""
         from bagdata.sdf import BodySDF
 
         return BodySDF(body.vertices, body.faces, sign=self.sign, device=self.device)
 
-    def __call__(self, asset: TriMesh, body) -> AlignmentScores:
-        """asset: the asset mesh; body: a :class:`TriMesh` or a prepared ``body_sdf(...)``."""
-        sdf = self.body_sdf(body) if isinstance(body, TriMesh) else body
+    def __call__(self, asset: MetricMesh, body) -> AlignmentScores:
+        """asset: the asset mesh; body: a :class:`MetricMesh` or a prepared ``body_sdf(...)``."""
+        sdf = self.body_sdf(body) if isinstance(body, MetricMesh) else body
         return alignment_scores(asset.vertices, sdf, asset.faces, samples_per_m2=self.samples_per_m2,
                                 min_per_face=self.min_per_face, seed=self.seed)

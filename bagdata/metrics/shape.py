@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bagdata.geometry import SurfaceSamples, face_areas, face_normals, sample_surface  # noqa: F401 - re-exported
+
 logger = logging.getLogger(__name__)
 
 #: Factor from metres to the reported unit (centimetres), and that unit's name.
@@ -30,10 +32,11 @@ REPORT_UNIT = "cm"
 
 
 @dataclass(frozen=True, eq=False)
-class TriMesh:
-    """A triangle mesh: vertices (V, 3) float64 metres, world frame; faces (F, 3) int64.
+class MetricMesh:
+    """A mesh as the metrics score it: vertices (V, 3) float64 metres, world frame; faces (F, 3) int64.
 
-    Faces of zero area are dropped on construction (they carry no surface and no normal).
+    Checked on construction (finite, indices in range); faces of zero area are dropped (they carry
+    no surface and no normal). Build one from a ``trimesh.Trimesh`` with :meth:`from_trimesh`.
     """
 
     vertices: np.ndarray
@@ -56,7 +59,7 @@ class TriMesh:
         object.__setattr__(self, "faces", f[keep])
 
     @classmethod
-    def from_trimesh(cls, mesh) -> "TriMesh":
+    def from_trimesh(cls, mesh) -> "MetricMesh":
         """From a ``trimesh.Trimesh`` (a ``Scene`` is concatenated)."""
         import trimesh
 
@@ -65,42 +68,8 @@ class TriMesh:
         return cls(np.asarray(mesh.vertices), np.asarray(mesh.faces))
 
 
-def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Triangle areas (F,) in m^2 of ``vertices (V, 3)`` metres and ``faces (F, 3)``."""
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-
-
-def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Unit face normals (F, 3) (counter-clockwise winding; zero for degenerate faces)."""
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    n = np.cross(b - a, c - a)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-
-
-@dataclass(frozen=True, eq=False)
-class SurfaceSamples:
-    """Points on a surface: points (N, 3) metres, normals (N, 3) unit, face (N,) int64."""
-
-    points: np.ndarray
-    normals: np.ndarray
-    face: np.ndarray
-
-
-def sample_surface(mesh: TriMesh, num_points: int, rng: np.random.Generator) -> SurfaceSamples:
-    """``num_points`` points uniform by area on ``mesh``, with their faces' unit normals."""
-    if not isinstance(num_points, (int, np.integer)) or num_points <= 0:
-        raise ValueError(f"num_points must be a positive int, got {num_points!r}")
-    areas = face_areas(mesh.vertices, mesh.faces)
-    face = rng.choice(len(areas), size=int(num_points), p=areas / areas.sum())
-    u, v = rng.random(num_points), rng.random(num_points)
-    flip = u + v > 1.0
-    u[flip], v[flip] = 1.0 - u[flip], 1.0 - v[flip]
-    a, b, c = (mesh.vertices[mesh.faces[face, i]] for i in range(3))
-    points = a + u[:, None] * (b - a) + v[:, None] * (c - a)
-    normals = face_normals(mesh.vertices, mesh.faces)[face]
-    return SurfaceSamples(points=points, normals=normals, face=face.astype(np.int64))
+#: The former name of :class:`MetricMesh` (kept for existing imports).
+TriMesh = MetricMesh
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,7 +87,7 @@ class SurfaceQuery:
     mesh: the surface. device: Warp device ("cpu" or "cuda:0").
     """
 
-    def __init__(self, mesh: TriMesh, device: str = "cpu") -> None:
+    def __init__(self, mesh: MetricMesh, device: str = "cpu") -> None:
         from bagdata.metrics._warp_p2s import WarpMesh
 
         self.mesh = mesh
@@ -184,13 +153,14 @@ class ShapeMetrics:
         self.seed = int(seed)
         self.device = device
 
-    def surface(self, mesh: TriMesh, role: int) -> Surface:
+    def surface(self, mesh: MetricMesh, role: int) -> Surface:
         """Sample and index ``mesh``; role 0 = ground truth, 1 = prediction (selects the stream)."""
         rng = np.random.default_rng([self.seed, int(role)])
-        return Surface(sample_surface(mesh, self.num_points, rng), SurfaceQuery(mesh, self.device))
+        return Surface(sample_surface(mesh.vertices, mesh.faces, self.num_points, rng),
+                       SurfaceQuery(mesh, self.device))
 
     def score(self, pred: Surface, gt: Surface) -> ShapeScores:
         return shape_scores(gt.samples, pred.samples, gt.query, pred.query)
 
-    def __call__(self, pred: TriMesh, gt: TriMesh) -> ShapeScores:
+    def __call__(self, pred: MetricMesh, gt: MetricMesh) -> ShapeScores:
         return self.score(self.surface(pred, 1), self.surface(gt, 0))
