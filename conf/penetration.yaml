@@ -1,5 +1,5 @@
 # Asset-body / asset-asset penetration removal (bagdata.penetration) and its benchmark
-# (scripts/bench_penetration.py). Lengths in metres.
+# (scripts/bench_penetration.py, with +assets=makehuman). Lengths in metres.
 defaults:
   - body: anny
   - _self_
@@ -53,16 +53,20 @@ resolver:
     tolerance: 1.0e-6
     check_every: 10
     device: cpu
-bench:
-  assets_dir: ../shared/assets/makehuman   # the CC0 MakeHuman folder (relative to the working directory)
-  assets: [clothes/male_casualsuit01, clothes/female_sportsuit01, clothes/shoes01, hair/short02, hair/bob01]
+bench:                       # scripts/bench_penetration.py and scripts/bench_retarget.py (the asset folder: assets.dir)
+  assets: all                # folder entries (clothes/<name>, hair/<name>) or all: every clothes and hair item
   outfits:                   # two-layer outfits per body, inner to outer (helper/*: anny's base-mesh helper shells)
+    - [helper/tights, clothes/female_sportsuit01]
     - [helper/tights, clothes/male_casualsuit01]
     - [hair/short02, clothes/fedora01]
-  num_bodies: 20
+  num_bodies: 20             # thin, heavy, heavy-muscular, thin-frail, then sampled (scripts/bench_bodies.py)
   seed: 0
+  asset: clothes/female_sportsuit01   # the before/after render: this asset ...
+  body: heavy                # ... on this body (index or name)
+  picture: ${bench.out_dir}/before_after.png   # null: no render
+  picture_resolution: 320    # pixels per view
+  builtin: false             # bench_retarget.py: also the built-in procedural garments
   out_dir: out/penetration
-  picture: true
   cold_compile: false        # true: compile the kernels into an empty cache to time a first run
 hydra:
   run:

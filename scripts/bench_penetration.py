@@ -1,14 +1,26 @@
-"""Benchmark the penetration solver on MakeHuman assets retargeted onto sampled anny bodies.
+"""Benchmark the penetration solver on MakeHuman assets retargeted onto anny bodies.
 
-    python scripts/bench_penetration.py [hydra overrides, e.g. bench.num_bodies=4]
+    python scripts/bench_penetration.py [hydra overrides]
+    python scripts/bench_penetration.py bench.num_bodies=4 'bench.assets=[clothes/female_sportsuit01]'
+    python scripts/bench_penetration.py assets.dir=/path/to/makehuman bench.asset=clothes/female_sportsuit01 bench.body=heavy
 
-Composes conf/penetration.yaml (with ``+assets=makehuman`` for the retargeter), samples
-``bench.num_bodies`` bodies (the first two forced thin and heavy), retargets every
-``bench.assets`` entry onto each, solves each asset alone and one two-layer outfit per body
-(``bench.outfit``, inner to outer), and prints the figures of the issue: vertices inside before and
-after, deepest vertex after, median displacement of vertices that were not penetrating,
-self-intersecting triangle pairs before/after, seconds per asset (warm kernels) and the kernel
-compilation time apart (``bench.cold_compile=true`` compiles into an empty cache to time a first run). Writes a before/after picture to ``bench.out_dir``.
+Composes conf/penetration.yaml with ``+assets=makehuman`` (the asset folder is ``assets.dir``, as
+for bag-build and scripts/bench_retarget.py), builds ``bench.num_bodies`` bodies
+(scripts/bench_bodies.py: thin, heavy, heavy-muscular, thin-frail, then sampled with
+``bench.seed``; the same bodies as scripts/bench_retarget.py), retargets every ``bench.assets``
+entry (``all``: every clothes and hair item of the folder) onto each, solves each asset alone and
+the two-layer ``bench.outfits`` on each body, and prints per solve and in a summary, against the
+goals of the issue:
+
+- the surface figures after the solve (:func:`bagdata.penetration.surface_figures`, samples laid
+  out independently of the solver's): deepest surface sample inside the body, body-cloth
+  triangle pairs that intersect, share of the area inside;
+- for the outfits, the inner layer's surface sticking out of its covering layer;
+- the median displacement of the cloth that was clear, each layer's area and edge-length change;
+- seconds per asset with warm kernels (compilation timed apart).
+
+Writes a lit before/after render (body and cloth, zoomed on the asset) of ``bench.asset`` on
+``bench.body`` (index or name) to ``bench.picture``.
 """
 
 from __future__ import annotations
@@ -19,17 +31,25 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
-from bagdata.assets.makehuman import base_mesh_path, load_makehuman_asset, read_base_mesh, read_obj_groups
-from bagdata.body.sampling import sample_bodies
-from bagdata.penetration.resolver import LayerInput, compile_kernels
-from bagdata.penetration.picture import before_after_picture
-from bagdata.sdf import BodySDF
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_bodies import bench_bodies, body_index, body_names  # noqa: E402
+
+from bagdata.assets.makehuman import base_mesh_path, load_makehuman_asset, read_base_mesh, read_obj_groups  # noqa: E402
+from bagdata.penetration import LayerInput, compile_kernels  # noqa: E402
+from bagdata.penetration.picture import before_after_render  # noqa: E402
+from bagdata.sdf import BodySDF  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
+GOALS = {"depth_mm": 1.0, "pairs": 0, "disp_clear_mm": 1.0, "area_pct": 2.0, "max_s": 10.0, "median_s": 2.0}
+
+
+def folder_entries(folder: Path) -> list[str]:
+    """Every ``clothes/<name>`` and ``hair/<name>`` folder holding a ``.mhclo`` file."""
+    return sorted(f"{kind}/{d.name}" for kind in ("clothes", "hair") if (folder / kind).is_dir()
+                  for d in (folder / kind).iterdir() if d.is_dir() and any(d.glob("*.mhclo")))
 
 
 def load_assets(entries, folder: Path) -> dict:
@@ -39,16 +59,17 @@ def load_assets(entries, folder: Path) -> dict:
     for entry in entries:
         if entry.startswith("helper/"):
             continue
-        mhclo = next((folder / entry).glob("*.mhclo"))
-        out[entry] = load_makehuman_asset(mhclo, base, folder_kind=Path(entry).parts[0])
+        found = sorted((folder / entry).glob("*.mhclo"))
+        if not found:
+            raise ValueError(f"bench asset {entry!r}: no .mhclo file in {folder / entry}")
+        out[entry] = load_makehuman_asset(found[0], base, folder_kind=Path(entry).parts[0])
     return out
 
 
 def helper_shell(name: str) -> tuple[np.ndarray, np.ndarray]:
     """Vertex indices (K,) into the anny/hm08 mesh and faces (F, 3) on them of a base-mesh helper
     group, e.g. ``tights`` (the ``helper-tights`` shell that MakeHuman suits are registered to)."""
-    faces = read_obj_groups(base_mesh_path())
-    _, all_faces, groups = faces
+    _, all_faces, groups = read_obj_groups(base_mesh_path())
     f = all_faces[groups[f"helper-{name}"]]
     used = np.unique(f)
     remap = np.full(all_faces.max() + 1, -1, dtype=np.int64)
@@ -56,61 +77,62 @@ def helper_shell(name: str) -> tuple[np.ndarray, np.ndarray]:
     return used, remap[f]
 
 
-def bodies_with_extremes(model, cfg) -> torch.Tensor:
-    params = sample_bodies(model, instantiate(cfg.body.shape_sampler), instantiate(cfg.body.pose_sampler),
-                           cfg.bench.num_bodies, cfg.bench.seed)
-    shape = torch.tensor([p.shape for p in params], dtype=model.dtype)
-    lam = torch.tensor([p.arm_lambda for p in params], dtype=model.dtype)
-    w = model.shape_labels.index("weight")
-    if shape.shape[0] >= 2:
-        shape[0, w], shape[1, w] = 0.0, 1.0  # thin and heavy
-    return model.forward(shape, lam)
+def _row(rep) -> str:
+    a, b = rep.surface_before, rep.surface_after
+    return (f"surface inside {a.area_inside_fraction:7.3%} -> {b.area_inside_fraction:6.3%}  depth "
+            f"{1e3 * a.max_depth:5.2f} -> {1e3 * b.max_depth:5.3f} mm  pairs {a.intersecting_pairs:4d} -> "
+            f"{b.intersecting_pairs:3d}  disp(clear) med {1e3 * rep.disp_median_clear:5.3f} mm  area "
+            f"{100 * rep.area_change:+6.2f} %  edge med {100 * rep.edge_change_median:5.2f} % max "
+            f"{100 * rep.edge_change_max:6.1f} %  lift {1e3 * rep.lift:4.1f} mm  self-x {rep.self_intersections_before}"
+            f"->{rep.self_intersections_after}  {'ok' if rep.converged else 'NOT CLEAR'}  {rep.seconds:5.2f} s")
 
 
 def main(overrides: list[str]) -> None:
     logging.basicConfig(level=logging.WARNING)
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
         cfg = compose("penetration", overrides=["+assets=makehuman", *overrides])
-    if cfg.bench.cold_compile:  # measure a first run: compile into a fresh, empty kernel cache
+    bench = cfg.bench
+    if bench.cold_compile:  # measure a first run: compile into a fresh, empty kernel cache
         import tempfile
 
         import warp as wp
 
         wp.config.kernel_cache_dir = tempfile.mkdtemp(prefix="warp_cold_")
     compile_s = compile_kernels(cfg.resolver.solver.device)
-    print(f"kernel compilation ({'cold, empty cache' if cfg.bench.cold_compile else 'cache load'}): {compile_s:.2f} s")
+    print(f"kernel compilation ({'cold, empty cache' if bench.cold_compile else 'cache load'}): {compile_s:.2f} s")
+    folder = Path(cfg.assets.dir)
+    folder = folder if folder.is_absolute() else (REPO / folder)
+    if not folder.is_dir():
+        raise ValueError(f"assets.dir={cfg.assets.dir!r}: no such folder ({folder})")
+    entries = folder_entries(folder) if bench.assets in ("all", None) else list(bench.assets)
+    outfits = [list(o) for o in bench.outfits]
     model = instantiate(cfg.body.model)
     retargeter = instantiate(cfg.assets.retargeter)(body_model=model)
     resolver = instantiate(cfg.resolver)
-    folder = Path(cfg.bench.assets_dir)
-    folder = folder if folder.is_absolute() else (Path.cwd() / folder)
-    outfits = [list(o) for o in cfg.bench.outfits]
-    library = load_assets(list(dict.fromkeys([*cfg.bench.assets, *(e for o in outfits for e in o)])), folder)
+    wanted = list(dict.fromkeys([*entries, *(e for o in outfits for e in o),
+                                 *([bench.asset] if bench.picture else [])]))
+    library = load_assets(wanted, folder)
     helpers = {e: helper_shell(e.split("/", 1)[1]) for o in outfits for e in o if e.startswith("helper/")}
-    assets = [library[e] for e in cfg.bench.assets]
-    bindings = {a.id: retargeter.bind(a) for a in library.values()}
-    bodies = bodies_with_extremes(model, cfg)
-    rows = []
-    pair_rows = []
-    picture_case = None
-    n = bodies.vertices.shape[0]
-    for b in range(n):
+    bindings = {e: retargeter.bind(a) for e, a in library.items()}
+    bodies = bench_bodies(model, cfg.body, bench.num_bodies, bench.seed)
+    names = body_names(bench.num_bodies)
+    pic_body = body_index(bench.body, bench.num_bodies) if bench.picture else -1
+    print(f"{len(entries)} assets x {len(names)} bodies ({', '.join(names[:4])}, ...), {len(outfits)} outfits; "
+          f"assets.dir={folder}")
+    rows, outfit_rows, picture = [], [], None
+    for b in range(len(names)):
         sdf = BodySDF.from_body(bodies, b)
-        posed = {a.id: retargeter.retarget(bindings[a.id], bodies, b, quality=False) for a in library.values()}
-        for a in assets:
-            layer = LayerInput(a.id, posed[a.id].vertices, posed[a.id].faces)
+        posed = {e: retargeter.retarget(bindings[e], bodies, b, quality=False) for e in library}
+        for e in entries:
+            layer = LayerInput(e, posed[e].vertices, posed[e].faces)
             t0 = time.perf_counter()
             res = resolver.resolve(sdf, [layer])
+            seconds = time.perf_counter() - t0
             rep = res.layers[0]
-            rows.append((a.id, b, rep, time.perf_counter() - t0))
-            if picture_case is None or rep.inside_before > picture_case[3].inside_before:
-                if a.category != "hair" or picture_case is None:
-                    picture_case = (b, layer, res.vertices[0], rep)
-            print(f"body {b:2d} {a.id:32s} inside {rep.inside_before:7.2%} -> {rep.inside_after:6.2%}  "
-                  f"depth {1e3 * rep.max_depth_before:5.1f} -> {1e3 * rep.max_depth_after:4.2f} mm  "
-                  f"disp(clear) med {1e3 * rep.disp_median_clear:5.3f} mm  "
-                  f"self-x {rep.self_intersections_before}->{rep.self_intersections_after}  "
-                  f"it {rep.iterations:3d}  {rows[-1][3]:5.2f} s", flush=True)
+            rows.append((e, b, rep, seconds))
+            print(f"{names[b]:15s} {e:32s} {_row(rep)}", flush=True)
+            if b == pic_body and e == bench.asset:
+                picture = (layer, res.vertices[0], rep)
         for outfit in outfits:
             layers = []
             for e in outfit:
@@ -118,51 +140,85 @@ def main(overrides: list[str]) -> None:
                     idx, hf = helpers[e]
                     layers.append(LayerInput(e, bodies.vertices[b, idx].numpy().astype(np.float64), hf))
                 else:
-                    r = posed[library[e].id]
-                    layers.append(LayerInput(library[e].id, r.vertices, r.faces))
+                    layers.append(LayerInput(e, posed[e].vertices, posed[e].faces))
+            t0 = time.perf_counter()
             res = resolver.resolve(sdf, layers)
+            seconds = time.perf_counter() - t0
+            outfit_rows.append((tuple(outfit), b, res, seconds))
+            for rep in res.layers:
+                print(f"{names[b]:15s} outfit layer {rep.name:25s} {_row(rep)}", flush=True)
             for p in res.pairs:
-                pair_rows.append((b, p, res.layers))
-                print(f"body {b:2d} outfit {p.inner} under {p.outer}: inner vertices outside the covering outer "
-                      f"layer (> {1e3 * p.tolerance:.0f} mm) {p.outside_before} -> {p.outside_after} of {p.covered}; "
-                      + "; ".join(f"{r.name} inside {r.inside_before:.2%}->{r.inside_after:.2%} self-x "
-                                  f"{r.self_intersections_before}->{r.self_intersections_after}" for r in res.layers))
-    summarise(rows, pair_rows, compile_s, n)
-    if cfg.bench.picture and picture_case is not None:
-        out_dir = Path(cfg.bench.out_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        b, layer, after, rep = picture_case
-        sdf = BodySDF.from_body(bodies, b)
-        path = before_after_picture(out_dir / "before_after.png", sdf, layer.vertices, after, title=f"{layer.name}, body {b}")
+                s0, s1 = p.surface_before, p.surface_after
+                print(f"{names[b]:15s} outfit {p.inner} under {p.outer}: inner surface outside the outer "
+                      f"(> {1e3 * p.tolerance:.0f} mm) {s0.area_outside_fraction:.3%} -> {s1.area_outside_fraction:.3%}"
+                      f", farthest {1e3 * s1.max_outside:.2f} mm, crossing pairs {s0.intersecting_pairs} -> "
+                      f"{s1.intersecting_pairs}; vertices outside {p.outside_before} -> {p.outside_after}; "
+                      f"{seconds:.2f} s", flush=True)
+    summarise(rows, outfit_rows, compile_s, names)
+    if picture is not None:
+        layer, after, rep = picture
+        b = pic_body
+        s0, s1 = rep.surface_before, rep.surface_after
+        path = before_after_render(
+            bench.picture, bodies.vertices[b].numpy(), np.asarray(bodies.skin_faces), [layer.faces],
+            [layer.vertices], [after], title=f"{layer.name} on the {names[b]} body (anny)",
+            labels=(f"before: {s0.area_inside_fraction:.2%} of the surface inside the body, deepest "
+                    f"{1e3 * s0.max_depth:.1f} mm, {s0.intersecting_pairs} crossing triangle pairs",
+                    f"after: {s1.area_inside_fraction:.2%} inside, deepest {1e3 * s1.max_depth:.2f} mm, "
+                    f"{s1.intersecting_pairs} crossing pairs; area {100 * rep.area_change:+.2f} %"),
+            resolution=int(bench.picture_resolution))
         print(f"picture: {path}")
 
 
-def summarise(rows, pair_rows, compile_s: float, n_bodies: int) -> None:
-    print(f"\n== summary: {n_bodies} bodies, machine shared (2 cores), kernels warm; compile {compile_s:.2f} s apart ==")
+def summarise(rows, outfit_rows, compile_s: float, names: list[str]) -> None:
+    print(f"\n== summary: {len(names)} bodies, kernels warm (compile/cache load {compile_s:.2f} s apart) ==")
     ids = sorted({r[0] for r in rows})
     for i in ids + ["ALL"]:
         rs = [r for r in rows if i in ("ALL", r[0])]
+        if not rs:
+            continue
         reps = [r[2] for r in rs]
         secs = np.array([r[3] for r in rs])
-        print(f"{i:32s} n={len(rs):3d} inside before {np.mean([r.inside_before for r in reps]):7.2%} "
-              f"after {np.mean([r.inside_after for r in reps]):6.3%} | max depth after "
-              f"{1e3 * max(r.max_depth_after for r in reps):.3f} mm | median disp(clear) worst "
-              f"{1e3 * max(r.disp_median_clear for r in reps):.3f} mm | self-x grew in "
-              f"{sum(r.self_intersections_after > r.self_intersections_before for r in reps)} (pairs "
-              f"{sum(r.self_intersections_before for r in reps)}->{sum(r.self_intersections_after for r in reps)}, "
-              f"worst +{max(r.self_intersections_after - r.self_intersections_before for r in reps)}) | "
-              f"s/asset median {np.median(secs):.2f} max {secs.max():.2f} | proxy s {np.median([r.proxy_seconds for r in reps]):.2f}"
-              f" solve s {np.median([r.solve_seconds for r in reps]):.2f} | iters med {np.median([r.iterations for r in reps]):.0f}")
-    for key in sorted({(p.inner, p.outer) for _, p, _ in pair_rows}):
-        ps = [p for _, p, _ in pair_rows if (p.inner, p.outer) == key]
-        lays = [la for _, p, la in pair_rows if (p.inner, p.outer) == key]
-        print(f"two-layer outfit {key[0]} under {key[1]}: {len(ps)} bodies, inner vertices outside the covering "
-              f"outer layer (> 1 mm) before {sum(p.outside_before for p in ps)} -> after {sum(p.outside_after for p in ps)}"
-              f" (worst body {max(p.outside_after for p in ps)}); max depth after "
-              f"{1e3 * max(r.max_depth_after for la in lays for r in la):.3f} mm; self-x per layer "
-              + ", ".join(f"{la_[k].name} {sum(la[k].self_intersections_before for la in lays)}->"
-                          f"{sum(la[k].self_intersections_after for la in lays)}" for la_ in lays[:1] for k in range(len(la_)))
-              + f"; s/outfit median {np.median([sum(r.seconds for r in la) for la in lays]):.2f}")
+        print(f"{i:32s} n={len(rs):3d} depth after max {1e3 * max(r.surface_after.max_depth for r in reps):6.3f} mm | "
+              f"pairs after {sum(r.surface_after.intersecting_pairs for r in reps):3d} | area inside after max "
+              f"{max(r.surface_after.area_inside_fraction for r in reps):.4%} | disp(clear) median "
+              f"{1e3 * np.median([r.disp_median_clear for r in reps]):.3f} worst {1e3 * max(r.disp_median_clear for r in reps):.3f} mm"
+              f" | |area| max {100 * max(abs(r.area_change) for r in reps):.2f} % | edge med "
+              f"{100 * np.median([r.edge_change_median for r in reps]):.2f} % | not clear "
+              f"{sum(not r.converged for r in reps)} | s median {np.median(secs):.2f} max {secs.max():.2f}")
+    for key in sorted({o[0] for o in outfit_rows}):
+        os_ = [o for o in outfit_rows if o[0] == key]
+        pairs = [p for o in os_ for p in o[2].pairs]
+        lays = [la for o in os_ for la in o[2].layers]
+        print(f"outfit {' + '.join(key)}: {len(os_)} bodies | inner surface outside the outer after: max "
+              f"{max(p.surface_after.area_outside_fraction for p in pairs):.4%}, farthest "
+              f"{1e3 * max(p.surface_after.max_outside for p in pairs):.2f} mm, crossing pairs "
+              f"{sum(p.surface_after.intersecting_pairs for p in pairs)} | depth after max "
+              f"{1e3 * max(r.surface_after.max_depth for r in lays):.3f} mm, body pairs "
+              f"{sum(r.surface_after.intersecting_pairs for r in lays)} | |area| max "
+              f"{100 * max(abs(r.area_change) for r in lays):.2f} % | lift "
+              + ", ".join(f"{la.name} {1e3 * np.median([r.lift for r in lays if r.name == la.name]):.1f} mm"
+                          for la in os_[0][2].layers)
+              + f" | s median {np.median([o[3] for o in os_]):.2f} max {max(o[3] for o in os_):.2f}")
+    reps = [r[2] for r in rows] + [la for o in outfit_rows for la in o[2].layers]
+    secs = np.array([r[3] for r in rows])
+    pairs = [p for o in outfit_rows for p in o[2].pairs]
+    checks = [
+        ("no surface sample > 1 mm inside the body", 1e3 * max(r.surface_after.max_depth for r in reps), "mm",
+         GOALS["depth_mm"]),
+        ("intersecting body-cloth triangle pairs", sum(r.surface_after.intersecting_pairs for r in reps), "",
+         GOALS["pairs"]),
+        ("inner surface outside its covering layer (area share, %)",
+         100 * max((p.surface_after.area_outside_fraction for p in pairs), default=0.0), "%", 0.0),
+        ("median displacement of clear cloth (median over solves)",
+         1e3 * np.median([r.disp_median_clear for r in reps]), "mm", GOALS["disp_clear_mm"]),
+        ("layer area change, worst", 100 * max(abs(r.area_change) for r in reps), "%", GOALS["area_pct"]),
+        ("seconds per asset, worst", float(secs.max()), "s", GOALS["max_s"]),
+        ("seconds per asset, median", float(np.median(secs)), "s", GOALS["median_s"]),
+    ]
+    print("\n== goals ==")
+    for label, value, unit, goal in checks:
+        print(f"{'MET ' if value <= goal else 'MISS'} {label}: {value:.3f} {unit} (goal <= {goal})")
 
 
 if __name__ == "__main__":

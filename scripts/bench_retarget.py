@@ -4,13 +4,17 @@ Prints, per asset, the fraction of vertices inside the body (median and worst ov
 the deepest penetration and the mean offset change, then the time to bind (once per asset) and
 milliseconds per asset per body to retarget (with and without the signed-distance quality).
 
-    python scripts/bench_retarget.py --bodies 20 --select suit
-    python scripts/bench_retarget.py --select all --override assets.retargeter.clearance=0
+    python scripts/bench_retarget.py bench.num_bodies=20 'bench.assets=[clothes/female_sportsuit01]'
+    python scripts/bench_retarget.py assets.dir=/path/to/makehuman assets.retargeter.clearance=0
+
+Hydra overrides of conf/penetration.yaml with ``+assets=makehuman``, as scripts/bench_penetration.py:
+the same bodies for the same ``bench.num_bodies`` and ``bench.seed`` (scripts/bench_bodies.py), the
+asset folder ``assets.dir``, the assets ``bench.assets`` (``all``: every clothes and hair item),
+``bench.builtin=true`` adds the built-in procedural garments.
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import sys
 import time
@@ -21,55 +25,35 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_bodies import bench_bodies  # noqa: E402
+from bench_penetration import folder_entries, load_assets  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 
 
-def extreme_shapes(model) -> torch.Tensor:
-    """Thin, heavy, heavy-and-muscular and thin-and-frail bodies (the rest of the phenotypes 0.5)."""
-    lab = model.shape_labels
-    out = model.default_shape().repeat(4, 1).clone()
-    for row, (weight, muscle) in enumerate([(0.0, 0.5), (1.0, 0.5), (1.0, 1.0), (0.0, 0.0)]):
-        out[row, lab.index("weight")] = weight
-        out[row, lab.index("muscle")] = muscle
-    return out
-
-
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--bodies", type=int, default=20, help="bodies in all (4 of them thin/heavy extremes)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--select", default="suit", help="category to run (suit, hair, shoes, hat, ...) or 'all'")
-    ap.add_argument("--builtin", action="store_true", help="also run the built-in garments")
-    ap.add_argument("--override", action="append", default=[], help="Hydra override for conf/assets/makehuman.yaml")
-    args = ap.parse_args(argv)
+def main(overrides: list[str]) -> None:
     logging.basicConfig(level=logging.WARNING)
-
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
-        body_cfg = compose("bodies")
-        asset_cfg = compose("assets/makehuman", args.override)
+        cfg = compose("penetration", overrides=["+assets=makehuman", *overrides])
         builtin_cfg = compose("assets/builtin")
-    model = instantiate(body_cfg.body.model)
-    library = instantiate(asset_cfg.assets.library)
-    if args.builtin:
-        library = library.merged(instantiate(builtin_cfg.assets.library, builtin={"body_model": model}))
-    retargeter = instantiate(asset_cfg.assets.retargeter)(body_model=model)
-
-    from bagdata.body.sampling import sample_bodies
-
-    n_sampled = max(args.bodies - 4, 0)
-    params = sample_bodies(model, instantiate(body_cfg.body.shape_sampler), instantiate(body_cfg.body.pose_sampler),
-                           n_sampled, seed=args.seed)
-    shapes = torch.cat([torch.tensor([p.shape for p in params], dtype=torch.float64).reshape(-1, model.num_shape),
-                        extreme_shapes(model)])[: args.bodies]
-    gen = torch.Generator().manual_seed(args.seed + 1)
-    lam = torch.cat([torch.tensor([p.arm_lambda for p in params], dtype=torch.float64),
-                     torch.rand(4, generator=gen, dtype=torch.float64)])[: args.bodies]
-    with torch.no_grad():
-        bodies = model.forward(shapes, lam)
+    bench = cfg.bench
+    model = instantiate(cfg.body.model)
+    folder = Path(cfg.assets.dir)
+    folder = folder if folder.is_absolute() else (REPO / folder)
+    if not folder.is_dir():
+        raise ValueError(f"assets.dir={cfg.assets.dir!r}: no such folder ({folder})")
+    entries = folder_entries(folder) if bench.assets in ("all", None) else list(bench.assets)
+    library = list(load_assets(entries, folder).values())
+    if bench.builtin:
+        library += list(instantiate(builtin_cfg.assets.library, builtin={"body_model": model}))
+    retargeter = instantiate(cfg.assets.retargeter)(body_model=model)
+    bodies = bench_bodies(model, cfg.body, bench.num_bodies, bench.seed)
     nb = bodies.vertices.shape[0]
-
-    assets = [a for a in library if args.select == "all" or a.category == args.select or a.id.startswith("builtin/")]
-    print(f"{len(assets)} assets x {nb} anny bodies (4 thin/heavy extremes), overrides {args.override or 'none'}")
+    overrides = overrides or ["none"]
+    assets = library
+    print(f"{len(assets)} assets x {nb} anny bodies (thin, heavy, heavy-muscular, thin-frail first), "
+          f"overrides {' '.join(overrides)}")
     print(f"{'asset':34s} {'verts':>6s} {'in% med':>8s} {'in% max':>8s} {'depth mm':>9s} {'offs mm':>8s} "
           f"{'bind ms':>8s} {'ms/body':>8s} {'+quality':>9s}")
     all_med, all_max, pooled, t_plain, t_quality = [], [], [], [], []
