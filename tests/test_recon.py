@@ -15,7 +15,7 @@ from bagdata import conventions as C
 from bagdata.fit.targets import coverage_masks, silhouette_iou
 from bagdata.raycast import cast_view
 from bagdata.recon import ExternalMesh, Hunyuan3DMV, ReconMesh, VisualHull, align_to_views, as_views
-from bagdata.recon.visual_hull import carve, voxel_centres
+from bagdata.recon.visual_hull import carve, round_cross_sections, voxel_centres
 from conftest import compose
 
 LIFT = np.array([0.0, 0.85, 0.0])  # raw MakeHuman .obj (decimetres, origin near the hips) -> soles near y = 0
@@ -47,6 +47,46 @@ def test_carve_box_matches_voxel_oracle():
     oracle = inside[0][:, None, None] & inside[1][None, :, None] & inside[2][None, None, :]
     assert occ.shape == (64, 64, 64) and occ.sum() > 1000
     assert np.array_equal(occ, oracle)
+
+
+def _naive_carve(masks, g):
+    """Every voxel centre projected into every view (the definition of the hull, no shortcut)."""
+    x, y, z = voxel_centres(g)
+    pts = np.stack(np.meshgrid(x, y, z, indexing="ij"), -1)
+    keep = np.ones((g, g, g), dtype=bool)
+    res = masks.shape[1]
+    for v in range(4):
+        col, row, _ = C.project(pts, v, res)
+        ci, ri = np.floor(col).astype(int), np.floor(row).astype(int)
+        ok = (ci >= 0) & (ci < res) & (ri >= 0) & (ri < res)
+        hit = np.zeros_like(keep)
+        hit[ok] = masks[v][ri[ok], ci[ok]]
+        keep &= hit
+    return keep
+
+
+@pytest.mark.parametrize("g", [48, 64])  # no voxel centre on a pixel edge (a float tie either way)
+def test_separable_carve_equals_per_voxel_projection(g):
+    rng = np.random.default_rng(0)
+    masks = rng.random((4, 40, 40)) > 0.3  # any silhouettes, grid and view sizes unrelated
+    assert np.array_equal(carve(masks, g), _naive_carve(masks, g))
+
+
+def test_round_cross_sections_of_a_cylinder_keep_its_silhouettes():
+    cyl = trimesh.creation.cylinder(radius=0.2, height=0.8, sections=128)
+    cyl.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, (1, 0, 0)))  # axis along y
+    cyl.apply_translation((0.05, 1.0, -0.1))
+    g = 96
+    masks = np.stack([cast_view(cyl.vertices, cyl.faces, v, g).mask for v in range(4)])
+    box = carve(masks, g)
+    round_ = round_cross_sections(box, 2.0)
+    voxel = (2 * C.RIG_HALF_EXTENT / g) ** 3
+    assert box.sum() * voxel == pytest.approx(0.8 * 0.4 * 0.4, rel=0.1)  # the hull of a cylinder is a box
+    assert round_.sum() * voxel == pytest.approx(cyl.volume, rel=0.1)  # rounded: the cylinder
+    assert np.array_equal(carve(masks, g) & round_, round_)
+    for axis in (0, 2):  # every silhouette pixel of the box survives (the views see the same outline)
+        assert np.array_equal(box.any(axis), round_.any(axis))
+    assert np.array_equal(round_cross_sections(box, 200.0), box)  # a large exponent gives the box back
 
 
 def test_visual_hull_of_a_box_is_the_box_with_view_colours():

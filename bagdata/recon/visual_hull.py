@@ -15,7 +15,6 @@ import logging
 import numpy as np
 import trimesh
 from skimage.measure import marching_cubes
-from tqdm import tqdm
 
 from bagdata import conventions as C
 from bagdata.raycast import cast_view
@@ -33,47 +32,102 @@ def voxel_centres(grid_resolution: int) -> np.ndarray:
     return np.asarray(C.RIG_CENTER, dtype=np.float64)[:, None] + offsets[None, :]
 
 
-def carve(masks: np.ndarray, grid_resolution: int, slab: int = 8, progress: bool = False) -> np.ndarray:
+def _view_lookup(masks: np.ndarray, view: int, axes: np.ndarray, along: int) -> np.ndarray:
+    """Silhouette ``view`` sampled at the voxel centres of one horizontal axis (``along``: 0 = x,
+    2 = z) and every height: ``(G, G)`` bool ``[i_along, iy]`` (False outside the view)."""
+    res = masks.shape[1]
+    g = axes.shape[1]
+    pts = np.zeros((g, g, 3))
+    pts[..., along] = axes[along][:, None]
+    pts[..., 1] = axes[1][None, :]
+    col, row, _ = C.project(pts, view, res)
+    ci, ri = np.floor(col).astype(np.int64), np.floor(row).astype(np.int64)
+    inside = (ci >= 0) & (ci < res) & (ri >= 0) & (ri < res)
+    hit = np.zeros((g, g), dtype=bool)
+    hit[inside] = masks[view][ri[inside], ci[inside]]
+    return hit
+
+
+def carve(masks: np.ndarray, grid_resolution: int) -> np.ndarray:
     """Occupancy of the visual hull.
 
     masks: (4, H, W) bool silhouettes in VIEW_NAMES order; grid_resolution: G voxels per axis.
-    Returns (G, G, G) bool indexed ``[ix, iy, iz]`` over :func:`voxel_centres`.
+    Returns (G, G, G) bool indexed ``[ix, iy, iz]`` over :func:`voxel_centres`. The rig's views
+    look along the world axes (azimuths 0/90/180/270), so a voxel centre's pixel in the front and
+    back views depends on (x, y) only and in the side views on (z, y) only: the hull is the product
+    of two (G, G) lookups.
     """
     masks = np.asarray(masks, dtype=bool)
     if masks.ndim != 3 or masks.shape[0] != 4 or masks.shape[1] != masks.shape[2]:
         raise ValueError(f"masks must be (4, H, H), got shape {masks.shape}")
-    res = masks.shape[1]
+    for view in range(4):  # the separable product needs axis-aligned views
+        axis = np.abs(C.view_rotation(view)[2])
+        if not np.isclose(axis.max(), 1.0) or np.isclose(axis[1], 1.0):
+            raise ValueError(f"view {view} does not look along a horizontal world axis")
     axes = voxel_centres(grid_resolution)
-    g = grid_resolution
-    occ = np.zeros((g, g, g), dtype=bool)
-    xs, zs = np.meshgrid(axes[0], axes[2], indexing="ij")  # (G, G)
-    for y0 in tqdm(range(0, g, slab), desc="carving", disable=not progress):
-        ys = axes[1][y0 : y0 + slab]
-        pts = np.empty((len(ys), g, g, 3))
-        pts[..., 0], pts[..., 1], pts[..., 2] = xs[None], ys[:, None, None], zs[None]
-        keep = np.ones(pts.shape[:-1], dtype=bool)
-        for view in range(4):
-            col, row, _ = C.project(pts, view, res)
-            ci, ri = np.floor(col).astype(np.int64), np.floor(row).astype(np.int64)
-            inside = (ci >= 0) & (ci < res) & (ri >= 0) & (ri < res)
-            hit = np.zeros_like(keep)
-            hit[inside] = masks[view][ri[inside], ci[inside]]
-            keep &= hit
-        occ[:, y0 : y0 + slab, :] = keep.transpose(1, 0, 2)
-    return occ
+    xy = _view_lookup(masks, 0, axes, 0) & _view_lookup(masks, 2, axes, 0)  # front, back: (x, y)
+    zy = _view_lookup(masks, 1, axes, 2) & _view_lookup(masks, 3, axes, 2)  # left, right: (z, y)
+    return xy[:, :, None] & zy.T[None, :, :]
 
 
-def occupancy_to_mesh(occ: np.ndarray, min_component_fraction: float) -> trimesh.Trimesh:
+def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Runs of True along the last axis of ``mask (..., G)``: each element's run centre and half
+    length (voxel units, half = 0.5 for a run of one) -> two ``(..., G)`` float arrays (0 outside runs)."""
+    g = mask.shape[-1]
+    idx = np.arange(g)
+    m = mask.astype(np.int8)
+    starts = np.diff(np.concatenate([np.zeros(mask.shape[:-1] + (1,), np.int8), m], -1), axis=-1) == 1
+    ends = np.diff(np.concatenate([m, np.zeros(mask.shape[:-1] + (1,), np.int8)], -1), axis=-1) == -1
+    start = np.maximum.accumulate(np.where(starts, idx, 0), axis=-1)  # last start at or before i
+    end_rev = np.where(ends, idx, g)[..., ::-1]
+    end = np.minimum.accumulate(end_rev, axis=-1)[..., ::-1]  # first end at or after i
+    centre = np.where(mask, 0.5 * (start + end), 0.0)
+    half = np.where(mask, 0.5 * (end - start + 1), 0.0)
+    return centre, half
+
+
+def round_cross_sections(occ: np.ndarray, exponent: float) -> np.ndarray:
+    """Round the box-like cross-sections of a four-view hull.
+
+    The hull of the rig's axis views is, in every horizontal slice, a product of x runs (front and
+    back) and z runs (left and right): unions of rectangles. Each rectangle is replaced by its
+    inscribed superellipse ``|dx / hx|^p + |dz / hz|^p <= 1`` (p = ``exponent``; 2 an ellipse, large
+    p back to the box), which keeps every silhouette (each run still reaches its ends) and removes
+    the corners no view saw. occ: (G, G, G) bool ``[ix, iy, iz]``; returns the same shape.
+    """
+    if not exponent > 0:
+        raise ValueError(f"exponent must be positive, got {exponent!r}")
+    xs = occ.any(axis=2)  # (x, y): the x runs of each slice
+    zs = occ.any(axis=0)  # (y, z)
+    xc, hx = _runs(xs.T)  # (y, x)
+    zc, hz = _runs(zs)  # (y, z)
+    g = occ.shape[0]
+    idx = np.arange(g, dtype=np.float64)
+    out = np.zeros_like(occ)
+    for y in np.flatnonzero(xs.any(0) & zs.any(1)):
+        dx = np.minimum(np.abs(idx - xc[y]) / np.maximum(hx[y], 1e-9), 2.0)  # (x,); > 1 is outside anyway
+        dz = np.minimum(np.abs(idx - zc[y]) / np.maximum(hz[y], 1e-9), 2.0)
+        inside = dx[:, None] ** exponent + dz[None, :] ** exponent <= 1.0 + 1e-9
+        out[:, y, :] = occ[:, y, :] & inside
+    return out
+
+
+def occupancy_to_mesh(occ: np.ndarray, min_component_fraction: float, sigma: float = 0.0) -> trimesh.Trimesh:
     """Marching cubes of an occupancy grid over the rig cube -> a cleaned mesh in metres, world frame.
 
     occ: (G, G, G) bool indexed like :func:`carve`; components with fewer than
-    ``min_component_fraction`` of all faces are dropped.
+    ``min_component_fraction`` of all faces are dropped; sigma > 0: the occupancy is blurred by a
+    Gaussian of that many voxels before the iso-surface at 0.5 (no voxel staircase).
     """
     if not occ.any():
         raise ValueError("the visual hull is empty: the silhouettes share no voxel")
     g = occ.shape[0]
     step = 2.0 * C.RIG_HALF_EXTENT / g
     padded = np.pad(occ.astype(np.float32), 1)  # closes surfaces at the grid border
+    if sigma > 0:
+        from scipy.ndimage import gaussian_filter
+
+        padded = gaussian_filter(padded, sigma)
     verts, faces, _, _ = marching_cubes(padded, level=0.5, allow_degenerate=False)
     lo = np.asarray(C.RIG_CENTER) - C.RIG_HALF_EXTENT
     verts = lo + (verts - 1.0 + 0.5) * step
@@ -125,6 +179,22 @@ def vertex_colours(mesh: trimesh.Trimesh, views: np.ndarray, depth_tolerance: fl
     return np.clip(out, 0.0, 1.0)
 
 
+def decimate(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
+    """Quadric decimation (VTK through pyvista) to about ``max_faces`` faces, outward winding kept."""
+    import pyvista as pv
+
+    faces = np.hstack([np.full((len(mesh.faces), 1), 3), mesh.faces]).ravel()
+    poly = pv.PolyData(np.asarray(mesh.vertices), faces)
+    out = poly.decimate(1.0 - max_faces / len(mesh.faces), volume_preservation=True)
+    f = np.asarray(out.faces).reshape(-1, 4)[:, 1:]
+    small = trimesh.Trimesh(np.asarray(out.points, dtype=np.float64), f, process=True)
+    small.update_faces(small.nondegenerate_faces())
+    small.remove_unreferenced_vertices()
+    if small.volume < 0:
+        small.invert()
+    return small
+
+
 class VisualHull(Reconstructor):
     """Built-in back-end (no weights): silhouettes -> voxel carving -> marching cubes -> coloured mesh.
 
@@ -132,7 +202,10 @@ class VisualHull(Reconstructor):
     resolution puts voxel centres on pixel centres); alpha_threshold: alpha above which a pixel is
     inside; min_component_fraction: drop pieces with fewer faces than this share; smooth_iterations:
     Taubin smoothing passes on the mesh (0 keeps the exact carve); colour: colour from the views;
-    depth_tolerance: metres (visibility test); sharpness: cosine exponent of the view blend.
+    depth_tolerance: metres (visibility test); sharpness: cosine exponent of the view blend;
+    cross_section: ``box`` (the plain hull) or ``superellipse`` (:func:`round_cross_sections` with
+    ``exponent``); blur_voxels: Gaussian blur of the occupancy before meshing (voxels, 0: none);
+    max_faces: decimate meshes with more faces to about this many (0: keep all).
     """
 
     def __init__(
@@ -144,7 +217,10 @@ class VisualHull(Reconstructor):
         colour: bool = True,
         depth_tolerance: float = 0.02,
         sharpness: float = 2.0,
-        progress: bool = False,
+        cross_section: str = "box",
+        exponent: float = 2.0,
+        blur_voxels: float = 0.0,
+        max_faces: int = 0,
     ):
         if int(grid_resolution) < 8:
             raise ValueError(f"grid_resolution must be >= 8, got {grid_resolution!r}")
@@ -159,7 +235,15 @@ class VisualHull(Reconstructor):
         self.colour = bool(colour)
         self.depth_tolerance = float(depth_tolerance)
         self.sharpness = float(sharpness)
-        self.progress = bool(progress)
+        if cross_section not in ("box", "superellipse"):
+            raise ValueError(f"cross_section must be 'box' or 'superellipse', got {cross_section!r}")
+        if not exponent > 0 or blur_voxels < 0 or int(max_faces) < 0:
+            raise ValueError(f"need exponent > 0, blur_voxels >= 0, max_faces >= 0; got {exponent}, {blur_voxels}, "
+                             f"{max_faces}")
+        self.cross_section = cross_section
+        self.exponent = float(exponent)
+        self.blur_voxels = float(blur_voxels)
+        self.max_faces = int(max_faces)
 
     def reconstruct(self, views: np.ndarray) -> ReconMesh:
         views = as_views(views)
@@ -167,8 +251,12 @@ class VisualHull(Reconstructor):
         if not masks.any(axis=(1, 2)).all():
             empty = [C.VIEW_NAMES[i] for i in range(4) if not masks[i].any()]
             raise ValueError(f"empty silhouette in view(s) {empty}")
-        occ = carve(masks, self.grid_resolution, progress=self.progress)
-        mesh = occupancy_to_mesh(occ, self.min_component_fraction)
+        occ = carve(masks, self.grid_resolution)
+        if self.cross_section == "superellipse":
+            occ = round_cross_sections(occ, self.exponent)
+        mesh = occupancy_to_mesh(occ, self.min_component_fraction, self.blur_voxels)
+        if self.max_faces and len(mesh.faces) > self.max_faces:
+            mesh = decimate(mesh, self.max_faces)
         if self.smooth_iterations > 0:
             trimesh.smoothing.filter_taubin(mesh, iterations=self.smooth_iterations)
         colours = vertex_colours(mesh, views, self.depth_tolerance, self.sharpness) if self.colour else None
