@@ -94,16 +94,18 @@ assert set(SAMPLE_KEYS) | set(TEST_EXTRA_KEYS) <= set(MEMBER_DECODERS)
 _BAD_KEY_CHARS = re.compile(r"[/\\\x00-\x1f:]")
 
 
-def check_key(key, where: str = "sample") -> str:
-    """``key`` if it is a plain sample name safe to build a file path from, else ``ValueError``.
+def check_key(key, where: str = "") -> str:
+    """``key`` if it is a plain sample name safe to build a file path from, else ``ValueError``
+    (naming ``where`` the key came from, if given).
 
     Refused: empty, not a string, path separators (``/`` ``\\``), ``..``, an absolute or
     drive path, control characters, a leading ``~`` or ``.``.
     """
+    at = f" in {where}" if where else ""
     if not isinstance(key, str) or not key:
-        raise ValueError(f"{where}: sample key {key!r} is empty or not a string")
+        raise ValueError(f"sample key {key!r}{at} is empty or not a string")
     if _BAD_KEY_CHARS.search(key) or ".." in key or key.startswith(("~", ".")) or os.path.isabs(key):
-        raise ValueError(f"{where}: sample key {key!r} is not a plain name (no path separators, '..', "
+        raise ValueError(f"sample key {key!r}{at} is not a plain name (no path separators, '..', "
                          f"absolute paths or control characters)")
     return key
 
@@ -191,9 +193,11 @@ class ShardProblem:
     url: str
     samples_read: int
     reason: str
+    truncated: bool = True  # the tar itself is cut short or unreadable (else: a member or key is refused)
 
     def message(self) -> str:
-        return f"shard {self.url} is truncated or corrupt after {self.samples_read} samples: {self.reason}"
+        what = "is truncated or corrupt" if self.truncated else "holds a bad sample"
+        return f"shard {self.url} {what} after {self.samples_read} samples: {self.reason}"
 
 
 def iter_shard(url: str, members: Iterable[str] = tuple(MEMBER_DECODERS), decode: bool = True,
@@ -230,7 +234,7 @@ def iter_shard(url: str, members: Iterable[str] = tuple(MEMBER_DECODERS), decode
                 if not info.isreg():
                     continue
                 key, ext = split_member(info.name)
-                check_key(key, f"shard {url}")
+                check_key(key)
                 if current is not None and key != current["__key__"]:
                     yield current
                     count += 1
@@ -261,8 +265,9 @@ def iter_shard(url: str, members: Iterable[str] = tuple(MEMBER_DECODERS), decode
             if end is None or end.count(0) != _BLOCK:
                 raise tarfile.ReadError(f"no end-of-archive block after {stream.total} bytes (truncated)")
         except (tarfile.TarError, OSError, EOFError, zlib.error, ValueError) as e:
-            reason = str(e) if isinstance(e, ValueError) else f"{type(e).__name__}: {e}"
-            fail(ShardProblem(url, count, reason))
+            bad_sample = isinstance(e, ValueError)
+            reason = str(e) if bad_sample else f"{type(e).__name__}: {e}"
+            fail(ShardProblem(url, count, reason, truncated=not bad_sample))
             return
     if current is not None:
         yield current
@@ -446,7 +451,7 @@ def _read_stage(shards: Iterable[dict], options: ReaderOptions) -> Iterator[dict
             try:
                 out = decode_sample(sample, options)
             except ValueError as e:
-                report(ShardProblem(url, n, str(e)))
+                report(ShardProblem(url, n, str(e), truncated=False))
                 break
             n += 1
             yield out

@@ -148,5 +148,5 @@ def test_corrupt_member_names_the_member(tmp_path):
     samples = [{"__key__": "tiny000000", **S.encode_sample(tiny_sample(0, RES))}]
     samples[0]["xyz.npz"] = b"PK\x03\x04 not really a zip"
     S.write_shard(tmp_path / "train-000000.tar", samples)
-    with pytest.raises(ValueError, match=r"after 0 samples: member tiny000000.xyz.npz"):
+    with pytest.raises(ValueError, match=r"holds a bad sample after 0 samples: member tiny000000.xyz.npz"):
         list(make_loader(str(tmp_path / "train-000000.tar"), ReaderOptions(batch_size=1, split_by_node=False)))

@@ -14,6 +14,7 @@ shoulder) about +Z by -/+ ``lambda * 45`` degrees. Hands take the model's mean h
 from __future__ import annotations
 
 import math
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -36,11 +37,25 @@ def load_smplx_arrays(path: Path) -> dict[str, np.ndarray]:
             f"SMPL-X model file {path} not found. Download SMPLX_NEUTRAL/MALE/FEMALE.npz from the "
             f"SMPL-X website (registration required) into {path.parent}, or use the free default body=anny."
         )
+    size = path.stat().st_size
+    if size == 0:
+        raise ValueError(f"SMPL-X model file {path} is empty (0 bytes): download it again from the SMPL-X website")
+    with open(path, "rb") as fh:
+        if fh.read(4) != b"PK\x03\x04":
+            raise ValueError(f"SMPL-X model file {path} ({size} bytes) is not an .npz (no zip header): use the "
+                             f".npz files of the SMPL-X download")
     try:
         with np.load(path, allow_pickle=False) as data:
+            if not hasattr(data, "files"):
+                raise ValueError(f"SMPL-X model file {path} holds one array, not the arrays of an .npz model")
             arrays = {k: data[k] for k in data.files}
     except ValueError as exc:
-        raise ValueError(f"{path}: holds pickled objects; re-save it with numeric arrays only ({exc})") from exc
+        if "pickle" in str(exc).lower():
+            raise ValueError(f"{path}: holds pickled objects; re-save it with numeric arrays only ({exc})") from exc
+        raise ValueError(f"SMPL-X model file {path} is not a readable .npz ({exc})") from exc
+    except (OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"SMPL-X model file {path} ({size} bytes) is not a readable .npz "
+                         f"({type(exc).__name__}: {exc}); download it again") from exc
     missing = [k for k in REQUIRED_KEYS if k not in arrays]
     if missing:
         raise ValueError(f"{path}: missing arrays {missing}")

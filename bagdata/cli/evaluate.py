@@ -9,6 +9,7 @@ Writes ``out_dir/metrics.csv`` (one row per method and sample), ``out_dir/table.
 
 from __future__ import annotations
 
+import csv
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +18,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from bagdata import checks
 from bagdata.cli.app import hydra_app
 from bagdata.metrics.report import markdown_tables, summarize, write_csv, write_histograms
 
@@ -30,29 +32,46 @@ class EvalOutputs:
     csv: Path
     table: Path
     plots: tuple[Path, ...]
+    unscorable: Path | None = None  # unscorable.csv: prediction files left unscored, with the reason
 
 
 def run(cfg: DictConfig) -> EvalOutputs:
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    if cfg.get("num_threads") is not None:
-        if int(cfg.num_threads) < 1:
-            raise ValueError(f"num_threads must be >= 1 or null, got {cfg.num_threads}")
-        torch.set_num_threads(int(cfg.num_threads))
+    threads = checks.as_int(cfg.get("num_threads"), "num_threads", lo=1, none_ok=True)
+    max_samples = checks.as_int(cfg.max_samples, "max_samples", lo=1, none_ok=True)
+    bins = checks.as_int(cfg.histogram_bins, "histogram_bins", lo=1)
+    checks.as_int(cfg.evaluator.shape.num_points, "evaluator.shape.num_points", lo=1)
+    if threads is not None:
+        torch.set_num_threads(threads)
     evaluator = instantiate(cfg.evaluator)
     predictions = cfg.predictions
     if isinstance(predictions, DictConfig):
         predictions = OmegaConf.to_container(predictions)
     shards = cfg.shards if isinstance(cfg.shards, (str, type(None))) else list(cfg.shards)
-    max_samples = None if cfg.max_samples is None else int(cfg.max_samples)
-    records = evaluator.run(shards, predictions, max_samples=max_samples)
+    result = evaluator.evaluate(shards, predictions, max_samples=max_samples)
+    records = result.records
     csv_path = write_csv(records, out_dir / "metrics.csv", evaluator.image.lpips_label)
     table = markdown_tables(summarize(records), evaluator.image.lpips_status, evaluator.shape.num_points)
+    unscorable_path = None
+    if result.unscorable:
+        unscorable_path = write_unscorable(result.unscorable, out_dir / "unscorable.csv")
+        table += "\n## Not scored\n\n| method | file | reason |\n|---|---|---|\n" + "".join(
+            f"| {u.method} | {Path(u.path).name} | {u.reason.replace('|', '/')} |\n" for u in result.unscorable)
     table_path = out_dir / "table.md"
     table_path.write_text(table)
-    plots = write_histograms(records, out_dir / "plots", bins=int(cfg.histogram_bins))
+    plots = write_histograms(records, out_dir / "plots", bins=bins)
     logger.info("wrote %s, %s and %d plots\n%s", csv_path, table_path, len(plots), table)
-    return EvalOutputs(csv=csv_path, table=table_path, plots=tuple(plots))
+    return EvalOutputs(csv=csv_path, table=table_path, plots=tuple(plots), unscorable=unscorable_path)
+
+
+def write_unscorable(items, path: Path) -> Path:
+    """``method,key,file,reason`` rows of the prediction files left unscored."""
+    with open(path, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["method", "key", "file", "reason"])
+        writer.writerows([u.method, u.key, u.path, u.reason] for u in items)
+    return path
 
 
 @hydra_app("eval")
