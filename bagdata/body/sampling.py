@@ -30,21 +30,6 @@ class BetasNormal:
 
 
 @dataclass(frozen=True)
-class BetasUniform:
-    """SMPL-X betas: U(low, high) on the first ``num_sampled`` coefficients (HOOD samples U(-3, 3))."""
-
-    num_sampled: int
-    low: float
-    high: float
-
-    def __call__(self, model: BodyModel, n: int, generator: torch.Generator) -> torch.Tensor:
-        out = torch.zeros(n, model.num_shape, dtype=torch.float64)
-        k = min(self.num_sampled, model.num_shape)
-        out[:, :k] = self.low + (self.high - self.low) * torch.rand(n, k, generator=generator, dtype=torch.float64)
-        return out
-
-
-@dataclass(frozen=True)
 class PhenotypeUniform:
     """anny phenotypes: each uniform on its own ``[low, high]`` range (keys = phenotype labels)."""
 

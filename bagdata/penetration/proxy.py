@@ -29,8 +29,10 @@ import numpy as np
 import trimesh
 import warp as wp
 
+from bagdata.geometry import vertex_normals  # noqa: F401 - also imported from here (zero where no face area)
 from bagdata.sdf import BodySDF, as_faces, as_points
 from bagdata.penetration.metrics import layer_relation
+from bagdata.warp_mesh import warp_mesh
 
 logger = logging.getLogger(__name__)
 
@@ -159,32 +161,12 @@ def _closest_kernel(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), face: wp.a
 def closest_on_mesh(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
                     device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
     """Closest triangle ``(N,)`` and its barycentric weights ``(N, 3)`` (on vertices 0, 1, 2) for ``points``."""
-    mesh = wp.Mesh(points=wp.array(vertices.astype(np.float32), dtype=wp.vec3, device=device),
-                   indices=wp.array(faces.astype(np.int32).ravel(), dtype=wp.int32, device=device))
+    mesh = warp_mesh(vertices, faces, device)
     p = wp.array(points.astype(np.float32), dtype=wp.vec3, device=device)
     face = wp.empty(points.shape[0], dtype=int, device=device)
     bary = wp.empty(points.shape[0], dtype=wp.vec3, device=device)
     wp.launch(_closest_kernel, dim=points.shape[0], inputs=[mesh.id, p], outputs=[face, bary], device=device)
     return face.numpy().astype(np.int64), bary.numpy().astype(np.float64)
-
-
-def triangle_frames(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Orthonormal frames ``(F, 3, 3)`` (rows: first edge direction, in-plane normal to it, face normal)."""
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    e1 = b - a
-    n = np.cross(e1, c - a)
-    e1 = e1 / np.maximum(np.linalg.norm(e1, axis=1, keepdims=True), 1e-20)
-    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
-    return np.stack([e1, np.cross(n, e1), n], 1)
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals ``(V, 3)`` (zero for unreferenced vertices)."""
-    fn = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
-    vn = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(vn, faces[:, k], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-20)
 
 
 def anchor_normals(vertices: np.ndarray, faces: np.ndarray, face: np.ndarray, bary: np.ndarray) -> np.ndarray:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import torch
 from diffusers import AutoencoderKL, UNet2DConditionModel
+from omegaconf import OmegaConf
 from transformers import CLIPTextConfig, CLIPTextModel, CLIPVisionConfig, CLIPVisionModelWithProjection
 
 from bagtrain.conditioning import ZeroScalings
@@ -104,13 +105,8 @@ class RandomModelSpec:
 
 def _plain(cfg) -> dict:
     """A config node (DictConfig or dict) as a dict of plain values, lists as tuples."""
-    try:
-        from omegaconf import OmegaConf
-
-        if OmegaConf.is_config(cfg):
-            cfg = OmegaConf.to_container(cfg, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
+    if OmegaConf.is_config(cfg):
+        cfg = OmegaConf.to_container(cfg, resolve=True)
     return {k: tuple(v) if isinstance(v, list) else v for k, v in dict(cfg).items()}
 
 
