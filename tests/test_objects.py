@@ -224,3 +224,16 @@ def test_demo_collection_ships_with_pyvista(tmp_path):
     assert load_object(folder / "sphere_colors.ply", 10**6).colored
     for name in ("airplane.ply", "ant.ply", "nut.ply"):
         assert load_object(folder / name, 10**6).num_faces > 500
+
+
+def test_object_array_jobs_share_an_out_dir_and_resume(mesh_folder, tmp_path):
+    common = ["task=objects", "meshes=folder", f"meshes.root={mesh_folder}", f"out_dir={tmp_path / 'o'}",
+              "render.resolution=32", "num_workers=1", "samples_per_shard=2", "test_fraction=0", "preview.samples=0",
+              "source.max_faces=10000", "++max_failure_fraction=1.0"]
+    first = run(compose("build", common + ["job.index=0", "job.count=2"]))
+    second = run(compose("build", common + ["job.index=1", "job.count=2"]))
+    assert first.shards_this_job + second.shards_this_job == first.shards_planned == 3
+    manifest = json.loads((tmp_path / "o" / "manifest.json").read_text())
+    assert manifest["complete"] and manifest["num_samples"] == 3 and len(manifest["failures"]) == 3
+    again = run(compose("build", common))
+    assert again.shards_built == 0 and again.shards_skipped == 3  # every shard verified, none rebuilt
