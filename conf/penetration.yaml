@@ -16,7 +16,7 @@ resolver:
   drive_smooth: 0.01         # smooth the proxy->visual displacement over about this length (0: off)
   drive_couple: 0.008        # ... linking vertices closer than this, so both sides of a thick shell (a hat brim) move as one
   project_rounds: 8          # surface projection passes at most (stops once no surface sample is inside / under an inner layer)
-  samples_per_m2: 100000     # the solver's surface samples (area-weighted, at least min_per_face on every triangle)
+  samples_per_m2: 40000      # the solver's surface samples (area-weighted, at least min_per_face on every triangle)
   min_per_face: 4
   report_samples_per_m2: 100000  # the report's surface figures (laid out with other seeds than the solver's)
   seed: 0

@@ -125,12 +125,12 @@ def main(overrides: list[str]) -> None:
         posed = {e: retargeter.retarget(bindings[e], bodies, b, quality=False) for e in library}
         for e in entries:
             layer = LayerInput(e, posed[e].vertices, posed[e].faces)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = resolver.resolve(sdf, [layer])
-            seconds = time.perf_counter() - t0
+            seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
             rep = res.layers[0]
-            rows.append((e, b, rep, seconds))
-            print(f"{names[b]:15s} {e:32s} {_row(rep)}", flush=True)
+            rows.append((e, b, rep, seconds, cpu))
+            print(f"{names[b]:15s} {e:32s} {_row(rep)} (cpu {cpu:5.2f} s)", flush=True)
             if b == pic_body and e == bench.asset:
                 picture = (layer, res.vertices[0], rep)
         for outfit in outfits:
@@ -179,13 +179,15 @@ def summarise(rows, outfit_rows, compile_s: float, names: list[str]) -> None:
             continue
         reps = [r[2] for r in rs]
         secs = np.array([r[3] for r in rs])
+        cpus = np.array([r[4] for r in rs])
         print(f"{i:32s} n={len(rs):3d} depth after max {1e3 * max(r.surface_after.max_depth for r in reps):6.3f} mm | "
               f"pairs after {sum(r.surface_after.intersecting_pairs for r in reps):3d} | area inside after max "
               f"{max(r.surface_after.area_inside_fraction for r in reps):.4%} | disp(clear) median "
               f"{1e3 * np.median([r.disp_median_clear for r in reps]):.3f} worst {1e3 * max(r.disp_median_clear for r in reps):.3f} mm"
               f" | |area| max {100 * max(abs(r.area_change) for r in reps):.2f} % | edge med "
               f"{100 * np.median([r.edge_change_median for r in reps]):.2f} % | not clear "
-              f"{sum(not r.converged for r in reps)} | s median {np.median(secs):.2f} max {secs.max():.2f}")
+              f"{sum(not r.converged for r in reps)} | s median {np.median(secs):.2f} max {secs.max():.2f} (cpu "
+              f"{np.median(cpus):.2f}, {cpus.max():.2f})")
     for key in sorted({o[0] for o in outfit_rows}):
         os_ = [o for o in outfit_rows if o[0] == key]
         pairs = [p for o in os_ for p in o[2].pairs]
@@ -202,6 +204,7 @@ def summarise(rows, outfit_rows, compile_s: float, names: list[str]) -> None:
               + f" | s median {np.median([o[3] for o in os_]):.2f} max {max(o[3] for o in os_):.2f}")
     reps = [r[2] for r in rows] + [la for o in outfit_rows for la in o[2].layers]
     secs = np.array([r[3] for r in rows])
+    cpus = np.array([r[4] for r in rows])
     pairs = [p for o in outfit_rows for p in o[2].pairs]
     checks = [
         ("no surface sample > 1 mm inside the body", 1e3 * max(r.surface_after.max_depth for r in reps), "mm",
@@ -215,8 +218,12 @@ def summarise(rows, outfit_rows, compile_s: float, names: list[str]) -> None:
         ("layer area change, worst", 100 * max(abs(r.area_change) for r in reps), "%", GOALS["area_pct"]),
         ("seconds per asset, worst", float(secs.max()), "s", GOALS["max_s"]),
         ("seconds per asset, median", float(np.median(secs)), "s", GOALS["median_s"]),
+        ("CPU seconds per asset, worst", float(cpus.max()), "s", GOALS["max_s"]),
+        ("CPU seconds per asset, median", float(np.median(cpus)), "s", GOALS["median_s"]),
     ]
-    print("\n== goals ==")
+    import os
+
+    print(f"\n== goals (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores at the end) ==")
     for label, value, unit, goal in checks:
         print(f"{'MET ' if value <= goal else 'MISS'} {label}: {value:.3f} {unit} (goal <= {goal})")
 

@@ -239,12 +239,15 @@ class PenetrationResolver:
             t0 = time.perf_counter()
             probe = self.probe(v, f, body, solved_visual)
             start, lift = self._lift(v, f, body, solved_visual)
-            proxy = self.proxy.build(start, f, body, occluders=solved_visual)
+            solves, driven, proxy_n = [], start, 0
+            # the proxy solve moves the cloth where vertices are inside; a surface that only cuts in
+            # between clear vertices is left to the surface projection below
             t1 = time.perf_counter()
-            extra = proxy.depth.copy()
-            solves = []
-            driven = start
-            if (self._need(start, f, body, solved_visual, probe) > 0).any():
+            if (self._need(start, f, body, solved_visual) > 0).any():
+                proxy = self.proxy.build(start, f, body, occluders=solved_visual)
+                t1 = time.perf_counter()
+                proxy_n = proxy.vertices.shape[0]
+                extra = proxy.depth.copy()
                 for round_ in range(self.rounds + 1):
                     res = self.solver.solve(proxy.vertices, proxy.faces, body, layers=solved_meshes, extra_margin=extra)
                     solves.append(res)
@@ -272,11 +275,11 @@ class PenetrationResolver:
                 key = (not clear, y_pairs.shape[0])
                 if best is None or key < best[3]:
                     best = (y, n_proj, y_pairs, key)
-                if n_proj == 0:  # nothing projected: every field gives the same
-                    break
+                if n_proj == 0 or (clear and y_pairs.shape[0] <= before_pairs.shape[0]):
+                    break  # nothing projected (every field gives the same), or clear with no new crossing
             final, projected, after_pairs, key = best
             seconds = time.perf_counter() - t0
-            reports.append(self._layer_report(layer.name, v, f, final, body, solved_visual, proxy.vertices.shape[0],
+            reports.append(self._layer_report(layer.name, v, f, final, body, solved_visual, proxy_n,
                                               projected, solves, not key[0], t1 - t0, seconds,
                                               before_pairs.shape[0], after_pairs.shape[0], lift))
             solved_visual.append((final, f))
