@@ -12,6 +12,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 from PIL import Image
 
@@ -100,8 +101,11 @@ def test_bag_eval_writes_csv_table_and_plots(split):
     out = root / "out"
     cfg = compose("eval", [f"shards='{root}/test-{{000000..000001}}.tar'",
                            f"predictions={{exact:'{root / 'exact'}',noisy:'{root / 'noisy'}'}}",
-                           f"out_dir={out}", "evaluator.shape.num_points=4000"])
+                           f"out_dir={out}", "evaluator.shape.num_points=4000",
+                           f"num_threads={torch.get_num_threads() + 1}"])
+    threads = torch.get_num_threads()
     outputs = run(cfg)
+    assert torch.get_num_threads() == threads  # num_threads holds for the run only
     rows = _rows(outputs.csv)
     assert [(r["method"], r["key"]) for r in rows] == (
         [("exact", k) for k in KEYS] + [("noisy", k) for k in KEYS] + [("ground truth", k) for k in KEYS])

@@ -42,8 +42,13 @@ def run(cfg: DictConfig) -> EvalOutputs:
     max_samples = checks.as_int(cfg.max_samples, "max_samples", lo=1, none_ok=True)
     bins = checks.as_int(cfg.histogram_bins, "histogram_bins", lo=1)
     checks.as_int(cfg.evaluator.shape.num_points, "evaluator.shape.num_points", lo=1)
-    if threads is not None:
+    if threads is not None:  # for this run only: the caller's thread count is restored afterwards
+        previous = torch.get_num_threads()
         torch.set_num_threads(threads)
+        try:
+            return run(OmegaConf.merge(cfg, {"num_threads": None}))
+        finally:
+            torch.set_num_threads(previous)
     evaluator = instantiate(cfg.evaluator)
     predictions = cfg.predictions
     if isinstance(predictions, DictConfig):
