@@ -169,8 +169,8 @@ class RigRenderer:
         assets: the retargeted asset(s) (world frame); body_*: the posed body (skin faces) and its
         per-vertex canonical XYZ on [0, 1]; rng: the sample's generator (colours, augmentation).
         """
-        colors = tuple(self.color_jitter(m.color, rng) for m in assets)
-        meshes = [RenderMesh(m.vertices, m.faces, c, m.vertex_colors) for m, c in zip(assets, colors)]
+        colors = tuple(self.color_jitter(m.color, rng) if not m.textured else tuple(m.color) for m in assets)
+        meshes = [RenderMesh(m.vertices, m.faces, c, m.vertex_colors, m.uvs, m.texture) for m, c in zip(assets, colors)]
         rgb = self.render_rgb(meshes).rgba
         xyz = self.render_xyz(body_vertices, body_faces, body_attributes)
         if self.cond_augment.probability == 0 and self.cond_resolution == self.resolution:
@@ -212,17 +212,20 @@ class RigRenderer:
             albedo = np.asarray(m.color, dtype=np.float64)
             if m.vertex_colors is not None:
                 albedo = albedo * np.asarray(m.vertex_colors, dtype=np.float64)
-            geo.append((v.astype(np.float32), f.astype(np.uint32), vertex_normals(v, f), albedo))
+            geo.append((v.astype(np.float32), f.astype(np.uint32), vertex_normals(v, f), albedo, m))
         flags = self._pr.RenderFlags.RGBA | self._pr.RenderFlags.FLAT
         rgba, depth = [], []
         for view in views:
             scene = self._pr.Scene(bg_color=np.zeros(4), ambient_light=np.zeros(3))
-            for v, f, n, albedo in geo:
+            for v, f, n, albedo, m in geo:
+                # a texture multiplies the shading in display space: (texel * radiance)^(1/2.2) as the PBR path
                 shade = lambert_shade(n, albedo, view, lighting)
                 colors = np.concatenate([shade, np.ones((len(v), 1))], axis=1).astype(np.float32)
                 scene.add(self._pr.Mesh([self._pr.Primitive(
-                    positions=v, indices=f, color_0=colors, material=self._pr.MetallicRoughnessMaterial(
-                        baseColorFactor=np.ones(4, dtype=np.float32), doubleSided=True, alphaMode="OPAQUE"))]))
+                    positions=v, indices=f, color_0=colors, texcoord_0=self._texcoords(m),
+                    material=self._pr.MetallicRoughnessMaterial(
+                        baseColorFactor=np.ones(4, dtype=np.float32), baseColorTexture=self._texture(m),
+                        doubleSided=True, alphaMode="OPAQUE"))]))
             cam, _ = self._add_rig(scene, None)
             self._place(scene, cam, [], view)
             color, d = self._render(self._offscreen, scene, flags, res)
@@ -340,7 +343,7 @@ class RigRenderer:
         color = np.asarray([float(c) for c in m.color] + [1.0], dtype=np.float32)  # workaround 3: floats only
         material = self._pr.MetallicRoughnessMaterial(baseColorFactor=color, metallicFactor=0.0,
                                                       roughnessFactor=self.roughness, doubleSided=True,
-                                                      alphaMode="OPAQUE")
+                                                      alphaMode="OPAQUE", baseColorTexture=self._texture(m))
         vc = None
         if m.vertex_colors is not None:
             vc = np.concatenate([np.asarray(m.vertex_colors, dtype=np.float32),
@@ -349,8 +352,22 @@ class RigRenderer:
         f = np.asarray(m.faces, dtype=np.int64)
         normals = vertex_normals(v, f)
         prim = self._pr.Primitive(positions=v.astype(np.float32), normals=normals.astype(np.float32),
-                                  indices=f.astype(np.uint32), color_0=vc, material=material)
+                                  indices=f.astype(np.uint32), color_0=vc, texcoord_0=self._texcoords(m),
+                                  material=material)
         return self._pr.Mesh([prim])
+
+    def _texture(self, m: RenderMesh):
+        """pyrender texture of a textured mesh (RGB only: alpha stays coverage), else None. pyrender
+        uploads row 0 at v = 1, as OBJ texture coordinates expect; repeat wrapping, mipmapped."""
+        if not m.textured:
+            return None
+        rgb = np.ascontiguousarray(np.asarray(m.texture)[..., :3])
+        sampler = self._pr.Sampler(magFilter=0x2601, minFilter=0x2703)  # GL_LINEAR, GL_LINEAR_MIPMAP_LINEAR
+        return self._pr.Texture(source=rgb, source_channels="RGB", sampler=sampler)
+
+    @staticmethod
+    def _texcoords(m: RenderMesh):
+        return None if not m.textured else np.asarray(m.uvs, dtype=np.float32)
 
     def _add_rig(self, scene, lighting: Lighting | None):
         cam = scene.add(self._pr.OrthographicCamera(xmag=C.RIG_HALF_EXTENT, ymag=C.RIG_HALF_EXTENT,

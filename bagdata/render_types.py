@@ -14,16 +14,21 @@ from bagdata import conventions as C
 
 @dataclass(frozen=True, eq=False)
 class RenderMesh:
-    """One coloured mesh to render.
+    """One coloured or textured mesh to render.
 
     vertices: (V, 3) float, metres, world frame; faces: (F, 3) int; color: (3,) float RGB in [0, 1];
-    vertex_colors: optional (V, 3) float RGB in [0, 1] multiplying ``color``.
+    vertex_colors: optional (V, 3) float RGB in [0, 1] multiplying ``color``;
+    uvs: optional (V, 2) per-vertex texture coordinates (u right, v up; split vertices at UV seams,
+    :func:`bagdata.assets.texture.split_seams`) and texture: (H, W, 3|4) uint8 diffuse image (row 0 at
+    the top, v = 1), which then multiplies ``color`` (white: the texture as is; no colour jitter).
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     color: tuple[float, float, float] = (0.7, 0.7, 0.7)
     vertex_colors: np.ndarray | None = None
+    uvs: np.ndarray | None = None
+    texture: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         v, f = np.asarray(self.vertices), np.asarray(self.faces)
@@ -35,6 +40,18 @@ class RenderMesh:
             raise ValueError(f"mesh color must be 3 floats in [0, 1], got {self.color!r}")
         if self.vertex_colors is not None and np.asarray(self.vertex_colors).shape != v.shape:
             raise ValueError(f"vertex_colors must be (V, 3) = {v.shape}, got {np.asarray(self.vertex_colors).shape}")
+        if (self.uvs is None) != (self.texture is None):
+            raise ValueError("a textured mesh needs both uvs and texture")
+        if self.uvs is not None:
+            uv, tex = np.asarray(self.uvs), np.asarray(self.texture)
+            if uv.shape != (len(v), 2) or not np.isfinite(uv).all():
+                raise ValueError(f"uvs must be finite (V, 2) = ({len(v)}, 2), got {uv.shape}")
+            if tex.dtype != np.uint8 or tex.ndim != 3 or tex.shape[2] not in (3, 4) or min(tex.shape[:2]) < 1:
+                raise ValueError(f"texture must be (H, W, 3|4) uint8, got {tex.dtype} {tex.shape}")
+
+    @property
+    def textured(self) -> bool:
+        return self.texture is not None
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,12 @@ body, :class:`bagdata.retarget.Retargeter`)::
       "category": "top",          # one of bagdata.assets.types.CATEGORIES
       "z_depth": 30,              # layer depth, optional (default 30)
       "colour": [0.8, 0.2, 0.2],  # RGB in [0, 1], optional (default: the mesh's mean vertex colour, else grey)
-      "units": "m"                # "m" (default), "dm", "cm" or "mm"; the mesh is in world axes
+      "units": "m",               # "m" (default), "dm", "cm" or "mm"; the mesh is in world axes
+      "texture": "shirt.png"      # optional: a diffuse texture through the mesh's UVs (relative to the sidecar)
     }
+
+Textures: the sidecar's ``texture``, else the texture of the mesh's own material (an OBJ's ``.mtl``
+``map_Kd`` file, a GLB's base-colour image), is used where the mesh has UVs; otherwise the colour.
 
 An asset made on an SMPL-X body names that body's parameters and, optionally, its model file (absolute,
 or relative to the sidecar); without a file the selected SMPL-X model is taken as the source::
@@ -29,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bagdata.assets.types import Asset, AssetError, check_category, check_mesh
+from bagdata.assets.types import Asset, AssetError, AssetTexture, check_category, check_mesh
 from bagdata.body.base import BodyParams
 
 #: File suffixes treated as generic meshes when scanning a folder.
@@ -77,9 +81,14 @@ def load_generic_asset(mesh_path: str | Path) -> Asset:
     except Exception as e:  # trimesh raises many types for unreadable files
         raise AssetError(f"{mesh_path}: cannot read mesh ({type(e).__name__}: {e})") from None
     verts, faces = check_mesh(np.asarray(mesh.vertices) * UNITS[units], np.asarray(mesh.faces), str(mesh_path))
+    texture = _texture(mesh, faces, side, meta.get("texture"))
     colour = meta.get("colour")
+    if colour is None and texture is not None:
+        from bagdata.assets.texture import sample_texture
+
+        colour = sample_texture(texture.image, texture.uvs).mean(0) / 255.0
     if colour is None:
-        vc = getattr(mesh.visual, "vertex_colors", None)
+        vc = getattr(mesh.visual, "vertex_colors", None) if getattr(mesh.visual, "kind", None) == "vertex" else None
         colour = (np.asarray(vc)[:, :3].mean(0) / 255.0) if vc is not None and len(vc) else (0.6, 0.6, 0.6)
     try:
         colour = np.clip(np.asarray(colour, dtype=np.float64).reshape(3), 0.0, 1.0)
@@ -88,7 +97,34 @@ def load_generic_asset(mesh_path: str | Path) -> Asset:
     return Asset(id=f"generic/{mesh_path.stem}", category=category, z_depth=int(meta.get("z_depth", DEFAULT_Z_DEPTH)),
                  vertices=verts, faces=faces, colour=colour, source=str(mesh_path), body=params, mhclo=None,
                  thumbnail=None, tags=tuple(meta.get("tags", ())),
-                 body_model_file=None if model_file is None else model_file.resolve())
+                 body_model_file=None if model_file is None else model_file.resolve(), texture=texture)
+
+
+def _texture(mesh, faces: np.ndarray, side: Path, named: str | None) -> AssetTexture | None:
+    """The asset's diffuse texture: the sidecar's file, else the mesh material's image, through the mesh's
+    per-vertex UVs (trimesh splits vertices at UV seams); ``None`` without UVs or an image."""
+    from bagdata.assets.texture import find_texture, image_array, load_texture_image
+
+    uv = getattr(mesh.visual, "uv", None) if getattr(mesh.visual, "kind", None) == "texture" else None
+    if uv is None or len(uv) != len(mesh.vertices) or not np.isfinite(np.asarray(uv, dtype=np.float64)).all():
+        if named:
+            raise AssetError(f"{side}: texture {named!r} named, but the mesh has no per-vertex UVs")
+        return None
+    if named:
+        path = find_texture(str(named), (side.parent,))
+        if path is None:
+            raise AssetError(f"{side}: texture {named!r} does not exist beside the sidecar")
+        try:
+            image = load_texture_image(path)
+        except ValueError as e:
+            raise AssetError(str(e)) from None
+    else:
+        material = getattr(mesh.visual, "material", None)
+        image = getattr(material, "baseColorTexture", None) or getattr(material, "image", None)
+        if image is None:
+            return None
+        image = image_array(image)
+    return AssetTexture(uvs=np.asarray(uv, dtype=np.float64)[:, :2], face_uvs=faces, image=image)
 
 
 def write_generic_asset(mesh_path: str | Path, vertices: np.ndarray, faces: np.ndarray, body: BodyParams,

@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from bagdata import conventions as C
-from bagdata.assets.types import Asset, AssetError, MhcloBinding, check_mesh
+from bagdata.assets.texture import find_texture
+from bagdata.assets.types import Asset, AssetError, AssetTexture, MhcloBinding, check_mesh
 from bagdata.body.anny_body import HM08_SKIN_VERTEX_COUNT  # hm08 skin first, helper shells after
 
 logger = logging.getLogger(__name__)
@@ -65,9 +66,27 @@ def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 def read_obj_groups(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """:func:`read_obj` plus ``groups``: for each ``g`` group name, the indices ``(K,)`` of its faces."""
+    verts, faces, groups, _, _ = parse_obj(path)
+    return verts, faces, groups
+
+
+def read_obj_uvs(path: str | Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """Texture coordinates of an OBJ, matching :func:`read_obj`'s faces: ``(uvs (T, 2), face_uvs (F, 3))``,
+    or ``None`` when the file has no ``vt`` or a face corner lacks one."""
+    _, faces, _, uvs, face_uvs = parse_obj(path)
+    if len(uvs) == 0 or len(faces) == 0 or (face_uvs < 0).any() or face_uvs.max() >= len(uvs):
+        return None
+    return uvs, face_uvs
+
+
+def parse_obj(path: str | Path):
+    """One pass over an OBJ: ``(vertices (N, 3), faces (F, 3), groups, uvs (T, 2), face_uvs (F, 3))``;
+    ``face_uvs`` is -1 where a corner has no ``vt``. See :func:`read_obj`."""
     path = Path(path)
     verts: list[list[float]] = []
     faces: list[list[int]] = []
+    uvs: list[list[float]] = []
+    face_uvs: list[list[int]] = []
     groups: dict[str, list[int]] = {}
     current: list[int] = groups.setdefault("default", [])
     try:
@@ -81,24 +100,35 @@ def read_obj_groups(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str,
                 verts.append([float(parts[1]), float(parts[2]), float(parts[3])])
             except (IndexError, ValueError):
                 raise AssetError(f"{path}:{lineno}: malformed vertex record {line!r}") from None
+        elif line.startswith("vt "):
+            parts = line.split()
+            try:
+                uvs.append([float(parts[1]), float(parts[2]) if len(parts) > 2 else 0.0])
+            except (IndexError, ValueError):
+                raise AssetError(f"{path}:{lineno}: malformed texture coordinate {line!r}") from None
         elif line.startswith("f "):
             try:
-                idx = [int(tok.split("/")[0]) for tok in line.split()[1:]]
+                toks = [tok.split("/") for tok in line.split()[1:]]
+                idx = [int(t[0]) for t in toks]
+                tex = [int(t[1]) if len(t) > 1 and t[1] else 0 for t in toks]
             except ValueError:
                 raise AssetError(f"{path}:{lineno}: malformed face record {line!r}") from None
             if len(idx) < 3:
                 raise AssetError(f"{path}:{lineno}: face with fewer than 3 vertices")
-            n = len(verts)
+            n, nt = len(verts), len(uvs)
             idx = [i - 1 if i > 0 else n + i for i in idx]
-            tris = [[idx[0], idx[t], idx[t + 1]] for t in range(1, len(idx) - 1)]
-            tris = [t for t in tris if len(set(t)) == 3]  # quads stored with a repeated vertex
-            current.extend(range(len(faces), len(faces) + len(tris)))
-            faces.extend(tris)
+            tex = [t - 1 if t > 0 else (nt + t if t < 0 else -1) for t in tex]
+            corners = [(0, t, t + 1) for t in range(1, len(idx) - 1)]
+            corners = [c for c in corners if len({idx[k] for k in c}) == 3]  # quads stored with a repeated vertex
+            current.extend(range(len(faces), len(faces) + len(corners)))
+            faces.extend([idx[a], idx[b], idx[c]] for a, b, c in corners)
+            face_uvs.extend([tex[a], tex[b], tex[c]] for a, b, c in corners)
         elif line.startswith("g ") or line.startswith("o "):
             current = groups.setdefault(line[2:].strip(), [])
     out_groups = {k: np.asarray(v, dtype=np.int64) for k, v in groups.items() if v}
     return (np.asarray(verts, dtype=np.float64).reshape(-1, 3), np.asarray(faces, dtype=np.int64).reshape(-1, 3),
-            out_groups)
+            out_groups, np.asarray(uvs, dtype=np.float64).reshape(-1, 2),
+            np.asarray(face_uvs, dtype=np.int64).reshape(-1, 3))
 
 
 def hm08_helper_faces(path: str | Path | None = None) -> dict[str, np.ndarray]:
@@ -251,14 +281,30 @@ def mhclo_vertices(binding: MhcloBinding, base_dm: np.ndarray) -> np.ndarray:
 
 def read_mhmat_colour(path: str | Path) -> np.ndarray | None:
     """The ``diffuseColor`` of a ``.mhmat`` as ``(3,)`` RGB in [0, 1], or ``None`` if absent."""
+    return read_mhmat(path)["diffuseColor"]
+
+
+def read_mhmat(path: str | Path) -> dict:
+    """What rendering needs of a ``.mhmat``: ``diffuseColor`` (``(3,)`` RGB in [0, 1] or ``None``) and
+    ``diffuseTexture`` (the file name as written, or ``None``). An unreadable file gives both ``None``."""
+    out = {"diffuseColor": None, "diffuseTexture": None}
     try:
-        for line in Path(path).read_text(encoding="utf-8", errors="replace").splitlines():
-            parts = line.split()
-            if len(parts) == 4 and parts[0] == "diffuseColor":
-                return np.clip(np.array([float(p) for p in parts[1:]]), 0.0, 1.0)
-    except (OSError, ValueError):
-        return None
-    return None
+        lines = Path(path).read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return out
+    for line in lines:
+        key, _, rest = line.strip().partition(" ")
+        rest = rest.strip()
+        if key == "diffuseColor":
+            try:
+                vals = [float(p) for p in rest.split()]
+            except ValueError:
+                continue
+            if len(vals) == 3:
+                out["diffuseColor"] = np.clip(np.array(vals), 0.0, 1.0)
+        elif key == "diffuseTexture" and rest:
+            out["diffuseTexture"] = rest
+    return out
 
 
 def thumbnail_colour(path: str | Path) -> np.ndarray | None:
@@ -300,15 +346,23 @@ def load_makehuman_asset(mhclo_path: str | Path, base_dm: np.ndarray, folder_kin
     obj_path = mhclo_path.parent / (header["obj_file"] or mhclo_path.with_suffix(".obj").name)
     if not obj_path.is_file():
         raise AssetError(f"{mhclo_path}: its mesh {obj_path.name} is missing")
-    obj_verts, faces = read_obj(obj_path)
+    obj_verts, faces, _, uvs, face_uvs = parse_obj(obj_path)
     if obj_verts.shape[0] != binding.ref_vertices.shape[0]:
         raise AssetError(f"{mhclo_path}: {binding.ref_vertices.shape[0]} vertex rows but {obj_path.name} has "
                          f"{obj_verts.shape[0]} vertices")
     verts = base_mesh_world(mhclo_vertices(binding, base_dm), base_dm)
     verts, faces = check_mesh(verts, faces, str(obj_path))
-    colour = None
+    colour, texture = None, None
     if header["material"]:
-        colour = read_mhmat_colour(mhclo_path.parent / header["material"])
+        mhmat = mhclo_path.parent / header["material"]
+        material = read_mhmat(mhmat)
+        colour = material["diffuseColor"]
+        tex_file = find_texture(material["diffuseTexture"], (mhmat.parent, mhclo_path.parent))
+        if tex_file is not None and len(uvs) and len(face_uvs) == len(faces) and (face_uvs >= 0).all() \
+                and face_uvs.max() < len(uvs):
+            texture = AssetTexture(uvs=uvs, face_uvs=face_uvs, path=tex_file)
+        elif material["diffuseTexture"]:
+            logger.debug("%s: texture %s not found or no UVs: colour rules", mhclo_path, material["diffuseTexture"])
     thumb = mhclo_path.with_suffix(".thumb")
     if colour is None or np.allclose(colour, colour.mean(), atol=0.05):  # white/grey: textured asset
         colour = thumbnail_colour(thumb) if thumb.is_file() else colour
@@ -317,7 +371,7 @@ def load_makehuman_asset(mhclo_path: str | Path, base_dm: np.ndarray, folder_kin
     return Asset(id=f"makehuman/{header['name']}", category=category_of(header["tags"], folder_kind),
                  z_depth=header["z_depth"], vertices=verts, faces=faces, colour=np.asarray(colour, dtype=np.float64),
                  source=str(mhclo_path), body=None, mhclo=binding,
-                 thumbnail=thumb if thumb.is_file() else None, tags=header["tags"])
+                 thumbnail=thumb if thumb.is_file() else None, tags=header["tags"], texture=texture)
 
 
 def base_mesh_world(points_dm: np.ndarray, base_dm: np.ndarray) -> np.ndarray:

@@ -25,6 +25,7 @@ from omegaconf import OmegaConf
 from bagdata import shards as S
 from bagdata.build.plan import SamplePlan, ShardTask
 from bagdata.io import write_atomic
+from bagdata.assets.texture import TextureImages, render_mesh_of, sample_texture
 from bagdata.render import RenderMesh
 from bagdata.sdf import BodySDF
 
@@ -95,6 +96,7 @@ class BuildWorker:
         self.renderer = instantiate(cfg.render)
         self.max_inside_fraction = float(cfg.max_inside_fraction)
         self.check_quality = bool(cfg.check_quality)
+        self.textures = TextureImages()  # asset textures, each file read once per worker
         self.canonical = self.body.canonical_xyz().detach().cpu().numpy().astype(np.float64)
         self.skin_faces = self.body.skin_faces.detach().cpu().numpy()
 
@@ -154,7 +156,7 @@ class BuildWorker:
                                      f"(max_inside_fraction {self.max_inside_fraction:.0%})")
                 if not np.isfinite(moved.vertices).all():
                     raise ValueError(f"{asset_id}: retargeted vertices are not finite")
-                meshes.append(RenderMesh(moved.vertices, moved.faces, tuple(float(c) for c in asset.colour)))
+                meshes.append(render_mesh_of(asset, moved.vertices, moved.faces, self.textures))
                 refs.append(S.AssetRef(asset.id, asset.category, int(asset.z_depth), str(asset.source),
                                        None if q is None else round(float(q.inside_fraction), 6),
                                        None if q is None else round(float(q.max_depth), 6)))
@@ -187,12 +189,15 @@ class BuildWorker:
 
 
 def _ply(meshes: list[RenderMesh], colors) -> bytes:
-    """Binary PLY of meshes concatenated (world frame, metres), with per-vertex colours if given."""
+    """Binary PLY of meshes concatenated (world frame, metres), with per-vertex colours if given
+    (a textured mesh's sampled from its texture at each vertex's UV)."""
     parts = []
     for i, m in enumerate(meshes):
         vc = None
         if colors is not None:
             vc = np.tile(np.round(np.asarray(list(colors[i]) + [1.0]) * 255).astype(np.uint8), (len(m.vertices), 1))
+            if m.textured:
+                vc[:, :3] = sample_texture(m.texture, m.uvs)
         parts.append(trimesh.Trimesh(np.asarray(m.vertices), np.asarray(m.faces), vertex_colors=vc, process=False))
     mesh = trimesh.util.concatenate(parts) if len(parts) > 1 else parts[0]
     buf = io.BytesIO()
