@@ -1,5 +1,5 @@
 # bag-train-cn: the XYZ ControlNet on the frozen multiview UNet (README "Training the body-aligned ControlNet").
-#   bag-train-cn mv_model=outputs/train_mv/final data.train_shards='out/build/train-{000000..000099}.tar'
+#   bag-train-cn mv_model=outputs/train_mv/final data.shards=out/build
 #   accelerate launch -m bagtrain.train_cn ...
 defaults:
   - train_mv

@@ -6,6 +6,7 @@ import json
 
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from bagtrain.pipelines.multiview import MultiviewPipeline
 from bagtrain.train_mv import run
@@ -63,3 +64,9 @@ def test_resume_gives_the_next_loss_of_an_uninterrupted_run(tmp_path, shards):
     assert first.losses[1] == full.losses[1] and first.losses[2] == full.losses[2]
     assert resumed.losses[3] == pytest.approx(full.losses[3], rel=1e-6, abs=1e-8)
     assert resumed.losses[3] != full.losses[2]
+    # the EMA weights came back from the checkpoint's safetensors (no pickle): final/ as uninterrupted
+    assert not list((tmp_path / "part/checkpoints/step-00000002").glob("*custom_checkpoint*"))
+    name = "unet/diffusion_pytorch_model.safetensors"
+    a, b = load_file(str(full.final_dir / name)), load_file(str(resumed.final_dir / name))
+    for k, v in a.items():
+        torch.testing.assert_close(b[k], v, rtol=1e-5, atol=1e-7)
