@@ -16,6 +16,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from bagdata import checks
 from bagdata import conventions as C
 from bagdata.body.sampling import sample_bodies
 from bagdata.cli.app import hydra_app
@@ -31,10 +32,12 @@ def describe(labels: tuple[str, ...], shape: tuple[float, ...], arm_lambda: floa
 
 
 def run(cfg: DictConfig) -> Path:
+    checks.as_int(cfg.num_bodies, "num_bodies", lo=1)
+    checks.as_int(cfg.seed, "seed", lo=0)
+    checks.as_resolution(cfg.preview_resolution, "preview_resolution")
+    checks.one_of(cfg.mesh_format, "mesh_format", ("ply", "glb"))
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    if cfg.mesh_format not in ("ply", "glb"):
-        raise ValueError(f"mesh_format must be 'ply' or 'glb', got {cfg.mesh_format!r}")
     model = instantiate(cfg.body.model)
     params = sample_bodies(model, instantiate(cfg.body.shape_sampler), instantiate(cfg.body.pose_sampler),
                            n=int(cfg.num_bodies), seed=int(cfg.seed))
