@@ -150,3 +150,17 @@ def test_corrupt_member_names_the_member(tmp_path):
     S.write_shard(tmp_path / "train-000000.tar", samples)
     with pytest.raises(ValueError, match=r"holds a bad sample after 0 samples: member tiny000000.xyz.npz"):
         list(make_loader(str(tmp_path / "train-000000.tar"), ReaderOptions(batch_size=1, split_by_node=False)))
+
+
+def test_training_data_option_stops_or_skips(tmp_path, caplog):
+    from bagtrain.data import ShardData
+
+    cut, whole, n = _truncated(tmp_path)
+    stop = ShardData(train_shards=[str(cut), str(whole)], resolution=RES, cond_resolution=RES)
+    with pytest.raises(ValueError, match=rf"{cut} is truncated or corrupt after {n} samples.*data.corrupt_shards=skip"):
+        next(iter(stop.train_batches(batch_size=n + 5, seed=0)))
+    skip = ShardData(train_shards=[str(cut), str(whole)], resolution=RES, cond_resolution=RES, corrupt_shards="skip")
+    with caplog.at_level(logging.WARNING, logger="bagdata.reader"):
+        batch = next(iter(skip.train_batches(batch_size=n + 5, seed=0)))
+    assert len(batch) == n + 5
+    assert any(str(cut) in r.getMessage() and f"after {n} samples" in r.getMessage() for r in caplog.records)
