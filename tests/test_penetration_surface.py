@@ -63,10 +63,10 @@ def test_plane_through_sphere_area_and_depth(sphere_body):
     v = np.array([[-a, -a, h], [a, -a, h], [a, a, h], [-a, a, h]])
     f = np.array([[0, 1, 2], [0, 2, 3]])
     assert (sphere_body.query(v).sdf > 0).all()
-    fig = surface_figures(sphere_body, v, f, samples_per_m2=200_000, seed=1)
+    fig = surface_figures(sphere_body, v, f, samples_per_m2=60_000, seed=1)
     assert fig.area_inside_fraction == pytest.approx(np.pi * (R**2 - h**2) / (2 * a) ** 2, rel=0.03)
     assert fig.max_depth == pytest.approx(R - h, abs=0.003)
-    assert fig.num_samples >= 200_000
+    assert fig.num_samples >= 60_000
     # the pairs: the body triangles cut by the plane (a ring round z = h), each crossing a square triangle
     zb = sphere_body.vertices[sphere_body.faces][:, :, 2]
     ring = int(((zb.min(1) < h) & (zb.max(1) > h)).sum())
@@ -84,25 +84,30 @@ def test_layer_surface_figures_inner_over_outer(sphere_body):
     assert ok.area_outside_fraction == 0 and ok.intersecting_pairs == 0
 
 
-def test_coarse_shell_cutting_the_sphere_is_solved_at_the_surface(sphere_body):
-    """Every vertex of a coarse icosahedral shell outside the sphere, its faces cutting ~1 cm into it:
-    solved, the whole surface is outside. Oracle: the exact distance from the centre to the shell
-    (closest point on every triangle, no sampling) is at least R."""
-    from oracles import brute_force_closest
-
+@pytest.fixture(scope="module")
+def coarse_shell(sphere_body):
+    """A coarse icosahedral shell: every vertex outside the sphere, its faces ~9 mm inside; solved."""
     from bagdata.penetration import LayerInput, PenetrationResolver, ProxyBuilder, XPBDSolver
 
     shell = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
     v = shell.vertices * (R + 0.004)
     f = np.asarray(shell.faces)
+    resolver = PenetrationResolver(ProxyBuilder(target_edge=0.03, min_vertices=100), XPBDSolver())
+    return v, f, resolver.resolve(sphere_body, [LayerInput("shell", v, f)])
+
+
+def test_coarse_shell_cutting_the_sphere_is_solved_at_the_surface(coarse_shell):
+    """Oracle: the exact distance from the centre to the shell (closest point on every triangle, no
+    sampling) is at least R after the solve, below R - 8 mm before."""
+    from oracles import brute_force_closest
+
+    v, f, out = coarse_shell
     origin = np.zeros((1, 3))
 
     def surface_radius(x):
         return float(np.linalg.norm(brute_force_closest(origin, x, f)))
 
     assert np.linalg.norm(v, axis=1).min() > R and surface_radius(v) < R - 0.008  # vertices out, faces in
-    resolver = PenetrationResolver(ProxyBuilder(target_edge=0.03, min_vertices=100), XPBDSolver())
-    out = resolver.resolve(sphere_body, [LayerInput("shell", v, f)])
     x = out.vertices[0]
     assert surface_radius(x) >= R
     rep = out.layers[0]
@@ -110,3 +115,46 @@ def test_coarse_shell_cutting_the_sphere_is_solved_at_the_surface(sphere_body):
     assert rep.converged and rep.surface_after.area_inside_fraction == 0 and rep.surface_after.intersecting_pairs == 0
     # a closed shell has to grow to clear the sphere (its faces were ~9 mm inside), not be blown away
     assert np.linalg.norm(x, axis=1).max() < R + 0.04 and rep.area_change > 0
+
+
+def test_before_after_render_shows_skin_through_the_cloth(sphere_body, coarse_shell, tmp_path):
+    """The lit render: skin-coloured pixels show through the shell before the solve, none after."""
+    from PIL import Image
+
+    from bagdata.penetration.picture import SKIN, before_after_render
+
+    v, f, out = coarse_shell
+    path = before_after_render(tmp_path / "ba.png", sphere_body.vertices, sphere_body.faces, [f], [v],
+                               [out.vertices[0]], views=(0,), resolution=96)
+    img = np.asarray(Image.open(path).convert("RGB")).astype(float) / 255
+    assert img.shape[1] == 96
+    top = 22 + 22  # caption bands (picture.py): title, then the row label
+    rows = [img[top:top + 96], img[top + 96 + 22:top + 2 * 96 + 22]]
+    skin = [int((np.abs(r - np.asarray(SKIN)).max(-1) < 0.12).sum()) for r in rows]
+    assert skin[0] > 50 and skin[1] == 0
+
+
+def test_outer_layer_rises_instead_of_inflating(sphere_body):
+    """A cap (hat) sitting 7 mm inside a thicker cap (hair) on the sphere's top: solved, it moves up
+    as a whole; its area and width stay within 2 %, and the hair's surface is under it."""
+    from bagdata.penetration import LayerInput, PenetrationResolver, ProxyBuilder, XPBDSolver
+
+    def cap(radius, y_min, sub):
+        s = trimesh.creation.icosphere(subdivisions=sub, radius=radius)
+        keep = s.vertices[s.faces][:, :, 1].min(1) > y_min
+        m = trimesh.Trimesh(s.vertices, s.faces[keep], process=False)
+        m.remove_unreferenced_vertices()
+        return np.asarray(m.vertices), np.asarray(m.faces)
+
+    hair = cap(R + 0.015, 0.1, 4)
+    hat = cap(R + 0.008, 0.15, 4)
+    resolver = PenetrationResolver(ProxyBuilder(target_edge=0.03, min_vertices=100), XPBDSolver())
+    out = resolver.resolve(sphere_body, [LayerInput("hair", *hair), LayerInput("hat", *hat)])
+    rep = out.layers[1]
+    d = out.vertices[1] - hat[0]
+    assert rep.lift > 0.005 and np.median(d[:, 1]) > 0.005
+    assert abs(rep.area_change) < 0.02
+    width = np.ptp(hat[0][:, 0]), np.ptp(out.vertices[1][:, 0])
+    assert abs(width[1] / width[0] - 1) < 0.02
+    pair = out.pairs[0]
+    assert pair.surface_before.area_outside_fraction > 0.5 and pair.surface_after.area_outside_fraction == 0
