@@ -220,8 +220,14 @@ def test_demo_collection_ships_with_pyvista(tmp_path):
     folder = write_demo_collection(tmp_path / "demo")
     assert sorted(p.name for p in folder.iterdir()) == sorted(DEMO_FILES)
     globe = load_object(folder / "globe.glb", 10**6)
-    assert globe.textured and globe.vertex_colors.std(0).max() > 0.05  # the earth map, not a flat colour
-    assert load_object(folder / "sphere_colors.ply", 10**6).colored
+    (part,) = globe.parts
+    assert globe.textured and part.texture.shape == (512, 1024, 3) and part.uvs.shape == (len(globe.vertices), 2)
+    assert part.texture.reshape(-1, 3).std(0).max() > 10  # the earth map (longest side 1024), not a flat colour
+    sampled = load_object(folder / "globe.glb", 10**6, textures="vertex", texture_faces=8000)
+    assert sampled.textured and sampled.parts[0].texture is None and 8000 / 4 < sampled.num_faces <= 8000
+    assert sampled.parts[0].vertex_colors.std(0).max() > 0.05  # texels at the vertices
+    spheres = load_object(folder / "sphere_colors.ply", 10**6)
+    assert spheres.colored and spheres.parts[0].vertex_colors.std(0).min() > 0.1
     for name in ("airplane.ply", "ant.ply", "nut.ply"):
         assert load_object(folder / name, 10**6).num_faces > 500
 

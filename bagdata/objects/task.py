@@ -29,12 +29,11 @@ from bagdata import conventions as C
 from bagdata import shards as S
 from bagdata.build.plan import ShardTask, sample_seed, split_bodies
 from bagdata.build.worker import BuildWorker, _SampleError
-from bagdata.objects.load import ObjectSkip, load_object
+from bagdata.objects.load import TEXTURE_MODES, ObjectSkip, load_object
 from bagdata.objects.normalize import DegenerateObject, place_object, surface_area
 from bagdata.objects.sample import ObjectMeta, encode_object_sample
 from bagdata.objects.sources import ObjectCollection, ObjectEntry
 from bagdata.rasterize import to_uint8
-from bagdata.render_types import RenderMesh
 
 
 @dataclass(frozen=True)
@@ -92,12 +91,14 @@ class ObjectTask:
     :class:`bagdata.objects.demo.DemoSource`); fill: share of the window's side the largest side
     of every object's bounding box is scaled to; random_yaw: turn every sample about +Y by a seeded
     uniform angle; samples_per_object: samples (yaws) per object; max_faces: face budget of a file;
-    max_file_mb: larger files are not opened; texture_faces: textured parts are subdivided up to
-    about this many faces before their texture is sampled at the vertices.
+    max_file_mb: larger files are not opened; textures: ``render`` (texture images drawn by the
+    renderer) or ``vertex`` (sampled at the vertices of the part subdivided up to about
+    ``texture_faces`` faces).
     """
 
     def __init__(self, meshes, fill: float = 0.9, random_yaw: bool = False, samples_per_object: int = 1,
-                 max_faces: int = 500_000, max_file_mb: float | None = 512.0, texture_faces: int = 20_000) -> None:
+                 max_faces: int = 500_000, max_file_mb: float | None = 512.0, textures: str = "render",
+                 texture_faces: int = 20_000) -> None:
         if not hasattr(meshes, "collect"):
             raise ValueError(f"source.meshes must be a mesh source with collect() (meshes=folder|list|objaverse|demo), "
                              f"got {meshes!r}")
@@ -107,13 +108,15 @@ class ObjectTask:
                         ("texture_faces", texture_faces)):
             if int(v) < 1:
                 raise ValueError(f"source.{name} must be >= 1, got {v}")
+        if textures not in TEXTURE_MODES:
+            raise ValueError(f"source.textures must be one of {TEXTURE_MODES}, got {textures!r}")
         if max_file_mb is not None and float(max_file_mb) <= 0:
             raise ValueError(f"source.max_file_mb must be > 0 or null, got {max_file_mb}")
         self.meshes = meshes
         self.fill, self.random_yaw = float(fill), bool(random_yaw)
         self.samples_per_object, self.max_faces = int(samples_per_object), int(max_faces)
         self.max_file_bytes = None if max_file_mb is None else int(float(max_file_mb) * 2**20)
-        self.texture_faces = int(texture_faces)
+        self.textures, self.texture_faces = textures, int(texture_faces)
 
     def plan(self, cfg) -> tuple[list[ShardTask], ObjectCollection]:
         """The job's shard list and the collection it was planned from."""
@@ -144,7 +147,7 @@ class ObjectWorker(BuildWorker):
         t0 = time.perf_counter()
         entry, task = plan.entry, self.task
         try:
-            obj = load_object(entry.path, task.max_faces, task.max_file_bytes, task.texture_faces)
+            obj = load_object(entry.path, task.max_faces, task.max_file_bytes, task.textures, task.texture_faces)
         except ObjectSkip as e:
             raise _SampleError(e.reason, e.message) from None
         try:
@@ -153,19 +156,19 @@ class ObjectWorker(BuildWorker):
             area = surface_area(world, obj.faces)
             if not area > 0.01 * pixel**2:
                 raise DegenerateObject(f"surface area {area:.3g} m^2 after normalisation (under 1% of a pixel)")
-            mesh = RenderMesh(world, obj.faces, (1.0, 1.0, 1.0), obj.vertex_colors)
+            meshes = obj.render_meshes(world)
         except (DegenerateObject, ValueError) as e:
             raise _SampleError("degenerate", f"{entry.path}: {e}") from None
         t1 = time.perf_counter()
         try:
-            views = self.renderer.render_rgb([mesh]).rgba
+            views = self.renderer.render_rgb(meshes).rgba
             if not (views[..., 3] > 0).any():
                 raise DegenerateObject("nothing visible in any view")
             r = self.renderer
             if r.cond_augment.probability == 0 and r.cond_resolution == r.resolution:
                 cond = views[0]
             else:
-                cond = r.render_cond([mesh], np.random.default_rng(plan.seed))
+                cond = r.render_cond(meshes, np.random.default_rng(plan.seed))
         except DegenerateObject as e:
             raise _SampleError("degenerate", f"{entry.path}: {e}") from None
         except Exception as e:  # noqa: BLE001 - any failure of one sample is logged and skipped

@@ -20,4 +20,5 @@ source:
   samples_per_object: 1   # samples (yaws, with random_yaw) per object
   max_faces: 500000       # face budget: files with more faces are skipped (reason too_large)
   max_file_mb: 512        # larger files are not opened (too_large); null: no limit
-  texture_faces: 20000    # textured parts are subdivided up to ~this many faces, texture sampled at the vertices
+  textures: render        # render: texture images drawn by the renderer | vertex: sampled at the vertices
+  texture_faces: 20000    # textures=vertex: parts subdivided up to ~this many faces before sampling
