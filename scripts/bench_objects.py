@@ -1,7 +1,7 @@
 """Benchmark of the object job (``bag-build task=objects``) against the wearable job, same machine, same run.
 
     python scripts/bench_objects.py                         # 320^2 per view, 2 workers, demo meshes
-    python scripts/bench_objects.py --samples 48 --workers 2 --resolution 320 --set render.shading=lambert
+    python scripts/bench_objects.py --samples 48 --workers 2 --resolution 320 --repeats 2 --set render.shading=lambert
 
 Part 1 times one object worker in this process (one torch thread, as in the job): load (read the
 file, colours, normalise), render, encode, per sample. Part 2 runs both whole jobs with ``--workers``
@@ -85,6 +85,7 @@ def main(argv=None) -> None:
     ap.add_argument("--resolution", type=int, default=320)
     ap.add_argument("--samples", type=int, default=40, help="samples per job")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=1, help="runs of each job, alternated")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="extra overrides for both jobs")
     args = ap.parse_args(argv)
     res = [f"render.resolution={args.resolution}", *args.set]
@@ -95,12 +96,13 @@ def main(argv=None) -> None:
         print("object worker, ms per sample: " + ", ".join(f"{k} {v:.0f}" for k, v in s["ms"].items())
               + f"; {s['samples_per_s']:.2f} samples/s on 1 worker", flush=True)
         rows = []
-        with tempfile.TemporaryDirectory() as tmp:
-            rows.append(("objects", end_to_end(_object_overrides(tmp, args.samples, meshes) + res, args.samples,
-                                               args.workers)))
-        with tempfile.TemporaryDirectory() as tmp:
-            rows.append(("wearables", end_to_end([f"out_dir={tmp}", f"num_samples={args.samples}", *res],
-                                                 args.samples, args.workers)))
+        for _ in range(args.repeats):  # alternated, so a change of machine load hits both jobs alike
+            with tempfile.TemporaryDirectory() as tmp:
+                rows.append(("objects", end_to_end(_object_overrides(tmp, args.samples, meshes) + res, args.samples,
+                                                   args.workers)))
+            with tempfile.TemporaryDirectory() as tmp:
+                rows.append(("wearables", end_to_end([f"out_dir={tmp}", f"num_samples={args.samples}", *res],
+                                                     args.samples, args.workers)))
     print(f"{'job':>10} {'samples':>7} {'wall s':>7} {'e2e /s':>7} {'steady /s':>9} {'MB/sample':>9}")
     for name, e in rows:
         print(f"{name:>10} {e['samples']:>7} {e['wall_s']:>7.1f} {e['samples_per_s']:>7.2f} {e['steady']:>9.2f} "
