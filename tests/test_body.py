@@ -3,11 +3,13 @@
 import numpy as np
 import pytest
 import torch
+from hydra.utils import instantiate
 
 from bagdata import conventions as C
 from bagdata.body import BodyParams, lbs
 from bagdata.body.sampling import ArmLambdaUniform, BetasNormal, PhenotypeUniform, sample_bodies
 from bagdata.body.smplx_body import SMPLXBody
+from conftest import compose
 from synthetic_smplx import make_synthetic_smplx
 
 UP = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
@@ -174,3 +176,14 @@ def test_bag_bodies_writes_meshes_and_preview(tmp_path):
     assert len(mesh.vertices) == 13380 and mesh.bounds[0][1] == pytest.approx(0.0, abs=1e-6)
     img = np.asarray(Image.open(tmp_path / "preview.png"))
     assert img.shape[1] >= 2 * 32 and (img < 250).any()
+
+
+def test_anny_cache_folder_is_not_left_set_process_wide(tmp_path):
+    import anny.paths
+
+    before = anny.paths.get_anny_cache_path()
+    cfg = compose("bodies").body.model
+    body = instantiate(cfg)  # loads from the warm cache
+    assert body.num_shape > 0
+    assert anny.paths.get_anny_cache_path() == before
+    assert compose("build").assets.library.builtin.body_model == cfg  # one anny config (conf/anny.yaml)

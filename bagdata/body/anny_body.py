@@ -52,9 +52,13 @@ class AnnyBody(BodyModel):
 
         cache_dir = Path(cache_dir).expanduser()
         cache_dir.mkdir(parents=True, exist_ok=True)
-        anny.paths.set_anny_cache_path(cache_dir)
         t0 = time.perf_counter()
-        self.model = anny.Anny(topology=ANNY_TOPOLOGY)
+        previous = anny.paths.get_anny_cache_path()  # anny keeps the cache folder process-wide:
+        anny.paths.set_anny_cache_path(cache_dir)  # set it for this build only
+        try:
+            self.model = anny.Anny(topology=ANNY_TOPOLOGY)
+        finally:
+            anny.paths.set_anny_cache_path(previous)
         logger.info("anny model ready in %.1f s (cache %s)", time.perf_counter() - t0, cache_dir)
         self.dtype = self.model.dtype
         self.shape_labels = tuple(self.model.phenotype_labels)

@@ -1,12 +1,12 @@
 # Built-in procedural garments cut from anny's helper shells: the embedded default (no files).
+defaults:
+  - /anny@library.builtin.body_model
+  - _self_
 library:
   _target_: bagdata.assets.load_library
   max_faces: 300000   # face budget: a larger mesh is skipped (reason in the manifest) before binding
   builtin:
     _target_: bagdata.assets.builtin.BuiltinGarments
-    body_model:
-      _target_: bagdata.body.anny_body.AnnyBody
-      cache_dir: ~/.cache/bag/anny
     seed: 0
     garments:
       - {name: tshirt, category: top, z_depth: 40, shell: helper-tights, min_weight: 0.5, offset: 0.004,

@@ -1,8 +1,8 @@
 # anny (Apache-2.0 code, CC0 data), the embedded default: every phenotype uniform on a range.
 # height 0.6 is about 2.0 m for a male body, the top of the rig window.
-model:
-  _target_: bagdata.body.anny_body.AnnyBody
-  cache_dir: ~/.cache/bag/anny
+defaults:
+  - /anny@model
+  - _self_
 shape_sampler:
   _target_: bagdata.body.sampling.PhenotypeUniform
   _convert_: all

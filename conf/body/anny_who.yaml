@@ -1,7 +1,7 @@
 # anny with its WHO-calibrated SimpleShapeDistribution (adults by default). First build ~1-2 min, ~0.9 GB cache.
-model:
-  _target_: bagdata.body.anny_body.AnnyBody
-  cache_dir: ~/.cache/bag/anny
+defaults:
+  - /anny@model
+  - _self_
 shape_sampler:
   _target_: bagdata.body.sampling.AnnySimpleShape
   age_range: [18, 70]
