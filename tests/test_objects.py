@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import trimesh
 import webdataset as wds
+from hydra.utils import instantiate
 from PIL import Image
 
 from bagdata import conventions as C
@@ -184,6 +185,10 @@ def test_objaverse_cache_layout(tmp_path, mesh_folder):
     assert [e.id for e in got.entries] == [uids[1], uids[0]] and all(e.up_axis == "y" for e in got.entries)
     assert got.entries[0].path == str(root / index[uids[1]])
     assert [(s.path, s.reason.split(":")[0]) for s in got.skipped] == [(uids[2], "missing"), ("notinthecache00", "missing")]
+    cfg = compose("build", ["task=objects", "meshes=objaverse", f"meshes.root={root}",
+                            f"meshes.uids={tmp_path / 'uids.txt'}", "test_fraction=0", "samples_per_shard=1"])
+    tasks, collection = instantiate(cfg.source).plan(cfg)  # what bag-build task=objects meshes=objaverse plans
+    assert [t.samples[0].entry.id for t in tasks] == [uids[1], uids[0]] and len(collection.skipped) == 2
     (root / "object-paths.json.gz").unlink()  # no index: the glbs/*/*.glb present
     assert sorted(e.id for e in ObjaverseSource(str(root)).collect().entries) == sorted(uids[:2])
     with pytest.raises(ValueError, match="objaverse cache"):
