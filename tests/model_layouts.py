@@ -24,7 +24,7 @@ from diffusers import AutoencoderKL, DDIMScheduler, DDPMScheduler, EulerAncestra
     UNet2DConditionModel
 from diffusers.pipelines.stable_diffusion.stable_unclip_image_normalizer import StableUnCLIPImageNormalizer
 from hydra.utils import instantiate
-from transformers import CLIPTextConfig, CLIPTextModel, CLIPTokenizer, CLIPVisionConfig, CLIPVisionModelWithProjection
+from transformers import CLIPTextConfig, CLIPTextModel, CLIPVisionConfig, CLIPVisionModelWithProjection
 
 from conftest import compose
 
@@ -47,12 +47,15 @@ def _json(path: Path, obj) -> None:
 
 
 def _tokenizer(folder: Path) -> None:
-    vocab = {"!": 0, "a</w>": 1, "<|startoftext|>": 98, "<|endoftext|>": 99}
-    tmp = folder.parent / f".{folder.name}-src"
-    tmp.mkdir(parents=True, exist_ok=True)
-    (tmp / "vocab.json").write_text(json.dumps(vocab))
-    (tmp / "merges.txt").write_text("#version: 0.2\n")
-    CLIPTokenizer(str(tmp / "vocab.json"), str(tmp / "merges.txt"), pad_token="!").save_pretrained(folder)
+    """A CLIP BPE tokenizer folder as the hubs ship it (vocab.json, merges.txt, the two JSON configs)."""
+    specials = {"bos_token": "<|startoftext|>", "eos_token": "<|endoftext|>", "pad_token": "!",
+                "unk_token": "<|endoftext|>"}
+    _json(folder / "vocab.json", {"!": 0, "a</w>": 1, "<|startoftext|>": 98, "<|endoftext|>": 99})
+    (folder / "merges.txt").write_text("#version: 0.2\n")
+    _json(folder / "special_tokens_map.json", specials)
+    _json(folder / "tokenizer_config.json", {**specials, "add_prefix_space": False, "do_lower_case": True,
+                                             "errors": "replace", "model_max_length": 77,
+                                             "tokenizer_class": "CLIPTokenizer"})
 
 
 def _sd_processor(folder: Path, size: int) -> None:
