@@ -181,3 +181,39 @@ def test_split_by_asset_recorded_in_manifest(tmp_path):
     train_ids = {a["id"] for p in S.list_shards(out, "train") for r in S.read_shard(p)
                  for a in json.loads(r["meta.json"])["assets"]}
     assert test_ids and train_ids and not test_ids & train_ids and test_ids <= set(rec["test"]["assets"])
+
+
+def test_textured_asset_in_the_shards(synthetic_makehuman_dir, tmp_path):
+    """bag-build on a MakeHuman folder whose vest names a texture: its RGB tiles are the texture's primaries
+    (no colour jitter, no flat colour) and the test split's asset.ply carries the texels as vertex colours."""
+    import io
+    import shutil
+
+    import trimesh
+
+    lib = tmp_path / "mh"
+    shutil.copytree(synthetic_makehuman_dir / "clothes" / "synthvest", lib / "clothes" / "synthvest")
+    out = tmp_path / "out"
+    run(compose("build", [f"out_dir={out}", "assets=makehuman", f"assets.dir={lib}", "num_samples=2",
+                          "samples_per_body=1", "samples_per_shard=1", "test_fraction=0.5", "render.resolution=128",
+                          "num_workers=1", "preview.samples=0"]))
+    rows = [r for split in ("train", "test") for p in S.list_shards(out, split) for r in S.read_shard(p)]
+    assert len(rows) == 2
+    for r in rows:
+        from PIL import Image
+
+        rgba = np.asarray(Image.open(io.BytesIO(r["rgb.png"]))).astype(np.float64) / 255
+        opaque = rgba[..., 3] > 0.99
+        rgb = rgba[..., :3][opaque]
+        assert opaque.sum() > 100 and (rgb.max(-1) > 3 * np.sort(rgb, -1)[:, 1] + 0.02).mean() > 0.8  # edges blend
+        if "asset.ply" in r:
+            ply = trimesh.load(io.BytesIO(r["asset.ply"]), file_type="ply", process=False)
+            vc = np.asarray(ply.visual.vertex_colors)[:, :3]
+            assert set(map(tuple, vc.tolist())) <= {(255, 0, 0), (0, 255, 0), (0, 0, 255)}
+
+
+def test_empty_library_is_a_planning_error_saying_where_to_get_it(tmp_path):
+    cfg = compose("build", [f"out_dir={tmp_path}", "assets=makehuman", f"assets.dir={tmp_path / 'nowhere'}",
+                            "num_samples=2", "num_workers=1"])
+    with pytest.raises(ValueError, match="empty.*makehumancommunity/makehuman-assets"):
+        run(cfg)

@@ -144,6 +144,9 @@ def catalog_for(library, body_model) -> list["CatalogEntry"]:
     ``ValueError`` naming each mismatched asset (id and file), the model it is registered to and the
     selected one, instead of letting every sample fail.
     """
+    if len(library) == 0:
+        why = "; ".join(f"{k.path}: {k.reason}" for k in list(library.skipped)[:3]) or "no asset source configured"
+        raise ValueError(f"the asset library is empty, nothing to dress the bodies in ({why})")
     wrong = [a for a in library if a.source_model != body_model.name]
     if wrong:
         listed = "; ".join(f"{a.id} ({a.source}) is registered to body model {a.source_model!r}" for a in wrong[:5])

@@ -1,6 +1,7 @@
-# The real CC0 MakeHuman garments and hair beside the repository (never copied into it).
-# Relative paths resolve against the repository root.
-#   bag-build assets=makehuman assets.dir=/path/to/makehuman
+# The real CC0 MakeHuman garments and hair beside the repository (never copied into it): the folder
+# base/ of the public makehumancommunity/makehuman-assets repository (its clothes/ and hair/ subfolders).
+# Relative paths resolve against the repository root. Textures named by the .mhmat files are used when present.
+#   bag-build assets=makehuman assets.dir=/path/to/makehuman-assets/base
 dir: ../shared/assets/makehuman
 library:
   _target_: bagdata.assets.load_library
