@@ -39,3 +39,43 @@ def brute_force_closest(points: np.ndarray, verts: np.ndarray, faces: np.ndarray
     dist = np.linalg.norm(res - p, axis=-1)
     best = dist.argmin(1)
     return res[np.arange(points.shape[0]), best]
+
+
+def winding_numbers(points: np.ndarray, verts: np.ndarray, faces: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """Generalised winding number of a closed triangle mesh at each point, by summing every triangle's
+    solid angle (Van Oosterom & Strackee 1983): ~1 inside, ~0 outside. points (N, 3) -> (N,)."""
+    t0, t1, t2 = (verts[faces[:, k]].T[:, None, :] for k in range(3))  # (3, 1, F) each
+    out = np.empty(len(points))
+    for s in range(0, len(points), chunk):
+        p = points[s:s + chunk].T[:, :, None]  # (3, n, 1)
+        a, b, c = t0 - p, t1 - p, t2 - p  # (3, n, F)
+        la, lb, lc = (np.sqrt((x * x).sum(0)) for x in (a, b, c))
+        det = (a[0] * (b[1] * c[2] - b[2] * c[1]) + a[1] * (b[2] * c[0] - b[0] * c[2])
+               + a[2] * (b[0] * c[1] - b[1] * c[0]))
+        den = la * lb * lc + (a * b).sum(0) * lc + (b * c).sum(0) * la + (c * a).sum(0) * lb
+        out[s:s + chunk] = np.arctan2(det, den).sum(1) / (2.0 * np.pi)
+    return out
+
+
+def brute_force_silhouettes(vertices: np.ndarray, faces: np.ndarray, resolution: int) -> np.ndarray:
+    """The four views' silhouettes ``(4, R, R)`` bool: a pixel is covered when its centre lies in any
+    triangle projected by :func:`bagdata.conventions.project` (2-D barycentric test, every triangle)."""
+    from bagdata import conventions as C
+
+    r = int(resolution)
+    centres = np.stack(np.meshgrid(np.arange(r) + 0.5, np.arange(r) + 0.5), -1).reshape(-1, 2)  # (P, 2) col, row
+    out = np.zeros((4, r * r), dtype=bool)
+    for view in range(4):
+        col, row, _ = C.project(np.asarray(vertices, dtype=np.float64), view, r)
+        tri = np.stack([col, row], -1)[faces]  # (F, 3, 2)
+        a, b, c = tri[:, 0][None], tri[:, 1][None], tri[:, 2][None]  # (1, F, 2)
+        p = centres[:, None]  # (P, 1, 2)
+
+        def cross(u, v, w):
+            return (v[..., 0] - u[..., 0]) * (w[..., 1] - u[..., 1]) - (v[..., 1] - u[..., 1]) * (w[..., 0] - u[..., 0])
+
+        d1, d2, d3 = cross(a, b, p), cross(b, c, p), cross(c, a, p)
+        area = cross(a, b, c)
+        inside = (((d1 >= 0) & (d2 >= 0) & (d3 >= 0)) | ((d1 <= 0) & (d2 <= 0) & (d3 <= 0))) & (area != 0)
+        out[view] = inside.any(1)
+    return out.reshape(4, r, r)

@@ -1,0 +1,117 @@
+"""What bag-dress writes: GLB scenes, the views sheet, the turntable preview and the report.
+
+* ``asset.glb``: the dressed layers (vertex colours from the views), world frame, metres;
+* ``dressed.glb`` / ``reposed.glb``: the body and each layer as named nodes (``body``, ``<layer>``);
+* ``views.png``: input image | the four views | their mattes;
+* ``preview.png``: a turntable of the dressed body at ``azimuths`` angles, lit, through the
+  project's renderer (:class:`bagdata.render.RigRenderer`: the body turned about the rig's vertical
+  axis in front of the front camera);
+* ``report.json``: inputs, stage seconds and figures (:func:`write_report`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from PIL import Image
+
+from bagdata import conventions as C
+
+#: Colour of the body in scenes and previews (a light grey).
+BODY_COLOUR = (0.78, 0.76, 0.74)
+
+
+def _mesh(vertices, faces, colors=None, colour=None) -> trimesh.Trimesh:
+    v = np.asarray(vertices, dtype=np.float64)
+    vc = None
+    if colors is not None:
+        vc = np.round(np.clip(np.asarray(colors), 0, 1) * 255).astype(np.uint8)
+    elif colour is not None:
+        vc = np.tile(np.round(np.asarray(colour) * 255).astype(np.uint8), (len(v), 1))
+    return trimesh.Trimesh(v, np.asarray(faces, dtype=np.int64), vertex_colors=vc, process=False)
+
+
+def write_scene(path: Path, layers: list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None]],
+                body: tuple[np.ndarray, np.ndarray] | None = None) -> Path:
+    """A GLB with one named node per layer ``(name, vertices, faces, colors)`` (and ``body``)."""
+    scene = trimesh.Scene()
+    if body is not None:
+        scene.add_geometry(_mesh(body[0], body[1], colour=BODY_COLOUR), node_name="body", geom_name="body")
+    for name, v, f, c in layers:
+        scene.add_geometry(_mesh(v, f, c), node_name=name, geom_name=name)
+    path.write_bytes(scene.export(file_type="glb"))
+    return path
+
+
+def _to_uint8(rgba: np.ndarray) -> np.ndarray:
+    a = np.clip(rgba[..., 3:4], 0, 1)
+    rgb = rgba[..., :3] * a + np.asarray(C.BACKGROUND_RGB) * (1 - a)
+    return np.round(np.clip(rgb, 0, 1) * 255).astype(np.uint8)
+
+
+def views_sheet(image_rgba: np.ndarray, views_rgba: np.ndarray, alphas: np.ndarray, size: int = 256) -> Image.Image:
+    """input | 2x2 views | 2x2 mattes, each panel ``size`` px high (RGB on white)."""
+    half = size // 2
+    panels = [Image.fromarray(_to_uint8(image_rgba)).resize((size, size), Image.BILINEAR)]
+    tile = C.tile(views_rgba)
+    panels.append(Image.fromarray(_to_uint8(tile)).resize((size, size), Image.BILINEAR))
+    matte = C.tile(np.repeat(alphas[..., None], 3, -1))
+    panels.append(Image.fromarray(np.round(matte * 255).astype(np.uint8)).resize((size, size), Image.NEAREST))
+    sheet = Image.new("RGB", (3 * size + 2 * 4, size), (255, 255, 255))
+    for i, p in enumerate(panels):
+        sheet.paste(p, (i * (size + 4), 0))
+    del half
+    return sheet
+
+
+def yaw_about_rig(points: np.ndarray, degrees: float) -> np.ndarray:
+    """Rotate world points ``(N, 3)`` by ``degrees`` about the vertical axis through the rig centre."""
+    a = math.radians(degrees)
+    rot = np.array([[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0], [-math.sin(a), 0.0, math.cos(a)]])
+    centre = np.array([C.RIG_CENTER[0], 0.0, C.RIG_CENTER[2]])
+    return (np.asarray(points) - centre) @ rot.T + centre
+
+
+def turntable(renderer, meshes, azimuths: int = 8, columns: int = 8) -> Image.Image:
+    """Front views of ``meshes`` (RenderMesh list) turned to ``azimuths`` evenly spaced angles, in a grid."""
+    from bagdata.render import RenderMesh
+
+    frames = []
+    for k in range(int(azimuths)):
+        deg = -360.0 * k / azimuths  # turning the body by -a shows it as a camera at azimuth a would
+        turned = [RenderMesh(yaw_about_rig(m.vertices, deg), m.faces, m.color, m.vertex_colors) for m in meshes]
+        frames.append(_to_uint8(renderer.render_rgb(turned, views=(0,)).rgba[0]))
+    r = frames[0].shape[0]
+    cols = min(columns, len(frames))
+    rows = math.ceil(len(frames) / cols)
+    sheet = np.full((rows * r, cols * r, 3), 255, np.uint8)
+    for k, fr in enumerate(frames):
+        sheet[(k // cols) * r:(k // cols + 1) * r, (k % cols) * r:(k % cols + 1) * r] = fr
+    return Image.fromarray(sheet)
+
+
+def write_report(path: Path, report: dict) -> dict:
+    """``report.json``: sorted keys, floats rounded to 6 digits; returns what was written."""
+
+    def clean(x):
+        if isinstance(x, dict):
+            return {str(k): clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        if isinstance(x, (np.floating, float)):
+            return None if not np.isfinite(x) else round(float(x), 6)
+        if isinstance(x, (np.integer,)):
+            return int(x)
+        if isinstance(x, np.ndarray):
+            return clean(x.tolist())
+        if isinstance(x, Path):
+            return str(x)
+        return x
+
+    out = clean(report)
+    path.write_text(json.dumps(out, indent=1, sort_keys=True))
+    return out

@@ -1,0 +1,229 @@
+"""The dressing pipeline: image + body -> a body-aligned, penetration-free, rigged wearable.
+
+Stages, each a component from the config (``conf/dress.yaml``) with a frozen result and its
+seconds: views -> matting -> reconstruction (+ Sim(3) fit when the mesh is not aligned) -> one
+wearable surface -> penetration (all layers, inner to outer) -> rigging (+ re-pose). Every input
+is checked before the first heavy stage (:meth:`Dresser.prepare`).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bagdata.body.base import BodyModel, BodyParams
+from bagdata.fit.targets import silhouette_iou
+from bagdata.recon.base import ReconMesh, align_to_views
+from bagdata.sdf import BodySDF
+from bagtrain.dress.inputs import InputImage, check_front_window, choose_body, load_image
+from bagtrain.dress.matting import Mattes
+from bagtrain.dress.rigging import RigResult
+from bagtrain.dress.surface import SurfaceResult
+from bagtrain.dress.views import OracleViews, Views
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, eq=False)
+class LayerRequest:
+    """One layer to dress: its name, its image (None: the oracle sample's) and its views source."""
+
+    name: str
+    views: object
+    image: str | InputImage | None = None
+    mask: str | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Prepared:
+    """Checked inputs: the body, its posed output and SDF, and per layer the image and views source."""
+
+    body: BodyParams
+    body_out: object
+    sdf: BodySDF
+    layers: tuple[tuple[str, InputImage, object], ...]
+    front_overlap: tuple[float, ...]
+    seconds: float
+
+
+@dataclass(frozen=True, eq=False)
+class LayerResult:
+    """One layer through reconstruction: views, mattes, the aligned mesh, the fit (or None), the
+    per-view IoU of the aligned mesh with the mattes, and the wearable surface."""
+
+    name: str
+    image: InputImage
+    views: Views
+    mattes: Mattes
+    mesh: ReconMesh
+    fit: object
+    view_iou: tuple[float, ...]
+    surface: SurfaceResult
+    seconds: dict
+
+
+@dataclass(frozen=True, eq=False)
+class DressResult:
+    """Everything a run made: the prepared inputs, the layers, the solved vertices per layer (same
+    faces and colours as the layers' surfaces), the penetration report, surface figures before and
+    after per layer, the rig and the seconds per stage."""
+
+    prepared: Prepared
+    layers: tuple[LayerResult, ...]
+    vertices: tuple[np.ndarray, ...]
+    penetration: object
+    surface_before: tuple[dict, ...]
+    surface_after: tuple[dict, ...]
+    rig: RigResult | None
+    seconds: dict = field(default_factory=dict)
+
+
+def surface_inside(sdf: BodySDF, vertices: np.ndarray, faces: np.ndarray, samples_per_m2: float) -> dict:
+    """How much of a surface lies inside the body (:func:`bagdata.penetration.surface_figures`):
+    ``{"area_inside_fraction", "max_depth" (m), "intersecting_pairs", "num_samples"}``."""
+    from bagdata.penetration import surface_figures
+
+    fig = surface_figures(sdf, vertices, faces, samples_per_m2=samples_per_m2)
+    return {"area_inside_fraction": float(fig.area_inside_fraction), "max_depth": float(fig.max_depth),
+            "intersecting_pairs": int(fig.intersecting_pairs), "num_samples": int(fig.num_samples)}
+
+
+class Dresser:
+    """Runs the stages (see the module docstring).
+
+    body_model: the body model; matting, reconstructor, fitter, surface, resolver, rigger: the stage
+    components; shape_sampler / pose_sampler: for ``body.seed``; window_tolerance: metres the image's
+    mask may lie off the body's front silhouette; colour: ``{depth_tolerance, sharpness}`` for
+    colouring meshes that come without colours; samples_per_m2: density of the surface figures;
+    category: the asset category the rig binds with.
+    """
+
+    def __init__(self, body_model: BodyModel, matting, reconstructor, fitter, surface, resolver, rigger=None,
+                 shape_sampler=None, pose_sampler=None, window_tolerance: float = 0.05, colour: dict | None = None,
+                 samples_per_m2: float = 20000.0, category: str = "other"):
+        self.body_model = body_model
+        self.matting = matting
+        self.reconstructor = reconstructor
+        self.fitter = fitter
+        self.surface = surface
+        self.resolver = resolver
+        self.rigger = rigger
+        self.shape_sampler = shape_sampler
+        self.pose_sampler = pose_sampler
+        self.window_tolerance = float(window_tolerance)
+        self.colour = dict(colour or {"depth_tolerance": 0.02, "sharpness": 2.0})
+        self.samples_per_m2 = float(samples_per_m2)
+        self.category = category
+
+    # -- checks before heavy work ------------------------------------------------------------
+    def prepare(self, layers: list[LayerRequest], body_params: str | None = None, body_seed: int | None = None
+                ) -> Prepared:
+        """Check every input (views sources, images, masks, the body) and pose the body."""
+        t = time.perf_counter()
+        if not layers:
+            raise ValueError("nothing to dress: give an image (image=FILE) or oracle views")
+        names = [la.name for la in layers]
+        if len(set(names)) != len(names):
+            raise ValueError(f"layer names must differ, got {names}")
+        oracle = None
+        for la in layers:
+            la.views.check()
+            if isinstance(la.views, OracleViews):
+                oracle = oracle or la.views.sample()
+        if hasattr(self.matting, "check"):
+            self.matting.check()
+        body = choose_body(self.body_model, body_params, body_seed, self.shape_sampler, self.pose_sampler,
+                           fallback=None if oracle is None else oracle.body)
+        import torch
+
+        with torch.no_grad():
+            out = self.body_model.forward_params([body])
+        verts = out.vertices[0].detach().cpu().numpy().astype(np.float64)
+        faces = out.skin_faces.detach().cpu().numpy()
+        images, overlap = [], []
+        for la in layers:
+            if isinstance(la.image, InputImage):
+                img = la.image
+            elif la.image is not None:
+                img = load_image(la.image, la.mask, self.matting)
+            elif isinstance(la.views, OracleViews):
+                img = la.views.sample().image
+            else:
+                raise ValueError(f"layer {la.name}: no image given (image=FILE)")
+            overlap.append(check_front_window(img, verts, faces, self.window_tolerance))
+            images.append((la.name, img, la.views))
+        sdf = BodySDF.from_body(out, 0)
+        return Prepared(body=body, body_out=out, sdf=sdf, layers=tuple(images), front_overlap=tuple(overlap),
+                        seconds=time.perf_counter() - t)
+
+    # -- stages ----------------------------------------------------------------------------------
+    def layer(self, name: str, image: InputImage, source, prepared: Prepared) -> LayerResult:
+        """Views -> matting -> reconstruction -> fit -> colours -> wearable surface for one layer."""
+        sec = {}
+        views = source.generate(image, prepared.body, self.body_model)
+        sec["views"] = views.seconds
+        log.info("%s: views from %s (%d px) in %.1f s", name, views.source, views.resolution, views.seconds)
+        mattes = self.matting(views)
+        sec["matting"] = mattes.seconds
+        log.info("%s: mattes (%s) in %.1f s", name, ",".join(mattes.methods), mattes.seconds)
+        t = time.perf_counter()
+        mesh = self.reconstructor.reconstruct(mattes.rgba)
+        sec["reconstruction"] = time.perf_counter() - t
+        log.info("%s: reconstruction %s, %d faces in %.1f s", name, type(self.reconstructor).__name__,
+                 len(mesh.faces), sec["reconstruction"])
+        t = time.perf_counter()
+        mesh, fit = align_to_views(mesh, mattes.rgba, self.fitter)
+        iou = fit.view_iou if fit is not None else silhouette_iou(mesh.vertices, mesh.faces, mattes.alpha > 0.5)
+        sec["fit"] = time.perf_counter() - t
+        log.info("%s: %s, view IoU %s in %.1f s", name, "Sim(3) fit" if fit is not None else "already aligned",
+                 np.round(iou, 3).tolist(), sec["fit"])
+        colors = mesh.colors
+        if colors is None:
+            import trimesh
+
+            from bagdata.recon.visual_hull import vertex_colours
+
+            colors = vertex_colours(trimesh.Trimesh(mesh.vertices, mesh.faces, process=False), mattes.rgba,
+                                    self.colour["depth_tolerance"], self.colour["sharpness"])
+        surf = self.surface(mesh.vertices, mesh.faces, colors, prepared.sdf)
+        sec["surface"] = surf.seconds
+        log.info("%s: wearable surface %d faces (dropped %d inside, %d caps, %d islands) in %.1f s", name,
+                 len(surf.faces), surf.dropped_inside, surf.dropped_caps, surf.dropped_islands, surf.seconds)
+        return LayerResult(name=name, image=image, views=views, mattes=mattes, mesh=mesh, fit=fit,
+                           view_iou=tuple(float(x) for x in iou), surface=surf, seconds=sec)
+
+    def __call__(self, layers: list[LayerRequest], body_params: str | None = None, body_seed: int | None = None,
+                 repose: BodyParams | None = None, prepared: Prepared | None = None) -> DressResult:
+        from bagdata.penetration import LayerInput
+
+        prepared = prepared or self.prepare(layers, body_params, body_seed)
+        seconds = {"prepare": prepared.seconds}
+        done = [self.layer(name, img, src, prepared) for name, img, src in prepared.layers]
+        for la in done:
+            for k, v in la.seconds.items():
+                seconds[k] = seconds.get(k, 0.0) + v
+        t = time.perf_counter()
+        before = tuple(surface_inside(prepared.sdf, la.surface.vertices, la.surface.faces, self.samples_per_m2)
+                       for la in done)
+        pen = self.resolver.resolve(prepared.sdf, [LayerInput(la.name, la.surface.vertices, la.surface.faces)
+                                                   for la in done])
+        after = tuple(surface_inside(prepared.sdf, v, la.surface.faces, self.samples_per_m2)
+                      for v, la in zip(pen.vertices, done))
+        seconds["penetration"] = time.perf_counter() - t
+        for la, b, a in zip(done, before, after):
+            log.info("%s: penetration solved, surface inside %.2f%% -> %.2f%% (deepest %.1f -> %.1f mm) in %.1f s",
+                     la.name, 100 * b["area_inside_fraction"], 100 * a["area_inside_fraction"], 1000 * b["max_depth"],
+                     1000 * a["max_depth"], seconds["penetration"])
+        rig = None
+        if self.rigger is not None:
+            rig = self.rigger(self.body_model, prepared.body,
+                              [(la.name, v, la.surface.faces) for la, v in zip(done, pen.vertices)],
+                              self.category, repose)
+            seconds["rigging"] = rig.seconds
+            log.info("rigging: skinning weights for %d layers%s in %.1f s", len(done),
+                     ", re-posed" if repose is not None else "", rig.seconds)
+        return DressResult(prepared=prepared, layers=tuple(done), vertices=tuple(pen.vertices), penetration=pen,
+                           surface_before=before, surface_after=after, rig=rig, seconds=seconds)

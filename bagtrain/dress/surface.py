@@ -1,0 +1,114 @@
+"""One wearable surface: the layer a person would call the garment, open where the body passes through.
+
+A reconstruction from silhouettes (a visual hull, a generator's occupancy mesh) is a closed solid:
+a shirt comes back as a shell whose caps at the waist, neck and cuffs cut straight through the
+body. :class:`WearableSurface` drops
+
+1. faces **inside the body** (centroid signed distance below ``-inside_tolerance``): the caps' inner
+   discs, unseen from outside since the body encloses them;
+2. the **rest of each cap**: faces joined to (1) across edges that run *across* the body rather
+   than along it - near the body (closer than ``cap_gap``) with a normal more than
+   ``cap_angle_deg`` away from the body's normal there (a waist cap faces down while the torso
+   under it faces sideways; a shoulder faces up like the skin under it and stays);
+3. leftover islands smaller than ``min_component_fraction`` of the faces kept.
+
+What remains keeps its vertex colours; unreferenced vertices are removed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceResult:
+    """The wearable surface: ``vertices (V, 3)`` metres, ``faces (F, 3)``, ``colors (V, 3)`` or None;
+    faces dropped as inside the body, as caps and as islands; seconds."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    colors: np.ndarray | None
+    dropped_inside: int
+    dropped_caps: int
+    dropped_islands: int
+    seconds: float
+
+
+def face_adjacency(faces: np.ndarray) -> np.ndarray:
+    """Pairs ``(P, 2)`` of faces sharing an edge (trimesh's face adjacency)."""
+    mesh = trimesh.Trimesh(np.zeros((int(faces.max()) + 1, 3)), faces, process=False, validate=False)
+    return np.asarray(mesh.face_adjacency, dtype=np.int64).reshape(-1, 2)
+
+
+def grow(seed: np.ndarray, allowed: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Faces reachable from ``seed (F,) bool`` through ``allowed (F,) bool`` faces along ``pairs``."""
+    out = seed.copy()
+    if not pairs.size:
+        return out
+    ok = allowed | seed
+    edges = pairs[ok[pairs[:, 0]] & ok[pairs[:, 1]]]
+    n = len(seed)
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    hit = np.unique(label[seed])
+    return out | (np.isin(label, hit) & ok)
+
+
+class WearableSurface:
+    """Reduce a closed reconstruction to the wearable layer (see the module docstring).
+
+    inside_tolerance: metres below the skin a face centroid counts as inside; cap_gap: metres from
+    the body within which a face can belong to a cap; cap_angle_deg: a cap face's normal differs from
+    the body's normal by more than this; min_component_fraction: islands below this share go.
+    """
+
+    def __init__(self, inside_tolerance: float = 0.0, cap_gap: float = 0.03, cap_angle_deg: float = 60.0,
+                 min_component_fraction: float = 0.01):
+        if inside_tolerance < 0 or cap_gap < 0 or not 0 <= cap_angle_deg <= 90 or not 0 <= min_component_fraction < 1:
+            raise ValueError(f"WearableSurface: bad settings {inside_tolerance}, {cap_gap}, {cap_angle_deg}, "
+                             f"{min_component_fraction}")
+        self.inside_tolerance = float(inside_tolerance)
+        self.cap_gap = float(cap_gap)
+        self.cos_cap = float(np.cos(np.radians(cap_angle_deg)))
+        self.min_component_fraction = float(min_component_fraction)
+
+    def __call__(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None, sdf) -> SurfaceResult:
+        """vertices (V, 3) metres on the body of ``sdf`` (a :class:`bagdata.sdf.BodySDF`); faces (F, 3)."""
+        t = time.perf_counter()
+        v = np.asarray(vertices, dtype=np.float64)
+        f = np.asarray(faces, dtype=np.int64)
+        tri = v[f]
+        centroid = tri.mean(1)
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-20)
+        q = sdf.query(centroid)
+        inside = q.sdf < -self.inside_tolerance
+        across = (np.abs(q.sdf) < self.cap_gap) & (np.abs((normal * q.normal).sum(1)) < self.cos_cap)
+        pairs = face_adjacency(f)
+        caps = grow(inside, across, pairs) & ~inside
+        keep = ~(inside | caps)
+        islands = np.zeros_like(keep)
+        if keep.any() and pairs.size:
+            sub = pairs[keep[pairs[:, 0]] & keep[pairs[:, 1]]]
+            n = len(f)
+            _, label = connected_components(coo_matrix((np.ones(len(sub)), (sub[:, 0], sub[:, 1])), shape=(n, n)),
+                                            directed=False)
+            sizes = np.bincount(label[keep], minlength=label.max() + 1)
+            small = sizes < self.min_component_fraction * keep.sum()
+            islands = keep & small[label]
+            keep &= ~islands
+        if not keep.any():
+            raise ValueError("the reconstruction lies inside the body: no wearable surface is left")
+        kept = f[keep]
+        used = np.unique(kept)
+        remap = np.full(len(v), -1, dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        return SurfaceResult(vertices=v[used], faces=remap[kept], colors=None if colors is None else colors[used],
+                             dropped_inside=int(inside.sum()), dropped_caps=int(caps.sum()),
+                             dropped_islands=int(islands.sum()), seconds=time.perf_counter() - t)

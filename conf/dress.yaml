@@ -1,0 +1,63 @@
+# bag-dress: an image of a wearable + a body -> a body-aligned, penetration-free, rigged 3D asset.
+#   bag-dress views=oracle views.shard=out/build/test-000000.tar            # a test sample, ground-truth views
+#   bag-dress views=model views.model=outputs/train_cn/final image=shirt.png body.params=body.json
+#   bag-dress views=files views.path=tile.png image=shirt.png body.seed=3 recon=visual_hull
+#   bag-dress views=oracle shards=out/build split=test out_dir=out/dress_oracle   # batch: predictions/<key>.ply
+defaults:
+  - body: anny
+  - fit                         # recon: visual_hull | hunyuan3d_mv | external, and the Sim(3) fitter
+  - views: model                # model | oracle | files
+  - matting: background         # background | external
+  - penetration@penetration     # conf/penetration.yaml: its resolver (penetration.resolver.*) is used
+  - _self_
+penetration:                    # ... not its benchmark settings
+  bench: null
+  hydra: null
+  body: null
+image: null                     # the wearable's image (RGBA, RGB + mask, or RGB on a plain background); a list: layers inner to outer
+mask: null                      # a mask for an RGB image (a list with a list of images)
+body:
+  params: null                  # a BodyParams JSON (or a shard's meta.json); body=smplx: an SMPL-X parameters file (betas)
+  seed: null                    # or sample the body with this seed
+category: other                 # asset category (bagdata.assets.types.CATEGORIES) for the rig
+repose:
+  arm_lambda: null              # re-pose to this arm pose (0 = T, 1 = A-pose) -> reposed.glb
+  shape: null                   # ... and/or this body shape
+out_dir: out/dress
+shards: null                    # batch mode: test shards (a directory, glob, brace pattern or list) -> out_dir/predictions/<key>.ply
+split: test                     # the split of a shard directory
+max_samples: null               # batch mode: the first N samples only
+write_all: false                # batch mode: also every sample's full outputs in out_dir/<key>/
+window_tolerance: 0.05          # metres the image's mask may lie off the body's front silhouette
+samples_per_m2: 20000           # surface samples for the inside-the-body figures
+colour:                         # colours from the views for meshes that come without (recon=hunyuan3d_mv, external)
+  depth_tolerance: 0.02
+  sharpness: 2.0
+surface:
+  _target_: bagtrain.dress.surface.WearableSurface
+  inside_tolerance: 0.0         # metres below the skin a face counts as inside
+  cap_gap: 0.03                 # caps: faces this close to the body ...
+  cap_angle_deg: 60.0           # ... whose normal is this far from the body's, joined to the inside faces
+  min_component_fraction: 0.01
+rigging:
+  _target_: bagtrain.dress.rigging.Rigger
+  retargeter:                   # weight transfer as for generic assets (conf/assets/*.yaml)
+    _target_: bagdata.retarget.Retargeter
+    _partial_: true
+    match_distance: 0.03
+    match_angle_deg: 45.0
+    max_source_distance: 0.10
+    mhclo_offsets: makehuman
+    clearance: 0.0              # keep the solved layer where it is
+    max_fix_depth: 0.03
+    refine_iterations: 2
+preview:
+  resolution: 256               # pixels per turntable frame
+  azimuths: 8
+  shading: lambert              # pbr | lambert
+verbose: false
+hydra:
+  run:
+    dir: ${out_dir}/.hydra
+  job:
+    chdir: false

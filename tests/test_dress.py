@@ -1,0 +1,194 @@
+"""bag-dress end to end on a real tiny test shard (anny body + a built-in t-shirt rendered by the build
+worker): oracle views -> matting -> visual hull -> wearable surface -> penetration -> rigging ->
+outputs, checked against independent oracles; batch mode; bad inputs refused before heavy work."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import trimesh
+from omegaconf import OmegaConf
+from PIL import Image
+
+from bagdata import shards as S
+from bagdata.body.base import BodyParams
+from bagdata.build.plan import SamplePlan, ShardTask
+from bagdata.build.worker import BuildWorker
+from bagtrain.dress.app import run
+from conftest import compose
+from oracles import brute_force_closest, winding_numbers
+
+RES = 64
+#: Quick settings for CPU tests: a coarser hull and small pictures; everything else as configured.
+FAST = ["recon.grid_resolution=128", "preview.resolution=64", "preview.azimuths=4", "samples_per_m2=5000"]
+
+
+@pytest.fixture(scope="module")
+def test_shard(tmp_path_factory):
+    """test-000000.tar with one sample: a t-shirt on a mean anny body, arms half way to the A-pose."""
+    out = tmp_path_factory.mktemp("dress_shard")
+    cfg = compose("build", [f"out_dir={out}", f"render.resolution={RES}", "render.color_jitter.hue=0",
+                            "render.color_jitter.saturation=0", "render.color_jitter.value=0"])
+    worker = BuildWorker(OmegaConf.to_container(cfg, resolve=True))
+    try:
+        body = BodyParams("anny", tuple(float(x) for x in worker.body.default_shape()), 0.5)
+        result = worker.run_shard(ShardTask("test", 0, (SamplePlan(0, "tee", "test", 0, body, ("builtin/tshirt",), 7),)))
+    finally:
+        worker.close()
+    assert result.num_samples == 1, result.failures
+    return out / "test-000000.tar"
+
+
+@pytest.fixture(scope="module")
+def oracle_run(test_shard, tmp_path_factory):
+    out = tmp_path_factory.mktemp("dress_out")
+    cfg = compose("dress", ["views=oracle", f"views.shard={test_shard}", f"out_dir={out}", "repose.arm_lambda=1.0",
+                            *FAST])
+    return out, run(cfg)
+
+
+def _surface_depths(points: np.ndarray, body: trimesh.Trimesh) -> np.ndarray:
+    """Depth (m, >= 0) of each point inside the body, from oracles independent of bagdata.sdf: inside by
+    ray parity (trimesh), checked against winding numbers on the points near the skin, then the
+    brute-force distance to the skin."""
+    inside = body.contains(points)
+    near = np.flatnonzero(np.linalg.norm(points[:, None] - body.vertices[None, ::40], axis=-1).min(1) < 0.05)[:300]
+    assert np.array_equal(winding_numbers(points[near], body.vertices, body.faces) > 0.5, inside[near])
+    depth = np.zeros(len(points))
+    if inside.any():
+        closest = brute_force_closest(points[inside], body.vertices, body.faces)
+        depth[inside] = np.linalg.norm(points[inside] - closest, axis=1)
+    return depth
+
+
+def test_oracle_run_writes_every_output(oracle_run):
+    out, report = oracle_run
+    for name in ("asset.glb", "dressed.glb", "reposed.glb", "views.png", "preview.png", "report.json"):
+        assert (out / name).is_file(), name
+    assert json.loads((out / "report.json").read_text()) == json.loads(json.dumps(report))
+    layer = report["layers"][0]
+    assert set(report["seconds"]) >= {"prepare", "views", "matting", "reconstruction", "fit", "surface",
+                                      "penetration", "rigging", "outputs"}
+    assert min(layer["view_iou"].values()) > 0.85
+    assert layer["surface"]["dropped_inside"] > 0  # the hull's caps at the waist, neck and sleeves went
+    pen = layer["penetration"]
+    assert pen["vertices"]["inside_after"] == 0.0 and pen["surface"]["after"]["max_depth"] < 1e-3
+    with Image.open(out / "views.png") as im:
+        assert im.width == 3 * im.height + 8  # input | views | mattes
+    with Image.open(out / "preview.png") as im:
+        assert im.size == (4 * 64, 64)
+
+
+def test_dressed_scene_has_body_and_asset_and_no_surface_inside_the_body(oracle_run, test_shard):
+    out, _ = oracle_run
+    scene = trimesh.load(out / "dressed.glb")
+    assert isinstance(scene, trimesh.Scene) and set(scene.geometry) == {"body", "asset"}
+    body, asset = scene.geometry["body"], scene.geometry["asset"]
+    sample = {f["__key__"]: f for f in S.read_shard(test_shard)}["tee"]
+    gt_body = trimesh.load(trimesh.util.wrap_as_stream(sample["body.ply"]), file_type="ply", process=False)
+    assert np.allclose(body.vertices, gt_body.vertices, atol=1e-5)  # the sample's own body
+    points, _ = trimesh.sample.sample_surface(asset, 3000, seed=0)  # the surface, not only the vertices
+    assert _surface_depths(points, body).max() <= 1e-3
+    # the asset is the t-shirt: close to the ground-truth surface, coloured like its views
+    gt = trimesh.load(trimesh.util.wrap_as_stream(sample["asset.ply"]), file_type="ply", process=False)
+    gt_pts, _ = trimesh.sample.sample_surface(gt, 300, seed=1)
+    d = np.linalg.norm(gt_pts - brute_force_closest(gt_pts, asset.vertices, asset.faces), axis=1)
+    assert np.median(d) < 0.02
+    views = np.asarray(Image.open(trimesh.util.wrap_as_stream(sample["rgb.png"])).convert("RGBA")) / 255.0
+    shirt = np.median(views[views[..., 3] > 0.99, :3], axis=0)
+    colours = asset.visual.vertex_colors[:, :3] / 255.0
+    assert np.abs(np.median(colours, axis=0) - shirt).max() < 0.15
+
+
+def test_reposed_asset_follows_the_body(oracle_run):
+    out, report = oracle_run
+    assert report["reposed"]["arm_lambda"] == 1.0
+    dressed, reposed = trimesh.load(out / "dressed.glb"), trimesh.load(out / "reposed.glb")
+    assert not np.allclose(dressed.geometry["body"].vertices, reposed.geometry["body"].vertices, atol=1e-3)
+    body, asset = reposed.geometry["body"], reposed.geometry["asset"]
+    pts = asset.vertices[np.random.default_rng(0).choice(len(asset.vertices), 100, replace=False)]
+    d = np.linalg.norm(pts - brute_force_closest(pts, body.vertices, body.faces), axis=1)
+    assert np.median(d) < 0.02  # the sleeves came down with the arms
+
+
+def test_batch_mode_writes_predictions_and_lists_a_failing_sample(test_shard, tmp_path):
+    data = tmp_path / "data"
+    data.mkdir()
+    shutil.copy(test_shard, data / "test-000000.tar")
+    broken = [dict(f) for f in S.read_shard(test_shard)]
+    broken[0]["__key__"] = "broken"
+    broken[0]["rgb.png"] = b"not a png"
+    S.write_shard(data / "test-000001.tar", broken)
+    cfg = compose("dress", ["views=oracle", f"shards={data}", "split=test", f"out_dir={tmp_path / 'out'}", *FAST])
+    summary = run(cfg)
+    assert (tmp_path / "out" / "predictions" / "tee.ply").is_file()
+    assert [f["key"] for f in summary["failures"]] == ["broken"] and "rgb.png" in summary["failures"][0]["reason"]
+    batch = json.loads((tmp_path / "out" / "batch.json").read_text())
+    assert batch["done"] == 1 and batch["samples"][0]["surface_after"]["max_depth"] < 1e-3
+    mesh = trimesh.load(tmp_path / "out" / "predictions" / "tee.ply")
+    assert len(mesh.faces) > 100
+
+
+# ------------------------------------------------------------------------------------------------
+# bad input: a ValueError naming it, before any heavy stage
+# ------------------------------------------------------------------------------------------------
+def _png(path, array):
+    Image.fromarray(array).save(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def good_tile(test_shard, tmp_path_factory):
+    sample = S.read_shard(test_shard)[0]
+    folder = tmp_path_factory.mktemp("bad_inputs")
+    (folder / "tile.png").write_bytes(sample["rgb.png"])
+    (folder / "image.png").write_bytes(sample["cond.png"])
+    return folder
+
+
+def _files_cfg(folder, *extra):
+    return compose("dress", ["views=files", f"views.path={folder / 'tile.png'}", "body.seed=0",
+                             f"out_dir={folder / 'out'}", *FAST, *extra])
+
+
+def test_bad_inputs_are_refused_with_the_input_named(good_tile, tmp_path):
+    f = good_tile
+    (tmp_path / "broken.png").write_bytes(b"\x89PNG garbage")
+    cases = [
+        ([f"image={tmp_path / 'broken.png'}"], "broken.png: not a readable image"),
+        ([f"image={tmp_path / 'missing.png'}"], "missing.png: no such file"),
+        ([f"image={f / 'image.png'}", f"mask={_png(tmp_path / 'empty.png', np.zeros((RES, RES), np.uint8))}"],
+         "empty.png: empty"),
+        ([f"image={_png(tmp_path / 'rgb.png', np.full((RES, RES, 3), 255, np.uint8))}"], "rgb.png: the matte is empty"),
+    ]
+    corner = np.zeros((RES, RES, 4), np.uint8)
+    corner[:6, :6] = (200, 0, 0, 255)  # a garment far from the body's front view
+    cases.append(([f"image={_png(tmp_path / 'corner.png', corner)}"], "corner.png: its mask misses the body"))
+    (tmp_path / "body.json").write_text(json.dumps({"betas": [0.0]}))
+    cases.append(([f"image={f / 'image.png'}", "body.seed=null", f"body.params={tmp_path / 'body.json'}"],
+                  "body.json: expected a BodyParams JSON"))
+    (tmp_path / "short.json").write_text(json.dumps({"model": "anny", "shape": [0.5], "arm_lambda": 0.5}))
+    cases.append(([f"image={f / 'image.png'}", "body.seed=null", f"body.params={tmp_path / 'short.json'}"],
+                  "short.json: 1 shape values"))
+    _png(tmp_path / "wide.png", np.zeros((RES, 2 * RES, 4), np.uint8))
+    cases.append(([f"image={f / 'image.png'}", f"views.path={tmp_path / 'wide.png'}"], "wide.png: a 2x2 tile must be"))
+    three = [str(f / "image.png")] * 3
+    cases.append(([f"image={f / 'image.png'}", "views.path=null", f"views.paths=[{','.join(three)}]"],
+                  "expected 4 files"))
+    for overrides, message in cases:
+        with pytest.raises(ValueError, match=message):
+            run(_files_cfg(f, *overrides))
+    assert not (f / "out").exists()  # nothing was written
+
+
+def test_a_model_folder_that_is_not_a_body_aligned_pipeline_is_refused(good_tile, tmp_path):
+    (tmp_path / "mv").mkdir()
+    (tmp_path / "mv" / "model_index.json").write_text(json.dumps({"_class_name": "MultiviewPipeline"}))
+    for folder, message in ((tmp_path / "mv", "not a BodyAlignedMultiviewPipeline"), (tmp_path, "no model_index.json")):
+        cfg = compose("dress", ["views=model", f"views.model={folder}", f"image={good_tile / 'image.png'}", "body.seed=0",
+                                f"out_dir={tmp_path / 'out'}"])
+        with pytest.raises(ValueError, match=message):
+            run(cfg)
