@@ -7,7 +7,6 @@ image, zero CLIP embedding) — the same one training drops to.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +17,7 @@ from diffusers import DDPMScheduler, DiffusionPipeline, EulerAncestralDiscreteSc
 from diffusers.utils import BaseOutput
 from PIL import Image
 
+from bagdata.io import write_atomic
 from bagtrain.conditioning import ZeroScalings, clip_pixels, decode_latents, encode_condition, \
     null_condition_image, processor_geometry
 from bagtrain.models.global_condition import GlobalCondition  # noqa: F401 - model_index.json names it
@@ -114,9 +114,7 @@ class MultiviewPipeline(DiffusionPipeline):
                    if isinstance(v, list) and len(v) == 2 and v[0] == "transformers" and v[1] in _PORTABLE_CLASS_NAMES}
         if renamed:
             index.update(renamed)
-            tmp = path.with_name(f".{path.name}.tmp")
-            tmp.write_text(json.dumps(index, indent=2, sort_keys=True) + "\n")
-            os.replace(tmp, path)
+            write_atomic(path, json.dumps(index, indent=2, sort_keys=True) + "\n")
 
     @property
     def scalings(self) -> ZeroScalings:

@@ -3,43 +3,28 @@
 A checkpoint holds accelerate's ``save_state`` (model, optimizer, scheduler, RNG states), the EMA
 shadow weights as ``ema.safetensors`` (tensors only: nothing in a checkpoint is unpickled on
 resume) and, written last, ``train_state.json`` (step and data position), which marks it complete.
-Every file this module writes is written to a temporary name and renamed.
+Every file this module writes goes through :func:`bagdata.io.write_atomic`.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import os
 import re
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 from safetensors.torch import load_file, save
 
+from bagdata.io import write_atomic
+
 log = logging.getLogger(__name__)
 _STEP_RE = re.compile(r"^step-(\d{8})$")
 #: the EMA shadow weights of a checkpoint (safetensors; keys: the trained module's parameter names)
 EMA_FILE = "ema.safetensors"
 TRAIN_STATE_FILE = "train_state.json"
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_train_state(folder: Path, step: int, batches: int) -> None:

@@ -27,6 +27,7 @@ from diffusers.training_utils import EMAModel
 from PIL import Image
 from tqdm.auto import tqdm
 
+from bagdata.io import atomic_path
 from bagtrain.training.checkpoints import EMA_FILE, batch_seed, checkpoint_dir, load_ema, prune_checkpoints, \
     read_train_state, resolve_resume, save_ema, write_train_state
 from bagtrain.training.grid import image_grid
@@ -185,7 +186,8 @@ def _validate(task, acc: Accelerator, model, batch, out_dir: Path, step: int, se
     grid = image_grid(columns)
     path = out_dir / "validation" / f"step-{step:08d}.png"
     path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(grid).save(path)
+    with atomic_path(path) as tmp:
+        Image.fromarray(grid).save(tmp, format="PNG")
     tracker = acc.get_tracker("tensorboard")
     if hasattr(tracker, "log_images"):
         tracker.log_images({"validation": grid[None]}, step=step, dataformats="NHWC")
