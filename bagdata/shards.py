@@ -335,12 +335,15 @@ def decode_xyz(data) -> np.ndarray:
 
 
 def read_shard(path: str | Path) -> list[dict[str, bytes]]:
-    """All samples of a shard as ``{"__key__": key, ext: bytes}`` dicts in file order (no webdataset)."""
-    samples: dict[str, dict] = {}
-    with tarfile.open(path, "r") as tar:
-        for m in tar:
-            if not m.isfile():
-                continue
-            key, _, ext = m.name.partition(".")
-            samples.setdefault(key, {"__key__": key})[ext] = tar.extractfile(m).read()
-    return list(samples.values())
+    """All samples of a shard as ``{"__key__": key, ext: bytes}`` dicts in file order (no webdataset).
+
+    Only the format's members are read (others are skipped unread) and keys are checked, as by
+    :func:`bagdata.reader.iter_shard`; a truncated shard or a key with a path is a ``ValueError``.
+    """
+    from bagdata.reader import iter_shard  # the reader imports this module
+
+    samples = []
+    for sample in iter_shard(str(path), decode=False):
+        sample.pop("__url__", None)
+        samples.append(sample)
+    return samples

@@ -164,3 +164,14 @@ def test_training_data_option_stops_or_skips(tmp_path, caplog):
         batch = next(iter(skip.train_batches(batch_size=n + 5, seed=0)))
     assert len(batch) == n + 5
     assert any(str(cut) in r.getMessage() and f"after {n} samples" in r.getMessage() for r in caplog.records)
+
+
+def test_read_shard_reads_only_the_format(tmp_path):
+    marker = tmp_path / "pwned"
+    samples = S.read_shard(_crafted_shard(tmp_path, marker, n=2))
+    assert [s["__key__"] for s in samples] == ["tiny000000", "tiny000001"]
+    assert set(samples[0]) == {"__key__", "cond.png", "rgb.png", "xyz.npz", "meta.json"}
+    bad = _tar_with_names(tmp_path / "train-000001.tar", ["../x.cond.png", "../x.meta.json"])
+    with pytest.raises(ValueError, match="not a plain name"):
+        S.read_shard(bad)
+    assert not marker.exists()
