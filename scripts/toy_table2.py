@@ -1,27 +1,35 @@
 """A CPU-scale reproduction of the paper's Table 2: multiview generation without and with the body.
 
-    python scripts/toy_table2.py [--work out/toy_table2] [--steps 200] [--resolution 64]
+    python scripts/toy_table2.py [--work out/toy_table2] [--steps 600] [--resolution 32]
 
-1. Data: the embedded demo dataset (``bag-build``: anny bodies + built-in garments) rendered at
-   ``--resolution`` pixels per view (reused if ``WORK/data`` already holds a build).
-2. Shared initialisation: the tiny components of ``conf/model/tiny.yaml`` with their VAE trained
-   here first (reconstruction + a small KL term on the training frames, ``--vae-steps``): a
-   randomly initialised, frozen VAE cannot decode anything, so without this stage both rows would
-   score noise. Saved as a multiview folder; both rows start from it.
-3. "w/o body": the multiview UNet trained with ``bag-train-mv`` for ``2 * steps`` optimizer steps.
-4. "w body": the multiview UNet trained for ``steps`` steps, then the XYZ ControlNet trained on it
-   for ``steps`` steps with ``bag-train-cn`` - the same number of optimizer steps in all.
-5. Both generate the four views of every test sample from its ``cond.png`` (the body-aligned one
-   also from its ``xyz`` tile), same seed and sampler, and ``bag-eval``'s metrics score them.
-
-Prints PSNR / SSIM / LPIPS front / all for both rows (Table 2's layout), as measured.
+1. Data: the embedded demo dataset (``bag-build``: anny bodies + built-in garments), ``--num-samples``
+   samples rendered at ``--build-resolution`` and read at ``--resolution`` pixels per view (reused if
+   ``WORK/data`` already holds a build). The first ``--val-shards`` train shards are held out as the
+   validation set of the learning curve; the test split gives the table.
+2. Shared initialisation: tiny components (``conf/model/tiny.yaml``, VAE and UNet widths set here)
+   with their VAE trained first on the training frames (reconstruction + a small KL term): a
+   random, frozen VAE decodes nothing, so both rows would score noise. Saved as a multiview folder.
+3. "w/o body": the multiview UNet trained by ``bag-train-mv`` for ``2 * steps`` optimizer steps.
+   "w body": the same UNet after ``steps`` steps, then the XYZ ControlNet trained on it by
+   ``bag-train-cn`` for ``steps`` steps - the same number of optimizer steps for both rows. With a
+   constant learning rate both rows share their first ``steps`` steps (one run, resumed).
+4. Every ``--eval-every`` steps: ``bag-generate``'s library (:func:`bagtrain.generate.generate_predictions`)
+   samples the validation set and ``bag-eval``'s (:class:`bagdata.metrics.evaluator.Evaluator`) scores
+   it -> the learning curve (validation PSNR and IoU against steps, both rows).
+5. The final models (``WORK/models/{wo_body,w_body}``) generate the test split and ``bag-eval``'s
+   library scores them with the two reference rows: "blank (white)" (an all-white frame: what a model
+   that draws nothing scores) and "VAE reconstruction" (the ground truth through the shared VAE: the
+   ceiling it sets). Writes ``WORK/table.md``, ``WORK/metrics.csv``, ``WORK/curve.png``,
+   ``WORK/curve.json`` and prints the ``bag-generate`` / ``bag-eval`` commands that reproduce the table.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -34,6 +42,7 @@ from PIL import Image
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "conf"
 log = logging.getLogger("toy_table2")
+WO, W = "w/o body", "w body"
 
 
 def _compose(name: str, overrides: list[str]):
@@ -43,33 +52,46 @@ def _compose(name: str, overrides: list[str]):
         return compose(config_name=name, overrides=overrides)
 
 
-def _cli(module: str, overrides: list[str], threads: int) -> None:
-    """Run one of the toolkit's Hydra apps in a fresh process (as a user would), with ``threads`` torch threads."""
-    cmd = [sys.executable, "-m", module, *overrides]
-    log.info("running OMP_NUM_THREADS=%d %s", threads, " ".join(cmd))
-    t = time.perf_counter()
-    subprocess.run(cmd, cwd=REPO, check=True, env={**os.environ, "OMP_NUM_THREADS": str(threads)})
-    log.info("%s took %.0f s", module, time.perf_counter() - t)
-
-
 def build_data(work: Path, args) -> Path:
+    """``bag-build`` (a fresh process, as a user runs it) unless ``WORK/data`` holds both splits."""
     data = work / "data"
     if sorted(data.glob("test-*.tar")) and sorted(data.glob("train-*.tar")):
         log.info("using the existing build in %s", data)
         return data
-    _cli("bagdata.cli.build", [f"out_dir={data}", f"num_samples={args.num_samples}", f"seed={args.seed}",
-                                f"render.resolution={args.resolution}"], args.build_threads)
+    cmd = [sys.executable, "-m", "bagdata.cli.build", f"out_dir={data}", f"num_samples={args.num_samples}",
+           f"seed={args.seed}", f"render.resolution={args.build_resolution}", f"num_workers={args.build_workers}"]
+    log.info("running %s", " ".join(cmd))
+    subprocess.run(cmd, cwd=REPO, check=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
     return data
 
 
-def _urls(data: Path, split: str) -> str:
-    shards = sorted(data.glob(f"{split}-*.tar"))
-    if not shards:
-        raise ValueError(f"no {split} shards in {data}")
-    return "::".join(str(s) for s in shards)
+def split_shards(data: Path, val_shards: int) -> tuple[list[str], list[str], list[str]]:
+    """(train, validation, test) shard paths: the first ``val_shards`` train shards are held out."""
+    train = sorted(str(p) for p in data.glob("train-*.tar"))
+    test = sorted(str(p) for p in data.glob("test-*.tar"))
+    if len(train) <= val_shards or not test:
+        raise ValueError(f"{data} needs more than {val_shards} train shards and a test split")
+    return train[val_shards:], train[:val_shards], test
 
 
-def pretrain_vae(data: Path, work: Path, args) -> Path:
+def model_overrides(args) -> list[str]:
+    """The tiny model with this script's widths (VAE factor 2^(blocks-1))."""
+    vae = ",".join(str(c) for c in args.vae_channels)
+    n = len(args.vae_channels)
+    unet = ",".join(str(c) for c in args.unet_channels)
+    m = len(args.unet_channels)
+    return ["model=tiny", f"model.vae.block_out_channels=[{vae}]",
+            f"model.vae.down_block_types=[{','.join(['DownEncoderBlock2D'] * n)}]",
+            f"model.vae.up_block_types=[{','.join(['UpDecoderBlock2D'] * n)}]",
+            f"model.vae.norm_num_groups={min(args.vae_channels)}", f"model.vae.sample_size={2 * args.resolution}",
+            f"model.unet.block_out_channels=[{unet}]",
+            f"model.unet.down_block_types=[{','.join(['CrossAttnDownBlock2D'] * m)}]",
+            f"model.unet.up_block_types=[{','.join(['CrossAttnUpBlock2D'] * m)}]",
+            f"model.unet.layers_per_block={args.unet_layers}",
+            f"model.unet.sample_size={2 * args.resolution // 2 ** (n - 1)}", f"model.image_size={args.resolution}"]
+
+
+def pretrain_vae(train: list[str], val: list[str], work: Path, args) -> Path:
     """The tiny components with a trained VAE, saved as a multiview folder (skipped if present)."""
     import torch.nn.functional as F
     from hydra.utils import instantiate
@@ -81,33 +103,40 @@ def pretrain_vae(data: Path, work: Path, args) -> Path:
     if (folder / "model_index.json").is_file():
         log.info("using the initial model in %s", folder)
         return folder
-    cfg = _compose("train_mv", ["model=tiny"])
+    cfg = _compose("train_mv", model_overrides(args))
     scalings = instantiate(cfg.scalings)
     comps = instantiate(cfg.model).load(scalings)
     vae = comps.vae.train().requires_grad_(True)
-    opt = torch.optim.AdamW(vae.parameters(), lr=args.vae_lr)
+    opt = torch.optim.AdamW(vae.parameters(), lr=args.vae_lr, weight_decay=0.0)
     gen = torch.Generator().manual_seed(args.seed)
-    step, t0 = 0, time.perf_counter()
+    step, epoch, t0 = 0, 0, time.perf_counter()
     while step < args.vae_steps:
-        opts = ReaderOptions(batch_size=args.batch_size, resolution=args.resolution, cond_resolution=args.resolution,
-                             shuffle=args.shuffle, seed=args.seed + step, split_by_node=False, partial=False)
-        for batch in make_loader(_urls(data, "train"), opts):
+        opts = ReaderOptions(batch_size=args.vae_batch_size, resolution=args.resolution,
+                             cond_resolution=args.resolution, shuffle=args.shuffle, seed=args.seed + epoch,
+                             split_by_node=False, partial=False)
+        epoch += 1
+        for batch in make_loader(train, opts):
+            loss = 0.0
             for x in (batch.rgb * scalings.image_scale, batch.cond):  # target frames as encoded, and conds
                 post = vae.encode(x).latent_dist
-                rec = vae.decode(post.sample(generator=gen)).sample
-                loss = F.mse_loss(rec, x) + args.vae_kl * post.kl().mean()
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
+                z = post.sample(generator=gen)
+                # a decoder robust to small latent errors (what a diffusion sample has): noise of
+                # vae_latent_noise x the latents' std
+                z = z + args.vae_latent_noise * z.detach().std() * torch.randn(z.shape, generator=gen)
+                rec = vae.decode(z).sample
+                loss = loss + F.mse_loss(rec, x) + args.vae_kl * post.kl().mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
             step += 1
-            if step % 50 == 0 or step == args.vae_steps:
-                log.info("vae step %d/%d: loss %.4f (%.0f s)", step, args.vae_steps, loss.item(),
+            if step % 100 == 0 or step == args.vae_steps:
+                log.info("vae step %d/%d: loss %.5f (%.0f s)", step, args.vae_steps, loss.item(),
                          time.perf_counter() - t0)
             if step >= args.vae_steps:
                 break
     vae.eval().requires_grad_(False)
     with torch.no_grad():  # unit-variance latents, as SD's scaling factor does
-        z = vae.encode(batch.rgb * scalings.image_scale).latent_dist.sample(generator=gen)
+        z = vae.encode(batch.rgb * scalings.image_scale).latent_dist.mode()
     vae.register_to_config(scaling_factor=float(1.0 / z.std()))
     pipe = MultiviewPipeline(vae=vae, unet=comps.unet, image_encoder=comps.image_encoder,
                              feature_extractor=comps.feature_extractor, global_condition=comps.global_condition,
@@ -115,133 +144,254 @@ def pretrain_vae(data: Path, work: Path, args) -> Path:
                              latent_shift=scalings.latent_shift, latent_scale=scalings.latent_scale,
                              frame_size=2 * args.resolution, cond_size=args.resolution)
     pipe.save_pretrained(folder)
-    log.info("initial model (trained VAE, scaling factor %.3f) in %s", vae.config.scaling_factor, folder)
+    log.info("initial model (VAE %d steps in %.0f s, scaling factor %.3f) in %s", args.vae_steps,
+             time.perf_counter() - t0, vae.config.scaling_factor, folder)
     return folder
 
 
-def _train_overrides(data: Path, out_dir: Path, steps: int, args) -> list[str]:
-    init = args.work / "init"
-    model = ["model=tiny"] + [f"~model.{k}" for k in ("unet", "vae", "image_encoder", "text_encoder", "image_size",
-                                                      "seed", "_convert_")]
-    model += ["model._target_=bagtrain.models.loading.SavedMultiviewSpec", f"+model.path={init}"]
-    return model + [f"out_dir={out_dir}", f"data.train_shards='{_urls(data, 'train')}'", "data.val_shards=null",
-            f"data.resolution={args.resolution}", f"data.cond_resolution={args.resolution}", "data.num_workers=0",
-            f"data.shuffle={args.shuffle}", f"train.max_steps={steps}", f"train.batch_size={args.batch_size}",
-            f"train.lr={args.lr}", "train.warmup_steps=0", "train.lr_scheduler=constant",
-            f"train.checkpoint_every={steps}", "train.checkpoint_limit=1", f"train.validate_every={steps}",
-            f"seed={args.seed}"]
+def _train_overrides(train: list[str], out_dir: Path, steps: int, args) -> list[str]:
+    model = model_overrides(args)[:1] + [f"~model.{k}" for k in ("unet", "vae", "image_encoder", "text_encoder",
+                                                                  "image_size", "seed", "_convert_")]
+    model += ["model._target_=bagtrain.models.loading.SavedMultiviewSpec", f"+model.path={args.work / 'init'}"]
+    return model + [f"out_dir={out_dir}", f"data.train_shards=[{','.join(train)}]", "data.val_shards=null",
+                    f"data.resolution={args.resolution}", f"data.cond_resolution={args.resolution}",
+                    "data.num_workers=0", f"data.shuffle={args.shuffle}", f"train.max_steps={steps}",
+                    f"train.batch_size={args.batch_size}", f"train.lr={args.lr}", "train.warmup_steps=0",
+                    "train.lr_scheduler=constant", f"train.ema={str(args.ema_decay > 0).lower()}",
+                    f"train.ema_decay={args.ema_decay if args.ema_decay > 0 else 0.999}",
+                    f"train.checkpoint_every={steps}", "train.checkpoint_limit=1", f"train.validate_every={steps}",
+                    f"train.log_every={args.eval_every}", f"scalings.cfg_dropout={args.cfg_dropout}",
+                    f"seed={args.seed}", "resume=latest"]
 
 
-def train_models(data: Path, work: Path, args) -> dict[str, Path]:
-    """Train both rows' models (skipped where a final/ folder already exists)."""
-    s = args.steps
-    folders = {"mv_long": work / "mv_2s", "mv_short": work / "mv_s", "cn": work / "cn_s"}
-    if not (folders["mv_long"] / "final").is_dir():
-        _cli("bagtrain.train_mv", _train_overrides(data, folders["mv_long"], 2 * s, args), args.threads)
-    if not (folders["mv_short"] / "final").is_dir():
-        _cli("bagtrain.train_mv", _train_overrides(data, folders["mv_short"], s, args), args.threads)
-    if not (folders["cn"] / "final").is_dir():
-        _cli("bagtrain.train_cn", _train_overrides(data, folders["cn"], s, args)
-             + [f"mv_model={folders['mv_short'] / 'final'}"], args.threads)
-    return {k: v / "final" for k, v in folders.items()}
+def train_to(kind: str, train: list[str], out_dir: Path, steps: int, args, mv_model: Path | None = None) -> Path:
+    """Run (or resume) ``bag-train-mv`` / ``bag-train-cn``'s library ``run`` up to ``steps`` steps; its final/."""
+    from bagtrain import train_cn, train_mv
+
+    overrides = _train_overrides(train, out_dir, steps, args)
+    t = time.perf_counter()
+    if kind == "mv":
+        train_mv.run(_compose("train_mv", overrides))
+    else:
+        cn = ",".join(str(c) for c in args.cn_embedding_channels)
+        train_cn.run(_compose("train_cn", overrides + [f"mv_model={mv_model}",
+                                                      f"controlnet.conditioning_embedding_out_channels=[{cn}]"]))
+    log.info("%s trained to step %d in %.0f s", kind, steps, time.perf_counter() - t)
+    return out_dir / "final"
 
 
-def generate(data: Path, models: dict[str, Path], work: Path, args) -> dict[str, Path]:
-    """Write ``<key>.png`` 2x2 frames for every test sample with each model, plus two reference rows.
+def make_evaluator(lpips: bool):
+    from hydra.utils import instantiate
 
-    References: "blank (white)" - an empty white frame (what a model that draws nothing scores);
-    "VAE reconstruction" - the ground truth through the shared VAE (the ceiling the VAE sets).
-    """
-    import bagtrain.models.global_condition  # noqa: F401  (registers the pipelines' custom component)
-    from bagdata.reader import ReaderOptions, make_loader
-    from bagtrain.conditioning import decode_latents, encode_target
-    from bagtrain.pipelines.body_aligned import BodyAlignedMultiviewPipeline
-    from bagtrain.pipelines.multiview import MultiviewPipeline
+    overrides = ["evaluator.alignment=null", "evaluator.ground_truth_alignment=false"]
+    return instantiate(_compose("eval", overrides + ([] if lpips else ["evaluator.image.lpips=null"])).evaluator)
 
-    pipes = {
-        "w/o body": MultiviewPipeline.from_pretrained(models["mv_long"], local_files_only=True),
-        "w body": BodyAlignedMultiviewPipeline.from_pretrained(models["cn"], local_files_only=True),
-    }
-    names = list(pipes) + ["blank (white)", "VAE reconstruction"]
-    out = {name: work / "predictions" / "".join(c if c.isalnum() else "_" for c in name) for name in names}
-    for folder in out.values():
-        folder.mkdir(parents=True, exist_ok=True)
-    opts = ReaderOptions(batch_size=args.batch_size, resolution=args.resolution, cond_resolution=args.resolution,
-                         split_by_node=False, partial=True)
-    vae, scalings = pipes["w/o body"].vae, pipes["w/o body"].scalings
-    for batch in make_loader(_urls(data, "test"), opts):
-        frames = {}
-        for name, pipe in pipes.items():
-            gen = torch.Generator().manual_seed(args.seed)
-            kwargs = {"xyz": batch.xyz} if isinstance(pipe, BodyAlignedMultiviewPipeline) else {}
-            frames[name] = pipe(batch.cond, **kwargs, num_inference_steps=args.inference_steps,
-                                guidance_scale=args.guidance_scale, generator=gen, output_type="np",
-                                progress=False).images
-        with torch.no_grad():
-            rec = decode_latents(vae, encode_target(vae, batch.rgb, scalings, torch.Generator().manual_seed(0)),
-                                 scalings)
-        frames["VAE reconstruction"] = ((rec + 1) * 127.5).round().clamp(0, 255).byte().permute(0, 2, 3, 1).numpy()
-        frames["blank (white)"] = np.full_like(frames["VAE reconstruction"], 255)
-        for name, images in frames.items():
-            for key, image in zip(batch.keys, images):
-                Image.fromarray(np.asarray(image)).save(out[name] / f"{key}.png")
-        log.info("generated %d test samples", len(batch))
+
+def generate(folder: Path, shards: list[str], out: Path, args, max_samples: int | None = None) -> Path:
+    """``bag-generate``'s library on a saved pipeline folder, with this script's sampling settings."""
+    from bagtrain.generate import generate_predictions, load_pipeline
+
+    if out.exists():
+        shutil.rmtree(out)
+    generate_predictions(load_pipeline(folder), shards, out, num_inference_steps=args.inference_steps,
+                         guidance_scale=args.guidance_scale, controlnet_conditioning_scale=1.0, seed=args.seed,
+                         batch_size=args.eval_batch_size, max_samples=max_samples, progress=False)
     return out
 
 
-def evaluate(data: Path, predictions: dict[str, Path], work: Path):
-    from hydra.utils import instantiate
+def validate(folder: Path, val: list[str], work: Path, args, evaluator) -> dict:
+    """Validation PSNR / IoU (front, all) of one saved pipeline on the held-out shards."""
+    from bagdata.metrics.report import summarize
 
-    from bagdata.metrics.report import markdown_tables, summarize, write_csv
+    preds = generate(folder, val, work / "val_predictions", args, args.val_samples)
+    s = summarize(evaluator.run(val, {"model": str(preds)}, max_samples=args.val_samples))[0].mean
+    return {k: s[k] for k in ("psnr_front", "psnr_all", "ssim_all", "iou_front", "iou_all")}
 
-    cfg = _compose("eval", ["evaluator.alignment=null", "evaluator.ground_truth_alignment=false"])
-    evaluator = instantiate(cfg.evaluator)
-    records = evaluator.run([str(p) for p in sorted(data.glob("test-*.tar"))],
-                            {name: str(path) for name, path in predictions.items()})
-    write_csv(records, work / "metrics.csv", evaluator.image.lpips_label)
-    summaries = [s for s in summarize(records) if s.count["psnr_front"]]
-    (work / "table.md").write_text(markdown_tables(summaries, evaluator.image.lpips_status, None))
-    return summaries, evaluator.image.lpips_status
+
+def train_rows(train: list[str], val: list[str], work: Path, args) -> tuple[dict[str, Path], dict]:
+    """Both rows with validation every ``eval_every`` steps; returns the final folders and the curve."""
+    s, e = args.steps, args.eval_every
+    models = work / "models"
+    folders = {WO: models / "wo_body", W: models / "w_body"}
+    curve_path = work / "curve.json"
+    curve = json.loads(curve_path.read_text()) if curve_path.is_file() else {WO: {}, W: {}}
+    evaluator = make_evaluator(lpips=False)
+
+    def point(row: str, step: int, folder: Path, shared: bool = False) -> None:
+        if str(step) not in curve[row]:
+            curve[row][str(step)] = validate(folder, val, work, args, evaluator)
+            if shared:
+                curve[W][str(step)] = curve[row][str(step)]
+            curve_path.write_text(json.dumps(curve, indent=1))
+        log.info("%s step %d: validation %s", row, step, {k: round(v, 3) for k, v in curve[row][str(step)].items()})
+
+    checkpoints = list(range(e, s + 1, e)) if s % e == 0 else sorted(set(range(e, s, e)) | {s})
+    for k in checkpoints:  # the shared first half: the multiview UNet to `steps`
+        if not (models / "mv_s").is_dir() or k < s:
+            final = train_to("mv", train, work / "mv", k, args)
+            point(WO, k, final, shared=True)
+    if not (models / "mv_s").is_dir():
+        shutil.copytree(work / "mv" / "final", models / "mv_s")
+    for k in checkpoints:  # w body: the ControlNet on the UNet of step `steps`
+        if not folders[W].is_dir():
+            final = train_to("cn", train, work / "cn", k, args, mv_model=models / "mv_s")
+            point(W, s + k, final)
+    if not folders[W].is_dir():
+        shutil.copytree(work / "cn" / "final", folders[W])
+    for k in checkpoints:  # w/o body: the multiview UNet on to 2 * steps
+        if not folders[WO].is_dir():
+            final = train_to("mv", train, work / "mv", s + k, args)
+            point(WO, s + k, final)
+    if not folders[WO].is_dir():
+        shutil.copytree(work / "mv" / "final", folders[WO])
+    return folders, curve
+
+
+def references(test: list[str], init: Path, out: dict[str, Path], args) -> None:
+    """The reference rows: an all-white frame, and the ground truth through the shared VAE."""
+    from bagdata.reader import ReaderOptions, make_loader
+    from bagtrain.conditioning import decode_latents, encode_target
+    from bagtrain.generate import load_pipeline
+
+    for folder in out.values():
+        folder.mkdir(parents=True, exist_ok=True)
+    pipe = load_pipeline(init)
+    opts = ReaderOptions(batch_size=args.eval_batch_size, resolution=args.resolution,
+                         cond_resolution=args.resolution, split_by_node=False, partial=True)
+    for batch in make_loader(test, opts):
+        with torch.no_grad():
+            z = encode_target(pipe.vae, batch.rgb, pipe.scalings, None)  # a sample, as training encodes
+            rec = decode_latents(pipe.vae, z, pipe.scalings)
+        frames = ((rec + 1) * 127.5).round().clamp(0, 255).byte().permute(0, 2, 3, 1).numpy()
+        for key, frame in zip(batch.keys, frames):
+            Image.fromarray(frame).save(out["VAE reconstruction"] / f"{key}.png")
+            Image.fromarray(np.full_like(frame, 255)).save(out["blank (white)"] / f"{key}.png")
+
+
+def validation_references(val: list[str], init: Path, work: Path, args) -> dict:
+    """Validation PSNR / IoU of the blank frame and of the VAE reconstruction (the curve's reference lines)."""
+    from bagdata.metrics.report import summarize
+
+    out = {"blank": work / "val_references" / "blank", "vae": work / "val_references" / "vae"}
+    references(val, init, {"blank (white)": out["blank"], "VAE reconstruction": out["vae"]}, args)
+    rows = summarize(make_evaluator(lpips=False).run(val, {k: str(v) for k, v in out.items()},
+                                                     max_samples=args.val_samples))
+    refs = {r.method: {k: r.mean[k] for k in ("psnr_front", "psnr_all", "ssim_all", "iou_front", "iou_all")}
+            for r in rows}
+    log.info("validation references: %s", {m: {k: round(v, 3) for k, v in d.items()} for m, d in refs.items()})
+    return refs
+
+
+def plot_curve(curve: dict, path: Path, args) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.2), dpi=90)
+    for ax, (col, label) in zip(axes, [("psnr_all", "validation PSNR all (dB)"),
+                                       ("iou_all", "validation silhouette IoU all"),
+                                       ("iou_front", "validation silhouette IoU front")]):
+        for row, style in ((WO, "o-"), (W, "s-")):
+            steps = sorted(int(k) for k in curve.get(row, {}))
+            ax.plot(steps, [curve[row][str(k)][col] for k in steps], style, ms=3, label=row)
+        for ref, colour, name in (("blank", "grey", "blank (white)"), ("vae", "green", "VAE reconstruction")):
+            if ref in curve:
+                ax.axhline(curve[ref][col], color=colour, ls="--", lw=1, label=name)
+        ax.axvline(args.steps, color="k", ls=":", lw=0.8)
+        ax.set_xlabel("optimizer steps (w body: UNet, then ControlNet after the dotted line)", fontsize=7)
+        ax.set_ylabel(label, fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description="CPU-scale Table 2: multiview generation w/o and w body")
     parser.add_argument("--work", type=Path, default=REPO / "out" / "toy_table2")
-    parser.add_argument("--steps", type=int, default=200, help="optimizer steps per training stage")
-    parser.add_argument("--resolution", type=int, default=64, help="pixels per view")
-    parser.add_argument("--num-samples", type=int, default=200, help="demo samples to build (train + test)")
-    parser.add_argument("--batch-size", type=int, default=4)
-    parser.add_argument("--lr", type=float, default=1e-4)
-    parser.add_argument("--shuffle", type=int, default=100)
-    parser.add_argument("--inference-steps", type=int, default=20)
-    parser.add_argument("--guidance-scale", type=float, default=1.0, help="1 = no classifier-free guidance")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--vae-steps", type=int, default=300, help="steps of the shared VAE stage")
+    parser.add_argument("--num-samples", type=int, default=1200, help="demo samples to build (train + test)")
+    parser.add_argument("--build-resolution", type=int, default=64, help="pixels per view rendered by bag-build")
+    parser.add_argument("--build-workers", type=int, default=1)
+    parser.add_argument("--resolution", type=int, default=32, help="pixels per view read and generated")
+    parser.add_argument("--val-shards", type=int, default=1, help="train shards held out for the learning curve")
+    parser.add_argument("--val-samples", type=int, default=16, help="validation samples per curve point")
+    parser.add_argument("--vae-channels", type=int, nargs="+", default=[32, 64, 64])
+    parser.add_argument("--vae-steps", type=int, default=600)
+    parser.add_argument("--vae-batch-size", type=int, default=8)
     parser.add_argument("--vae-lr", type=float, default=1e-3)
     parser.add_argument("--vae-kl", type=float, default=1e-6, help="weight of the VAE's KL term")
-    parser.add_argument("--threads", type=int, default=1,
-                        help="torch threads for training / sampling (1 is much faster on a shared, oversubscribed CPU)")
-    parser.add_argument("--build-threads", type=int, default=1, help="torch threads per bag-build process")
+    parser.add_argument("--vae-latent-noise", type=float, default=0.1,
+                        help="decoder training: Gaussian noise added to the latents, times their std")
+    parser.add_argument("--unet-channels", type=int, nargs="+", default=[32, 64])
+    parser.add_argument("--unet-layers", type=int, default=1)
+    parser.add_argument("--cn-embedding-channels", type=int, nargs="+", default=[16, 32, 96],
+                        help="ControlNet condition embedding (len - 1 stride-2 convs = the VAE factor)")
+    parser.add_argument("--steps", type=int, default=600, help="optimizer steps per stage (rows: 2 x steps)")
+    parser.add_argument("--eval-every", type=int, default=150, help="steps between learning-curve points")
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--lr", type=float, default=3e-4)
+    parser.add_argument("--ema-decay", type=float, default=0.99, help="0: no EMA")
+    parser.add_argument("--cfg-dropout", type=float, default=0.1)
+    parser.add_argument("--shuffle", type=int, default=200)
+    parser.add_argument("--inference-steps", type=int, default=30)
+    parser.add_argument("--guidance-scale", type=float, default=1.0, help="<= 1: no classifier-free guidance")
+    parser.add_argument("--eval-batch-size", type=int, default=8)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    parser.add_argument("--stop-after", choices=["vae", "train"], default=None, help="pilot runs: stop early")
     args = parser.parse_args()
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
     torch.set_num_threads(args.threads)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    args.work = args.work.resolve()
     args.work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     data = build_data(args.work, args)
-    pretrain_vae(data, args.work, args)
-    models = train_models(data, args.work, args)
-    predictions = generate(data, models, args.work, args)
-    summaries, lpips_status = evaluate(data, predictions, args.work)
-    print(f"\nToy Table 2 ({args.resolution}^2 per view, tiny models from scratch: shared VAE {args.vae_steps} steps, "
-          f"then {args.steps} + {args.steps} optimizer steps per row, batch {args.batch_size}, {args.inference_steps} sampling steps; "
-          f"{time.perf_counter() - t0:.0f} s in all)")
-    print("| Method | PSNR Front | PSNR All | SSIM Front | SSIM All | LPIPS Front | LPIPS All | n |")
-    print("|---|---|---|---|---|---|---|---|")
+    train, val, test = split_shards(data, args.val_shards)
+    init = pretrain_vae(train, val, args.work, args)
+    curve_refs = validation_references(val, init, args.work, args)
+    if args.stop_after == "vae":
+        return
+    folders, curve = train_rows(train, val, args.work, args)
+    curve.update(curve_refs)
+    if args.stop_after == "train":
+        return
+    from bagdata.metrics.report import markdown_tables, summarize, write_csv
+
+    preds = {row: generate(folder, test, args.work / "predictions" / folder.name, args)
+             for row, folder in folders.items()}
+    refs = {"blank (white)": args.work / "predictions" / "blank", "VAE reconstruction": args.work / "predictions" / "vae"}
+    references(test, init, refs, args)
+    evaluator = make_evaluator(lpips=True)
+    records = evaluator.run(test, {**{k: str(v) for k, v in preds.items()}, **{k: str(v) for k, v in refs.items()}})
+    write_csv(records, args.work / "metrics.csv", evaluator.image.lpips_label)
+    summaries = summarize(records)
+    table = markdown_tables(summaries, evaluator.image.lpips_status, None)
+    (args.work / "table.md").write_text(table)
+    plot_curve(curve, args.work / "curve.png", args)
+    wall = time.perf_counter() - t0
+    print(f"\nToy Table 2 ({args.resolution}^2 per view, {args.num_samples} demo samples, tiny models from scratch: "
+          f"shared VAE {args.vae_steps} steps, then {2 * args.steps} optimizer steps per row (w body: UNet "
+          f"{args.steps} + ControlNet {args.steps}), batch {args.batch_size}, EMA {args.ema_decay}, "
+          f"{args.inference_steps} sampling steps, guidance {args.guidance_scale}; {wall:.0f} s in all)\n")
+    print("| Method | PSNR Front | PSNR All | SSIM Front | SSIM All | LPIPS Front | LPIPS All | IoU Front | IoU All | n |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for s in summaries:
         m = s.mean
         print(f"| {s.method} | {m['psnr_front']:.3f} | {m['psnr_all']:.3f} | {m['ssim_front']:.3f} | "
-              f"{m['ssim_all']:.3f} | {m['lpips_front']:.4f} | {m['lpips_all']:.4f} | {s.count['psnr_front']} |")
-    print(lpips_status)
+              f"{m['ssim_all']:.3f} | {m['lpips_front']:.4f} | {m['lpips_all']:.4f} | {m['iou_front']:.3f} | "
+              f"{m['iou_all']:.3f} | {s.count['psnr_front']} |")
+    print(evaluator.image.lpips_status)
+    d = args.work
+    print("\nReproduce the model rows with the command-line tools:")
+    for row, folder in folders.items():
+        print(f"  bag-generate pipeline={folder} shards={data} out_dir={d / 'cli' / folder.name} "
+              f"num_inference_steps={args.inference_steps} guidance_scale={args.guidance_scale} seed={args.seed}")
+    print(f"  bag-eval shards={data}/test-*.tar 'predictions={{wo_body: {d / 'cli' / 'wo_body'}, "
+          f"w_body: {d / 'cli' / 'w_body'}}}' evaluator.alignment=null evaluator.ground_truth_alignment=false "
+          f"out_dir={d / 'cli' / 'eval'}")
 
 
 if __name__ == "__main__":
