@@ -251,3 +251,26 @@ def test_untangle_undoes_crossings_of_naive_projection(sphere_body):
     out = resolver.resolve(sphere_body, [LayerInput("cards", v, f)])
     assert out.layers[0].self_intersections_after <= out.layers[0].self_intersections_before
     assert out.layers[0].inside_after == 0.0
+
+
+def test_inside_figures_match_independent_oracles(sphere_body):
+    """The resolver's inside fractions and depths against the body mesh's brute-force winding numbers and
+    closest points (not the BodySDF it solved against)."""
+    from oracles import brute_force_closest, winding_numbers
+
+    body = trimesh.creation.icosphere(subdivisions=4, radius=R)
+    shell = trimesh.creation.icosphere(subdivisions=3, radius=R + 0.004)
+    v = shell.vertices.copy()
+    dent = v[:, 1] > 0.25  # a cap pushed 1.5 cm inward
+    v[dent] *= (R - 0.012) / radii(v[dent])[:, None]
+    out = make_resolver().resolve(sphere_body, [LayerInput("dented", v, shell.faces)])
+    rep = out.layers[0]
+    for before_after, verts, fraction, depth in (("before", v, rep.inside_before, rep.max_depth_before),
+                                                 ("after", out.vertices[0], rep.inside_after, rep.max_depth_after)):
+        inside = winding_numbers(verts, body.vertices, body.faces) > 0.5
+        assert fraction == pytest.approx(inside.mean(), abs=1e-12), before_after
+        deep = verts[inside]
+        dist = np.linalg.norm(brute_force_closest(deep, body.vertices, body.faces) - deep, axis=1)
+        assert depth == pytest.approx(dist.max() if inside.any() else 0.0, abs=1e-5), before_after
+        if before_after == "before":
+            assert inside.mean() > 0.05 and depth > 0.01

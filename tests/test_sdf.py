@@ -8,16 +8,7 @@ import torch
 import trimesh
 
 from bagdata.sdf import BodySDF, closed_surface_report
-from oracles import brute_force_closest
-
-
-def winding_number(points: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Exact generalised winding number (Van Oosterom-Strackee solid angles), brute force."""
-    a, b, c = (verts[faces[:, i]][None] - points[:, None] for i in range(3))
-    la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
-    det = (a * np.cross(b, c)).sum(-1)
-    den = la * lb * lc + (a * b).sum(-1) * lc + (b * c).sum(-1) * la + (c * a).sum(-1) * lb
-    return (2 * np.arctan2(det, den)).sum(1) / (4 * np.pi)
+from oracles import brute_force_closest, winding_numbers
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +42,7 @@ def test_brute_force_closest_and_sign(sphere):
         ref_d = np.linalg.norm(pts - ref, axis=1)
         np.testing.assert_allclose(np.abs(res.sdf), ref_d, atol=2e-6)
         np.testing.assert_allclose(np.linalg.norm(res.closest - pts, axis=1), ref_d, atol=2e-6)
-        inside = winding_number(pts, mesh.vertices, mesh.faces) > 0.5
+        inside = winding_numbers(pts, mesh.vertices, mesh.faces) > 0.5
         clear = ref_d > 1e-5
         assert ((res.sdf < 0) == inside)[clear].all(), sign
         # the normal points from the closest point to the query, outward (float32: clear of the surface)

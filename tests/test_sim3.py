@@ -198,3 +198,26 @@ def test_default_levels_fit_any_view_resolution(resolution):
     assert min(result.view_iou) > 1 - 12 * pixel, result.view_iou
     err = np.linalg.norm(result.apply(moved) - box.vertices, axis=1).max()
     assert err < 1.5 * pixel + 0.005, err
+
+
+def test_view_iou_matches_an_independent_silhouette_oracle():
+    """The fit's reported ``view_iou`` against IoUs of brute-force silhouettes (every projected triangle
+    tested at every pixel centre), not the ray caster the fit itself scores with."""
+    from oracles import brute_force_silhouettes
+
+    body = trimesh.creation.box(extents=(0.5, 0.8, 0.3))
+    arm = trimesh.creation.box(extents=(0.15, 0.4, 0.15))
+    arm.apply_translation((0.3, 0.2, 0.2))
+    box = trimesh.util.concatenate([body, arm])
+    box.apply_translation((0.02, 1.1, 0.01))
+    resolution = 72
+    target = brute_force_silhouettes(box.vertices, box.faces, resolution)
+    masks = coverage_masks(box.vertices, box.faces, resolution, supersample=1)
+    assert np.array_equal(masks > 0.5, target)  # the ray-cast targets agree with the oracle
+    rot = axis_angle_to_matrix(torch.tensor([0.0, 0.15, 0.05], dtype=torch.float64)).numpy()
+    moved = 0.8 * (box.vertices - box.vertices.mean(0)) @ rot.T + np.array([0.1, 0.2, -0.05])
+    result = instantiate(compose("fit").fitter).fit(moved, box.faces, masks)
+    fitted = brute_force_silhouettes(result.apply(moved), box.faces, resolution)
+    oracle_iou = [(fitted[v] & target[v]).sum() / (fitted[v] | target[v]).sum() for v in range(4)]
+    np.testing.assert_allclose(result.view_iou, oracle_iou, atol=1e-12)
+    assert min(oracle_iou) > 0.9
