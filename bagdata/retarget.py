@@ -364,9 +364,7 @@ class Retargeter:
         """Asset vertices ``(N, 3)`` on a target rest mesh ``rest: (V, 3)`` metres, world frame."""
         anchor = np.einsum("nk,nkc->nc", binding.weights, rest[binding.triangles])
         if binding.mhclo_offsets_dm is not None:
-            scale = np.array([abs(rest[a, ax] - rest[b, ax]) / 0.1 / d
-                              for ax, (a, b, d) in enumerate(binding.scale_refs)])
-            return anchor + 0.1 * binding.mhclo_offsets_dm * scale
+            return anchor + 0.1 * binding.mhclo_offsets_dm * mhclo_scale(binding, rest / 0.1)
         frames, _ = self._frames(rest, binding.triangles, binding.weights)
         return anchor + np.einsum("nij,nj->ni", frames, binding.local_offsets)
 

@@ -262,6 +262,8 @@ def _parse_ranges(text: str, path: Path, lineno: int) -> list[int]:
 def mhclo_scale(binding: MhcloBinding, base: np.ndarray) -> np.ndarray:
     """Per-axis offset scale ``(3,)`` (dimensionless) of a binding on a base mesh ``(V, 3)``.
 
+    binding: anything with the ``.mhclo`` ``scale_refs`` (an :class:`MhcloBinding`, a retarget ``Binding``).
+
     base: any units; the scale is a ratio of distances measured in decimetres, so pass decimetres
     (or metres divided by 0.1).
     """
