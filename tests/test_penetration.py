@@ -260,10 +260,8 @@ def test_inside_figures_match_independent_oracles(sphere_body):
 
     body = trimesh.creation.icosphere(subdivisions=4, radius=R)
     shell = trimesh.creation.icosphere(subdivisions=3, radius=R + 0.004)
-    v = shell.vertices.copy()
-    dent = v[:, 1] > 0.25  # a cap pushed 1.5 cm inward
-    v[dent] *= (R - 0.012) / radii(v[dent])[:, None]
-    out = make_resolver().resolve(sphere_body, [LayerInput("dented", v, shell.faces)])
+    v = shell.vertices + np.array([0.0, 0.016, 0.0])  # off centre: its lower part 1.2 cm inside the body
+    out = make_resolver().resolve(sphere_body, [LayerInput("shifted", v, shell.faces)])
     rep = out.layers[0]
     for before_after, verts, fraction, depth in (("before", v, rep.inside_before, rep.max_depth_before),
                                                  ("after", out.vertices[0], rep.inside_after, rep.max_depth_after)):
