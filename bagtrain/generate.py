@@ -24,15 +24,14 @@ import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
-import hydra
 import numpy as np
 import torch
 from PIL import Image
 from tqdm import tqdm
 
+from bagdata.cli.app import hydra_app
+
 logger = logging.getLogger(__name__)
-#: The repository's conf/ (until the packaged-config helper bagdata.cli.app lands).
-CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 #: ``model_index.json`` class names this command loads.
 PIPELINE_CLASSES = ("MultiviewPipeline", "BodyAlignedMultiviewPipeline")
@@ -216,7 +215,7 @@ def resolve_shards(spec, split: str | None = "test") -> list[str]:
     return resolve_shard_urls(spec if isinstance(spec, str) else [str(s) for s in spec], split)
 
 
-@hydra.main(config_path=CONF_DIR, config_name="generate", version_base=None)
+@hydra_app("generate")
 def main(cfg) -> None:
     result = run(cfg)
     print(f"bag-generate: {len(result.keys)} predictions in {result.out_dir}")

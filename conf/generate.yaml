@@ -8,6 +8,7 @@ pipeline: null                # final/ of bag-train-mv (MultiviewPipeline) or ba
 shards: null                  # a folder (its <split>-*.tar), a glob, a brace pattern or a list
 split: test
 out_dir: out/predictions
+verbose: false                # true: a failing run prints its full traceback (as HYDRA_FULL_ERROR=1 does)
 num_inference_steps: 28
 guidance_scale: 4.0           # <= 1: no classifier-free guidance
 controlnet_conditioning_scale: 1.0
