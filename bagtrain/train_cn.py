@@ -36,6 +36,9 @@ def build_task(cfg: DictConfig, components=None) -> ControlNetTask:
     data = instantiate(cfg.data)
     if data.resolution is None or data.cond_resolution is None:
         raise ValueError("data.resolution and data.cond_resolution must be set (pixels per view / condition image)")
+    if not data.require_xyz:
+        raise ValueError("data.require_xyz=false: the ControlNet is conditioned on the XYZ tiles, so it trains on "
+                         "wearable shards only (object shards have none)")
     components = components if components is not None else load_multiview(cfg, scalings)
     return ControlNetTask(components, scalings, instantiate(cfg.validation), 2 * data.resolution,
                           data.cond_resolution, instantiate(cfg.controlnet))

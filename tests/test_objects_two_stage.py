@@ -63,3 +63,6 @@ def test_controlnet_trainer_refuses_object_shards(tmp_path, shard_dirs):
     objects, _ = shard_dirs
     with pytest.raises(ValueError, match="object shard"):
         train_cn(compose("train_cn", ["model=tiny", f"data.shards={objects}", *_common(tmp_path / "cn")]))
+    with pytest.raises(ValueError, match="require_xyz"):
+        train_cn(compose("train_cn", ["model=tiny", f"data.shards={objects}", "data.require_xyz=false",
+                                      *_common(tmp_path / "cn")]))
