@@ -90,9 +90,7 @@ class BuildWorker:
         self.digest = str(cfg.get("content_digest") or "")  # set by the job (bagdata.build.record)
         self.body = instantiate(cfg.body.model)
         self.library = library if library is not None else instantiate(cfg.assets.library)
-        self.retargeter = instantiate(cfg.assets.retargeter)
-        if callable(self.retargeter) and not hasattr(self.retargeter, "bind"):
-            self.retargeter = self.retargeter(body_model=self.body)
+        self.retargeter = instantiate(cfg.assets.retargeter)(body_model=self.body)  # a partial (conf/assets/*)
         self.renderer = instantiate(cfg.render)
         self.max_inside_fraction = float(cfg.max_inside_fraction)
         self.check_quality = bool(cfg.check_quality)
