@@ -318,10 +318,21 @@ class SurfaceProbe:
         hit = demand > 0
         for k in range(3):
             np.maximum.at(req[:, k], face[hit], demand[hit] * share[hit, k])
+        # a face asked to move goes along its own normal, turned to the outside of the body at its
+        # vertices: as cloth pushed by what pokes through it (the body normal deep inside a thin
+        # part such as the nose points sideways, not out of the cloth)
+        vnormal = self.body.query(x).normal
+        fnormal = np.cross(x[self.faces[:, 1]] - x[self.faces[:, 0]], x[self.faces[:, 2]] - x[self.faces[:, 0]])
+        fnormal /= np.maximum(np.linalg.norm(fnormal, axis=1, keepdims=True), 1e-20)
+        out = vnormal[self.faces].sum(1)
+        out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-20)
+        cos = np.einsum("fc,fc->f", fnormal, out)
+        fnormal *= np.where(cos < 0, -1.0, 1.0)[:, None]
+        # a card standing across the skin (a hair card on edge) moves out along the body normal instead
+        fnormal = np.where(np.abs(cos)[:, None] < 0.5, out, fnormal)
         dirs = np.zeros((self.faces.shape[0], 3))
-        np.add.at(dirs, face[hit], q.normal[hit] * demand[hit, None])
-        norm = np.linalg.norm(dirs, axis=1, keepdims=True)
-        dirs = np.where(norm > 1e-12, dirs / np.maximum(norm, 1e-12), 0.0)
+        asked = np.unique(face[hit])
+        dirs[asked] = fnormal[asked]
         crossing = []
         if near_body.any():
             body_ids = np.flatnonzero(near_body)
@@ -333,24 +344,16 @@ class SurfaceProbe:
         for ids, pairs, ov, of, m in crossing:
             if not pairs.shape[0]:
                 continue
-            # the other mesh's triangle pokes through this face: the face moves along its normal (turned
-            # to the body's outside) past the highest vertex of that triangle, plus the margin
+            # the other mesh's triangle pokes through this face (a nose through a fringe, a belly
+            # through a coarse suit): the face moves along its normal past the highest vertex of that
+            # triangle above it, plus the margin (and at least as far as its inside samples ask)
             f = ids[pairs[:, 0]]
-            tri = x[self.faces[f]]
-            centre = tri.mean(1)
-            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
-            n *= np.where(np.einsum("pc,pc->p", n, self.body.query(centre).normal) < 0, -1.0, 1.0)[:, None]
-            high = _height_over(tri, n, ov[of[pairs[:, 1]]])
+            high = _height_over(x[self.faces[f]], fnormal[f], ov[of[pairs[:, 1]]])
             lift = np.zeros(self.faces.shape[0])
             np.maximum.at(lift, f, np.maximum(high, 0.0) + max(m, 1e-4))
-            up = np.zeros((self.faces.shape[0], 3))
-            np.add.at(up, f, n)
             hit_f = np.unique(f)
             req[hit_f] = np.maximum(req[hit_f], lift[hit_f, None])
-            none = np.linalg.norm(dirs[hit_f], axis=1) == 0
-            u = up[hit_f[none]]
-            dirs[hit_f[none]] = u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-20)
+            dirs[hit_f] = fnormal[hit_f]
         self._req[fids] = req[fids]
         self._dir[fids] = dirs[fids]
 
