@@ -55,6 +55,9 @@ logger = logging.getLogger(__name__)
 CORRUPT_POLICIES = ("error", "skip")
 #: Tar block size: a complete tar ends with (at least) one all-zero header block.
 _BLOCK = 512
+#: Largest member read into memory (a 4096^2-per-view sample's members are far smaller): a bigger
+#: one makes the shard corrupt instead of exhausting memory.
+MAX_MEMBER_BYTES = 1 << 30
 
 
 def decode_rgba_png(data: bytes) -> np.ndarray:
@@ -116,8 +119,8 @@ def check_urls(urls: Iterable[str], allow_pipe: bool = False) -> list[str]:
     for url in urls:
         url = str(url)
         if url.startswith("pipe:") and not allow_pipe:
-            raise ValueError(f"shard URL {url!r} runs a shell command; pass allow_pipe=True "
-                             f"(data.allow_pipe=true) to allow pipe: URLs")
+            raise ValueError(f"shard URL {url!r} runs a shell command: refused (pipe: URLs are read only when "
+                             f"asked for: ReaderOptions(allow_pipe=True), data.allow_pipe=true for the trainers)")
         out.append(url)
     if not out:
         raise ValueError("no shard URLs given")
@@ -252,6 +255,9 @@ def iter_shard(url: str, members: Iterable[str] = tuple(MEMBER_DECODERS), decode
                     continue
                 if ext in current:
                     raise ValueError(f"sample {key!r} has two {ext} members")
+                if info.size > MAX_MEMBER_BYTES:
+                    raise ValueError(f"member {info.name} is {info.size} bytes, over the {MAX_MEMBER_BYTES} "
+                                     f"a sample member may have")
                 data = tar.extractfile(info).read()
                 if len(data) != info.size:
                     raise tarfile.ReadError(f"member {info.name} is cut short")
@@ -442,7 +448,7 @@ def _read_stage(shards: Iterable[dict], options: ReaderOptions) -> Iterator[dict
     def report(problem: ShardProblem) -> None:
         if options.corrupt == "error":
             raise ValueError(f"{problem.message()} (data.corrupt_shards=skip reads on past it)")
-        logger.warning("skipping the rest of %s (data.corrupt_shards=skip)", problem.message())
+        logger.warning("%s; skipping the rest of it (data.corrupt_shards=skip)", problem.message())
 
     for shard in shards:
         url = shard["url"]
