@@ -11,7 +11,7 @@ Move assets onto bodies with :class:`bagdata.retarget.Retargeter`; wear several 
 """
 
 from bagdata.assets.library import AssetLibrary, SkippedAsset, load_library, resolve_path
-from bagdata.assets.types import CATEGORIES, Asset, AssetError, MhcloBinding
+from bagdata.assets.types import CATEGORIES, Asset, AssetError, AssetTexture, MhcloBinding
 
-__all__ = ["Asset", "AssetError", "AssetLibrary", "CATEGORIES", "MhcloBinding", "SkippedAsset", "load_library",
+__all__ = ["Asset", "AssetError", "AssetTexture", "AssetLibrary", "CATEGORIES", "MhcloBinding", "SkippedAsset", "load_library",
            "resolve_path"]
