@@ -13,5 +13,5 @@ Move assets onto bodies with :class:`bagdata.retarget.Retargeter`; wear several 
 from bagdata.assets.library import AssetLibrary, SkippedAsset, load_library, resolve_path
 from bagdata.assets.types import CATEGORIES, Asset, AssetError, AssetTexture, MhcloBinding
 
-__all__ = ["Asset", "AssetError", "AssetTexture", "AssetLibrary", "CATEGORIES", "MhcloBinding", "SkippedAsset", "load_library",
-           "resolve_path"]
+__all__ = ["Asset", "AssetError", "AssetLibrary", "AssetTexture", "CATEGORIES", "MhcloBinding", "SkippedAsset",
+           "load_library", "resolve_path"]
