@@ -25,6 +25,7 @@ import torch
 import trimesh
 
 from bagdata import conventions as C
+from bagdata import geometry
 
 #: Variance (px^2, per axis) of the bilinear splat's tent kernel.
 _TENT_VARIANCE = 1.0 / 6.0
@@ -32,7 +33,8 @@ _TENT_VARIANCE = 1.0 / 6.0
 
 @dataclass(frozen=True, eq=False)
 class SurfaceSamples:
-    """Surface samples of a mesh in its own frame.
+    """Surface samples of a mesh in its own frame, as the renderer takes them (torch): the float32
+    form of :class:`bagdata.geometry.SurfaceSamples`.
 
     points: (N, 3) float32, mesh units; normals: (N, 3) float32 unit face normals;
     area: float, surface area represented by each sample (mesh units^2; equal for all samples).
@@ -44,41 +46,15 @@ class SurfaceSamples:
 
 
 def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, generator: torch.Generator) -> SurfaceSamples:
-    """Systematic area-weighted samples (each face gets floor or ceil of its expected count; the
-    first one at the face centroid, the others uniform in the face).
+    """:func:`bagdata.geometry.sample_surface` with ``stratified=True`` (each face gets the floor or
+    ceiling of its expected count, its first sample at the centroid), seeded from ``generator``.
 
     vertices: (V, 3) float, any length unit; faces: (F, 3) int; count: number of samples N.
     """
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or not np.isfinite(vertices).all():
-        raise ValueError(f"vertices must be finite (V, 3), got shape {vertices.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3 or faces.size == 0:
-        raise ValueError(f"faces must be a non-empty (F, 3) array, got shape {faces.shape}")
-    if int(count) <= 0:
-        raise ValueError(f"count must be positive, got {count!r}")
-    tri = torch.as_tensor(vertices[faces], dtype=torch.float64)  # (F, 3, 3)
-    cross = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    double_area = cross.norm(dim=-1)
-    total = float(double_area.sum()) / 2.0
-    if total <= 0.0:
-        raise ValueError("the mesh has zero surface area")
-    cum = torch.cumsum(double_area, 0)
-    offset = torch.rand((), generator=generator, dtype=torch.float64)
-    positions = (torch.arange(count, dtype=torch.float64) + offset) / count * cum[-1]
-    face = torch.searchsorted(cum, positions).clamp_max(len(faces) - 1)
-    # The first sample of a face sits at its centroid (low density noise on finely tessellated
-    # meshes); further samples of large faces are uniform in the triangle.
-    first = torch.ones(count, dtype=torch.bool)
-    first[1:] = face[1:] != face[:-1]
-    u, v = torch.rand(2, count, generator=generator, dtype=torch.float64)
-    flip = u + v > 1.0
-    u, v = torch.where(flip, 1.0 - u, u), torch.where(flip, 1.0 - v, v)
-    u, v = torch.where(first, 1.0 / 3.0, u), torch.where(first, 1.0 / 3.0, v)
-    t = tri[face]
-    points = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
-    normals = cross[face] / double_area[face].clamp_min(1e-30)[:, None]
-    return SurfaceSamples(points=points.float(), normals=normals.float(), area=total / count)
+    seed = int(torch.randint(0, 2**62, (), generator=generator))
+    s = geometry.sample_surface(vertices, faces, count, np.random.default_rng(seed), stratified=True)
+    return SurfaceSamples(points=torch.from_numpy(s.points).float(), normals=torch.from_numpy(s.normals).float(),
+                          area=s.area)
 
 
 def blur_matrix(size: int, sigma_px: float, dtype=torch.float32) -> torch.Tensor:
