@@ -26,3 +26,17 @@ def test_closest_points_match_brute_force():
     closest, face = WarpMesh(sphere.vertices, sphere.faces).closest(points, max_dist=10.0)
     assert (face >= 0).all()
     np.testing.assert_allclose(closest, brute_force_closest(points, sphere.vertices, sphere.faces), atol=1e-5)
+
+
+def test_warp_mesh_on_a_live_array_follows_refit():
+    import warp as wp
+
+    box = trimesh.creation.box((1.0, 1.0, 1.0))
+    x = wp.array(box.vertices.astype(np.float32), dtype=wp.vec3)
+    mesh = warp_mesh(x, box.faces)
+    assert mesh.points.ptr == x.ptr  # shared, not copied
+    x.assign((box.vertices + 2.0).astype(np.float32))
+    mesh.refit()
+    np.testing.assert_allclose(mesh.points.numpy(), box.vertices + 2.0, atol=1e-6)
+    with pytest.raises(ValueError, match="faces index"):
+        warp_mesh(x, box.faces + 8)
