@@ -156,7 +156,8 @@ def _load_source_model(asset: Asset, path, target: BodyModel) -> BodyModel:
     try:
         model = SMPLXBody(path.parent, gender=m.group(1).lower(), num_betas=len(asset.body.shape), flat_hands=flat)
     except (OSError, ValueError) as e:
-        raise AssetError(f"{asset.source}: cannot load its source body model {path} ({type(e).__name__}: {e})") from None
+        raise AssetError(f"{asset.source}: cannot load its source body model {path} "
+                         f"({type(e).__name__}: {e})") from None
     if model.num_vertices != target.num_vertices:
         raise AssetError(f"{asset.source}: its source model {path} has {model.num_vertices} vertices, the selected "
                          f"{target.name!r} model {target.num_vertices}")

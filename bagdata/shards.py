@@ -132,7 +132,8 @@ class SampleMeta:
 
 
 def check_format_version(version, where: str) -> int:
-    """``version`` as an int if this code reads it (:data:`READABLE_FORMAT_VERSIONS`), else ``ValueError`` naming ``where``."""
+    """``version`` as an int if this code reads it (:data:`READABLE_FORMAT_VERSIONS`), else a ``ValueError``
+    naming ``where``."""
     if isinstance(version, bool) or version not in READABLE_FORMAT_VERSIONS:
         raise ValueError(f"{where}: format_version {version!r} is not one this reader reads "
                          f"{READABLE_FORMAT_VERSIONS}")

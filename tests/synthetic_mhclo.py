@@ -11,6 +11,7 @@ patterns, some negative as MakeHuman's suits have) or a single index. The ``.obj
 
 from __future__ import annotations
 
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -107,7 +108,7 @@ def write_mhclo_asset(folder: Path, name: str, group: str, select, offset_dm: fl
         target = base[v] + offset_dm * normals[v]
         raw = (target - w @ base[list(tri)]) / scale
         raw = np.round(raw, 6)
-        rows.append(f"{tri[0]} {tri[1]} {tri[2]} {w[0]:.5f} {w[1]:.5f} {w[2]:.5f} {raw[0]:.6f} {raw[1]:.6f} {raw[2]:.6f}")
+        rows.append(" ".join([str(t) for t in tri] + [f"{x:.5f}" for x in w] + [f"{x:.6f}" for x in raw]))
         points.append(w @ base[list(tri)] + raw * scale)
     points = np.asarray(points)
     d = folder / name
@@ -118,7 +119,8 @@ def write_mhclo_asset(folder: Path, name: str, group: str, select, offset_dm: fl
     obj += [f"vt {t[0]:.6f} {t[1]:.6f}" for t in uvs]
     obj += [f"f {a + 1}/{ta + 1} {b + 1}/{tb + 1} {c + 1}/{tc + 1}" for (a, b, c), (ta, tb, tc) in zip(faces, face_uvs)]
     (d / f"{name}.obj").write_text("\n".join(obj) + "\n")
-    mhclo = ["# synthetic MakeHuman asset written by the test suite", f"uuid 00000000-0000-0000-0000-{abs(hash(name)) % 10**12:012d}",
+    mhclo = ["# synthetic MakeHuman asset written by the test suite",
+             f"uuid 00000000-0000-0000-0000-{zlib.crc32(name.encode()):012d}",
              "basemesh hm08", *[f"tag {t}" for t in tags], "", f"name {name}", f"obj_file {name}.obj",
              f"x_scale {SCALE_PAIRS[0][0]} {SCALE_PAIRS[0][1]} {dist[0]:.6f}",
              f"z_scale {SCALE_PAIRS[2][0]} {SCALE_PAIRS[2][1]} {dist[2]:.6f}",

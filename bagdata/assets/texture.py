@@ -84,11 +84,12 @@ def split_seams(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, face_u
     Returns ``(vertices (V', 3), faces (F, 3), vertex_uvs (V', 2), source (V',))``: one vertex per distinct
     (vertex, uv) corner pair, ``source`` the original vertex index of each (V' >= used vertices).
     """
-    pairs = np.stack([np.asarray(faces, dtype=np.int64).reshape(-1), np.asarray(face_uvs, dtype=np.int64).reshape(-1)], 1)
+    pairs = np.stack([np.asarray(faces, dtype=np.int64).reshape(-1), np.asarray(face_uvs, dtype=np.int64).reshape(-1)],
+                     1)
     unique, inverse = np.unique(pairs, axis=0, return_inverse=True)
     source = unique[:, 0]
-    return (np.asarray(vertices)[source], inverse.reshape(-1, 3).astype(np.int64), np.asarray(uvs, dtype=np.float64)[unique[:, 1]],
-            source)
+    vertex_uvs = np.asarray(uvs, dtype=np.float64)[unique[:, 1]]
+    return np.asarray(vertices)[source], inverse.reshape(-1, 3).astype(np.int64), vertex_uvs, source
 
 
 def sample_texture(image: np.ndarray, uvs: np.ndarray) -> np.ndarray:

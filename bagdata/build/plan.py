@@ -194,7 +194,8 @@ def make_plan(bodies: list[BodyParams], catalog: list[CatalogEntry], num_samples
     catalogs = {"train": catalog, "test": catalog}
     if split in ("by_asset", "both"):
         test_ids = split_assets([e.id for e in catalog], test_fraction, seed)
-        catalogs = {"train": [e for e in catalog if e.id not in test_ids], "test": [e for e in catalog if e.id in test_ids]}
+        catalogs = {"train": [e for e in catalog if e.id not in test_ids],
+                    "test": [e for e in catalog if e.id in test_ids]}
     by_split: dict[str, list[SamplePlan]] = {"train": [], "test": []}
     for i in range(num_samples):
         b = i // samples_per_body
