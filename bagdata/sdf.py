@@ -33,6 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from bagdata.warp_mesh import warp_mesh
+
 logger = logging.getLogger(__name__)
 
 SIGN_METHODS = ("normal", "winding")
@@ -184,10 +186,7 @@ class BodySDF:
         self.device = device
         self.vertices = verts
         self.faces = tris
-        self._points = wp.array(verts.astype(np.float32), dtype=wp.vec3, device=device)
-        self._indices = wp.array(tris.reshape(-1), dtype=wp.int32, device=device)
-        self.mesh = wp.Mesh(points=self._points, indices=self._indices,
-                            support_winding_number=(sign == "winding"))
+        self.mesh = warp_mesh(verts, tris, device, support_winding_number=(sign == "winding"))
 
     @classmethod
     def from_body(cls, out, index: int = 0, **kwargs) -> "BodySDF":

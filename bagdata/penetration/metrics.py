@@ -10,6 +10,7 @@ import warp as wp
 
 from bagdata.penetration.collision import depth_under_layer
 from bagdata.sdf import BodySDF, as_faces, as_points
+from bagdata.warp_mesh import warp_mesh
 
 
 @wp.func
@@ -92,7 +93,7 @@ def intersecting_pairs(vertices, faces, device: str = "cpu") -> np.ndarray:
     v = as_points(vertices, "vertices")
     f = as_faces(faces, v.shape[0])
     x = wp.array(v.astype(np.float32), dtype=wp.vec3, device=device)
-    mesh = wp.Mesh(points=x, indices=wp.array(f.ravel(), dtype=wp.int32, device=device))
+    mesh = warp_mesh(x, f, device)
     tris = wp.array(f, dtype=wp.vec3i, device=device)
     hits = wp.zeros(f.shape[0], dtype=int, device=device)
     none = wp.zeros(1, dtype=wp.vec2i, device=device)
@@ -164,8 +165,7 @@ def layer_relation(points, layer_vertices, layer_faces, body: BodySDF, band: flo
     p = as_points(points, "points")
     lv = as_points(layer_vertices, "layer vertices")
     lf = as_faces(layer_faces, lv.shape[0], "layer faces")
-    mesh = wp.Mesh(points=wp.array(lv.astype(np.float32), dtype=wp.vec3, device=device),
-                   indices=wp.array(lf.ravel(), dtype=wp.int32, device=device))
+    mesh = warp_mesh(lv, lf, device)
     under = wp.empty(p.shape[0], dtype=float, device=device)
     over = wp.empty(p.shape[0], dtype=float, device=device)
     face = wp.empty(p.shape[0], dtype=int, device=device)

@@ -21,6 +21,7 @@ import warp as wp
 
 from bagdata.penetration.metrics import _segment_hits_triangle, layer_relation
 from bagdata.sdf import BodySDF, as_faces, as_points
+from bagdata.warp_mesh import warp_mesh
 
 #: fixed barycentric pattern put on every triangle before the area-weighted ones (centroid first,
 #: then points towards the vertices and the edge midpoints)
@@ -114,7 +115,7 @@ def cross_pairs(vertices_a, faces_a, vertices_b, faces_b, device: str = "cpu") -
     fa, fb = as_faces(faces_a, va.shape[0], "faces_a"), as_faces(faces_b, vb.shape[0], "faces_b")
     xa = wp.array(va.astype(np.float32), dtype=wp.vec3, device=device)
     xb = wp.array(vb.astype(np.float32), dtype=wp.vec3, device=device)
-    mesh = wp.Mesh(points=xb, indices=wp.array(fb.ravel(), dtype=wp.int32, device=device))
+    mesh = warp_mesh(xb, fb, device)
     ta = wp.array(fa, dtype=wp.vec3i, device=device)
     tb = wp.array(fb, dtype=wp.vec3i, device=device)
     hits = wp.zeros(fa.shape[0], dtype=int, device=device)

@@ -36,6 +36,7 @@ import warp as wp
 from bagdata.penetration.collision import (body_collision_kernel, layer_collision_kernel,
                                           layer_points_kernel)
 from bagdata.sdf import BodySDF, as_faces, as_points
+from bagdata.warp_mesh import warp_mesh
 
 logger = logging.getLogger(__name__)
 
@@ -217,7 +218,7 @@ class XPBDSolver:
         extra = wp.array(extra_np.astype(np.float32), dtype=float, device=dev)
         proxy_mesh = tris = None
         if layers:
-            proxy_mesh = wp.Mesh(points=x, indices=wp.array(f.ravel(), dtype=wp.int32, device=dev))
+            proxy_mesh = warp_mesh(x, f, dev)
             tris = wp.array(f, dtype=wp.vec3i, device=dev)
         grid = None
         if self.self_radius > 0:
@@ -275,6 +276,4 @@ class XPBDSolver:
 
 def layer_mesh(vertices: np.ndarray, faces: np.ndarray, device: str = "cpu") -> wp.Mesh:
     """A solved layer as a ``wp.Mesh`` collider."""
-    pts = wp.array(np.asarray(vertices, dtype=np.float32), dtype=wp.vec3, device=device)
-    idx = wp.array(np.asarray(faces, dtype=np.int32).ravel(), dtype=wp.int32, device=device)
-    return wp.Mesh(points=pts, indices=idx)
+    return warp_mesh(vertices, faces, device)
