@@ -248,3 +248,21 @@ def test_object_array_jobs_share_an_out_dir_and_resume(mesh_folder, tmp_path):
     assert manifest["complete"] and manifest["num_samples"] == 3 and len(manifest["failures"]) == 3
     again = run(compose("build", common))
     assert again.shards_built == 0 and again.shards_skipped == 3  # every shard verified, none rebuilt
+
+
+def test_scene_parts_are_flattened_with_their_transforms(tmp_path):
+    scene = trimesh.Scene()
+    a, b = trimesh.creation.box((1, 1, 1)), trimesh.creation.icosphere(subdivisions=1, radius=0.5)
+    b.visual.vertex_colors = np.tile([200, 10, 10, 255], (len(b.vertices), 1)).astype(np.uint8)
+    ta, tb = trimesh.transformations.translation_matrix([2, 0, 0]), trimesh.transformations.rotation_matrix(
+        np.pi / 2, [0, 0, 1], [0, 0, 0]) @ trimesh.transformations.translation_matrix([0, 3, 0])
+    scene.add_geometry(a, node_name="a", transform=ta)
+    scene.add_geometry(b, node_name="b", transform=tb)
+    scene.export(tmp_path / "scene.glb")
+    obj = load_object(tmp_path / "scene.glb", 10000)
+    expect = np.concatenate([trimesh.transform_points(a.vertices, ta), trimesh.transform_points(b.vertices, tb)])
+    rows = lambda x: x[np.lexsort(np.round(x, 4).T[::-1])]  # noqa: E731 - vertex order is the file's
+    np.testing.assert_allclose(rows(obj.vertices), rows(expect), atol=1e-5)
+    assert obj.colored and obj.num_faces == len(a.faces) + len(b.faces)
+    reds = np.concatenate([p.vertex_colors for p in obj.parts])
+    assert (reds[:, 0] > 0.7).sum() == len(b.vertices)  # the sphere's colour, the box grey
