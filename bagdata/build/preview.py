@@ -77,7 +77,8 @@ def write_previews(out_dir: str | Path, num_samples: int, height: int) -> list[P
     written = []
     for split in S.SPLITS:
         sheet = contact_sheet(S.list_shards(out_dir, split), num_samples, height,
-                              f"{split}: cond | rgb 2x2 | xyz 2x2 (canonical XYZ as colour; object shards have none)\n"
+                              f"{split}: cond | rgb 2x2 | xyz 2x2 (canonical XYZ as colour; "
+                              "object shards have none)\n"
                               "tiles: front left / back right")
         if sheet is not None:
             (out_dir / "preview").mkdir(exist_ok=True)
