@@ -144,8 +144,10 @@ def test_textures_and_vertex_colours_are_kept(object_build):
     front = tex["cond.png"].astype(int)
     inside = front[..., 3] == 255
     cols = np.nonzero(inside.any(0))[0]
-    left = front[:, cols.min() + 2: (cols.min() + cols.max()) // 2 - 2][inside[:, cols.min() + 2: (cols.min() + cols.max()) // 2 - 2]]
-    right = front[:, (cols.min() + cols.max()) // 2 + 3: cols.max() - 1][inside[:, (cols.min() + cols.max()) // 2 + 3: cols.max() - 1]]
+    mid = (cols.min() + cols.max()) // 2
+    left_cols, right_cols = slice(cols.min() + 2, mid - 2), slice(mid + 3, cols.max() - 1)
+    left = front[:, left_cols][inside[:, left_cols]]
+    right = front[:, right_cols][inside[:, right_cols]]
     assert (left[:, 0] > left[:, 2] + 60).mean() > 0.9  # the texture's red half
     assert (right[:, 2] > right[:, 0] + 60).mean() > 0.9  # and its blue half
     col = samples["nested_colored_ply"]
@@ -163,7 +165,8 @@ def test_load_object_reasons(mesh_folder, tmp_path):
         load_object(mesh_folder / "dense.ply", 10000)
     with pytest.raises(ObjectSkip, match="too_large.*max_file_bytes"):
         load_object(mesh_folder / "dense.ply", 10**6, max_file_bytes=100)
-    (tmp_path / "empty.ply").write_bytes(trimesh.Trimesh(np.zeros((3, 3)), np.zeros((0, 3), int)).export(file_type="ply"))
+    empty = trimesh.Trimesh(np.zeros((3, 3)), np.zeros((0, 3), int))
+    (tmp_path / "empty.ply").write_bytes(empty.export(file_type="ply"))
     with pytest.raises(ObjectSkip, match="empty"):
         load_object(tmp_path / "empty.ply", 10000)
 
@@ -184,7 +187,8 @@ def test_objaverse_cache_layout(tmp_path, mesh_folder):
     got = ObjaverseSource(str(root), str(tmp_path / "uids.txt")).collect()
     assert [e.id for e in got.entries] == [uids[1], uids[0]] and all(e.up_axis == "y" for e in got.entries)
     assert got.entries[0].path == str(root / index[uids[1]])
-    assert [(s.path, s.reason.split(":")[0]) for s in got.skipped] == [(uids[2], "missing"), ("notinthecache00", "missing")]
+    assert [(s.path, s.reason.split(":")[0]) for s in got.skipped] == [(uids[2], "missing"),
+                                                                        ("notinthecache00", "missing")]
     cfg = compose("build", ["task=objects", "meshes=objaverse", f"meshes.root={root}",
                             f"meshes.uids={tmp_path / 'uids.txt'}", "test_fraction=0", "samples_per_shard=1"])
     tasks, collection = instantiate(cfg.source).plan(cfg)  # what bag-build task=objects meshes=objaverse plans

@@ -1,1 +1,2 @@
-"""Object shards for the first training stage: any mesh collection rendered with the rig (``bag-build task=objects``)."""
+"""Object shards for the first training stage: any mesh collection rendered with the rig
+(``bag-build task=objects``)."""
