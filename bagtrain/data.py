@@ -20,15 +20,13 @@ shards with an error naming the shard.
 from __future__ import annotations
 
 import itertools
+import json
 import logging
 import math
 import tarfile
-from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any, Iterator
-
-import json
 
 import numpy as np
 

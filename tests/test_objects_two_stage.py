@@ -5,7 +5,6 @@ first stage's final/ (model.pretrained=<stage 1>/final); the ControlNet trainer 
 from __future__ import annotations
 
 import pytest
-import torch
 
 from bagdata.build.job import run as build
 from bagtrain.pipelines.multiview import MultiviewPipeline
