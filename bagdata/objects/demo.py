@@ -11,6 +11,9 @@ file                      from
 ``globe.glb``             ``pyvista/examples/globe.vtk`` textured with ``2k_earth_daymap.jpg``,
                           turned from its Z-up frame to glTF's Y-up
 ========================  =====================================================================
+
+pyvista is MIT-licensed; its earth map is from Solar System Scope (https://www.solarsystemscope.com/textures/,
+CC BY 4.0, as pyvista's own docs credit it).
 """
 
 from __future__ import annotations
