@@ -106,32 +106,47 @@ def _cross_kernel(other: wp.uint64, xa: wp.array(dtype=wp.vec3), ta: wp.array(dt
         hits[i] = n
 
 
+class TriangleSet:
+    """Mesh B of :func:`cross_pairs` made once (Warp arrays and BVH) for many queries: ``vertices
+    (V, 3)`` metres, ``faces (F, 3)``."""
+
+    def __init__(self, vertices, faces, device: str = "cpu") -> None:
+        v = as_points(vertices, "vertices_b")
+        f = as_faces(faces, v.shape[0], "faces_b")
+        self.device = device
+        self.points = wp.array(v.astype(np.float32), dtype=wp.vec3, device=device)
+        self.tris = wp.array(f, dtype=wp.vec3i, device=device)
+        self.mesh = wp.Mesh(points=self.points, indices=wp.array(f.ravel(), dtype=wp.int32, device=device))
+
+    def cross(self, vertices_a, faces_a) -> np.ndarray:
+        """(P, 2) int64 sorted pairs (face of A, face of this set) that intersect."""
+        va = as_points(vertices_a, "vertices_a")
+        fa = as_faces(faces_a, va.shape[0], "faces_a")
+        device = self.device
+        xa = wp.array(va.astype(np.float32), dtype=wp.vec3, device=device)
+        ta = wp.array(fa, dtype=wp.vec3i, device=device)
+        hits = wp.zeros(fa.shape[0], dtype=int, device=device)
+        none = wp.zeros(1, dtype=wp.vec2i, device=device)
+        args = [self.mesh.id, xa, ta, self.points, self.tris]
+        wp.launch(_cross_kernel, dim=fa.shape[0], inputs=[*args, hits, 0], outputs=[hits, none], device=device)
+        count = hits.numpy()
+        total = int(count.sum())
+        if total == 0:
+            return np.zeros((0, 2), dtype=np.int64)
+        offsets = wp.array((np.cumsum(count) - count).astype(np.int32), dtype=int, device=device)
+        pairs = wp.zeros(total, dtype=wp.vec2i, device=device)
+        wp.launch(_cross_kernel, dim=fa.shape[0], inputs=[*args, offsets, 1], outputs=[hits, pairs], device=device)
+        out = pairs.numpy().astype(np.int64)
+        return out[np.lexsort((out[:, 1], out[:, 0]))]
+
+
 def cross_pairs(vertices_a, faces_a, vertices_b, faces_b, device: str = "cpu") -> np.ndarray:
     """(P, 2) int64 sorted pairs ``(i, j)``: triangle ``i`` of mesh A and triangle ``j`` of mesh B
     intersect (an edge of one crosses the other; coplanar overlaps are not counted).
 
-    vertices_*: (V, 3) float metres; faces_*: (F, 3) int. Candidates come from a Warp BVH over B."""
-    va, vb = as_points(vertices_a, "vertices_a"), as_points(vertices_b, "vertices_b")
-    fa, fb = as_faces(faces_a, va.shape[0], "faces_a"), as_faces(faces_b, vb.shape[0], "faces_b")
-    xa = wp.array(va.astype(np.float32), dtype=wp.vec3, device=device)
-    xb = wp.array(vb.astype(np.float32), dtype=wp.vec3, device=device)
-    mesh = warp_mesh(xb, fb, device)
-    ta = wp.array(fa, dtype=wp.vec3i, device=device)
-    tb = wp.array(fb, dtype=wp.vec3i, device=device)
-    hits = wp.zeros(fa.shape[0], dtype=int, device=device)
-    none = wp.zeros(1, dtype=wp.vec2i, device=device)
-    wp.launch(_cross_kernel, dim=fa.shape[0], inputs=[mesh.id, xa, ta, xb, tb, hits, 0], outputs=[hits, none],
-              device=device)
-    count = hits.numpy()
-    total = int(count.sum())
-    if total == 0:
-        return np.zeros((0, 2), dtype=np.int64)
-    offsets = wp.array((np.cumsum(count) - count).astype(np.int32), dtype=int, device=device)
-    pairs = wp.zeros(total, dtype=wp.vec2i, device=device)
-    wp.launch(_cross_kernel, dim=fa.shape[0], inputs=[mesh.id, xa, ta, xb, tb, offsets, 1], outputs=[hits, pairs],
-              device=device)
-    out = pairs.numpy().astype(np.int64)
-    return out[np.lexsort((out[:, 1], out[:, 0]))]
+    vertices_*: (V, 3) float metres; faces_*: (F, 3) int. Candidates come from a Warp BVH over B
+    (:class:`TriangleSet`, to build once for many queries)."""
+    return TriangleSet(vertices_b, faces_b, device).cross(vertices_a, faces_a)
 
 
 @dataclass(frozen=True, eq=False)
@@ -256,6 +271,11 @@ class SurfaceProbe:
         self.inner = [(as_points(lv, "inner layer vertices"), np.asarray(lf, dtype=np.int64)) for lv, lf in inner]
         self.face, self.bary = surface_samples(rest, self.faces, samples_per_m2, min_per_face, seed)
         self.share = self.bary / np.sum(self.bary ** 2, axis=1, keepdims=True)
+        self._body_set = TriangleSet(body.vertices, body.faces, body.device)
+        self._inner_sets = [TriangleSet(lv, lf, body.device) for lv, lf in self.inner]
+        self._vsdf = np.zeros(self.num_vertices)
+        self._vnormal = np.zeros((self.num_vertices, 3))
+        self._vinner = [np.zeros(self.num_vertices) for _ in self.inner]
         self._x: np.ndarray | None = None
         self._req = np.zeros((self.faces.shape[0], 3))
         self._dir = np.zeros((self.faces.shape[0], 3))  # demand-weighted body normal at the face's demanding samples
@@ -296,11 +316,14 @@ class SurfaceProbe:
         # a face can reach into the body (or cross it) only if a vertex lies within its longest edge
         # of the body (the SDF is 1-Lipschitz); likewise within that plus the band of an inner layer
         reach = longest_edges(x, self.faces)
-        near_body = changed & (self.body.query(x).sdf[self.faces].min(1) <= reach + self.margin)
+        vid = np.unique(self.faces[changed])  # the vertices that moved (and their face neighbours)
+        q = self.body.query(x[vid])
+        self._vsdf[vid], self._vnormal[vid] = q.sdf, q.normal
+        near_body = changed & (self._vsdf[self.faces].min(1) <= reach + self.margin)
         near = near_body.copy()
-        for lv, lf in self.inner:
-            near |= changed & (_unsigned_distance(lv, lf, x, self.body.device)[self.faces].min(1)
-                               <= reach + self.band + self.layer_margin)
+        for k, (lv, lf) in enumerate(self.inner):
+            self._vinner[k][vid] = _unsigned_distance(lv, lf, x[vid], self.body.device)
+            near |= changed & (self._vinner[k][self.faces].min(1) <= reach + self.band + self.layer_margin)
         self._req[changed & ~near] = 0.0
         self._dir[changed & ~near] = 0.0
         if not near.any():
@@ -322,7 +345,7 @@ class SurfaceProbe:
         # a face asked to move goes along its own normal, turned to the outside of the body at its
         # vertices: as cloth pushed by what pokes through it (the body normal deep inside a thin
         # part such as the nose points sideways, not out of the cloth)
-        vnormal = self.body.query(x).normal
+        vnormal = self._vnormal
         fnormal = np.cross(x[self.faces[:, 1]] - x[self.faces[:, 0]], x[self.faces[:, 2]] - x[self.faces[:, 0]])
         fnormal /= np.maximum(np.linalg.norm(fnormal, axis=1, keepdims=True), 1e-20)
         out = vnormal[self.faces].sum(1)
@@ -337,11 +360,10 @@ class SurfaceProbe:
         crossing = []
         if near_body.any():
             body_ids = np.flatnonzero(near_body)
-            crossing.append((body_ids, cross_pairs(x, self.faces[body_ids], self.body.vertices, self.body.faces,
-                                                   self.body.device), self.body.vertices, self.body.faces,
-                             self.margin))
-        crossing += [(fids, cross_pairs(x, self.faces[fids], lv, lf, self.body.device), lv, lf, self.layer_margin)
-                     for lv, lf in self.inner]
+            crossing.append((body_ids, self._body_set.cross(x, self.faces[body_ids]), self.body.vertices,
+                             self.body.faces, self.margin))
+        crossing += [(fids, ts.cross(x, self.faces[fids]), lv, lf, self.layer_margin)
+                     for ts, (lv, lf) in zip(self._inner_sets, self.inner)]
         for ids, pairs, ov, of, m in crossing:
             if not pairs.shape[0]:
                 continue
