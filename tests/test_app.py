@@ -87,10 +87,25 @@ def test_bad_override_is_one_line_naming_the_key(tmp_path):
     assert not (tmp_path / "outputs").exists()  # nothing written where the user stood
 
 
+#: Run in the installed venv: import each console command ``module:attr``, compose its packaged config.
+COMPOSE_EVERY_COMMAND = """
+import importlib, sys
+from hydra import compose, initialize_config_module
+for target in sys.argv[1:]:
+    module, attr = target.split(":")
+    main = getattr(importlib.import_module(module), attr)
+    name = getattr(main, "config_name", None)
+    assert name, f"{target} is not a bagdata.cli.app.hydra_app command"
+    with initialize_config_module("bag_conf", version_base=None):
+        compose(name)
+    print(module)
+"""
+
 #: What a wheel is built from (everything setup.py and pyproject.toml read).
 SOURCES = ("pyproject.toml", "setup.py", "README.md", "bagdata", "bagtrain", "conf")
 
 
+@pytest.mark.slow
 def test_wheel_runs_commands_from_any_directory(tmp_path):
     """Build a wheel, install it into a fresh venv (the machine's packages, torch included, seen through
     --system-site-packages) and run ``bag-build --cfg job`` and a one-body ``bag-bodies`` from elsewhere."""
@@ -129,6 +144,15 @@ def test_wheel_runs_commands_from_any_directory(tmp_path):
     job = run(str(env_dir / "bin" / "bag-build"), "--cfg", "job")
     assert job.returncode == 0, job.stderr
     assert "num_samples:" in job.stdout and "render:" in job.stdout
+    # every console command of the wheel is a hydra_app whose packaged config composes (one process)
+    wheel_zip = zipfile.ZipFile(wheel)
+    entry_points = wheel_zip.read(next(n for n in wheel_zip.namelist() if n.endswith("entry_points.txt"))).decode()
+    targets = [ln.split("=")[1].strip() for ln in entry_points.split("[console_scripts]")[1].split("\n[")[0].splitlines()
+               if "=" in ln]
+    assert {"bagdata.cli.build:main", "bagdata.cli.evaluate:main", "bagtrain.train_mv:main"} <= set(targets)
+    composed = run(str(py), "-c", COMPOSE_EVERY_COMMAND, *targets)
+    assert composed.returncode == 0, composed.stderr[-3000:]
+    assert composed.stdout.split() == [t.split(":")[0] for t in targets]
 
     out = elsewhere / "bodies"
     made = run(str(env_dir / "bin" / "bag-bodies"), "num_bodies=1", "preview_resolution=32", f"out_dir={out}")

@@ -98,6 +98,7 @@ def hydra_app(config_name: str) -> Callable[[Callable[[DictConfig], Any]], Calla
                 else:
                     os.environ[FULL_ERROR_ENV] = previous
 
+        main.config_name = config_name  # the packaged primary config (introspection, tests)
         return main
 
     return decorate
