@@ -10,6 +10,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from bagdata.geometry import vertex_normals  # noqa: F401 - re-exported (retarget imports it from here)
+
 
 # ------------------------------------------------------------------------------------------------
 def surface_frames(vertex_normals_: np.ndarray, verts: np.ndarray, tris: np.ndarray, weights: np.ndarray):
@@ -51,14 +53,6 @@ def barycentric(points: np.ndarray, tri_verts: np.ndarray) -> np.ndarray:
     w = (d00 * d21 - d01 * d20) / den
     bary = np.clip(np.stack([1.0 - v - w, v, w], 1), 0.0, None)
     return bary / np.maximum(bary.sum(1, keepdims=True), 1e-30)
-
-
-def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals ``(N, 3)`` of ``verts (N, 3)``, ``faces (F, 3)`` (zero if isolated)."""
-    fn = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
-    idx = faces.reshape(-1)
-    out = np.stack([np.bincount(idx, weights=np.repeat(fn[:, c], 3), minlength=len(verts)) for c in range(3)], 1)
-    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-30)
 
 
 def inpaint_weights(faces: np.ndarray, weights: np.ndarray, known: np.ndarray, regularisation: float = 1e-6) -> np.ndarray:
