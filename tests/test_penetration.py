@@ -30,6 +30,15 @@ def radii(v):
     return np.linalg.norm(v, axis=1)
 
 
+def surface_radius(v, faces):
+    """Independent oracle: the exact distance from the sphere's centre to the mesh surface (closest
+    point on every triangle); >= R means the whole surface is outside the body sphere (and so outside
+    its inscribed icosphere mesh)."""
+    from oracles import brute_force_closest
+
+    return float(np.linalg.norm(brute_force_closest(np.zeros((1, 3)), np.asarray(v), np.asarray(faces))))
+
+
 def test_view_directions():
     d = view_directions(26)
     assert d.shape == (26, 3) and np.allclose(np.linalg.norm(d, axis=1), 1)
@@ -44,7 +53,7 @@ def test_shrunk_shell_ends_outside(sphere_body):
     out = make_resolver().resolve(sphere_body, [LayerInput("shell", shell.vertices, shell.faces)])
     rep = out.layers[0]
     assert rep.inside_before == 1.0 and rep.inside_after == 0.0 and rep.max_depth_after == 0.0
-    assert sphere_body.query(out.vertices[0]).sdf.min() > 0
+    assert surface_radius(out.vertices[0], shell.faces) >= R
     # the shell ends on the body surface plus about the margin, not blown away
     assert radii(out.vertices[0]).max() < R + 0.005
     assert rep.self_intersections_after <= rep.self_intersections_before
@@ -66,6 +75,7 @@ def test_partial_penetration_moves_only_the_dent(sphere_body):
     out = make_resolver().resolve(sphere_body, [LayerInput("dented", v, shell.faces)])
     rep = out.layers[0]
     assert rep.inside_before > 0.02 and rep.inside_after == 0.0
+    assert surface_radius(out.vertices[0], shell.faces) >= R
     assert rep.disp_median_clear <= 1e-3
     assert rep.disp_median_inside > 0.01
 
@@ -76,6 +86,7 @@ def test_two_layers_outer_over_inner(sphere_body):
     out = make_resolver().resolve(sphere_body, [LayerInput("inner", inner.vertices, inner.faces),
                                                 LayerInput("outer", outer.vertices, outer.faces)])
     assert all(rep.inside_after == 0.0 for rep in out.layers)
+    assert surface_radius(out.vertices[0], inner.faces) >= R and surface_radius(out.vertices[1], outer.faces) >= R
     pair = out.pairs[0]
     assert pair.covered == inner.vertices.shape[0] and pair.outside_after == 0
     assert radii(out.vertices[1]).min() > radii(out.vertices[0]).max() - 1e-3

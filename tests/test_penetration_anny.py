@@ -46,6 +46,7 @@ def test_dented_torso_garment(torso, resolver):
     rep = out.layers[0]
     assert rep.inside_before > 0.01 and rep.max_depth_before > 0.007
     assert rep.max_depth_after <= 1e-3
+    assert rep.surface_after.max_depth <= 1e-3 and rep.surface_after.intersecting_pairs == 0
     assert sdf.query(out.vertices[0]).sdf.min() > -1e-3
     assert rep.disp_median_clear <= 1e-3
     assert rep.self_intersections_after <= rep.self_intersections_before
