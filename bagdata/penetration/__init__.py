@@ -1,8 +1,13 @@
 """Asset-body and asset-asset penetration removal: single-layer proxy, XPBD solve, layered outfits.
 
-Public API: :class:`PenetrationResolver` (built from ``conf/penetration.yaml``), :class:`LayerInput`,
-:class:`OutfitResult` with its :class:`LayerReport` / :class:`LayerPairReport`; the parts
-:class:`ProxyBuilder` and :class:`XPBDSolver`. The body SDF is :class:`bagdata.sdf.BodySDF`.
+Public API: :class:`PenetrationResolver` (built from ``conf/penetration.yaml``, module
+:mod:`~bagdata.penetration.resolver`), :class:`LayerInput`, :class:`OutfitResult` with its
+:class:`LayerReport` / :class:`LayerPairReport`; the parts :class:`ProxyBuilder` and
+:class:`XPBDSolver`; the surface figures (:mod:`~bagdata.penetration.surface`):
+:func:`surface_figures` -> :class:`SurfaceFigures` (area inside the body, deepest surface point,
+intersecting body-asset triangle pairs), :func:`layer_surface_figures` -> :class:`LayerSurfaceFigures`
+(an inner layer's surface out of its covering layer), :func:`surface_samples`, :func:`cross_pairs`.
+The body SDF is :class:`bagdata.sdf.BodySDF`.
 """
 
 from bagdata.penetration.resolver import (LayerInput, LayerPairReport, LayerReport, OutfitResult, PenetrationResolver,
