@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import re
 import tarfile
 import zipfile
@@ -43,6 +42,7 @@ import numpy as np
 from PIL import Image
 
 from bagdata import conventions as C
+from bagdata.io import atomic_path
 from bagdata.shardspec import resolve_shard_urls  # noqa: F401 - the one resolver of shard specs (re-exported)
 
 #: Version of this format, stored in every sample's ``meta.json`` (what :func:`write_shard` writes).
@@ -246,16 +246,15 @@ def write_shard(path: str | Path, samples: Iterable[Sample | dict[str, bytes]],
     """Write one whole shard atomically; returns the number of samples written.
 
     ``samples``: :class:`Sample` objects or already-encoded ``{"__key__": ..., ext: bytes}`` dicts.
-    The tar is written to ``<path>.tmp-<pid>`` and renamed onto ``path`` only when complete, so a
-    killed writer never leaves a partial ``.tar``. ``before_rename(num_samples)`` runs between the
+    The tar is written to a temporary sibling and renamed onto ``path`` only when complete
+    (:func:`bagdata.io.atomic_path`), so a killed writer never leaves a partial ``.tar``. ``before_rename(num_samples)`` runs between the
     two (e.g. to write a log that must exist whenever the shard does). Duplicate keys raise ``ValueError``.
     """
     path = Path(path)
     if not _SHARD_RE.match(path.name):
         raise ValueError(f"shard file name {path.name!r} must look like train-000000.tar")
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
     seen: set[str] = set()
-    try:
+    with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh, tarfile.open(fileobj=fh, mode="w", format=tarfile.USTAR_FORMAT) as tar:
             for s in samples:
                 if isinstance(s, Sample):
@@ -269,14 +268,8 @@ def write_shard(path: str | Path, samples: Iterable[Sample | dict[str, bytes]],
                 for ext in sorted(files):
                     _add_member(tar, f"{key}.{ext}", files[ext])
             tar.close()
-            fh.flush()
-            os.fsync(fh.fileno())
         if before_rename is not None:
             before_rename(len(seen))
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return len(seen)
 
 

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
-import os
 import platform
 from pathlib import Path
 
 from bagdata import shards as S
 from bagdata.build import record as R
 from bagdata.build.worker import ShardResult, log_path
+from bagdata.io import write_atomic
 
 _PACKAGES = ("bag-toolkit", "numpy", "torch", "pyrender", "PyOpenGL", "trimesh", "webdataset", "anny", "hydra-core",
              "pillow", "ray")
@@ -118,7 +118,5 @@ def write_manifest(out_dir: str | Path, config: dict, planned: dict[str, list[st
         **extra,
     }
     path = out_dir / "manifest.json"
-    tmp = path.with_name(f"manifest.json.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(manifest, indent=1, default=str))
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps(manifest, indent=1, default=str))
     return path

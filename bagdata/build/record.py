@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import tarfile
 from pathlib import Path
 
+from bagdata.io import write_atomic
 from bagdata.reader import check_key, split_member
 
 #: Top-level keys of the ``bag-build`` config that do not shape the shards' bytes (where and how the
@@ -102,9 +102,7 @@ def read_record(out_dir: str | Path) -> dict | None:
 def write_record(out_dir: str | Path, content: dict, digest: str) -> Path:
     """Write ``out_dir/build.json`` atomically (concurrent array jobs write the same bytes)."""
     path = Path(out_dir) / RECORD_NAME
-    tmp = path.with_name(f"{RECORD_NAME}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps({"digest": digest, "content": content}, indent=1, sort_keys=True))
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps({"digest": digest, "content": content}, indent=1, sort_keys=True))
     return path
 
 
