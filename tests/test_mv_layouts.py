@@ -136,3 +136,19 @@ def test_folders_that_are_no_known_layout_are_refused_with_what_was_found(folder
     short = write_zero123plus(tmp_path / "short", ramp=RAMP[:10])
     with pytest.raises(ValueError, match="10 ramping_coefficients"):
         PretrainedModelSpec(str(short)).load(ZeroScalings())
+
+
+def test_a_saved_multiview_folder_is_a_layout_too(folders, shards, tmp_path):
+    """model.pretrained=<a bag-train-mv final/> continues from it (ramp included); bag-train-cn refuses train_ramp."""
+    from bagtrain.train_cn import build_task as build_cn
+
+    first = run(_cfg("zero123plus", folders, shards, tmp_path / "a", "train.max_steps=1", "train.checkpoint_every=1"))
+    assert detect_layout(first.final_dir) == "bag_multiview"
+    cfg = compose("train_mv", ["model=sd2", f"model.pretrained={first.final_dir}", f"data.train_shards='{shards}'",
+                               "data.resolution=32", "data.cond_resolution=32", "data.num_workers=0",
+                               "train.batch_size=2", "train.max_steps=1", f"out_dir={tmp_path / 'b'}"])
+    second = run(cfg)
+    assert torch.equal(MultiviewPipeline.from_pretrained(second.final_dir).global_condition.ramp[:, 0],
+                       torch.tensor(RAMP))
+    with pytest.raises(ValueError, match="train_ramp"):
+        build_cn(compose("train_cn", ["model=tiny", "train.train_ramp=true"]))
