@@ -247,8 +247,9 @@ def write_shard(path: str | Path, samples: Iterable[Sample | dict[str, bytes]],
 
     ``samples``: :class:`Sample` objects or already-encoded ``{"__key__": ..., ext: bytes}`` dicts.
     The tar is written to a temporary sibling and renamed onto ``path`` only when complete
-    (:func:`bagdata.io.atomic_path`), so a killed writer never leaves a partial ``.tar``. ``before_rename(num_samples)`` runs between the
-    two (e.g. to write a log that must exist whenever the shard does). Duplicate keys raise ``ValueError``.
+    (:func:`bagdata.io.atomic_path`), so a killed writer never leaves a partial ``.tar``.
+    ``before_rename(num_samples)`` runs between the two (e.g. to write a log that must exist
+    whenever the shard does). Duplicate keys raise ``ValueError``.
     """
     path = Path(path)
     if not _SHARD_RE.match(path.name):
