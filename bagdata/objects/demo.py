@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bagdata.io import atomic_path, write_atomic
 from bagdata.objects.normalize import up_rotation
 from bagdata.objects.sources import FolderSource, ObjectCollection
 
@@ -36,12 +37,6 @@ def pyvista_examples_dir() -> Path:
     import pyvista.examples
 
     return Path(pyvista.examples.__file__).parent
-
-
-def _atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
 
 
 def _globe_glb(src: Path) -> bytes:
@@ -77,13 +72,12 @@ def write_demo_collection(folder: str | Path) -> Path:
     src = pyvista_examples_dir()
     for name in ("airplane.ply", "ant.ply", "nut.ply"):
         if not (folder / name).is_file():
-            tmp = folder / f"{name}.tmp-{os.getpid()}"
-            shutil.copyfile(src / name, tmp)
-            os.replace(tmp, folder / name)
+            with atomic_path(folder / name) as tmp:
+                shutil.copyfile(src / name, tmp)
     if not (folder / "sphere_colors.ply").is_file():
-        _atomic(folder / "sphere_colors.ply", _sphere_colors(src))
+        write_atomic(folder / "sphere_colors.ply", _sphere_colors(src))
     if not (folder / "globe.glb").is_file():
-        _atomic(folder / "globe.glb", _globe_glb(src))
+        write_atomic(folder / "globe.glb", _globe_glb(src))
     return folder
 
 

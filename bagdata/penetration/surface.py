@@ -116,7 +116,7 @@ class TriangleSet:
         self.device = device
         self.points = wp.array(v.astype(np.float32), dtype=wp.vec3, device=device)
         self.tris = wp.array(f, dtype=wp.vec3i, device=device)
-        self.mesh = wp.Mesh(points=self.points, indices=wp.array(f.ravel(), dtype=wp.int32, device=device))
+        self.mesh = warp_mesh(self.points, f, device)
 
     def cross(self, vertices_a, faces_a) -> np.ndarray:
         """(P, 2) int64 sorted pairs (face of A, face of this set) that intersect."""
