@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bagdata.assets.texture import image_array
 from bagdata.render_types import RenderMesh
 
 logger = logging.getLogger(__name__)
@@ -96,18 +97,6 @@ def _texture_image(material):
     return image if image is not None else getattr(material, "image", None)
 
 
-def _image_array(image, max_size: int) -> np.ndarray:
-    """A PIL image as (H, W, 3|4) uint8 with its longest side at most ``max_size``."""
-    from PIL import Image
-
-    im = image if isinstance(image, Image.Image) else Image.fromarray(np.asarray(image, dtype=np.uint8))
-    im = im.convert("RGBA" if im.mode in ("RGBA", "LA", "P") else "RGB")
-    if max(im.size) > max_size:
-        s = max_size / max(im.size)
-        im = im.resize((max(1, round(im.width * s)), max(1, round(im.height * s))), Image.LANCZOS)
-    return np.asarray(im, dtype=np.uint8).copy()
-
-
 def _part(mesh, textures: str, texture_faces: int, max_faces: int):
     """(mesh, colour, vertex colours, uvs, texture, textured, coloured) of one trimesh part."""
     vis = mesh.visual
@@ -120,7 +109,7 @@ def _part(mesh, textures: str, texture_faces: int, max_faces: int):
             if textures == "render":
                 uvs = np.asarray(uv, dtype=np.float64)
                 if np.isfinite(uvs).all():
-                    return (mesh, _material_colour(material), None, uvs, _image_array(image, MAX_TEXTURE_SIZE),
+                    return (mesh, _material_colour(material), None, uvs, image_array(image, MAX_TEXTURE_SIZE),
                             True, False)
             while len(mesh.faces) * 4 <= min(texture_faces, max_faces):
                 mesh = mesh.subdivide()  # carries the UVs: more texels reach the vertices

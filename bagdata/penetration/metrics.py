@@ -39,6 +39,18 @@ def _segment_hits_triangle(p: wp.vec3, q: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp
 
 
 @wp.func
+def _tris_cross(a: wp.vec3, b: wp.vec3, c: wp.vec3, d: wp.vec3, e: wp.vec3, f: wp.vec3) -> int:
+    """1 when an edge of triangle abc crosses triangle def or an edge of def crosses abc (two
+    non-coplanar triangles intersect exactly then)."""
+    hit = (_segment_hits_triangle(a, b, d, e, f) + _segment_hits_triangle(b, c, d, e, f)
+           + _segment_hits_triangle(c, a, d, e, f) + _segment_hits_triangle(d, e, a, b, c)
+           + _segment_hits_triangle(e, f, a, b, c) + _segment_hits_triangle(f, d, a, b, c))
+    if hit > 0:
+        return 1
+    return 0
+
+
+@wp.func
 def _triangles_cross(x: wp.array(dtype=wp.vec3), ti: wp.vec3i, tj: wp.vec3i) -> int:
     """1 when triangles ``ti`` and ``tj`` (vertex indices into ``x``) share no vertex and an edge of
     one crosses the other."""
@@ -46,18 +58,7 @@ def _triangles_cross(x: wp.array(dtype=wp.vec3), ti: wp.vec3i, tj: wp.vec3i) -> 
         for s in range(3):
             if ti[r] == tj[s]:
                 return 0
-    a = x[ti[0]]
-    b = x[ti[1]]
-    c = x[ti[2]]
-    d = x[tj[0]]
-    e = x[tj[1]]
-    f = x[tj[2]]
-    hit = (_segment_hits_triangle(a, b, d, e, f) + _segment_hits_triangle(b, c, d, e, f)
-           + _segment_hits_triangle(c, a, d, e, f) + _segment_hits_triangle(d, e, a, b, c)
-           + _segment_hits_triangle(e, f, a, b, c) + _segment_hits_triangle(f, d, a, b, c))
-    if hit > 0:
-        return 1
-    return 0
+    return _tris_cross(x[ti[0]], x[ti[1]], x[ti[2]], x[tj[0]], x[tj[1]], x[tj[2]])
 
 
 @wp.kernel

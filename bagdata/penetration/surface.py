@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from bagdata.penetration.metrics import _segment_hits_triangle, layer_relation
+from bagdata.penetration.metrics import _tris_cross, layer_relation
 from bagdata.sdf import BodySDF, as_faces, as_points
 from bagdata.warp_mesh import warp_mesh
 
@@ -68,18 +68,6 @@ def surface_samples(vertices, faces, samples_per_m2: float = DEFAULT_SAMPLES_PER
 def sample_points(vertices: np.ndarray, faces: np.ndarray, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
     """(S, 3) positions of the samples ``face (S,)``, ``bary (S, 3)`` on ``vertices``/``faces``."""
     return np.einsum("sk,skc->sc", bary, vertices[faces[face]])
-
-
-@wp.func
-def _tris_cross(a: wp.vec3, b: wp.vec3, c: wp.vec3, d: wp.vec3, e: wp.vec3, f: wp.vec3) -> int:
-    """1 when an edge of triangle abc crosses triangle def or an edge of def crosses abc (two
-    non-coplanar triangles intersect exactly then)."""
-    hit = (_segment_hits_triangle(a, b, d, e, f) + _segment_hits_triangle(b, c, d, e, f)
-           + _segment_hits_triangle(c, a, d, e, f) + _segment_hits_triangle(d, e, a, b, c)
-           + _segment_hits_triangle(e, f, a, b, c) + _segment_hits_triangle(f, d, a, b, c))
-    if hit > 0:
-        return 1
-    return 0
 
 
 @wp.kernel
