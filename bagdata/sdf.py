@@ -63,23 +63,17 @@ class SDFResult:
 
 
 @wp.kernel
-def _sdf_normal_kernel(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), max_dist: float,
-                       sdf: wp.array(dtype=float), normal: wp.array(dtype=wp.vec3),
-                       closest: wp.array(dtype=wp.vec3), face: wp.array(dtype=int)):
+def _sdf_kernel(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), max_dist: float, winding: int,
+                sdf: wp.array(dtype=float), normal: wp.array(dtype=wp.vec3),
+                closest: wp.array(dtype=wp.vec3), face: wp.array(dtype=int)):
+    """Per point: the signed distance, its sign from the winding number (``winding == 1``) or the normal."""
     tid = wp.tid()
     p = points[tid]
-    q = wp.mesh_query_point_sign_normal(mesh, p, max_dist)
-    _write_result(mesh, p, q, tid, sdf, normal, closest, face)
-
-
-@wp.kernel
-def _sdf_winding_kernel(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), max_dist: float,
-                        sdf: wp.array(dtype=float), normal: wp.array(dtype=wp.vec3),
-                        closest: wp.array(dtype=wp.vec3), face: wp.array(dtype=int)):
-    tid = wp.tid()
-    p = points[tid]
-    q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist)
-    _write_result(mesh, p, q, tid, sdf, normal, closest, face)
+    if winding == 1:
+        _write_result(mesh, p, wp.mesh_query_point_sign_winding_number(mesh, p, max_dist), tid, sdf, normal, closest,
+                      face)
+    else:
+        _write_result(mesh, p, wp.mesh_query_point_sign_normal(mesh, p, max_dist), tid, sdf, normal, closest, face)
 
 
 @wp.func
@@ -215,9 +209,8 @@ class BodySDF:
         normal = wp.empty(n, dtype=wp.vec3, device=d)
         closest = wp.empty(n, dtype=wp.vec3, device=d)
         face = wp.empty(n, dtype=int, device=d)
-        kernel = _sdf_normal_kernel if self.sign == "normal" else _sdf_winding_kernel
-        wp.launch(kernel, dim=n, inputs=[self.mesh.id, p, self.max_dist], outputs=[sdf, normal, closest, face],
-                  device=d)
+        wp.launch(_sdf_kernel, dim=n, inputs=[self.mesh.id, p, self.max_dist, int(self.sign == "winding")],
+                  outputs=[sdf, normal, closest, face], device=d)
         return SDFResult(sdf=sdf.numpy().astype(np.float64), normal=normal.numpy().astype(np.float64),
                          closest=closest.numpy().astype(np.float64), face=face.numpy().astype(np.int64))
 
