@@ -96,18 +96,25 @@ def intersecting_pairs(vertices, faces, device: str = "cpu") -> np.ndarray:
     x = wp.array(v.astype(np.float32), dtype=wp.vec3, device=device)
     mesh = warp_mesh(x, f, device)
     tris = wp.array(f, dtype=wp.vec3i, device=device)
-    hits = wp.zeros(f.shape[0], dtype=int, device=device)
+    return launch_pairs(_self_intersection_kernel, f.shape[0], [mesh.id, x, tris], device)
+
+
+def launch_pairs(kernel, dim: int, inputs: list, device: str) -> np.ndarray:
+    """The ``(P, 2)`` int64 pairs of a count-then-write pair kernel, sorted.
+
+    ``kernel(*inputs, offsets, write, hits, pairs)`` is run twice over ``dim`` threads: with
+    ``write == 0`` it counts each thread's pairs into ``hits``; with ``write == 1`` it writes them
+    from ``offsets[tid]`` on (the exclusive prefix sum of the counts)."""
+    hits = wp.zeros(dim, dtype=int, device=device)
     none = wp.zeros(1, dtype=wp.vec2i, device=device)
-    wp.launch(_self_intersection_kernel, dim=f.shape[0], inputs=[mesh.id, x, tris, hits, 0],
-              outputs=[hits, none], device=device)
+    wp.launch(kernel, dim=dim, inputs=[*inputs, hits, 0], outputs=[hits, none], device=device)
     count = hits.numpy()
     total = int(count.sum())
     if total == 0:
         return np.zeros((0, 2), dtype=np.int64)
     offsets = wp.array((np.cumsum(count) - count).astype(np.int32), dtype=int, device=device)
     pairs = wp.zeros(total, dtype=wp.vec2i, device=device)
-    wp.launch(_self_intersection_kernel, dim=f.shape[0], inputs=[mesh.id, x, tris, offsets, 1],
-              outputs=[hits, pairs], device=device)
+    wp.launch(kernel, dim=dim, inputs=[*inputs, offsets, 1], outputs=[hits, pairs], device=device)
     out = pairs.numpy().astype(np.int64)
     return out[np.lexsort((out[:, 1], out[:, 0]))]
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from bagdata.penetration.metrics import _tris_cross, layer_relation
+from bagdata.penetration.metrics import _tris_cross, launch_pairs, layer_relation
 from bagdata.sdf import BodySDF, as_faces, as_points
 from bagdata.warp_mesh import warp_mesh
 
@@ -113,19 +113,7 @@ class TriangleSet:
         device = self.device
         xa = wp.array(va.astype(np.float32), dtype=wp.vec3, device=device)
         ta = wp.array(fa, dtype=wp.vec3i, device=device)
-        hits = wp.zeros(fa.shape[0], dtype=int, device=device)
-        none = wp.zeros(1, dtype=wp.vec2i, device=device)
-        args = [self.mesh.id, xa, ta, self.points, self.tris]
-        wp.launch(_cross_kernel, dim=fa.shape[0], inputs=[*args, hits, 0], outputs=[hits, none], device=device)
-        count = hits.numpy()
-        total = int(count.sum())
-        if total == 0:
-            return np.zeros((0, 2), dtype=np.int64)
-        offsets = wp.array((np.cumsum(count) - count).astype(np.int32), dtype=int, device=device)
-        pairs = wp.zeros(total, dtype=wp.vec2i, device=device)
-        wp.launch(_cross_kernel, dim=fa.shape[0], inputs=[*args, offsets, 1], outputs=[hits, pairs], device=device)
-        out = pairs.numpy().astype(np.int64)
-        return out[np.lexsort((out[:, 1], out[:, 0]))]
+        return launch_pairs(_cross_kernel, fa.shape[0], [self.mesh.id, xa, ta, self.points, self.tris], device)
 
 
 def cross_pairs(vertices_a, faces_a, vertices_b, faces_b, device: str = "cpu") -> np.ndarray:
