@@ -63,23 +63,18 @@ def hydra_app(config_name: str) -> Callable[[Callable[[DictConfig], Any]], Calla
     """
 
     def decorate(task: Callable[[DictConfig], Any]) -> Callable[[], Any]:
-        failure: dict[str, bool] = {}  # set by a failing task: whether its config asked for verbose
-
         @functools.wraps(task)
         def guarded(cfg: DictConfig) -> Any:
             try:
                 return task(cfg)
-            except Exception:
-                failure["verbose"] = _verbose_requested(cfg, sys.argv)
-                raise
+            except Exception as err:
+                raise _TaskError(err, _verbose_requested(cfg, sys.argv)) from err
 
         hydra_main = hydra.main(config_path=CONFIG_PATH, config_name=config_name, version_base=None)(guarded)
 
         @functools.wraps(task)
         def main() -> Any:
             previous = os.environ.get(FULL_ERROR_ENV)
-            user_full = previous == "1"
-            failure.clear()
             # Hydra prints its own multi-line report unless HYDRA_FULL_ERROR=1; set it for this call only so
             # every error reaches the handler below, then restore what the user had.
             os.environ[FULL_ERROR_ENV] = "1"
@@ -89,9 +84,10 @@ def hydra_app(config_name: str) -> Callable[[Callable[[DictConfig], Any]], Calla
                 if isinstance(stop.code, str):  # raise SystemExit("message") inside a command
                     _fail(f"error: {stop.code}", None)
                 raise
-            except Exception as err:
-                verbose = failure.get("verbose") if "verbose" in failure else _verbose_requested(None, sys.argv)
-                _fail(error_line(err), err if (user_full or verbose) else None)
+            except _TaskError as failed:  # the command raised
+                _fail(error_line(failed.error), failed.error if (previous == "1" or failed.verbose) else None)
+            except Exception as err:  # Hydra could not compose the config (a bad override, a missing file)
+                _fail(error_line(err), err if (previous == "1" or _verbose_requested(None, sys.argv)) else None)
             finally:
                 if previous is None:
                     os.environ.pop(FULL_ERROR_ENV, None)
@@ -102,6 +98,14 @@ def hydra_app(config_name: str) -> Callable[[Callable[[DictConfig], Any]], Calla
         return main
 
     return decorate
+
+
+class _TaskError(Exception):
+    """An exception of the command itself (not of Hydra's composition), and whether its run asked for verbose."""
+
+    def __init__(self, error: Exception, verbose: bool) -> None:
+        super().__init__(str(error))
+        self.error, self.verbose = error, verbose
 
 
 def _fail(line: str, err: BaseException | None) -> None:
