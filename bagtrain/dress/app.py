@@ -19,19 +19,18 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-import hydra
 import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from bagdata.body.base import BodyParams
+from bagdata.cli.app import hydra_app
 from bagtrain.dress.outputs import BODY_COLOUR, turntable, views_sheet, write_report, write_scene
 from bagtrain.dress.pipeline import Dresser, DressResult, LayerRequest
 from bagtrain.dress.views import OracleViews, iter_oracle_samples, oracle_sample
 
 log = logging.getLogger(__name__)
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
 def build_dresser(cfg: DictConfig, body_model=None) -> Dresser:
@@ -145,6 +144,7 @@ def dress_once(cfg: DictConfig) -> dict:
     body_model = instantiate(cfg.body.model)
     dresser = build_dresser(cfg, body_model)
     views = instantiate(cfg.views)
+    views.check()  # the views source first: a missing model folder or shard is named before anything else
     layers = layer_requests(cfg, views)
     prepared = dresser.prepare(layers, cfg.body.params, cfg.body.seed)
     result = dresser(layers, repose=repose_target(cfg, prepared.body), prepared=prepared)
@@ -235,7 +235,7 @@ def run(cfg: DictConfig) -> dict:
     return dress_batch(cfg) if cfg.shards is not None else dress_once(cfg)
 
 
-@hydra.main(config_path=CONF_DIR, config_name="dress", version_base=None)
+@hydra_app("dress")
 def main(cfg: DictConfig) -> None:
     run(cfg)
 

@@ -46,17 +46,16 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-import hydra
 import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from PIL import Image
 
 from bagdata import conventions as C
+from bagdata.cli.app import hydra_app
 from bagtrain.dress.inputs import border_colour, choose_body, read_image_file
 
 log = logging.getLogger(__name__)
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 #: Body regions by category: (bottom, top) as fractions of the body's height, the height band whose
 #: vertices give the horizontal extent, and the anchor ("top" or "bottom").
@@ -168,7 +167,7 @@ def _garments(cfg: DictConfig) -> list[dict]:
         if not isinstance(items, list):
             raise ValueError(f"layout {path}: expected a list of garments or {{'garments': [...]}}")
         return [dict(g) for g in items]
-    return [dict(g) for g in OmegaConf.to_container(cfg.garments or [])]
+    return [dict(g) for g in OmegaConf.to_container(cfg.garments)] if cfg.garments else []
 
 
 def assemble(cfg: DictConfig) -> dict:
@@ -220,7 +219,7 @@ def assemble(cfg: DictConfig) -> dict:
                                               "body.json", "layout.json")}
 
 
-@hydra.main(config_path=CONF_DIR, config_name="assemble", version_base=None)
+@hydra_app("assemble")
 def main(cfg: DictConfig) -> None:
     assemble(cfg)
 
