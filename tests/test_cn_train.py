@@ -11,7 +11,7 @@ from bagtrain.pipelines.body_aligned import BodyAlignedMultiviewPipeline
 from bagtrain.train_cn import build_task, run
 from bagtrain.training.checkpoints import list_checkpoints
 from conftest import compose
-from tiny_shards import write_tiny_shards
+from tiny_shards import tiny_train_config, write_tiny_shards
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -24,10 +24,7 @@ def shards(tmp_path_factory):
 
 
 def _cfg(out_dir, train_urls, *extra):
-    return compose("train_cn", ["model=tiny", f"data.train_shards='{train_urls}'", "data.resolution=32",
-                                "data.cond_resolution=32", "data.num_workers=0", "data.shuffle=4",
-                                "train.batch_size=2", "train.warmup_steps=0", "train.lr=1e-3",
-                                f"out_dir={out_dir}", *extra])
+    return tiny_train_config("train_cn", out_dir, train_urls, "train.warmup_steps=0", *extra)
 
 
 def test_two_steps_train_only_the_controlnet_and_write_checkpoint_and_final(tmp_path, shards):

@@ -11,8 +11,7 @@ from safetensors.torch import load_file
 from bagtrain.pipelines.multiview import MultiviewPipeline
 from bagtrain.train_mv import run
 from bagtrain.training.checkpoints import list_checkpoints
-from conftest import compose
-from tiny_shards import write_tiny_shards
+from tiny_shards import tiny_train_config, write_tiny_shards
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -25,10 +24,7 @@ def shards(tmp_path_factory):
 
 
 def _cfg(out_dir, train_urls, *extra):
-    return compose("train_mv", ["model=tiny", f"data.train_shards='{train_urls}'", "data.resolution=32",
-                                "data.cond_resolution=32", "data.num_workers=0", "data.shuffle=4",
-                                "train.batch_size=2", "train.warmup_steps=1", "train.lr=1e-3",
-                                f"out_dir={out_dir}", *extra])
+    return tiny_train_config("train_mv", out_dir, train_urls, "train.warmup_steps=1", *extra)
 
 
 def test_two_steps_write_checkpoint_validation_and_final_folder(tmp_path, shards):

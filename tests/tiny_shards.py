@@ -46,3 +46,13 @@ def write_tiny_shards(folder: Path, num_samples: int = 8, resolution: int = 32, 
         samples = [tiny_sample(i, resolution, split) for i in range(s * per_shard, min(num_samples, (s + 1) * per_shard))]
         S.write_shard(folder / S.shard_name(split, s), samples)
     return str(folder / f"{split}-{{{0:06d}..{n - 1:06d}}}.tar")
+
+
+def tiny_train_config(primary: str, out_dir, train_urls, *extra: str):
+    """The ``primary`` training config (train_mv / train_cn) with the tiny model on tiny 32 px shards,
+    two samples a batch, no data workers; ``extra`` overrides after these."""
+    from conftest import compose
+
+    return compose(primary, ["model=tiny", f"data.train_shards='{train_urls}'", "data.resolution=32",
+                             "data.cond_resolution=32", "data.num_workers=0", "data.shuffle=4",
+                             "train.batch_size=2", "train.lr=1e-3", f"out_dir={out_dir}", *extra])
