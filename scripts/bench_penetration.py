@@ -203,8 +203,10 @@ def summarise(rows, outfit_rows, compile_s: float, names: list[str]) -> None:
                           for la in os_[0][2].layers)
               + f" | s median {np.median([o[3] for o in os_]):.2f} max {max(o[3] for o in os_):.2f}")
     reps = [r[2] for r in rows] + [la for o in outfit_rows for la in o[2].layers]
-    secs = np.array([r[3] for r in rows])
-    cpus = np.array([r[4] for r in rows])
+    if not reps:
+        return
+    secs = np.array([r[3] for r in rows] or [0.0])
+    cpus = np.array([r[4] for r in rows] or [0.0])
     pairs = [p for o in outfit_rows for p in o[2].pairs]
     checks = [
         ("no surface sample > 1 mm inside the body", 1e3 * max(r.surface_after.max_depth for r in reps), "mm",
