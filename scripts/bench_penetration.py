@@ -151,7 +151,7 @@ def main(overrides: list[str]) -> None:
                 s0, s1 = p.surface_before, p.surface_after
                 print(f"{names[b]:15s} outfit {p.inner} under {p.outer}: inner surface outside the outer "
                       f"(> {1e3 * p.tolerance:.0f} mm) {s0.area_outside_fraction:.3%} -> {s1.area_outside_fraction:.3%}"
-                      f", farthest {1e3 * s1.max_outside:.2f} mm, crossing pairs {s0.intersecting_pairs} -> "
+                      f", farthest {1e3 * s0.max_outside:.2f} -> {1e3 * s1.max_outside:.2f} mm, crossing pairs {s0.intersecting_pairs} -> "
                       f"{s1.intersecting_pairs}; vertices outside {p.outside_before} -> {p.outside_after}; "
                       f"{seconds:.2f} s", flush=True)
     summarise(rows, outfit_rows, compile_s, names)
