@@ -23,6 +23,7 @@ resolver:
   lift_max: 0.05             # a layer over solved layers first moves as a whole (a hat rises on the hair), at most this far
   lift_gain: 0.5             # ... kept when it removes at least this share of the push needed
   lift_stop: 0.9             # ... stops once this share is gone (the solve deforms the cloth for the rest)
+  max_area_change: 0.02      # a layer that cannot be cleared keeps the least-to-fix state within this area change (or its input)
   proxy:
     _target_: bagdata.penetration.proxy.ProxyBuilder
     num_directions: 26       # 26 = cube faces, edges, corners; otherwise a Fibonacci sphere

@@ -173,6 +173,9 @@ class PenetrationResolver:
         ``lift_max`` metres, follows the mean push of the vertices under them until ``lift_stop`` of
         the area-weighted push needed is gone (the solve deforms the cloth for the rest); it is kept
         when it removes at least ``lift_gain`` of it (0 ``lift_max``: never).
+    max_area_change: a layer whose surface cannot be cleared keeps, of the projection, the driven
+        proxy solve and its input, the state that leaves least to fix among those whose area changed
+        by at most this (relative) and whose self-intersections did not grow (do no harm).
     """
 
     def __init__(self, proxy: ProxyBuilder, solver: XPBDSolver, visual_margin: float = 0.0005,
@@ -181,10 +184,11 @@ class PenetrationResolver:
                  project_couple: float = 0.0, drive_smooth: float = 0.0, drive_couple: float = 0.0,
                  project_rounds: int = 8, samples_per_m2: float = 100_000.0, min_per_face: int = 4,
                  report_samples_per_m2: float = 100_000.0, seed: int = 0, lift_max: float = 0.05,
-                 lift_gain: float = 0.5, lift_stop: float = 0.9) -> None:
+                 lift_gain: float = 0.5, lift_stop: float = 0.9, max_area_change: float = 0.02) -> None:
         if not 0 < lift_gain <= lift_stop <= 1:
             raise ValueError(f"need 0 < lift_gain <= lift_stop <= 1, got {lift_gain}, {lift_stop}")
         non_negative = {"visual_margin": visual_margin, "pair_tolerance": pair_tolerance, "rounds": rounds, "lift_max": lift_max,
+                        "max_area_change": max_area_change,
                         "project_radius": project_radius, "untangle_rounds": untangle_rounds,
                         "project_couple": project_couple, "drive_smooth": drive_smooth, "drive_couple": drive_couple}
         for name, value in non_negative.items():
@@ -218,6 +222,7 @@ class PenetrationResolver:
         self.lift_max = float(lift_max)
         self.lift_gain = float(lift_gain)
         self.lift_stop = float(lift_stop)
+        self.max_area_change = float(max_area_change)
 
     def probe(self, v: np.ndarray, f: np.ndarray, body: BodySDF,
               inner: list[tuple[np.ndarray, np.ndarray]]) -> SurfaceProbe:
@@ -278,6 +283,8 @@ class PenetrationResolver:
                 if n_proj == 0 or (clear and y_pairs.shape[0] <= before_pairs.shape[0]):
                     break  # nothing projected (every field gives the same), or clear with no new crossing
             final, projected, after_pairs, key = best
+            if key[0]:  # not clear: do no harm, keep the projection only where it left less to fix
+                final, projected, after_pairs = self._least_harm(start, driven, best[:3], f, probe, before_pairs)
             seconds = time.perf_counter() - t0
             reports.append(self._layer_report(layer.name, v, f, final, body, solved_visual, proxy_n,
                                               projected, solves, not key[0], t1 - t0, seconds,
@@ -292,6 +299,25 @@ class PenetrationResolver:
                 pairs.append(self._pair_report(body, layers[i], layers[j], out_v[i], out_v[j]))
         return OutfitResult(names=tuple(la.name for la in layers), vertices=tuple(out_v), faces=tuple(out_f),
                             layers=tuple(reports), pairs=tuple(pairs))
+
+    def _least_harm(self, start, driven, projected, f, probe: SurfaceProbe, before_pairs):
+        """Of the states a layer reached without clearing its surface, the one whose faces still ask
+        least of their vertices (area-weighted, :class:`~bagdata.penetration.surface.SurfaceProbe`)
+        with no more self-intersections than the input and an area within ``max_area_change`` of it:
+        the projection, the driven proxy solve or the input itself. Returns ``(positions, projected vertices, self-intersecting pairs)``."""
+        area = face_areas(start, f)
+        best, best_cost = None, np.inf
+        for x, n_proj, pairs in (projected, (driven, 0, None), (start, 0, None)):
+            if pairs is None:
+                pairs = intersecting_pairs(x, f, self.solver.device)
+            cost = float(area @ probe.face_demand(x).max(1))
+            grown = abs(float(face_areas(x, f).sum()) / float(area.sum()) - 1.0) > self.max_area_change
+            if x is not start and (pairs.shape[0] > before_pairs.shape[0] or grown):
+                continue
+            if cost < best_cost:
+                best, best_cost = (x, n_proj, pairs), cost
+        logger.warning("a layer's surface could not be cleared; kept the state that asks least (%.3g)", best_cost)
+        return best
 
     def _lift(self, v: np.ndarray, f: np.ndarray, body: BodySDF,
               inner: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, float]:
