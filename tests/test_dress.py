@@ -66,7 +66,7 @@ def _surface_depths(points: np.ndarray, body: trimesh.Trimesh) -> np.ndarray:
 
 def test_oracle_run_writes_every_output(oracle_run):
     out, report = oracle_run
-    for name in ("asset.glb", "dressed.glb", "reposed.glb", "views.png", "preview.png", "report.json"):
+    for name in ("asset.glb", "dressed.glb", "reposed.glb", "views.png", "preview.png", "reposed.png", "report.json"):
         assert (out / name).is_file(), name
     assert json.loads((out / "report.json").read_text()) == json.loads(json.dumps(report))
     layer = report["layers"][0]

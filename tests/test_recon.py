@@ -15,7 +15,7 @@ from bagdata import conventions as C
 from bagdata.fit.targets import coverage_masks, silhouette_iou
 from bagdata.raycast import cast_view
 from bagdata.recon import ExternalMesh, Hunyuan3DMV, ReconMesh, VisualHull, align_to_views, as_views
-from bagdata.recon.visual_hull import carve, round_cross_sections, voxel_centres
+from bagdata.recon.visual_hull import body_depth_range, carve, round_cross_sections, voxel_centres
 from conftest import compose
 
 LIFT = np.array([0.0, 0.85, 0.0])  # raw MakeHuman .obj (decimetres, origin near the hips) -> soles near y = 0
@@ -87,6 +87,28 @@ def test_round_cross_sections_of_a_cylinder_keep_its_silhouettes():
     for axis in (0, 2):  # every silhouette pixel of the box survives (the views see the same outline)
         assert np.array_equal(box.any(axis), round_.any(axis))
     assert np.array_equal(round_cross_sections(box, 200.0), box)  # a large exponent gives the box back
+
+
+def test_the_body_gives_an_arm_its_own_depth():
+    """A side view sees an arm in front of the torso: the plain hull makes the arm as deep as the torso;
+    with the body, the arm keeps its own depth (grown by the garment's thickness, here none)."""
+    torso = trimesh.creation.box(extents=(0.3, 0.6, 0.3))
+    torso.apply_translation((0.0, 1.2, 0.0))
+    arm = trimesh.creation.box(extents=(0.4, 0.08, 0.08))
+    arm.apply_translation((0.4, 1.3, 0.02))  # apart from the torso in the front view (below the shoulder)
+    body = trimesh.util.concatenate([torso, arm])
+    g = 96
+    masks = np.stack([cast_view(body.vertices, body.faces, v, g).mask for v in range(4)])
+    occ = carve(masks, g)
+    x, y, z = voxel_centres(g)
+    ix, iy = np.argmin(np.abs(x - 0.4)), np.argmin(np.abs(y - 1.3))
+    step = 2 * C.RIG_HALF_EXTENT / g
+    plain = round_cross_sections(occ, 2.0)[ix, iy].sum() * step
+    aware = round_cross_sections(occ, 2.0, body_depth_range(body.vertices, body.faces, g))[ix, iy].sum() * step
+    assert plain > 0.25 and aware == pytest.approx(0.08, abs=2 * step)
+    iz = np.argmin(np.abs(z - 0.02))  # through the arm's axis
+    assert round_cross_sections(occ, 2.0, body_depth_range(body.vertices, body.faces, g))[:, iy, iz].sum() * step \
+        == pytest.approx(0.7, abs=2 * step)  # the torso's width and the arm's length stay
 
 
 def test_visual_hull_of_a_box_is_the_box_with_view_colours():

@@ -53,8 +53,10 @@ class Reconstructor(abc.ABC):
     """A reconstruction back-end: ``reconstruct(views) -> ReconMesh``."""
 
     @abc.abstractmethod
-    def reconstruct(self, views: np.ndarray) -> ReconMesh:
-        """views: four RGBA views or their 2x2 tile (see the module docstring)."""
+    def reconstruct(self, views: np.ndarray, body=None) -> ReconMesh:
+        """views: four RGBA views or their 2x2 tile (see the module docstring); body: optional
+        ``(vertices (V, 3), faces (F, 3))`` of the body the asset is worn on (world frame), for
+        back-ends that use it (the visual hull's cross-sections); the others ignore it."""
 
 
 def as_views(views: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ class ExternalMesh(Reconstructor):
         self.aligned = bool(aligned)
         self.unit_scale = float(unit_scale)
 
-    def reconstruct(self, views: np.ndarray | None = None) -> ReconMesh:
+    def reconstruct(self, views: np.ndarray | None = None, body=None) -> ReconMesh:
         if views is not None:
             as_views(views)  # validate what the caller passes, though the file does not depend on it
         if self.path is None:

@@ -121,7 +121,7 @@ class Hunyuan3DMV(Reconstructor):
             )
         return self._pipeline
 
-    def reconstruct(self, views: np.ndarray) -> ReconMesh:
+    def reconstruct(self, views: np.ndarray, body=None) -> ReconMesh:
         images = views_to_pil(views)
         generator = torch.Generator().manual_seed(self.seed)
         outputs = self.pipeline()(

@@ -86,7 +86,26 @@ def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return centre, half
 
 
-def round_cross_sections(occ: np.ndarray, exponent: float) -> np.ndarray:
+def body_depth_range(vertices: np.ndarray, faces: np.ndarray, grid_resolution: int) -> np.ndarray:
+    """The body's extent along z over every (x, y) voxel column: ``(2, G, G)`` float ``[lo|hi, ix, iy]``
+    in voxel index units along z (NaN where the column misses the body), from the front and back views."""
+    g = int(grid_resolution)
+    step = 2.0 * C.RIG_HALF_EXTENT / g
+    lo_z = C.RIG_CENTER[2] - C.RIG_HALF_EXTENT
+    out = np.full((2, g, g), np.nan)
+    x_axis = voxel_centres(g)[0]
+    for k, view in enumerate((2, 0)):  # back view: the smallest z; front view: the largest
+        hits = cast_view(vertices, faces, view, g)
+        pos = hits.interpolate(faces, vertices)  # (G, G, 3) rows x cols
+        rows, cols = np.nonzero(hits.mask)
+        p = pos[rows, cols]
+        ix = np.clip(np.round((p[:, 0] - x_axis[0]) / step).astype(np.int64), 0, g - 1)
+        iy = np.clip(np.round((p[:, 1] - voxel_centres(g)[1][0]) / step).astype(np.int64), 0, g - 1)
+        out[k, ix, iy] = (p[:, 2] - lo_z) / step - 0.5
+    return out
+
+
+def round_cross_sections(occ: np.ndarray, exponent: float, body_z: np.ndarray | None = None) -> np.ndarray:
     """Round the box-like cross-sections of a four-view hull.
 
     The hull of the rig's axis views is, in every horizontal slice, a product of x runs (front and
@@ -94,6 +113,12 @@ def round_cross_sections(occ: np.ndarray, exponent: float) -> np.ndarray:
     inscribed superellipse ``|dx / hx|^p + |dz / hz|^p <= 1`` (p = ``exponent``; 2 an ellipse, large
     p back to the box), which keeps every silhouette (each run still reaches its ends) and removes
     the corners no view saw. occ: (G, G, G) bool ``[ix, iy, iz]``; returns the same shape.
+
+    body_z: the body the garment is worn on (:func:`body_depth_range`). A side view cannot tell an
+    arm's depth from the torso's behind it, so the plain hull makes a sleeve as deep as the chest;
+    with the body, the x runs of a slice that hold a body part other than the deepest one (the
+    torso, which explains the side views) also stay within that part's depth grown by the garment's
+    thickness seen in the front view (half the run's width beyond the body's).
     """
     if not exponent > 0:
         raise ValueError(f"exponent must be positive, got {exponent!r}")
@@ -106,10 +131,34 @@ def round_cross_sections(occ: np.ndarray, exponent: float) -> np.ndarray:
     out = np.zeros_like(occ)
     for y in np.flatnonzero(xs.any(0) & zs.any(1)):
         dx = np.minimum(np.abs(idx - xc[y]) / np.maximum(hx[y], 1e-9), 2.0)  # (x,); > 1 is outside anyway
-        dz = np.minimum(np.abs(idx - zc[y]) / np.maximum(hz[y], 1e-9), 2.0)
-        inside = dx[:, None] ** exponent + dz[None, :] ** exponent <= 1.0 + 1e-9
+        dz = np.minimum(np.abs(idx[None, :] - zc[y][None, :]) / np.maximum(hz[y], 1e-9)[None, :], 2.0)
+        dz = np.broadcast_to(dz, (g, g)).copy()  # (x, z)
+        if body_z is not None:
+            _body_runs(dz, xs[:, y], xc[y], hx[y], body_z[:, :, y], idx)
+        inside = dx[:, None] ** exponent + dz ** exponent <= 1.0 + 1e-9
         out[:, y, :] = occ[:, y, :] & inside
     return out
+
+
+def _body_runs(dz: np.ndarray, xrow: np.ndarray, xc: np.ndarray, hx: np.ndarray, bz: np.ndarray,
+               idx: np.ndarray) -> None:
+    """In place, one slice: x runs that hold body columns, except the one whose body part is the
+    deepest (it explains the side views' depth: the torso), take ``dz[x, :]`` from the body's depth
+    there grown by the garment's thickness (see :func:`round_cross_sections`). bz: (2, G) lo/hi."""
+    has = np.isfinite(bz[0]) & xrow
+    runs = []
+    for centre in np.unique(xc[has]):
+        run = xrow & (xc == centre)
+        cols = run & has
+        lo, hi = float(np.nanmin(bz[0][cols])), float(np.nanmax(bz[1][cols]))
+        body_w = float(np.ptp(np.flatnonzero(cols)) + 1)
+        runs.append((hi - lo, run, lo, hi, max(0.0, float(hx[run][0]) - 0.5 * body_w)))
+    if len(runs) < 2:
+        return
+    runs.sort(key=lambda r: -r[0])
+    for _, run, lo, hi, grow in runs[1:]:
+        zc, hz = 0.5 * (lo + hi), 0.5 * (hi - lo) + 0.5 + grow
+        dz[run] = np.minimum(np.maximum(dz[run], np.abs(idx - zc)[None, :] / hz), 2.0)
 
 
 def occupancy_to_mesh(occ: np.ndarray, min_component_fraction: float, sigma: float = 0.0) -> trimesh.Trimesh:
@@ -245,7 +294,9 @@ class VisualHull(Reconstructor):
         self.blur_voxels = float(blur_voxels)
         self.max_faces = int(max_faces)
 
-    def reconstruct(self, views: np.ndarray) -> ReconMesh:
+    def reconstruct(self, views: np.ndarray, body=None) -> ReconMesh:
+        """views: the four RGBA views; body: optional ``(vertices, faces)`` of the body the garment is
+        worn on (world frame), used by the superellipse cross-sections (:func:`round_cross_sections`)."""
         views = as_views(views)
         masks = views[..., 3] > self.alpha_threshold
         if not masks.any(axis=(1, 2)).all():
@@ -253,7 +304,9 @@ class VisualHull(Reconstructor):
             raise ValueError(f"empty silhouette in view(s) {empty}")
         occ = carve(masks, self.grid_resolution)
         if self.cross_section == "superellipse":
-            occ = round_cross_sections(occ, self.exponent)
+            body_z = None if body is None else body_depth_range(np.asarray(body[0]), np.asarray(body[1]),
+                                                               self.grid_resolution)
+            occ = round_cross_sections(occ, self.exponent, body_z)
         mesh = occupancy_to_mesh(occ, self.min_component_fraction, self.blur_voxels)
         if self.max_faces and len(mesh.faces) > self.max_faces:
             mesh = decimate(mesh, self.max_faces)

@@ -6,7 +6,7 @@
     bag-dress views=oracle shards=out/build split=test out_dir=out/dress_oracle     # batch mode
 
 One run writes ``asset.glb``, ``dressed.glb``, ``views.png``, ``preview.png``, ``report.json``
-(and ``reposed.glb`` with ``repose.*``) into ``out_dir``. Batch mode writes
+(and ``reposed.glb`` with its turntable ``reposed.png`` with ``repose.*``) into ``out_dir``. Batch mode writes
 ``out_dir/predictions/<key>.ply`` for ``bag-eval`` and ``out_dir/batch.json`` (per-sample figures,
 failures listed).
 """
@@ -106,6 +106,10 @@ def write_outputs(result: DressResult, out_dir: Path, cfg: DictConfig, body_mode
     renderer = RigRenderer(int(cfg.preview.resolution), shading=cfg.preview.shading)
     try:
         turntable(renderer, meshes, int(cfg.preview.azimuths)).save(out_dir / "preview.png")
+        if result.rig is not None and result.rig.reposed_vertices is not None:
+            moved = [RenderMesh(result.rig.reposed_body_vertices, body_f, BODY_COLOUR)]
+            moved += [RenderMesh(v, f, (1.0, 1.0, 1.0), c) for v, (_, _, f, c) in zip(result.rig.reposed_vertices, layers)]
+            turntable(renderer, moved, int(cfg.preview.azimuths)).save(out_dir / "reposed.png")
     finally:
         renderer.close()
     seconds = dict(result.seconds)

@@ -170,7 +170,9 @@ class Dresser:
         sec["matting"] = mattes.seconds
         log.info("%s: mattes (%s) in %.1f s", name, ",".join(mattes.methods), mattes.seconds)
         t = time.perf_counter()
-        mesh = self.reconstructor.reconstruct(mattes.rgba)
+        out = prepared.body_out
+        body = (out.vertices[0].detach().cpu().numpy().astype(np.float64), out.skin_faces.detach().cpu().numpy())
+        mesh = self.reconstructor.reconstruct(mattes.rgba, body=body)
         sec["reconstruction"] = time.perf_counter() - t
         log.info("%s: reconstruction %s, %d faces in %.1f s", name, type(self.reconstructor).__name__,
                  len(mesh.faces), sec["reconstruction"])
