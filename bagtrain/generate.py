@@ -36,6 +36,8 @@ logger = logging.getLogger(__name__)
 #: ``model_index.json`` class names this command loads.
 PIPELINE_CLASSES = ("MultiviewPipeline", "BodyAlignedMultiviewPipeline")
 BODY_SOURCES = ("xyz", "params")
+#: Samplers a run may switch to (on the saved training schedule; trailing timestep spacing).
+SCHEDULERS = ("euler_ancestral", "euler", "ddpm")
 
 
 def pipeline_class_name(folder: str | Path) -> str:
@@ -65,6 +67,21 @@ def load_pipeline(folder: str | Path, device: str | torch.device = "cpu", dtype:
     cls = BodyAlignedMultiviewPipeline if name == "BodyAlignedMultiviewPipeline" else MultiviewPipeline
     pipe = cls.from_pretrained(str(folder), local_files_only=True)
     return pipe.to(torch.device(device), dtype) if dtype is not None else pipe.to(torch.device(device))
+
+
+def set_scheduler(pipe, kind: str | None):
+    """Swap the pipeline's sampler for ``kind`` (None keeps the saved one) on the same noise schedule."""
+    from diffusers import DDPMScheduler, EulerAncestralDiscreteScheduler, EulerDiscreteScheduler
+
+    if kind is None:
+        return pipe
+    classes = {"euler_ancestral": EulerAncestralDiscreteScheduler, "euler": EulerDiscreteScheduler,
+               "ddpm": DDPMScheduler}
+    if kind not in classes:
+        raise ValueError(f"scheduler must be null or one of {SCHEDULERS}, got {kind!r}")
+    extra = {"clip_sample": False} if kind == "ddpm" else {"timestep_spacing": "trailing"}
+    pipe.scheduler = classes[kind].from_config(pipe.scheduler.config, **extra)
+    return pipe
 
 
 def is_body_aligned(pipe) -> bool:
@@ -188,7 +205,7 @@ def run(cfg) -> GenerateResult:
     dtype = {None: None, "float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
     if cfg.dtype not in dtype:
         raise ValueError(f"dtype must be null, float32, float16 or bfloat16, got {cfg.dtype!r}")
-    pipe = load_pipeline(cfg.pipeline, cfg.device, dtype[cfg.dtype])
+    pipe = set_scheduler(load_pipeline(cfg.pipeline, cfg.device, dtype[cfg.dtype]), cfg.get("scheduler"))
     body_model = None
     if is_body_aligned(pipe) and cfg.body_source == "params":
         body_model = instantiate(cfg.body.model)
@@ -198,7 +215,7 @@ def run(cfg) -> GenerateResult:
         controlnet_conditioning_scale=float(cfg.controlnet_conditioning_scale), seed=int(cfg.seed),
         batch_size=int(cfg.batch_size), body_source=str(cfg.body_source), body_model=body_model,
         max_samples=None if cfg.max_samples is None else int(cfg.max_samples))
-    settings = {"pipeline": str(Path(cfg.pipeline).resolve()), "class": type(pipe).__name__,
+    settings = {"pipeline": str(Path(cfg.pipeline).resolve()), "class": type(pipe).__name__, "scheduler": type(pipe.scheduler).__name__,
                 "num_inference_steps": int(cfg.num_inference_steps), "guidance_scale": float(cfg.guidance_scale),
                 "controlnet_conditioning_scale": float(cfg.controlnet_conditioning_scale), "seed": int(cfg.seed),
                 "body_source": str(cfg.body_source), "samples": len(result.keys)}

@@ -10,6 +10,7 @@ split: test
 out_dir: out/predictions
 verbose: false                # true: a failing run prints its full traceback (as HYDRA_FULL_ERROR=1 does)
 num_inference_steps: 28
+scheduler: null               # null: the saved sampler | euler_ancestral | euler (deterministic) | ddpm
 guidance_scale: 4.0           # <= 1: no classifier-free guidance
 controlnet_conditioning_scale: 1.0
 body_source: xyz              # body-aligned model: xyz (each sample's xyz tile) | params (meta.json's body, rendered)

@@ -189,11 +189,11 @@ def make_evaluator(lpips: bool):
 
 def generate(folder: Path, shards: list[str], out: Path, args, max_samples: int | None = None) -> Path:
     """``bag-generate``'s library on a saved pipeline folder, with this script's sampling settings."""
-    from bagtrain.generate import generate_predictions, load_pipeline
+    from bagtrain.generate import generate_predictions, load_pipeline, set_scheduler
 
     if out.exists():
         shutil.rmtree(out)
-    generate_predictions(load_pipeline(folder), shards, out, num_inference_steps=args.inference_steps,
+    generate_predictions(set_scheduler(load_pipeline(folder), args.scheduler), shards, out, num_inference_steps=args.inference_steps,
                          guidance_scale=args.guidance_scale, controlnet_conditioning_scale=1.0, seed=args.seed,
                          batch_size=args.eval_batch_size, max_samples=max_samples, progress=False)
     return out
@@ -299,10 +299,12 @@ def plot_curve(curve: dict, path: Path, args) -> None:
             if ref in curve:
                 ax.axhline(curve[ref][col], color=colour, ls="--", lw=1, label=name)
         ax.axvline(args.steps, color="k", ls=":", lw=0.8)
-        ax.set_xlabel("optimizer steps (w body: UNet, then ControlNet after the dotted line)", fontsize=7)
+        ax.set_xlabel("optimizer steps", fontsize=8)
         ax.set_ylabel(label, fontsize=8)
         ax.tick_params(labelsize=7)
         ax.legend(fontsize=7)
+    fig.suptitle(f"toy Table 2: validation ({args.val_samples} held-out samples); w body = UNet, then the XYZ "
+                 f"ControlNet after the dotted line (step {args.steps})", fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -336,6 +338,8 @@ def main() -> None:
     parser.add_argument("--cfg-dropout", type=float, default=0.1)
     parser.add_argument("--shuffle", type=int, default=200)
     parser.add_argument("--inference-steps", type=int, default=30)
+    parser.add_argument("--scheduler", default=None, help="sampler (bag-generate's scheduler=): null keeps the "
+                        "saved euler_ancestral; euler is deterministic")
     parser.add_argument("--guidance-scale", type=float, default=1.0, help="<= 1: no classifier-free guidance")
     parser.add_argument("--eval-batch-size", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
@@ -356,6 +360,7 @@ def main() -> None:
         return
     folders, curve = train_rows(train, val, args.work, args)
     curve.update(curve_refs)
+    (args.work / "curve.json").write_text(json.dumps(curve, indent=1))
     if args.stop_after == "train":
         return
     from bagdata.metrics.report import markdown_tables, summarize, write_csv
@@ -375,7 +380,8 @@ def main() -> None:
     print(f"\nToy Table 2 ({args.resolution}^2 per view, {args.num_samples} demo samples, tiny models from scratch: "
           f"shared VAE {args.vae_steps} steps, then {2 * args.steps} optimizer steps per row (w body: UNet "
           f"{args.steps} + ControlNet {args.steps}), batch {args.batch_size}, EMA {args.ema_decay}, "
-          f"{args.inference_steps} sampling steps, guidance {args.guidance_scale}; {wall:.0f} s in all)\n")
+          f"{args.inference_steps} sampling steps ({args.scheduler or 'euler_ancestral'}), guidance "
+          f"{args.guidance_scale}, lr {args.lr}; {wall:.0f} s in all)\n")
     print("| Method | PSNR Front | PSNR All | SSIM Front | SSIM All | LPIPS Front | LPIPS All | IoU Front | IoU All | n |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for s in summaries:
@@ -388,7 +394,9 @@ def main() -> None:
     print("\nReproduce the model rows with the command-line tools:")
     for row, folder in folders.items():
         print(f"  bag-generate pipeline={folder} shards={data} out_dir={d / 'cli' / folder.name} "
-              f"num_inference_steps={args.inference_steps} guidance_scale={args.guidance_scale} seed={args.seed}")
+              f"num_inference_steps={args.inference_steps} guidance_scale={args.guidance_scale} seed={args.seed} "
+              f"scheduler={args.scheduler or 'null'} "
+              f"batch_size={args.eval_batch_size}")
     print(f"  bag-eval shards={data}/test-*.tar 'predictions={{wo_body: {d / 'cli' / 'wo_body'}, "
           f"w_body: {d / 'cli' / 'w_body'}}}' evaluator.alignment=null evaluator.ground_truth_alignment=false "
           f"out_dir={d / 'cli' / 'eval'}")
