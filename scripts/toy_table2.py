@@ -260,7 +260,8 @@ def references(test: list[str], init: Path, out: dict[str, Path], args) -> None:
                          cond_resolution=args.resolution, split_by_node=False, partial=True)
     for batch in make_loader(test, opts):
         with torch.no_grad():
-            z = encode_target(pipe.vae, batch.rgb, pipe.scalings, None)  # a sample, as training encodes
+            gen = torch.Generator().manual_seed(args.seed)
+            z = encode_target(pipe.vae, batch.rgb, pipe.scalings, gen)  # a (seeded) sample, as training encodes
             rec = decode_latents(pipe.vae, z, pipe.scalings)
         frames = ((rec + 1) * 127.5).round().clamp(0, 255).byte().permute(0, 2, 3, 1).numpy()
         for key, frame in zip(batch.keys, frames):
