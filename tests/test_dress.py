@@ -192,3 +192,50 @@ def test_a_model_folder_that_is_not_a_body_aligned_pipeline_is_refused(good_tile
                                 f"out_dir={tmp_path / 'out'}"])
         with pytest.raises(ValueError, match=message):
             run(cfg)
+
+
+def test_smplx_parameters_file_and_layouts(tmp_path):
+    """body=smplx reads an SMPL-X parameters file (.npz without pickles, or .json) holding betas."""
+    from bagdata.body.smplx_body import SMPLXBody
+    from bagtrain.dress.inputs import read_body_params
+    from synthetic_smplx import make_synthetic_smplx
+
+    make_synthetic_smplx(tmp_path / "smplx")
+    model = SMPLXBody(tmp_path / "smplx")
+    np.savez(tmp_path / "fit.npz", betas=np.array([[0.5, -1.0, 0.25]]), body_pose=np.zeros(63))
+    params = read_body_params(tmp_path / "fit.npz", model)
+    assert params.model == "smplx" and params.shape[:3] == (0.5, -1.0, 0.25) and not any(params.shape[3:])
+    (tmp_path / "fit.json").write_text(json.dumps({"betas": [0.1] * 2, "arm_lambda": 0.2}))
+    assert read_body_params(tmp_path / "fit.json", model).arm_lambda == 0.2
+    np.savez(tmp_path / "nobetas.npz", pose=np.zeros(3))
+    with pytest.raises(ValueError, match="nobetas.npz: an SMPL-X parameters file must hold 'betas'"):
+        read_body_params(tmp_path / "nobetas.npz", model)
+    np.savez(tmp_path / "pickled.npz", betas=np.array([object()], dtype=object))
+    with pytest.raises(ValueError, match="pickled.npz: not a numeric .npz"):
+        read_body_params(tmp_path / "pickled.npz", model)
+
+
+def test_external_matting_runs_a_torchscript_model_from_a_folder(tmp_path):
+    """The matting hook: a TorchScript network in a local folder gives the alpha, then the clean-up."""
+    import torch
+
+    from bagtrain.dress.matting import ExternalMatting
+    from bagtrain.dress.views import Views
+
+    class Darkness(torch.nn.Module):  # alpha = how far the darkest channel is from white
+        def forward(self, x):
+            return (1.0 - x.min(dim=1, keepdim=True).values).clamp(0, 1) * 4.0
+
+    torch.jit.script(Darkness()).save(str(tmp_path / "matting.pt"))
+    rgba = np.ones((4, 32, 32, 4), np.float32)
+    rgba[:, 8:20, 10:22, :3] = 0.2
+    mattes = ExternalMatting(folder=str(tmp_path))(Views(rgba, False, "test", 0.0))
+    assert mattes.methods == ("external",) * 4
+    expect = np.zeros((32, 32), bool)
+    expect[8:20, 10:22] = True
+    assert np.array_equal(mattes.alpha[0] > 0.5, expect)
+    with pytest.raises(ValueError, match="no matting.pt there"):
+        ExternalMatting(folder=str(tmp_path / "none")).check()
+    rgba[1, ..., :3] = 1.0
+    with pytest.raises(ValueError, match="left view"):
+        ExternalMatting(folder=str(tmp_path))(Views(rgba, False, "test", 0.0))

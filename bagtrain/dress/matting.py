@@ -47,7 +47,7 @@ def clean_mask(alpha: np.ndarray, open_px: int, min_island: float, max_hole: flo
     """
     mask = alpha > 0.5
     if open_px > 0:
-        mask = ndimage.binary_opening(mask, iterations=int(open_px))
+        mask = ndimage.binary_opening(mask, structure=np.ones((3, 3), bool), iterations=int(open_px))
     lab, n = ndimage.label(mask)
     if n > 1:
         sizes = ndimage.sum(mask, lab, index=np.arange(1, n + 1))
