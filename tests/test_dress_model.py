@@ -5,7 +5,6 @@ penetration-solved and rigged."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F

@@ -20,6 +20,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+import trimesh
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
@@ -84,7 +85,7 @@ def _scalars(d: dict) -> dict:
     return {k: v for k, v in d.items() if isinstance(v, (bool, int, float, str, np.integer, np.floating))}
 
 
-def write_outputs(result: DressResult, out_dir: Path, cfg: DictConfig, body_model, inputs: dict) -> dict:
+def write_outputs(result: DressResult, out_dir: Path, cfg: DictConfig, inputs: dict) -> dict:
     """asset.glb, dressed.glb, (reposed.glb), views.png, preview.png, report.json; returns the report."""
     from bagdata.render import RenderMesh, RigRenderer
 
@@ -155,7 +156,7 @@ def dress_once(cfg: DictConfig) -> dict:
     inputs = {"image": _as_list(cfg.image) or None, "mask": _as_list(cfg.mask) or None,
               "body": {"params": cfg.body.params, "seed": cfg.body.seed, "model": body_model.name},
               "views": OmegaConf.to_container(cfg.views), "recon": cfg.recon._target_}
-    report = write_outputs(result, Path(cfg.out_dir), cfg, body_model, inputs)
+    report = write_outputs(result, Path(cfg.out_dir), cfg, inputs)
     log.info("wrote %s in %.1f s", cfg.out_dir, report["seconds_total"])
     return report
 
@@ -209,15 +210,13 @@ def dress_batch(cfg: DictConfig) -> dict:
         try:
             sample = oracle_sample(files, url)
             result = dresser([LayerRequest("asset", OracleViews.from_sample(sample))])
-            import trimesh
-
             la = result.layers[0]
             mesh = trimesh.Trimesh(result.vertices[0], la.surface.faces, process=False,
                                    vertex_colors=None if la.surface.colors is None else
                                    np.round(np.clip(la.surface.colors, 0, 1) * 255).astype(np.uint8))
             mesh.export(preds / f"{key}.ply")
             if cfg.write_all:
-                write_outputs(result, out_dir / key, cfg, body_model, {"shard": url, "key": key})
+                write_outputs(result, out_dir / key, cfg, {"shard": url, "key": key})
             rep = result.penetration.layers[0]
             rows.append({"key": key, "shard": url, "categories": list(sample.categories),
                          "assets": list(sample.asset_ids), "seconds": time.perf_counter() - t,

@@ -55,7 +55,6 @@ def _to_uint8(rgba: np.ndarray) -> np.ndarray:
 
 def views_sheet(image_rgba: np.ndarray, views_rgba: np.ndarray, alphas: np.ndarray, size: int = 256) -> Image.Image:
     """input | 2x2 views | 2x2 mattes, each panel ``size`` px high (RGB on white)."""
-    half = size // 2
     panels = [Image.fromarray(_to_uint8(image_rgba)).resize((size, size), Image.BILINEAR)]
     tile = C.tile(views_rgba)
     panels.append(Image.fromarray(_to_uint8(tile)).resize((size, size), Image.BILINEAR))
@@ -64,7 +63,6 @@ def views_sheet(image_rgba: np.ndarray, views_rgba: np.ndarray, alphas: np.ndarr
     sheet = Image.new("RGB", (3 * size + 2 * 4, size), (255, 255, 255))
     for i, p in enumerate(panels):
         sheet.paste(p, (i * (size + 4), 0))
-    del half
     return sheet
 
 
