@@ -106,3 +106,16 @@ def test_a_folder_that_is_no_pipeline_is_a_clear_error(folders, tmp_path):
     with pytest.raises(ValueError, match="body_source"):
         generate_predictions(load_pipeline(folders / "mv"), str(folders / "data"), tmp_path / "x",
                              num_inference_steps=1, guidance_scale=1.0, body_source="mesh")
+
+
+def test_scheduler_override_keeps_the_saved_noise_schedule(folders):
+    from bagtrain.generate import set_scheduler
+
+    pipe = load_pipeline(folders / "mv")
+    saved = dict(pipe.scheduler.config)
+    euler = set_scheduler(pipe, "euler").scheduler
+    assert type(euler).__name__ == "EulerDiscreteScheduler"
+    for key in ("beta_start", "beta_end", "beta_schedule", "num_train_timesteps", "prediction_type"):
+        assert euler.config[key] == saved[key]
+    with pytest.raises(ValueError, match="scheduler"):
+        set_scheduler(pipe, "dpm")
