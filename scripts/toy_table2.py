@@ -1,6 +1,6 @@
 """A CPU-scale reproduction of the paper's Table 2: multiview generation without and with the body.
 
-    python scripts/toy_table2.py [--work out/toy_table2] [--steps 600] [--resolution 32]
+    python scripts/toy_table2.py [--work out/toy_table2] [--steps 400] [--resolution 32]   # ~40 min on 2 cores
 
 1. Data: the embedded demo dataset (``bag-build``: anny bodies + built-in garments), ``--num-samples``
    samples rendered at ``--build-resolution`` and read at ``--resolution`` pixels per view (reused if
@@ -320,31 +320,31 @@ def main() -> None:
     parser.add_argument("--resolution", type=int, default=32, help="pixels per view read and generated")
     parser.add_argument("--val-shards", type=int, default=1, help="train shards held out for the learning curve")
     parser.add_argument("--val-samples", type=int, default=16, help="validation samples per curve point")
-    parser.add_argument("--vae-channels", type=int, nargs="+", default=[32, 64, 64])
-    parser.add_argument("--vae-steps", type=int, default=600)
+    parser.add_argument("--vae-channels", type=int, nargs="+", default=[16, 32, 32])
+    parser.add_argument("--vae-steps", type=int, default=450)
     parser.add_argument("--vae-batch-size", type=int, default=8)
     parser.add_argument("--vae-lr", type=float, default=1e-3)
     parser.add_argument("--vae-kl", type=float, default=1e-6, help="weight of the VAE's KL term")
-    parser.add_argument("--vae-latent-noise", type=float, default=0.1,
+    parser.add_argument("--vae-latent-noise", type=float, default=0.05,
                         help="decoder training: Gaussian noise added to the latents, times their std")
     parser.add_argument("--unet-channels", type=int, nargs="+", default=[32, 64])
     parser.add_argument("--unet-layers", type=int, default=1)
     parser.add_argument("--cn-embedding-channels", type=int, nargs="+", default=[16, 32, 96],
                         help="ControlNet condition embedding (len - 1 stride-2 convs = the VAE factor)")
-    parser.add_argument("--steps", type=int, default=600, help="optimizer steps per stage (rows: 2 x steps)")
-    parser.add_argument("--eval-every", type=int, default=150, help="steps between learning-curve points")
+    parser.add_argument("--steps", type=int, default=400, help="optimizer steps per stage (rows: 2 x steps)")
+    parser.add_argument("--eval-every", type=int, default=100, help="steps between learning-curve points")
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--lr", type=float, default=3e-4)
-    parser.add_argument("--ema-decay", type=float, default=0.99, help="0: no EMA")
+    parser.add_argument("--ema-decay", type=float, default=0.995, help="0: no EMA")
     parser.add_argument("--cfg-dropout", type=float, default=0.1)
     parser.add_argument("--shuffle", type=int, default=200)
-    parser.add_argument("--inference-steps", type=int, default=30)
+    parser.add_argument("--inference-steps", type=int, default=25)
     parser.add_argument("--scheduler", default=None, help="sampler (bag-generate's scheduler=): null keeps the "
                         "saved euler_ancestral; euler is deterministic")
     parser.add_argument("--guidance-scale", type=float, default=1.0, help="<= 1: no classifier-free guidance")
     parser.add_argument("--eval-batch-size", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (1: fastest on a shared CPU)")
     parser.add_argument("--stop-after", choices=["vae", "train"], default=None, help="pilot runs: stop early")
     args = parser.parse_args()
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
