@@ -1,11 +1,11 @@
 # bag-eval: score predictions against a test split -> metrics.csv, table.md (the paper's
 # Tables 1 and 2), histogram PNGs.
-#   bag-eval shards='out/demo/test-{000000..000001}.tar' predictions=preds/ours out_dir=out/eval
+#   bag-eval shards=out/build predictions=preds/ours out_dir=out/eval
 #   bag-eval ... 'predictions={ours: preds/a, baseline: preds/b}' lpips=alex
 defaults:
   - lpips: alex_shift_tolerant   # or lpips=alex (standard LPIPS, local files)
   - _self_
-shards: null          # test shard paths/URLs: brace notation {000000..000003} and globs allowed
+shards: null          # a bag-build out_dir (its test-*.tar), a glob, a quoted brace pattern or a :: list
 predictions: null     # a folder (<key>.png 2x2 views, <key>.front.png, <key>.ply|obj|glb), or {name: folder}
 out_dir: out/eval
 verbose: false            # true: a failing run prints its full traceback (as HYDRA_FULL_ERROR=1 does)

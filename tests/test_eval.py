@@ -18,7 +18,7 @@ from PIL import Image
 
 from bagdata.cli.evaluate import run
 from bagdata.conventions import tile
-from bagdata.metrics.evaluator import expand_shards
+from bagdata.shards import resolve_shard_urls
 from bagdata.metrics.report import read_csv
 from bagdata.shards import write_shard
 from conftest import REPO, compose
@@ -167,10 +167,10 @@ def test_bag_eval_console_script_without_lpips_weights(split):
 
 def test_bad_inputs_are_named(split, tmp_path):
     root, _ = split
-    with pytest.raises(ValueError, match="matched no file"):
-        expand_shards(str(tmp_path / "none-*.tar"))
+    with pytest.raises(ValueError, match="matches no file"):
+        resolve_shard_urls(str(tmp_path / "none-*.tar"), split="test")
     both = [str(root / "test-000000.tar"), str(root / "test-000001.tar")]
-    assert expand_shards("::".join(both)) == both == expand_shards(str(root / "test-*.tar"))
+    assert resolve_shard_urls("::".join(both), split="test") == both == resolve_shard_urls(str(root), split="test")
     cfg = compose("eval", [f"shards={root}/test-000000.tar", f"predictions={tmp_path / 'absent'}",
                            f"out_dir={tmp_path / 'o'}"])
     with pytest.raises(ValueError, match="does not exist"):

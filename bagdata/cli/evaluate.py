@@ -1,6 +1,6 @@
 """``bag-eval``: score predictions against a test split (the paper's Tables 1 and 2).
 
-    bag-eval shards='out/demo/test-{000000..000001}.tar' predictions=preds/ours out_dir=out/eval
+    bag-eval shards=out/build predictions=preds/ours out_dir=out/eval
     bag-eval shards=... 'predictions={w_body: preds/a, wo_body: preds/b}' lpips=alex
 
 Writes ``out_dir/metrics.csv`` (one row per method and sample), ``out_dir/table.md`` and

@@ -19,7 +19,6 @@ checked (:func:`bagdata.reader.check_key`) before they name any file.
 
 from __future__ import annotations
 
-import glob
 import io
 import logging
 from collections.abc import Iterator, Mapping, Sequence
@@ -109,30 +108,17 @@ class GroundTruth:
     body: MetricMesh | None
 
 
-def expand_shards(shards) -> list[str]:
-    """Shard URLs: a string (brace notation ``{000000..000003}``, globs, ``::``-joined lists) or a list."""
-    if shards is None or (isinstance(shards, str) and not shards):
-        raise ValueError("no test shards given: set shards=URLS (e.g. out/demo/test-{000000..000001}.tar)")
-    items = shards.split("::") if isinstance(shards, str) else [str(s) for s in shards]
-    import braceexpand
-
-    urls: list[str] = []
-    for item in items:
-        for u in braceexpand.braceexpand(item):
-            urls.extend(sorted(glob.glob(u)) if any(c in u for c in "*?[") else [u])
-    if not urls:
-        raise ValueError(f"shards={shards!r} matched no file")
-    return urls
-
-
 def read_test_split(shards) -> Iterator[GroundTruth]:
     """Samples of test shards in order, only ``rgb.png``, ``asset.ply`` and ``body.ply`` read
     (:func:`bagdata.reader.iter_shard`: keys checked, nothing else decoded; ``pipe:`` URLs refused).
     A truncated shard, a key with a path in it or an unreadable ground-truth member is a
     ``ValueError`` naming the shard."""
     from bagdata.reader import check_urls, iter_shard
+    from bagdata.shards import resolve_shard_urls
 
-    urls = check_urls(expand_shards(shards))
+    if shards is None or (isinstance(shards, str) and not shards.strip()):
+        raise ValueError("no test shards given: set shards=DIR (a bag-build out_dir: its test-*.tar), a glob or a list")
+    urls = check_urls(resolve_shard_urls(shards, split="test"))
     for url in urls:
         if "://" not in url and not Path(url).is_file():
             raise ValueError(f"test shard {url!r} does not exist")
