@@ -1,6 +1,6 @@
 """``bag-generate``: a saved pipeline + test shards -> a predictions folder that ``bag-eval`` scores.
 
-    bag-generate pipeline=outputs/train_cn/final shards='out/build/test-{000000..000001}.tar' out_dir=preds/w_body
+    bag-generate pipeline=outputs/train_cn/final shards=out/build out_dir=preds/w_body
     bag-generate pipeline=outputs/train_mv/final shards=out/build out_dir=preds/wo_body num_inference_steps=50
 
 The model folder is a saved :class:`~bagtrain.pipelines.multiview.MultiviewPipeline` (``final/`` of
@@ -228,7 +228,7 @@ def resolve_shards(spec, split: str | None = "test") -> list[str]:
     from bagdata.shards import resolve_shard_urls
 
     if spec is None or (isinstance(spec, str) and not spec):
-        raise ValueError("no shards given: set shards=DIR (its test-*.tar) or shards='DIR/test-{000000..000003}.tar'")
+        raise ValueError("no shards given: set shards=DIR (its test-*.tar), a glob or a :: list")
     return resolve_shard_urls(spec if isinstance(spec, str) else [str(s) for s in spec], split)
 
 

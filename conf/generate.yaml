@@ -1,6 +1,6 @@
 # bag-generate: a saved pipeline folder + test shards -> predictions bag-eval reads (<key>.png 2x2 frames).
 #   bag-generate pipeline=outputs/train_cn/final shards=out/build out_dir=preds/w_body
-#   bag-generate pipeline=outputs/train_mv/final shards='out/build/test-{000000..000001}.tar' out_dir=preds/wo_body
+#   bag-generate pipeline=outputs/train_mv/final shards='out/build/test-*.tar' out_dir=preds/wo_body
 defaults:
   - body: anny                # the body model of body_source=params (loaded only then)
   - _self_

@@ -1,7 +1,7 @@
 """The oracle table of bag-dress: shape scores and surface inside the body by asset category.
 
     bag-dress views=oracle shards=out/build split=test out_dir=out/dress_oracle
-    bag-eval shards='out/build/test-{000000..000001}.tar' predictions=out/dress_oracle/predictions out_dir=out/eval_oracle
+    bag-eval shards=out/build predictions=out/dress_oracle/predictions out_dir=out/eval_oracle
     python scripts/dress_oracle_table.py --dress out/dress_oracle --eval out/eval_oracle
 
 Reads ``batch.json`` of the bag-dress batch run (categories of each sample, surface figures before
