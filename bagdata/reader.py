@@ -379,11 +379,9 @@ def image_to_tensors(rgba: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
     """RGBA uint8 ``(H, W, 4)`` -> (RGB composited on white on [-1, 1] ``(3, H, W)``, alpha ``(1, H, W)`` on [0, 1])."""
     if rgba.dtype != np.uint8 or rgba.ndim != 3 or rgba.shape[2] != 4:
         raise ValueError(f"expected an (H, W, 4) uint8 RGBA image, got {rgba.dtype} {rgba.shape}")
-    x = torch.from_numpy(np.array(rgba, copy=True)).permute(2, 0, 1).float() / 255.0
-    alpha = x[3:4]
-    bg = torch.tensor(C.BACKGROUND_RGB, dtype=torch.float32)[:, None, None]
-    rgb = x[:3] * alpha + bg * (1.0 - alpha)
-    return rgb * 2.0 - 1.0, alpha
+    x = torch.from_numpy(np.array(rgba, copy=True)).float() / 255.0  # (H, W, 4)
+    rgb = C.composite_on_background(x).permute(2, 0, 1).contiguous()
+    return rgb * 2.0 - 1.0, x[..., 3:].permute(2, 0, 1).contiguous()
 
 
 def xyz_to_tensor(xyz: np.ndarray) -> torch.Tensor:

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from bagdata.conventions import BACKGROUND_RGB, VIEW_NAMES, untile
+from bagdata.conventions import BACKGROUND_RGB, VIEW_NAMES, composite_on_background, untile
 
 #: The front view's index in a 2x2 frame.
 FRONT = VIEW_NAMES.index("front")
@@ -63,9 +63,7 @@ def composite(image) -> torch.Tensor:
     x = to_float_image(image)
     if x.shape[-1] == 3:
         return x
-    rgb, alpha = x[..., :3], x[..., 3:]
-    bg = torch.as_tensor(BACKGROUND_RGB, dtype=x.dtype, device=x.device)
-    return rgb * alpha + bg * (1.0 - alpha)
+    return composite_on_background(x)
 
 
 def mse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
