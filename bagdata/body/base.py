@@ -71,7 +71,7 @@ class BodyModel(abc.ABC):
     """Common part of every body model.
 
     Subclasses set ``name``, ``shape_labels``, ``joint_names``, ``faces``, ``skin_vertex_mask``,
-    ``skinning_weights``, ``up_arm_joints`` (left and right shoulder->elbow joint index pairs) and
+    ``skinning_weights``, ``arm_joints`` (left and right shoulder->elbow joint index pairs) and
     implement :meth:`_native_forward` and :meth:`default_shape`.
     """
 
