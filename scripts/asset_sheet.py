@@ -5,7 +5,7 @@
     python scripts/asset_sheet.py --source builtin --asset builtin/tshirt --asset builtin/trousers \
         --asset builtin/shoes --asset builtin/haircap --out out/sheets/outfit.png   # layered by z_depth
 
-Shaded with the exact ray caster (:mod:`bagdata.raycast`): body grey, asset in its colour, a
+Shaded with the exact ray caster (:mod:`bagdata.render.raycast`): body grey, asset in its colour, a
 headlight plus ambient term. Each column is one body: its phenotypes, arm pose and the largest
 inside fraction of its assets are printed under it.
 """
@@ -34,7 +34,7 @@ def shaded_view(vertices: np.ndarray, faces: np.ndarray, face_colour: np.ndarray
     Returns (resolution, resolution, 3) uint8.
     """
     from bagdata import conventions as C
-    from bagdata.raycast import cast_view
+    from bagdata.render.raycast import cast_view
 
     hits = cast_view(vertices, faces, view, resolution)
     tri = vertices[faces]
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> None:
         inside = max(it.retargeted.quality.inside_fraction for it in outfit.items)
         labels.append(f"{' '.join(pheno[:3])}\n{' '.join(pheno[3:])}\n"
                       f"arm {p.arm_lambda:.2f}  inside {100 * inside:.2f}%")
-    from bagdata.preview import body_sheet
+    from bagdata.render.sheets import body_sheet
 
     names = ", ".join(f"{a.id} ({a.category}, z {a.z_depth})" for a in assets)
     sheet = body_sheet(panels, labels, f"{names} on 6 anny bodies, seed {args.seed}: front / back")

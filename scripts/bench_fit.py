@@ -176,7 +176,7 @@ def main(argv=None) -> None:
 
 
 def cast_mask(vertices, faces, view, resolution):
-    from bagdata.raycast import cast_view
+    from bagdata.render.raycast import cast_view
 
     return cast_view(vertices, faces, view, resolution).mask
 

@@ -5,7 +5,7 @@
 
 Builds test-split samples with one in-process worker (``bag-build``'s), then for each: the bytes of every
 member (format 2 as written; format 1 re-encoded from the same tile as its writer did: float16, zip level 1),
-and an independent ray cast of the sample's ``body.ply`` (trimesh, :mod:`bagdata.raycast`; canonical XYZ
+and an independent ray cast of the sample's ``body.ply`` (trimesh, :mod:`bagdata.render.raycast`; canonical XYZ
 interpolated barycentrically) against the stored tile: the share of covered pixels within 1e-4 of the box.
 Bytes per sample are given for a train sample (cond, rgb, xyz, meta) and with the test extras (asset.ply,
 body.ply) at the build's ``test_fraction``.
@@ -43,7 +43,7 @@ def within(stored: np.ndarray, body_ply: bytes, faces_canonical: np.ndarray, res
     import trimesh
 
     from bagdata import conventions as C
-    from bagdata.raycast import cast_view
+    from bagdata.render.raycast import cast_view
 
     body = trimesh.load(io.BytesIO(body_ply), file_type="ply", process=False)
     views = C.untile(stored)

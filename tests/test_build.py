@@ -92,13 +92,13 @@ def test_build_reads_back_with_stock_webdataset(built):
 
 
 def test_stored_xyz_matches_an_independent_ray_cast(built, anny_body):
-    """Ray cast (trimesh, bagdata.raycast) of each test sample's body.ply, canonical XYZ interpolated
+    """Ray cast (trimesh, bagdata.render.raycast) of each test sample's body.ply, canonical XYZ interpolated
     barycentrically: the stored tile agrees within 1e-4 of the box on >= 99.5 % of covered pixels."""
     import io
 
     import trimesh
 
-    from bagdata.raycast import cast_view
+    from bagdata.render.raycast import cast_view
 
     out, _ = built
     canonical = anny_body.canonical_xyz().detach().cpu().numpy().astype(np.float64)

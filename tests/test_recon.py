@@ -13,7 +13,7 @@ from hydra.utils import instantiate
 
 from bagdata import conventions as C
 from bagdata.fit.targets import coverage_masks, silhouette_iou
-from bagdata.raycast import cast_view
+from bagdata.render.raycast import cast_view
 from bagdata.recon import ExternalMesh, Hunyuan3DMV, ReconMesh, VisualHull, align_to_views, as_views
 from bagdata.recon.visual_hull import body_depth_range, carve, round_cross_sections, voxel_centres
 from conftest import compose

@@ -8,8 +8,8 @@ import torch
 from hydra.utils import instantiate
 
 from bagdata import conventions as C
-from bagdata import raycast
-from bagdata.rasterize import vertex_normals
+from bagdata.render import raycast
+from bagdata.geometry import vertex_normals
 from bagdata.render import CondAugment, ColorJitter, RenderMesh, orthographic_depth
 from conftest import compose
 

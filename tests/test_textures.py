@@ -12,9 +12,9 @@ from bagdata.assets import load_library
 from bagdata.assets.generic import load_generic_asset
 from bagdata.assets.texture import render_mesh_of, split_seams, TextureImages
 from bagdata.body.base import BodyParams
-from bagdata.raycast import cast_view
+from bagdata.render.raycast import cast_view
 from bagdata.render import RigRenderer
-from bagdata.render_types import RenderMesh
+from bagdata.render.types import RenderMesh
 
 RES = 128
 

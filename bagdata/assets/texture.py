@@ -103,9 +103,9 @@ def sample_texture(image: np.ndarray, uvs: np.ndarray) -> np.ndarray:
 
 
 def render_mesh_of(asset, vertices: np.ndarray, faces: np.ndarray, images: TextureImages):
-    """The :class:`~bagdata.render_types.RenderMesh` of an asset placed at ``vertices (N, 3)`` (metres):
+    """The :class:`~bagdata.render.types.RenderMesh` of an asset placed at ``vertices (N, 3)`` (metres):
     textured through its UVs (seams split, white factor) when it has a texture, else in its colour."""
-    from bagdata.render_types import RenderMesh
+    from bagdata.render.types import RenderMesh
 
     if asset.texture is None:
         return RenderMesh(vertices, faces, tuple(float(c) for c in asset.colour))

@@ -20,7 +20,7 @@ from bagdata import checks
 from bagdata import conventions as C
 from bagdata.body.sampling import sample_bodies
 from bagdata.cli.app import hydra_app
-from bagdata.preview import body_sheet, canonical_view
+from bagdata.render.sheets import body_sheet, canonical_view
 
 logger = logging.getLogger(__name__)
 

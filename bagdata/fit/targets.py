@@ -1,7 +1,7 @@
 """Exact, anti-aliased target silhouettes of a mesh in the four rig views (an oracle for the fit).
 
 Coverage per pixel = the share of ``supersample^2`` ray-cast sub-pixel samples
-(:func:`bagdata.raycast.cast_view` at ``resolution * supersample``) that hit the mesh, i.e. the
+(:func:`bagdata.render.raycast.cast_view` at ``resolution * supersample``) that hit the mesh, i.e. the
 alpha a renderer with box-filter anti-aliasing produces. Independent of the soft renderer.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bagdata.raycast import cast_view
+from bagdata.render.raycast import cast_view
 
 
 def coverage_masks(vertices: np.ndarray, faces: np.ndarray, resolution: int, supersample: int = 4) -> np.ndarray:

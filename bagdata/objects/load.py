@@ -1,6 +1,6 @@
 """Reading one object file: any mesh trimesh reads (GLB/glTF, OBJ+MTL, PLY, STL, OFF, 3MF, ...), its
 parts flattened with their scene transforms, colours kept: a textured part keeps its texture image and
-per-vertex UVs (the renderer draws it, :class:`bagdata.render_types.RenderMesh`), vertex and face colours
+per-vertex UVs (the renderer draws it, :class:`bagdata.render.types.RenderMesh`), vertex and face colours
 and material colours are kept per vertex. ``textures="vertex"`` instead samples each texture at the
 vertices of its part subdivided to about ``texture_faces`` faces (no texture upload; coarser).
 """
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from bagdata.assets.texture import image_array
-from bagdata.render_types import RenderMesh
+from bagdata.render.types import RenderMesh
 
 logger = logging.getLogger(__name__)
 

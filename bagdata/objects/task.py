@@ -33,7 +33,7 @@ from bagdata.objects.load import TEXTURE_MODES, ObjectSkip, load_object
 from bagdata.objects.normalize import DegenerateObject, place_object, surface_area
 from bagdata.objects.sample import ObjectMeta, encode_object_sample
 from bagdata.objects.sources import ObjectCollection, ObjectEntry
-from bagdata.rasterize import to_uint8
+from bagdata.render.rasterize import to_uint8
 
 
 @dataclass(frozen=True)

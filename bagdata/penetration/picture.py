@@ -45,7 +45,7 @@ def before_after_render(path: str | Path, body_vertices: np.ndarray, body_faces:
     from PIL import Image, ImageDraw
 
     from bagdata.render import RigRenderer
-    from bagdata.render_types import RenderMesh
+    from bagdata.render.types import RenderMesh
 
     if not (len(faces) == len(before) == len(after)) or not faces:
         raise ValueError(f"faces, before and after must list the same layers, got {len(faces)}, {len(before)}, "

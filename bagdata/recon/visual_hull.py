@@ -17,7 +17,7 @@ import trimesh
 from skimage.measure import marching_cubes
 
 from bagdata import conventions as C
-from bagdata.raycast import cast_view
+from bagdata.render.raycast import cast_view
 from bagdata.recon.base import ReconMesh, Reconstructor, as_views
 
 log = logging.getLogger(__name__)

@@ -123,7 +123,7 @@ def check_front_window(image: InputImage, body_vertices: np.ndarray, body_faces:
     not placed in the rig's front window, or made for another body)."""
     from scipy.ndimage import binary_dilation
 
-    from bagdata.raycast import cast_view
+    from bagdata.render.raycast import cast_view
 
     res = min(image.resolution, 256)
     alpha = np.asarray(Image.fromarray(image.rgba[..., 3]).resize((res, res), Image.BILINEAR)) > 0.5

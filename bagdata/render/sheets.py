@@ -6,7 +6,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from bagdata import conventions as C
-from bagdata.raycast import cast_view
+from bagdata.render.raycast import cast_view
 
 
 def canonical_view(vertices: np.ndarray, faces: np.ndarray, canonical_xyz: np.ndarray, view: int,

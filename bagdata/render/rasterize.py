@@ -1,12 +1,11 @@
-"""Pure-numpy pixel helpers of the renderer: exact first-hit lookup from rasterised triangle ids,
-vertex normals and straight/premultiplied alpha. Frames and pixel grid as in :mod:`bagdata.conventions`."""
+"""Pure-numpy pixel helpers of the renderer: exact first-hit lookup from rasterised triangle ids
+and straight/premultiplied alpha. Frames and pixel grid as in :mod:`bagdata.conventions`."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from bagdata import conventions as C
-from bagdata.geometry import vertex_normals  # noqa: F401 - re-exported: render.py imports it from here
 
 
 def pixel_barycentrics(triangles: np.ndarray, cols: np.ndarray, rows: np.ndarray, view: int,

@@ -9,7 +9,7 @@ Three products per sample, all in the rig's view order ``front, left, back, righ
   target (no MSAA, no blending, no lighting); the barycentrics are then solved in float64 from
   the orthographic (affine) projection, and pixels whose rasterised triangle misses the centre by
   sub-pixel vertex snapping are resolved exactly (:func:`resolve_face_ids`). The result equals a
-  ray cast (:mod:`bagdata.raycast`) to float precision; a coverage channel comes with it.
+  ray cast (:mod:`bagdata.render.raycast`) to float precision; a coverage channel comes with it.
 * ``cond``: the front view again, optionally at a lower resolution and under jittered light.
 
 Every pyrender workaround of this stack lives in this module and nowhere else:
@@ -35,10 +35,10 @@ from typing import Sequence
 import numpy as np
 
 from bagdata import conventions as C
-from bagdata.render_types import (ColorJitter, CondAugment, Lighting, RenderedSample, RenderMesh, RgbViews,
+from bagdata.render.types import (ColorJitter, CondAugment, Lighting, RenderedSample, RenderMesh, RgbViews,
                                   lambert_shade, light_rotation)
-from bagdata.rasterize import (resize_rgba, resolve_face_ids, to_uint8, unpremultiply, vertex_face_incidence,
-                               vertex_normals)
+from bagdata.geometry import vertex_normals
+from bagdata.render.rasterize import resize_rgba, resolve_face_ids, to_uint8, unpremultiply, vertex_face_incidence
 
 
 def orthographic_depth(pyrender_depth: np.ndarray, znear: float, zfar: float) -> np.ndarray:
