@@ -29,7 +29,7 @@ import torch
 from PIL import Image
 from tqdm import tqdm
 
-from bagdata.cli.app import hydra_app
+from bagdata.cli.app import hydra_app, torch_threads
 
 logger = logging.getLogger(__name__)
 
@@ -194,14 +194,18 @@ def _head(batch, n: int):
 
 def run(cfg) -> GenerateResult:
     """``bag-generate`` from a composed config (``conf/generate.yaml``)."""
-    from hydra.utils import instantiate
-
     if not cfg.pipeline:
         raise ValueError("no pipeline given: set pipeline=DIR (the final/ folder of bag-train-mv or bag-train-cn)")
-    if cfg.get("num_threads") is not None:
-        if int(cfg.num_threads) < 1:
-            raise ValueError(f"num_threads must be >= 1 or null, got {cfg.num_threads}")
-        torch.set_num_threads(int(cfg.num_threads))
+    threads = cfg.get("num_threads")
+    if threads is not None and int(threads) < 1:
+        raise ValueError(f"num_threads must be >= 1 or null, got {threads}")
+    with torch_threads(None if threads is None else int(threads)):  # the caller's count is restored after
+        return _run(cfg)
+
+
+def _run(cfg) -> GenerateResult:
+    from hydra.utils import instantiate
+
     dtype = {None: None, "float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
     if cfg.dtype not in dtype:
         raise ValueError(f"dtype must be null, float32, float16 or bfloat16, got {cfg.dtype!r}")

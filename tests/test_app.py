@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from bagdata.cli.app import FULL_ERROR_ENV, error_line, hydra_app
+from bagdata.cli.app import FULL_ERROR_ENV, error_line, hydra_app, torch_threads
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -73,6 +73,27 @@ def test_error_line_folds_messages():
     assert error_line(ValueError("a\n  b")) == "error: a b"
     assert error_line(KeyError("k")) == "error: KeyError: 'k'"
     assert error_line(RuntimeError()) == "error: RuntimeError"
+
+
+def test_instantiation_error_reports_the_components_own_message():
+    from hydra.errors import InstantiationException
+    from hydra.utils import instantiate
+
+    with pytest.raises(InstantiationException) as caught:  # Hydra wraps the constructor's ValueError
+        instantiate({"_target_": "bagdata.checks.as_int", "value": "abc", "key": "num_samples", "lo": 1})
+    assert error_line(caught.value) == "error: num_samples='abc': expected an integer >= 1"
+
+
+def test_torch_threads_restores_the_callers_count():
+    import torch
+
+    before = torch.get_num_threads()
+    with torch_threads(1):
+        assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before
+    with pytest.raises(RuntimeError), torch_threads(1):
+        raise RuntimeError("boom")
+    assert torch.get_num_threads() == before
 
 
 def test_bad_override_is_one_line_naming_the_key(tmp_path):

@@ -17,6 +17,7 @@ An exception in the command (or a bad override) ends the run with ONE last line 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import sys
@@ -25,6 +26,7 @@ from collections.abc import Callable
 from typing import Any
 
 import hydra
+import torch
 from omegaconf import DictConfig
 
 #: Hydra's search-path address of the packaged configs (``conf/`` in a checkout).
@@ -36,7 +38,14 @@ _PLAIN = (ValueError, OSError)
 
 
 def error_line(err: BaseException) -> str:
-    """The one line ``error: ...`` for an exception (Hydra's composition messages folded onto one line)."""
+    """The one line ``error: ...`` for an exception (Hydra's composition messages folded onto one line).
+
+    A component's own ``ValueError``/``OSError`` raised while Hydra instantiates it (Hydra wraps it as
+    ``Error in call to target ...``) is reported as itself: its message already names the input.
+    """
+    inner = err.__cause__ or err.__context__
+    if type(err).__name__ == "InstantiationException" and isinstance(inner, _PLAIN):
+        return error_line(inner)
     lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
     cause = err.__cause__
     if type(err).__module__.startswith(("hydra.", "omegaconf.")) and cause is not None and str(cause).strip():
@@ -78,6 +87,7 @@ def hydra_app(config_name: str) -> Callable[[Callable[[DictConfig], Any]], Calla
             # Hydra prints its own multi-line report unless HYDRA_FULL_ERROR=1; set it for this call only so
             # every error reaches the handler below, then restore what the user had.
             os.environ[FULL_ERROR_ENV] = "1"
+            quiet_warp()
             try:
                 return hydra_main()
             except SystemExit as stop:
@@ -98,6 +108,35 @@ def hydra_app(config_name: str) -> Callable[[Callable[[DictConfig], Any]], Calla
         return main
 
     return decorate
+
+
+@contextlib.contextmanager
+def torch_threads(num_threads: int | None):
+    """Run a block with ``num_threads`` torch intra-op threads (None: leave it), restoring the caller's count after."""
+    if num_threads is None:
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(int(num_threads))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+def quiet_warp() -> None:
+    """Keep Warp's start-up and module-load lines (printed on stdout) out of a command's output.
+
+    Warp logs them at ``LOG_INFO`` through ``warp.config.log_level`` (``warp.config.quiet`` in older
+    releases); raising the threshold to warnings leaves a command's stdout its own results and logs."""
+    try:
+        import warp
+    except ImportError:  # pragma: no cover - warp-lang is a dependency
+        return
+    if hasattr(warp.config, "log_level"):
+        warp.config.log_level = getattr(warp, "LOG_WARNING", 30)
+    else:  # warp < 1.10
+        warp.config.quiet = True
 
 
 class _TaskError(Exception):

@@ -14,12 +14,11 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from bagdata import checks
-from bagdata.cli.app import hydra_app
+from bagdata.cli.app import hydra_app, torch_threads
 from bagdata.metrics.report import markdown_tables, summarize, write_csv, write_histograms
 
 logger = logging.getLogger(__name__)
@@ -43,12 +42,8 @@ def run(cfg: DictConfig) -> EvalOutputs:
     bins = checks.as_int(cfg.histogram_bins, "histogram_bins", lo=1)
     checks.as_int(cfg.evaluator.shape.num_points, "evaluator.shape.num_points", lo=1)
     if threads is not None:  # for this run only: the caller's thread count is restored afterwards
-        previous = torch.get_num_threads()
-        torch.set_num_threads(threads)
-        try:
+        with torch_threads(threads):
             return run(OmegaConf.merge(cfg, {"num_threads": None}))
-        finally:
-            torch.set_num_threads(previous)
     evaluator = instantiate(cfg.evaluator)
     predictions = cfg.predictions
     if isinstance(predictions, DictConfig):
