@@ -75,6 +75,17 @@ def test_error_line_folds_messages():
     assert error_line(RuntimeError()) == "error: RuntimeError"
 
 
+def test_pyproject_lists_every_package():
+    """pyproject.toml lists the packages (to map conf/ to bag_conf): the list must match the tree."""
+    import tomllib
+
+    from setuptools import find_namespace_packages
+
+    listed = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    found = find_namespace_packages(where=str(REPO), include=["bagdata*", "bagtrain*"])
+    assert sorted(listed) == sorted(found + ["bag_conf"]), "add new subpackages to [tool.setuptools] packages"
+
+
 def test_instantiation_error_reports_the_components_own_message():
     from hydra.errors import InstantiationException
     from hydra.utils import instantiate
@@ -122,8 +133,8 @@ for target in sys.argv[1:]:
     print(module)
 """
 
-#: What a wheel is built from (everything setup.py and pyproject.toml read).
-SOURCES = ("pyproject.toml", "setup.py", "README.md", "bagdata", "bagtrain", "conf")
+#: What a wheel is built from (everything pyproject.toml reads).
+SOURCES = ("pyproject.toml", "README.md", "bagdata", "bagtrain", "conf")
 
 
 @pytest.mark.slow

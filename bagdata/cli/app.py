@@ -5,7 +5,7 @@
         run(cfg)
 
 Configs come from the installed package ``bag_conf`` (the repository's ``conf/``, shipped in the wheel
-by ``setup.py``), so a command runs from any directory however the toolkit was installed. Users edit
+by ``pyproject.toml``), so a command runs from any directory however the toolkit was installed. Users edit
 ``conf/`` in a checkout, or add their own folder with ``--config-dir DIR --config-name NAME`` (a primary
 config of theirs whose defaults may name the packaged groups), or replace the whole folder with
 ``--config-path DIR``.
