@@ -34,7 +34,7 @@ colour:                         # colours from the views for meshes that come wi
   depth_tolerance: 0.02
   sharpness: 2.0
 surface:
-  _target_: bagtrain.dress.surface.WearableSurface
+  _target_: bagtrain.dress.wearable_surface.WearableSurface
   inside_tolerance: 0.0         # metres below the skin a face counts as inside
   cap_gap: 0.03                 # caps: faces this close to the body ...
   cap_angle_deg: 60.0           # ... whose normal is this far from the body's, joined to the inside faces

@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from bagdata.penetration import cross_pairs, surface_figures, surface_samples
-from bagdata.penetration.surface import layer_surface_figures
+from bagdata.penetration.surface_penetration import layer_surface_figures
 from bagdata.sdf import BodySDF
 
 R = 0.3

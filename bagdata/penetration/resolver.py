@@ -26,7 +26,7 @@ from bagdata.penetration import xpbd
 from bagdata.penetration.metrics import intersecting_pairs, layer_relation
 from bagdata.penetration.proxy import ProxyBuilder
 from bagdata.penetration.smooth import smooth_displacement, smooth_field
-from bagdata.penetration.surface import (LayerSurfaceFigures, SurfaceFigures, SurfaceProbe, face_areas,
+from bagdata.penetration.surface_penetration import (LayerSurfaceFigures, SurfaceFigures, SurfaceProbe, face_areas,
                                          layer_surface_figures, surface_figures)
 from bagdata.penetration.untangle import untangle
 from bagdata.penetration.xpbd import XPBDSolver, layer_mesh, mesh_edges
@@ -50,7 +50,7 @@ class LayerReport:
 
     inside_before / inside_after: fraction of visual vertices inside the body.
     max_depth_before / max_depth_after: deepest visual vertex inside the body (0 if none).
-    surface_before / surface_after: :class:`~bagdata.penetration.surface.SurfaceFigures` of the
+    surface_before / surface_after: :class:`~bagdata.penetration.surface_penetration.SurfaceFigures` of the
     visual surface against the body (area inside, deepest sample, crossing triangle pairs), the
     after figures from samples laid out independently of the solver's own (another seed).
     disp_median_clear, disp_p95_clear: displacement of the visual vertices that were clear before
@@ -103,7 +103,7 @@ class LayerPairReport:
     ``tolerance`` metres below them along the body normal (:class:`~bagdata.penetration.metrics.LayerRelation`);
     ``covered``: inner vertices with the outer layer above or below them after the solve;
     surface_before / surface_after: the same for the inner layer's surface
-    (:class:`~bagdata.penetration.surface.LayerSurfaceFigures`: area outside, farthest sample out,
+    (:class:`~bagdata.penetration.surface_penetration.LayerSurfaceFigures`: area outside, farthest sample out,
     crossing inner-outer triangle pairs)."""
 
     inner: str
@@ -132,11 +132,11 @@ def compile_kernels(device: str = "cpu") -> float:
     import bagdata.penetration.collision as collision
     import bagdata.penetration.metrics as metrics
     import bagdata.penetration.proxy as proxy
-    import bagdata.penetration.surface as surface
+    import bagdata.penetration.surface_penetration as surface_penetration
     import bagdata.sdf as sdf
 
     t0 = time.perf_counter()
-    for module in (sdf, proxy, collision, xpbd, metrics, surface):
+    for module in (sdf, proxy, collision, xpbd, metrics, surface_penetration):
         wp.load_module(module, device=device)
     return time.perf_counter() - t0
 
@@ -165,7 +165,7 @@ class PenetrationResolver:
         over about that length (:func:`~bagdata.penetration.smooth.smooth_field`), vertices closer
         than ``drive_couple`` linked, so the two sides of a thin thick-shell part (a hat brim) move as one.
     project_rounds: passes of the final surface projection at most; it stops as soon as the surface
-        constraint holds (:class:`~bagdata.penetration.surface.SurfaceProbe`).
+        constraint holds (:class:`~bagdata.penetration.surface_penetration.SurfaceProbe`).
     samples_per_m2, min_per_face: the solver's surface samples; report_samples_per_m2: the report's
         (laid out with other seeds, ``seed + 1`` and ``seed + 2``, than the solver's ``seed``).
     lift_max, lift_gain: a layer over solved layers is first moved as a whole, as cloth resting on
@@ -227,7 +227,7 @@ class PenetrationResolver:
     def probe(self, v: np.ndarray, f: np.ndarray, body: BodySDF,
               inner: list[tuple[np.ndarray, np.ndarray]]) -> SurfaceProbe:
         """The surface constraint of a layer ``v (V, 3)``, ``f (F, 3)`` over ``body`` and the solved
-        ``inner`` layers (:class:`~bagdata.penetration.surface.SurfaceProbe`)."""
+        ``inner`` layers (:class:`~bagdata.penetration.surface_penetration.SurfaceProbe`)."""
         return SurfaceProbe(f, v, body, self.visual_margin, inner, self.visual_margin, self.solver.layer_band,
                             self.samples_per_m2, self.min_per_face, self.seed)
 
@@ -302,7 +302,7 @@ class PenetrationResolver:
 
     def _least_harm(self, start, driven, projected, f, probe: SurfaceProbe, before_pairs):
         """Of the states a layer reached without clearing its surface, the one whose faces still ask
-        least of their vertices (area-weighted, :class:`~bagdata.penetration.surface.SurfaceProbe`)
+        least of their vertices (area-weighted, :class:`~bagdata.penetration.surface_penetration.SurfaceProbe`)
         with no more self-intersections than the input and an area within ``max_area_change`` of it:
         the projection, the driven proxy solve or the input itself. Returns ``(positions, projected vertices, self-intersecting pairs)``."""
         area = face_areas(start, f)

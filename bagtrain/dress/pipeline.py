@@ -21,7 +21,7 @@ from bagdata.sdf import BodySDF
 from bagtrain.dress.inputs import InputImage, check_front_window, choose_body, load_image
 from bagtrain.dress.matting import Mattes
 from bagtrain.dress.rigging import RigResult
-from bagtrain.dress.surface import SurfaceResult
+from bagtrain.dress.wearable_surface import SurfaceResult
 from bagtrain.dress.views import OracleViews, Views
 
 log = logging.getLogger(__name__)
