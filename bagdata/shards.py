@@ -293,6 +293,38 @@ def _add_member(tar: tarfile.TarFile, name: str, data: bytes) -> None:
     tar.addfile(info, io.BytesIO(data))
 
 
+def check_xyz_header(data: bytes) -> tuple[tuple[int, ...], np.dtype]:
+    """The ``xyz`` array's shape and dtype read from an ``xyz.npz``'s npy header, checked before it is inflated.
+
+    A stranger's member could declare (and its zip inflate to) any size: the header must give a
+    (2H, 2W, 4) uint16 or float16 array of at most twice :data:`bagdata.checks.MAX_RESOLUTION` per
+    side, and the zip entry's size must match it. Raises ``ValueError`` otherwise.
+    """
+    from bagdata.checks import MAX_RESOLUTION
+
+    with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        names = zf.namelist()
+        if "xyz.npy" not in names:
+            raise ValueError(f"xyz.npz holds {[n.removesuffix('.npy') for n in names]}, not an array 'xyz'")
+        info = zf.getinfo("xyz.npy")
+        with zf.open(info) as f:
+            major, _ = np.lib.format.read_magic(f)
+            read_header = {1: np.lib.format.read_array_header_1_0, 2: np.lib.format.read_array_header_2_0}.get(major)
+            if read_header is None:
+                raise ValueError(f"xyz.npz: npy format version {major} is not supported")
+            shape, fortran, dtype = read_header(f)
+            header_bytes = f.tell()
+    if len(shape) != 3 or shape[2] != 4:
+        raise ValueError(f"xyz.npz: xyz must be (2H, 2W, 4), got {shape}")
+    if dtype not in (np.dtype(np.uint16), np.dtype(np.float16)):
+        raise ValueError(f"xyz.npz: xyz dtype {dtype} is neither uint16 (format 2) nor float16 (format 1)")
+    if max(shape[:2]) > 2 * MAX_RESOLUTION:
+        raise ValueError(f"xyz.npz: xyz {shape} is larger than a 2x2 frame of {MAX_RESOLUTION} px views")
+    if info.file_size != header_bytes + int(np.prod(shape)) * dtype.itemsize:
+        raise ValueError(f"xyz.npz: the entry holds {info.file_size} bytes, not the {shape} {dtype} array its header declares")
+    return tuple(shape), dtype
+
+
 def decode_xyz(data) -> np.ndarray:
     """An ``xyz.npz`` member of format 1 or 2 -> float32 ``(2H, 2W, 4)`` on [0, 1].
 
@@ -306,9 +338,8 @@ def decode_xyz(data) -> np.ndarray:
         if not data.startswith(b"PK\x03\x04"):
             raise ValueError(f"xyz.npz is not a readable npz (no zip header; {len(data)} bytes)")
         try:
+            check_xyz_header(data)  # shape and dtype from the header, before anything is inflated
             with np.load(io.BytesIO(data), allow_pickle=False) as z:
-                if "xyz" not in z.files:
-                    raise ValueError(f"xyz.npz holds {z.files}, not an array 'xyz'")
                 arr = z["xyz"]
         except (OSError, zipfile.BadZipFile, EOFError, KeyError) as e:
             raise ValueError(f"xyz.npz is not a readable npz ({type(e).__name__}: {e})") from None

@@ -186,3 +186,29 @@ def test_decode_xyz_rejects_bad_members(array, message):
         S.decode_xyz(b"not a zip")
     with pytest.raises(ValueError, match=re.escape("in [0, 1]")):
         S.encode_xyz(np.full((4, 4, 4), 1.5))
+
+
+def test_xyz_member_declaring_a_huge_array_is_refused_before_it_is_inflated():
+    import io
+    import zipfile
+
+    from bagdata.shards import decode_xyz
+
+    header = io.BytesIO()  # an npy header alone: a 200000^2 x 4 uint16 array (320 GB) that is never there
+    np.lib.format.write_array_header_1_0(header, {"descr": "<u2", "fortran_order": False,
+                                                  "shape": (200000, 200000, 4)})
+    member = io.BytesIO()
+    with zipfile.ZipFile(member, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("xyz.npy", header.getvalue() + b"\0" * 64)
+    with pytest.raises(ValueError, match="larger than a 2x2 frame"):
+        decode_xyz(member.getvalue())
+    lying = io.BytesIO()  # a plausible header over an entry of the wrong size
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<u2", "fortran_order": False, "shape": (64, 64, 4)})
+    with zipfile.ZipFile(lying, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("xyz.npy", header.getvalue() + b"\0" * 10)
+    with pytest.raises(ValueError, match="not the"):
+        decode_xyz(lying.getvalue())
+    good = io.BytesIO()
+    np.savez_compressed(good, xyz=np.full((64, 64, 4), 65535, np.uint16))
+    assert decode_xyz(good.getvalue()).max() == 1.0
