@@ -5,8 +5,11 @@
     bag-build assets=makehuman assets.dir=../shared/assets/makehuman
     bag-build job.index=$SLURM_ARRAY_TASK_ID job.count=$SLURM_ARRAY_TASK_COUNT   # array job
     bag-build distributor=ray ray.address=auto                                    # Ray cluster
+    bag-build task=objects meshes=folder meshes.root=/data/meshes                 # first-stage object shards
 
-Rerunning the same command resumes (existing shards are skipped). See ``conf/build.yaml``.
+Rerunning the same command resumes: shards that verify against ``build.json`` (the config's digest and
+their sample count) are kept, the rest rebuilt; another config in the same ``out_dir`` is refused unless
+``overwrite=true``. See ``conf/build.yaml`` and ``conf/task/``.
 """
 
 from __future__ import annotations
