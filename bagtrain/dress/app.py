@@ -13,7 +13,6 @@ failures listed).
 
 from __future__ import annotations
 
-import glob
 import logging
 import time
 from dataclasses import asdict
@@ -27,6 +26,7 @@ from tqdm import tqdm
 
 from bagdata.body.base import BodyParams
 from bagdata.cli.app import hydra_app
+from bagdata.shards import resolve_shard_urls
 from bagtrain.dress.outputs import BODY_COLOUR, turntable, views_sheet, write_report, write_scene
 from bagtrain.dress.pipeline import Dresser, DressResult, LayerRequest
 from bagtrain.dress.views import OracleViews, iter_oracle_samples, oracle_sample
@@ -161,39 +161,11 @@ def dress_once(cfg: DictConfig) -> dict:
     return report
 
 
-def resolve_shards(spec, split: str | None) -> list[str]:
-    """Shard files of ``spec``: a directory (its ``<split>-*.tar``), a glob, a brace pattern, a comma
-    list or a list (:func:`bagdata.shards.resolve_shard_urls` where the toolkit has it)."""
-    try:
-        from bagdata.shards import resolve_shard_urls
-    except ImportError:
-        resolve_shard_urls = None
-    if resolve_shard_urls is not None:
-        return resolve_shard_urls(spec, split)
-    from braceexpand import braceexpand
-
-    items = [spec] if isinstance(spec, str) else list(spec)
-    urls = []
-    for item in items:
-        for part in str(item).split(","):
-            p = Path(part).expanduser()
-            if p.is_dir():
-                urls += sorted(str(x) for x in p.glob(f"{split or 'test'}-*.tar"))
-                continue
-            for pat in braceexpand(part):
-                urls += sorted(glob.glob(pat)) if any(c in pat for c in "*?[") else [pat]
-    missing = [u for u in urls if not Path(u).is_file()]
-    if not urls or missing:
-        raise ValueError(f"shards {spec!r}: {'no shard files' if not urls else f'missing {missing[:3]}'}")
-    return urls
-
-
 def dress_batch(cfg: DictConfig) -> dict:
     """Batch mode: every sample of the test shards with its oracle views -> predictions/<key>.ply."""
     if cfg.views._target_ != "bagtrain.dress.views.OracleViews":
         raise ValueError("shards=... (batch mode) needs views=oracle")
-    urls = resolve_shards(OmegaConf.to_container(cfg.shards) if not isinstance(cfg.shards, str) else cfg.shards,
-                          cfg.split)
+    urls = resolve_shard_urls(cfg.shards, cfg.split)
     out_dir = Path(cfg.out_dir)
     preds = out_dir / "predictions"
     preds.mkdir(parents=True, exist_ok=True)
