@@ -326,8 +326,9 @@ class PenetrationResolver:
         if not inner or self.lift_max <= 0:
             return v, 0.0
         area = np.zeros(v.shape[0])
+        third = face_areas(v, f) / 3
         for k in range(3):
-            np.add.at(area, f[:, k], face_areas(v, f) / 3)
+            np.add.at(area, f[:, k], third)
         need0 = self._need(v, f, body, inner)
         if not (need0 > 0).any():
             return v, 0.0
