@@ -209,7 +209,7 @@ def assemble(cfg: DictConfig) -> dict:
     Image.fromarray(u8(image), "RGBA").save(out_dir / "input.png")
     Image.fromarray(u8((canvas[..., 3] > 0.5).astype(np.float32)), "L").save(out_dir / "mask.png")
     a = canvas[..., 3:4]
-    base = front[..., :3] * front[..., 3:4] + np.asarray(C.BACKGROUND_RGB) * (1 - front[..., 3:4])
+    base = C.composite_on_background(front)
     Image.fromarray(u8(canvas[..., :3] * a + base * (1 - a)), "RGB").save(out_dir / "composite.png")
     Image.fromarray(u8(front), "RGBA").save(out_dir / "body_front.png")
     (out_dir / "body.json").write_text(json.dumps(body.to_dict()))

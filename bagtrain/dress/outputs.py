@@ -48,9 +48,8 @@ def write_scene(path: Path, layers: list[tuple[str, np.ndarray, np.ndarray, np.n
 
 
 def _to_uint8(rgba: np.ndarray) -> np.ndarray:
-    a = np.clip(rgba[..., 3:4], 0, 1)
-    rgb = rgba[..., :3] * a + np.asarray(C.BACKGROUND_RGB) * (1 - a)
-    return np.round(np.clip(rgb, 0, 1) * 255).astype(np.uint8)
+    rgba = np.concatenate([rgba[..., :3], np.clip(rgba[..., 3:4], 0, 1)], -1)
+    return np.round(np.clip(C.composite_on_background(rgba), 0, 1) * 255).astype(np.uint8)
 
 
 def views_sheet(image_rgba: np.ndarray, views_rgba: np.ndarray, alphas: np.ndarray, size: int = 256) -> Image.Image:
