@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from bagdata.geometry import face_areas  # (F,) triangle areas (m^2); importable from here too
 from bagdata.penetration.metrics import _tris_cross, launch_pairs, layer_relation
 from bagdata.sdf import BodySDF, as_faces, as_points
 from bagdata.warp_mesh import warp_mesh
@@ -31,12 +32,6 @@ _PATTERN = np.array([[1 / 3, 1 / 3, 1 / 3],
                      [1 / 6, 5 / 12, 5 / 12], [5 / 12, 1 / 6, 5 / 12], [5 / 12, 5 / 12, 1 / 6]])
 DEFAULT_SAMPLES_PER_M2 = 100_000.0  # about one sample per 10 mm^2: ~32 on a 27 mm triangle
 DEFAULT_MIN_PER_FACE = 4
-
-
-def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F,) triangle areas (m^2) of ``vertices (V, 3)``, ``faces (F, 3)``."""
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
 
 
 def surface_samples(vertices, faces, samples_per_m2: float = DEFAULT_SAMPLES_PER_M2,
