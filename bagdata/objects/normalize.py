@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from bagdata import conventions as C
+from bagdata.geometry import face_areas
 from bagdata.objects.sample import Placement
 
 #: Up axes a file may have. "z": +Z up (CAD, 3MF, many STL/PLY files), turned onto +Y by the same
@@ -74,5 +75,4 @@ def place_object(vertices: np.ndarray, up_axis: str, yaw_deg: float, fill: float
 
 def surface_area(vertices: np.ndarray, faces: np.ndarray) -> float:
     """Total triangle area of a mesh ``(V, 3)``, ``(F, 3)`` in the vertices' units squared."""
-    v = np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
-    return float(0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1).sum())
+    return float(face_areas(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64)).sum())
