@@ -68,7 +68,7 @@ def before_after_render(path: str | Path, body_vertices: np.ndarray, body_faces:
             meshes += [RenderMesh(place(v), np.asarray(f), CLOTH[k % len(CLOTH)])
                        for k, (v, f) in enumerate(zip(state, faces))]
             rgba = renderer.render_rgb(meshes, resolution=resolution, views=tuple(views)).rgba
-            rgb = rgba[..., :3] * rgba[..., 3:] + (1 - rgba[..., 3:]) * np.asarray(C.BACKGROUND_RGB)
+            rgb = C.composite_on_background(rgba)
             rows.append(np.concatenate(list(rgb), axis=1))
     finally:
         if own:
