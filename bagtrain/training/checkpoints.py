@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save
+from safetensors.torch import save
 
 from bagdata.io import write_atomic
 
@@ -61,9 +61,9 @@ def load_ema(ema, names: list[str], path: Path) -> None:
         raise ValueError(f"{path} is missing: the run has train.ema=true but this checkpoint holds no EMA weights")
     from safetensors import safe_open
 
-    with safe_open(str(path), framework="pt") as f:
+    with safe_open(str(path), framework="pt") as f:  # one read: the metadata and the tensors
         meta = f.metadata() or {}
-    tensors = load_file(str(path))
+        tensors = {k: f.get_tensor(k) for k in f.keys()}
     if set(tensors) != set(names):
         missing, extra = sorted(set(names) - set(tensors)), sorted(set(tensors) - set(names))
         raise ValueError(f"{path} does not match the model: missing {missing[:3]}, unexpected {extra[:3]}")
