@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bagdata.assets.texture import image_array
+from bagdata.assets.texture import MAX_TEXTURE_SIZE, image_array  # one texture-size limit for assets and objects
 from bagdata.render.types import RenderMesh
 
 logger = logging.getLogger(__name__)
@@ -23,8 +23,6 @@ logger = logging.getLogger(__name__)
 SKIP_REASONS = ("unreadable", "empty", "too_large", "degenerate")
 #: How textures reach the renderer: as images (``render``) or sampled at the vertices (``vertex``).
 TEXTURE_MODES = ("render", "vertex")
-#: Longest side of a texture image kept for rendering (views are a few hundred pixels).
-MAX_TEXTURE_SIZE = 1024
 _GREY = 0.7
 
 
