@@ -13,6 +13,7 @@ failures listed).
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from dataclasses import asdict
@@ -173,9 +174,8 @@ def dress_batch(cfg: DictConfig) -> dict:
     dresser = build_dresser(cfg, body_model)
     dresser.rigger = None  # evaluation scores the solved asset; rigging is not needed
     rows, failures = [], []
-    samples = list(iter_oracle_samples(urls))
-    if cfg.max_samples is not None:
-        samples = samples[: int(cfg.max_samples)]
+    limit = None if cfg.max_samples is None else int(cfg.max_samples)
+    samples = list(itertools.islice(iter_oracle_samples(urls), limit))  # stops reading at max_samples
     for url, files in tqdm(samples, desc="bag-dress", unit="sample"):
         key = files.get("__key__", "?")
         t = time.perf_counter()
