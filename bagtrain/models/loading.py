@@ -301,7 +301,7 @@ class SavedMultiviewSpec:
         if not self.path:
             raise ValueError("no multiview model folder given (mv_model=PATH)")
         root = _require_dir(Path(self.path), "multiview model (mv_model)")
-        for sub in ("unet", "vae", "image_encoder", "feature_extractor", "global_condition"):
+        for sub in LAYOUTS["bag_multiview"][0]:
             _require_dir(root / sub, f"component {sub!r} of the multiview model:")
         if scalings is not None:
             saved = json.loads((root / "model_index.json").read_text())
