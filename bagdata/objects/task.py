@@ -141,13 +141,23 @@ class ObjectWorker(BuildWorker):
         from hydra.utils import instantiate
 
         self.renderer = instantiate(cfg.render)
+        self._loaded: tuple[str, object] | None = None  # (path, LoadedObject): an object's yaws are consecutive plans
+
+    def _load(self, path: str):
+        """``load_object`` of ``path``, read once for the consecutive samples of one object (nothing mutates it)."""
+        if self._loaded is None or self._loaded[0] != path:
+            task = self.task
+            self._loaded = None
+            self._loaded = (path, load_object(path, task.max_faces, task.max_file_bytes, task.textures,
+                                              task.texture_faces))
+        return self._loaded[1]
 
     def make_sample(self, plan: ObjectPlan, seconds: dict) -> dict[str, bytes]:
         """One object sample's members (``__key__`` included); raises ``_SampleError`` with the skip reason."""
         t0 = time.perf_counter()
         entry, task = plan.entry, self.task
         try:
-            obj = load_object(entry.path, task.max_faces, task.max_file_bytes, task.textures, task.texture_faces)
+            obj = self._load(entry.path)
         except ObjectSkip as e:
             raise _SampleError(e.reason, e.message) from None
         try:
