@@ -47,6 +47,14 @@ class InputImage:
         return Image.fromarray(np.round(np.clip(self.rgba, 0, 1) * 255).astype(np.uint8), "RGBA")
 
 
+def decode_rgba(source) -> np.ndarray:
+    """An image (a path or a binary file object) as uint8 ``(H, W, 4)`` RGBA (grey and palette
+    images converted); PIL's errors pass through for the caller to name the source."""
+    with Image.open(source) as im:
+        im.load()
+        return np.asarray(im.convert("RGBA")).copy()
+
+
 def read_image_file(path: str | Path, what: str = "image") -> np.ndarray:
     """An image file as uint8 ``(H, W, 4)`` RGBA (grey and palette images converted); raises
     ValueError naming the file when it is missing or not an image."""
@@ -54,9 +62,7 @@ def read_image_file(path: str | Path, what: str = "image") -> np.ndarray:
     if not p.is_file():
         raise ValueError(f"{what} {p}: no such file")
     try:
-        with Image.open(p) as im:
-            im.load()
-            return np.asarray(im.convert("RGBA")).copy()
+        return decode_rgba(p)
     except (UnidentifiedImageError, OSError, SyntaxError) as err:
         raise ValueError(f"{what} {p}: not a readable image ({err})") from err
 

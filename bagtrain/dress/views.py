@@ -20,11 +20,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from bagdata import conventions as C
 from bagdata.body.base import BodyParams
-from bagtrain.dress.inputs import InputImage, image_from_array, read_image_file
+from bagtrain.dress.inputs import InputImage, decode_rgba, image_from_array, read_image_file
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,8 +119,7 @@ class OracleSample:
 
 def _png(data: bytes, where: str) -> np.ndarray:
     try:
-        with Image.open(io.BytesIO(data)) as im:
-            return np.asarray(im.convert("RGBA")).copy()
+        return decode_rgba(io.BytesIO(data))
     except Exception as err:  # noqa: BLE001 - a broken member names its sample
         raise ValueError(f"{where}: unreadable PNG ({err})") from err
 
