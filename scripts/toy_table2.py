@@ -43,6 +43,8 @@ REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "conf"
 log = logging.getLogger("toy_table2")
 WO, W = "w/o body", "w body"
+#: the validation figures of a learning-curve point
+CURVE_COLUMNS = ("psnr_front", "psnr_all", "ssim_all", "iou_front", "iou_all")
 
 
 def _compose(name: str, overrides: list[str]):
@@ -205,7 +207,7 @@ def validate(folder: Path, val: list[str], work: Path, args, evaluator) -> dict:
 
     preds = generate(folder, val, work / "val_predictions", args, args.val_samples)
     s = summarize(evaluator.run(val, {"model": str(preds)}, max_samples=args.val_samples))[0].mean
-    return {k: s[k] for k in ("psnr_front", "psnr_all", "ssim_all", "iou_front", "iou_all")}
+    return {k: s[k] for k in CURVE_COLUMNS}
 
 
 def train_rows(train: list[str], val: list[str], work: Path, args) -> tuple[dict[str, Path], dict]:
@@ -277,8 +279,7 @@ def validation_references(val: list[str], init: Path, work: Path, args) -> dict:
     references(val, init, {"blank (white)": out["blank"], "VAE reconstruction": out["vae"]}, args)
     rows = summarize(make_evaluator(lpips=False).run(val, {k: str(v) for k, v in out.items()},
                                                      max_samples=args.val_samples))
-    refs = {r.method: {k: r.mean[k] for k in ("psnr_front", "psnr_all", "ssim_all", "iou_front", "iou_all")}
-            for r in rows}
+    refs = {r.method: {k: r.mean[k] for k in CURVE_COLUMNS} for r in rows}
     log.info("validation references: %s", {m: {k: round(v, 3) for k, v in d.items()} for m, d in refs.items()})
     return refs
 
