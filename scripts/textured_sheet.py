@@ -73,6 +73,7 @@ def main() -> None:
     from hydra.utils import instantiate
     from PIL import ImageDraw
 
+    from bagdata import conventions as C
     from bagdata.assets.texture import TextureImages, render_mesh_of
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -104,7 +105,7 @@ def main() -> None:
             rows, cols = np.nonzero(alpha)
             c, r = (cols.min() + cols.max()) // 2, (rows.min() + rows.max()) // 2
             half = max(cols.max() - cols.min(), rows.max() - rows.min()) // 2 + 4
-            rgb = view[..., :3] * view[..., 3:] + (1 - view[..., 3:])
+            rgb = C.composite_on_background(view)
             pad = np.pad(rgb, ((half, half), (half, half), (0, 0)), constant_values=1.0)
             crop = pad[r:r + 2 * half, c:c + 2 * half]
             im = Image.fromarray(np.round(crop * 255).astype(np.uint8)).resize((size - 6, size - 6), Image.LANCZOS)
