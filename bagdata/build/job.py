@@ -128,8 +128,11 @@ def claim_out_dir(out_dir: Path, content: dict, digest: str, overwrite: bool) ->
     """Make ``out_dir`` this build's: refuse one made by another content config (naming the differing
     keys) unless ``overwrite``, which deletes the other build's shards; then write ``build.json``."""
     old = R.read_record(out_dir)
-    foreign = [p.name for p in sorted(out_dir.glob("*.tar")) if R.verify_shard(out_dir, p.name, digest) is not None]
-    if old is not None and old["digest"] != digest:
+    same = old is not None and old["digest"] == digest
+    # same config: unverified shards of this build are rebuilt by the caller, not deleted (nor verified) here
+    foreign = [] if same else [p.name for p in sorted(out_dir.glob("*.tar"))
+                               if R.verify_shard(out_dir, p.name, digest) is not None]
+    if old is not None and not same:
         what = R.describe_difference(old["content"], content)
         if not overwrite:
             raise ValueError(f"out_dir={out_dir} holds a build made with another config ({what}); pass "
@@ -142,8 +145,6 @@ def claim_out_dir(out_dir: Path, content: dict, digest: str, overwrite: bool) ->
                              f"e.g. {foreign[0]}; pass overwrite=true to delete them and build there, or choose "
                              f"another out_dir")
         logger.warning("overwrite=true: deleting %d shards without a build record in %s", len(foreign), out_dir)
-    else:
-        foreign = []  # same config: unverified shards of this build are rebuilt below, not deleted here
     for name in foreign:
         remove_shard(out_dir, name)
     R.write_record(out_dir, content, digest)
