@@ -17,7 +17,6 @@ meta.json     :class:`ObjectMeta`: ``kind: "object"``, ``xyz: false`` (no ``xyz.
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -29,7 +28,7 @@ from bagdata import shards as S
 KIND = "object"
 #: Members of every object sample.
 OBJECT_SAMPLE_KEYS = ("cond.png", "rgb.png", "meta.json")
-_KEY_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+_KEY_RE = S._KEY_RE  # the shard format's sample-key rule (one rule for both kinds of sample)
 
 
 @dataclass(frozen=True)
