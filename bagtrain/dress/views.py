@@ -237,13 +237,10 @@ class ModelViews(ViewSource):
         if self._pipe is None:
             import torch
 
-            from bagtrain.pipelines.body_aligned import BodyAlignedMultiviewPipeline
+            from bagtrain.generate import load_pipeline
 
-            self.check()
-            pipe = BodyAlignedMultiviewPipeline.from_pretrained(str(Path(self.model).expanduser()),
-                                                                torch_dtype=getattr(torch, self.dtype),
-                                                                local_files_only=True)
-            self._pipe = pipe.to(self.device)
+            self.check()  # a BodyAlignedMultiviewPipeline folder, so load_pipeline loads that class
+            self._pipe = load_pipeline(Path(self.model).expanduser(), self.device, getattr(torch, self.dtype))
         return self._pipe
 
     def generate(self, image: InputImage, body: BodyParams, body_model) -> Views:
