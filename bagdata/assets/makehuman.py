@@ -70,15 +70,6 @@ def read_obj_groups(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str,
     return verts, faces, groups
 
 
-def read_obj_uvs(path: str | Path) -> tuple[np.ndarray, np.ndarray] | None:
-    """Texture coordinates of an OBJ, matching :func:`read_obj`'s faces: ``(uvs (T, 2), face_uvs (F, 3))``,
-    or ``None`` when the file has no ``vt`` or a face corner lacks one."""
-    _, faces, _, uvs, face_uvs = parse_obj(path)
-    if len(uvs) == 0 or len(faces) == 0 or (face_uvs < 0).any() or face_uvs.max() >= len(uvs):
-        return None
-    return uvs, face_uvs
-
-
 def parse_obj(path: str | Path):
     """One pass over an OBJ: ``(vertices (N, 3), faces (F, 3), groups, uvs (T, 2), face_uvs (F, 3))``;
     ``face_uvs`` is -1 where a corner has no ``vt``. See :func:`read_obj`."""
