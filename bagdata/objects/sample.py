@@ -26,8 +26,6 @@ from bagdata import shards as S
 
 #: ``meta.json`` ``kind`` of object samples (wearable samples carry no ``kind``).
 KIND = "object"
-#: Members of every object sample.
-OBJECT_SAMPLE_KEYS = ("cond.png", "rgb.png", "meta.json")
 _KEY_RE = S._KEY_RE  # the shard format's sample-key rule (one rule for both kinds of sample)
 
 
