@@ -374,11 +374,13 @@ class PenetrationResolver:
         return driven
 
     def _need(self, x: np.ndarray, f: np.ndarray, body: BodySDF,
-              inner: list[tuple[np.ndarray, np.ndarray]], probe: SurfaceProbe | None = None) -> np.ndarray:
+              inner: list[tuple[np.ndarray, np.ndarray]], probe: SurfaceProbe | None = None,
+              sdf: np.ndarray | None = None) -> np.ndarray:
         """(V,) metres each visual vertex ``x`` (faces ``f``) still has to move out: inside the body,
         under a layer below, on a triangle that a vertex of a layer below sticks out through, or on a
-        triangle whose surface cuts into the body or dips under a layer below (``probe``)."""
-        sdf = body.query(x).sdf
+        triangle whose surface cuts into the body or dips under a layer below (``probe``).
+        ``sdf``: ``body.query(x).sdf`` when the caller has it already."""
+        sdf = body.query(x).sdf if sdf is None else sdf
         need = np.where(sdf < 0, self.visual_margin - sdf, 0.0)
         band, dev = self.solver.layer_band, self.solver.device
         for lv, lf in inner:
@@ -442,8 +444,9 @@ class PenetrationResolver:
         :meth:`_need` (inner layers ``inner``, surface ``probe``). Returns the positions and their
         intersecting pairs."""
 
-        def shortfall(y):
-            return np.maximum(self._need(y, f, body, inner, probe), self.visual_margin - body.query(y).sdf)
+        def shortfall(y):  # called for every trial move: the body is queried once per call
+            sdf = body.query(y).sdf
+            return np.maximum(self._need(y, f, body, inner, probe, sdf), self.visual_margin - sdf)
 
         return untangle(v, x, f, before, shortfall, self.untangle_rounds, self.solver.device)
 
