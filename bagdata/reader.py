@@ -48,6 +48,7 @@ from PIL import Image
 
 from bagdata import conventions as C
 from bagdata.shards import SAMPLE_KEYS, TEST_EXTRA_KEYS, check_format_version, decode_xyz
+from bagdata.shardspec import _REMOTE_RE
 
 logger = logging.getLogger(__name__)
 
@@ -177,7 +178,7 @@ class _TailStream(io.RawIOBase):
 
 
 def _open_shard(url: str) -> _TailStream:
-    if re.match(r"^[A-Za-z][A-Za-z0-9+.-]+://", url) or url.startswith("pipe:"):
+    if _REMOTE_RE.match(url):  # the spec resolver's rule of what webdataset opens itself
         return _TailStream(wds.gopen(url, "rb"))
     return _TailStream(open(url.removeprefix("file:"), "rb"))
 
