@@ -18,7 +18,7 @@ import tarfile
 from pathlib import Path
 
 from bagdata.io import write_atomic
-from bagdata.reader import check_key, split_member
+from bagdata.reader import _BLOCK, check_key, split_member  # _BLOCK: tar block size (end-of-archive check)
 
 #: Top-level keys of the ``bag-build`` config that do not shape the shards' bytes (where and how the
 #: job runs, what it reports). Every other key - including any a new task adds - is part of the digest.
@@ -26,7 +26,6 @@ RUN_KEYS = ("out_dir", "num_workers", "distributor", "job", "preview", "ray", "h
             "max_failure_fraction", "content_digest")
 #: The build record in ``out_dir``.
 RECORD_NAME = "build.json"
-_BLOCK = 512
 
 
 def content_config(resolved: dict, catalog: list | None = None) -> dict:
