@@ -32,17 +32,17 @@ def compose(overrides: list[str]):
 def per_stage(resolution: int, samples: int, assets: str, extra: list[str]) -> dict:
     """Time each stage of ``samples`` samples on one in-process worker."""
     import torch
-    from omegaconf import OmegaConf
+    from hydra.utils import instantiate
 
     from bagdata.build.job import plan_tasks
-    from bagdata.build.worker import STAGES, BuildWorker
+    from bagdata.build.worker import STAGES
 
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
         cfg = compose([f"out_dir={tmp}", f"num_samples={samples + 2}", f"samples_per_shard={samples + 2}",
                        f"render.resolution={resolution}", "test_fraction=0.0", f"assets={assets}", *extra])
         tasks, _ = plan_tasks(cfg)
-        worker = BuildWorker(OmegaConf.to_container(cfg, resolve=True))
+        worker = instantiate(cfg.worker)
         plans = [p for t in tasks for p in t.samples]
         seconds = dict.fromkeys(STAGES, 0.0)
         for p in plans[:2]:  # warm-up: bindings, GL programs

@@ -41,7 +41,6 @@ def per_stage(resolution: int, samples: int, meshes: str, extra: list[str]) -> d
     """Time each stage of ``samples`` object samples on one in-process worker."""
     import torch
     from hydra.utils import instantiate
-    from omegaconf import OmegaConf
 
     from bagdata.build.job import plan_tasks
 
@@ -49,9 +48,8 @@ def per_stage(resolution: int, samples: int, meshes: str, extra: list[str]) -> d
     with tempfile.TemporaryDirectory() as tmp:
         cfg = compose(_object_overrides(tmp, samples + 2, meshes) + [f"render.resolution={resolution}",
                                                                      f"samples_per_shard={samples + 2}", *extra])
-        tasks, library = plan_tasks(cfg)
-        resolved = OmegaConf.to_container(cfg, resolve=True)
-        worker = instantiate(cfg.source).make_worker(resolved, library)
+        tasks, _ = plan_tasks(cfg)
+        worker = instantiate(cfg.worker)
         plans = [p for t in tasks for p in t.samples]
         for p in plans[:2]:  # warm-up: GL programs
             worker.make_sample(p, {})

@@ -66,11 +66,11 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     import torch
     from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
+    from hydra.utils import instantiate
 
     from bagdata import shards as S
     from bagdata.build.job import plan_tasks
-    from bagdata.build.worker import STAGES, BuildWorker
+    from bagdata.build.worker import STAGES
 
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp, initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
@@ -79,7 +79,7 @@ def main(argv=None) -> None:
                                 f"samples_per_shard={args.samples}", "test_fraction=0.99", f"assets={args.assets}",
                                 f"render.resolution={args.resolution}", *args.set])
         tasks, _ = plan_tasks(cfg)
-        worker = BuildWorker(OmegaConf.to_container(cfg, resolve=True))
+        worker = instantiate(cfg.worker)
         sizes: dict[str, list[int]] = {}
         agree = {1: [0, 0], 2: [0, 0]}
         try:

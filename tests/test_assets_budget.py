@@ -54,9 +54,8 @@ def test_bad_sidecars_and_oversized_meshes_are_skipped_with_the_reason(anny_body
 
     folder, n_good, n_big = asset_folder
     budget = 4 * n_good  # the good ones fit, the 16x subdivided one does not
-    retargeter = instantiate(compose("assets/folder").assets.retargeter)
-    retargeter = retargeter if hasattr(retargeter, "bind") else retargeter(body_model=anny_body)
-    lib = load_library(generic_dir=folder, retargeter=retargeter, max_faces=budget)
+    retargeter = instantiate(compose("assets/folder").assets.retargeter)  # a factory (_partial_)
+    lib = load_library(generic_dir=folder, retargeter=retargeter, body_model=anny_body, max_faces=budget)
     assert lib.ids == ["generic/good"]
     reasons = {s.path.rsplit("/", 1)[-1]: s.reason for s in lib.skipped}
     assert set(reasons) == {"colour2.ply", "shape2.ply", "huge.ply"}, reasons

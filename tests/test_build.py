@@ -9,13 +9,14 @@ import shutil
 import numpy as np
 import pytest
 import webdataset as wds
+from hydra.utils import instantiate
 
 from bagdata import conventions as C
 from bagdata import shards as S
 from bagdata.body.base import BodyParams
 from bagdata.build.job import run
 from bagdata.build.plan import CatalogEntry, OutfitSampler, SamplePlan, ShardTask, job_share, make_plan
-from bagdata.build.worker import BuildWorker, log_path
+from bagdata.build.worker import log_path
 from conftest import compose
 
 RES = 48
@@ -121,12 +122,11 @@ def test_stored_xyz_matches_an_independent_ray_cast(built, anny_body):
 
 def test_failing_sample_is_logged_and_skipped(built, tmp_path):
     out, _ = built
-    cfg = json.loads((out / "manifest.json").read_text())["config"]
-    cfg["out_dir"] = str(tmp_path)
-    worker = BuildWorker(cfg)
+    node = json.loads((out / "manifest.json").read_text())["config"]["worker"]  # the resolved worker config
+    worker = instantiate(node, out_dir=str(tmp_path))
     try:
         good = worker.library.ids[0]
-        body = BodyParams("anny", tuple(0.5 for _ in worker.body.shape_labels), 0.5)
+        body = BodyParams("anny", tuple(0.5 for _ in worker.body_model.shape_labels), 0.5)
         plans = (SamplePlan(0, "k0", "train", 0, body, (good,), 1), SamplePlan(1, "k1", "train", 0, body, ("no/such",), 2))
         result = worker.run_shard(ShardTask("train", 0, plans))
     finally:

@@ -92,3 +92,21 @@ def test_unverified_shards_make_the_manifest_incomplete(tmp_path):
     assert m["num_samples"] == 2
     entry = json.loads(log_path(tmp_path, shard.name).read_text())
     assert entry["config_digest"] == summary.digest and entry["num_samples"] == 2
+
+
+@pytest.mark.parametrize("task", ["wearables", "objects"])
+def test_content_digest_follows_the_worker_config_not_out_dir(task):
+    """The worker node (built by _target_ in every worker process) is content; its out_dir is not."""
+    from omegaconf import OmegaConf
+
+    fixed = [f"task={task}"] + (["meshes.folder=/tmp/demo_meshes"] if task == "objects" else [])
+
+    def digest(*overrides):
+        cfg = compose("build", fixed + list(overrides))
+        return R.content_digest(R.content_config(OmegaConf.to_container(cfg, resolve=True)))
+
+    base = digest("out_dir=/tmp/a")
+    assert digest("out_dir=/tmp/b") == base
+    assert digest("out_dir=/tmp/a", "render.resolution=64") != base
+    key = "worker.max_inside_fraction=0.25" if task == "wearables" else "worker.fill=0.5"
+    assert digest("out_dir=/tmp/a", key) != base

@@ -10,13 +10,12 @@ import shutil
 import numpy as np
 import pytest
 import trimesh
-from omegaconf import OmegaConf
+from hydra.utils import instantiate
 from PIL import Image
 
 from bagdata import shards as S
 from bagdata.body.base import BodyParams
 from bagdata.build.plan import SamplePlan, ShardTask
-from bagdata.build.worker import BuildWorker
 from bagtrain.dress.app import run
 from conftest import compose
 from oracles import brute_force_closest, winding_numbers
@@ -32,9 +31,9 @@ def test_shard(tmp_path_factory):
     out = tmp_path_factory.mktemp("dress_shard")
     cfg = compose("build", [f"out_dir={out}", f"render.resolution={RES}", "render.color_jitter.hue=0",
                             "render.color_jitter.saturation=0", "render.color_jitter.value=0"])
-    worker = BuildWorker(OmegaConf.to_container(cfg, resolve=True))
+    worker = instantiate(cfg.worker)
     try:
-        body = BodyParams("anny", tuple(float(x) for x in worker.body.default_shape()), 0.5)
+        body = BodyParams("anny", tuple(float(x) for x in worker.body_model.default_shape()), 0.5)
         result = worker.run_shard(ShardTask("test", 0, (SamplePlan(0, "tee", "test", 0, body, ("builtin/tshirt",), 7),)))
     finally:
         worker.close()

@@ -10,12 +10,10 @@ import torch
 import torch.nn.functional as F
 import trimesh
 from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
 from bagdata import shards as S
 from bagdata.body.base import BodyParams
 from bagdata.build.plan import SamplePlan, ShardTask
-from bagdata.build.worker import BuildWorker
 from bagdata.reader import ReaderOptions, make_loader
 from bagtrain import train_cn, train_mv
 from bagtrain.dress.app import run
@@ -33,9 +31,9 @@ TINY = ["model=tiny", "model.vae.block_out_channels=[16,32,32]",
 def _sample_shard(out):
     cfg = compose("build", [f"out_dir={out}", f"render.resolution={RES}", "render.color_jitter.hue=0",
                             "render.color_jitter.saturation=0", "render.color_jitter.value=0"])
-    worker = BuildWorker(OmegaConf.to_container(cfg, resolve=True))
+    worker = instantiate(cfg.worker)
     try:
-        body = BodyParams("anny", tuple(float(x) for x in worker.body.default_shape()), 0.3)
+        body = BodyParams("anny", tuple(float(x) for x in worker.body_model.default_shape()), 0.3)
         plan = SamplePlan(0, "pants", "test", 0, body, ("builtin/trousers",), 3)  # test split: with asset.ply
         assert worker.run_shard(ShardTask("test", 0, (plan,))).num_samples == 1
     finally:

@@ -216,7 +216,8 @@ def test_far_generic_asset_is_refused(anny_body, retargeter, tmp_path):
     with pytest.raises(AssetError) as err:
         retargeter.bind(load_generic_asset(path))
     assert "far.ply" in str(err.value) and "more than 10 cm" in str(err.value)
-    lib = load_library(generic_dir=tmp_path, retargeter=retargeter)
+    lib = load_library(generic_dir=tmp_path, retargeter=instantiate(compose("assets/makehuman").assets.retargeter),
+                       body_model=anny_body)
     assert len(lib) == 0 and "more than 10 cm" in lib.skipped[0].reason
 
 

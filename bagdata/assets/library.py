@@ -135,23 +135,22 @@ def load_library(makehuman_dir: str | Path | None = None, generic_dir: str | Pat
     makehuman_dir: folder of ``.mhclo`` assets (relative paths: against the repository root).
     generic_dir: folder of meshes with JSON sidecars.
     builtin: a :class:`bagdata.assets.builtin.BuiltinGarments` (procedural garments), or None.
-    retargeter: registers generic assets on load (see :func:`load_generic_folder`): a
-        :class:`~bagdata.retarget.Retargeter`, or a factory ``retargeter(body_model=...)`` (a Hydra
-        ``_partial_``) called with ``body_model``, the selected body model (without one, nothing is
-        bound on load).
+    retargeter: a factory ``retargeter(body_model=...) -> Retargeter`` (a Hydra ``_partial_``,
+        ``conf/assets/*``'s ``retargeter:``); called with ``body_model``, the selected body model, it
+        registers generic assets on load (see :func:`load_generic_folder`). Without both, nothing is
+        bound on load.
     max_faces: the face budget (:mod:`bagdata.assets.budget`; None: none): a larger mesh is skipped.
     Broken assets (and a missing folder) are skipped and listed in ``library.skipped``.
     """
     if max_faces is not None and (isinstance(max_faces, bool) or not isinstance(max_faces, int) or max_faces < 1):
         raise ValueError(f"assets.library.max_faces={max_faces!r}: expected an integer >= 1 or null")
-    if retargeter is not None and not hasattr(retargeter, "bind"):
-        retargeter = retargeter(body_model=body_model) if body_model is not None else None
+    binder = retargeter(body_model=body_model) if retargeter is not None and body_model is not None else None
     lib = AssetLibrary([])
     if builtin is not None:
         lib = lib.merged(AssetLibrary(builtin.build()))
     if makehuman_dir is not None:
         lib = lib.merged(load_makehuman_folder(makehuman_dir, max_faces=max_faces))
     if generic_dir is not None:
-        lib = lib.merged(load_generic_folder(generic_dir, retargeter, max_faces=max_faces))
+        lib = lib.merged(load_generic_folder(generic_dir, binder, max_faces=max_faces))
     logger.info("asset library: %d assets, %d skipped", len(lib), len(lib.skipped))
     return lib

@@ -1,9 +1,10 @@
 """Running shard tasks: in-process, on local worker processes, or on a Ray cluster.
 
-Every backend takes the resolved job config and a list of :class:`~bagdata.build.plan.ShardTask`
-and yields :class:`~bagdata.build.worker.ShardResult` as shards finish, ticking ``progress`` once
-per sample. Workers build their own :class:`~bagdata.build.worker.BuildWorker` (and GL context)
-in their own process; local workers are *spawned*, never forked.
+Every backend takes the worker's config node (``worker`` of the job config, resolved: a plain,
+picklable dict with ``_target_``) and a list of :class:`~bagdata.build.plan.ShardTask` and yields
+:class:`~bagdata.build.worker.ShardResult` as shards finish, ticking ``progress`` once per sample.
+Every worker process builds its worker (and GL context) from that node itself
+(:func:`make_worker`); local workers are *spawned*, never forked.
 """
 
 from __future__ import annotations
@@ -12,67 +13,67 @@ import logging
 import multiprocessing as mp
 import queue
 
-import torch
 from typing import Callable, Iterator
 
+import torch
+from hydra.utils import instantiate
+
 from bagdata.build.plan import ShardTask
-from bagdata.build.worker import BuildWorker, ShardResult, worker_threads
+from bagdata.build.worker import ShardResult, worker_threads
 
 logger = logging.getLogger(__name__)
 
 DISTRIBUTORS = ("local", "ray")
 
 
-def make_worker(cfg: dict, library=None):
-    """The worker of the job's sample source (``cfg["source"]``, e.g. ``bag-build task=objects``), else a
-    wearable :class:`BuildWorker`; built in the process that runs it."""
-    source = cfg.get("source")
-    if source is not None:
-        from hydra.utils import instantiate
-
-        return instantiate(source).make_worker(cfg, library)
-    return BuildWorker(cfg, library)
+def make_worker(worker: dict, library=None):
+    """Build the worker config node ``worker`` in this process. ``library``: the asset library the job
+    planned from, given for the node's ``library`` argument instead of building it again (ignored for
+    a worker whose node has no ``library``, e.g. ``bag-build task=objects``'s)."""
+    if library is not None and "library" in worker:
+        return instantiate(worker, library=library)
+    return instantiate(worker)
 
 
-def run_inprocess(cfg: dict, tasks: list[ShardTask], progress: Callable[[int], None],
+def run_inprocess(worker: dict, tasks: list[ShardTask], progress: Callable[[int], None],
                   library=None) -> Iterator[ShardResult]:
     """Build the shards one after the other in this process (torch on one thread meanwhile, as in
     every worker, so the bytes written do not depend on the backend or the number of workers)."""
     threads = torch.get_num_threads()
     worker_threads()
-    worker = make_worker(cfg, library)
+    builder = make_worker(worker, library)
     try:
         for task in tasks:
-            result = worker.run_shard(task, on_sample=lambda: progress(1))
+            result = builder.run_shard(task, on_sample=lambda: progress(1))
             if result.skipped:
                 progress(len(task.samples))
             yield result
     finally:
-        worker.close()
+        builder.close()
         torch.set_num_threads(threads)
 
 
-def _process_main(cfg: dict, library, tasks: mp.Queue, results: mp.Queue) -> None:
+def _process_main(worker: dict, library, tasks: mp.Queue, results: mp.Queue) -> None:
     """Body of a local worker process: build shards from ``tasks`` until a ``None`` arrives."""
     import logging as _logging
 
     _logging.basicConfig(level=_logging.WARNING)
     worker_threads()
-    worker = make_worker(cfg, library)
+    builder = make_worker(worker, library)
     try:
         while (task := tasks.get()) is not None:
             try:
-                result = worker.run_shard(task, on_sample=lambda: results.put(("sample", None)))
+                result = builder.run_shard(task, on_sample=lambda: results.put(("sample", None)))
             except Exception as e:  # noqa: BLE001 - a shard that cannot be written is reported, not fatal
                 logger.exception("shard %s failed", task.name)
                 results.put(("error", (task.name, f"{type(e).__name__}: {e}")))
                 continue
             results.put(("shard", result))
     finally:
-        worker.close()
+        builder.close()
 
 
-def run_local(cfg: dict, tasks: list[ShardTask], num_workers: int, progress: Callable[[int], None],
+def run_local(worker: dict, tasks: list[ShardTask], num_workers: int, progress: Callable[[int], None],
               library=None) -> Iterator[ShardResult | tuple[str, str]]:
     """Build the shards on ``num_workers`` spawned processes (in process when 1). ``library``: the
     asset library, handed to the workers (pickled) so they need not build it again.
@@ -83,7 +84,7 @@ def run_local(cfg: dict, tasks: list[ShardTask], num_workers: int, progress: Cal
     if num_workers < 1:
         raise ValueError(f"num_workers must be >= 1, got {num_workers}")
     if num_workers == 1 or len(tasks) <= 1:
-        yield from run_inprocess(cfg, tasks, progress, library)
+        yield from run_inprocess(worker, tasks, progress, library)
         return
     ctx = mp.get_context("spawn")
     task_q, result_q = ctx.Queue(), ctx.Queue()
@@ -92,7 +93,7 @@ def run_local(cfg: dict, tasks: list[ShardTask], num_workers: int, progress: Cal
     n = min(num_workers, len(tasks))
     for _ in range(n):
         task_q.put(None)
-    procs = [ctx.Process(target=_process_main, args=(cfg, library, task_q, result_q), daemon=True) for _ in range(n)]
+    procs = [ctx.Process(target=_process_main, args=(worker, library, task_q, result_q), daemon=True) for _ in range(n)]
     for p in procs:
         p.start()
     left = len(tasks)
@@ -119,9 +120,9 @@ def run_local(cfg: dict, tasks: list[ShardTask], num_workers: int, progress: Cal
                 p.terminate()
 
 
-def run_ray(cfg: dict, tasks: list[ShardTask], num_workers: int, address: str | None, num_cpus: int | None,
+def run_ray(worker: dict, tasks: list[ShardTask], num_workers: int, address: str | None, num_cpus: int | None,
             progress: Callable[[int], None], library=None) -> Iterator[ShardResult]:
-    """Build the shards on Ray actors (one :class:`BuildWorker` each), joining ``address`` or a local instance.
+    """Build the shards on Ray actors (one worker each), joining ``address`` or a local instance.
 
     Needs the optional ``ray`` extra (``pip install 'bag-toolkit[ray]'``).
     """
@@ -139,9 +140,9 @@ def run_ray(cfg: dict, tasks: list[ShardTask], num_workers: int, address: str | 
 
     @ray.remote(num_cpus=1)
     class _Actor:
-        def __init__(self, cfg: dict, library) -> None:
+        def __init__(self, worker: dict, library) -> None:
             worker_threads()
-            self.worker = make_worker(cfg, library)
+            self.worker = make_worker(worker, library)
 
         def run(self, task: ShardTask) -> ShardResult:
             return self.worker.run_shard(task)
@@ -149,7 +150,7 @@ def run_ray(cfg: dict, tasks: list[ShardTask], num_workers: int, address: str | 
     try:
         n = max(1, min(num_workers, len(tasks)))
         lib_ref = ray.put(library)
-        pool = ActorPool([_Actor.remote(cfg, lib_ref) for _ in range(n)])
+        pool = ActorPool([_Actor.remote(worker, lib_ref) for _ in range(n)])
         sizes = {t.name: len(t.samples) for t in tasks}
         for result in pool.map_unordered(lambda actor, task: actor.run.remote(task), tasks):
             progress(sizes[result.name])

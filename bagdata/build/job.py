@@ -163,7 +163,7 @@ def run(cfg: DictConfig) -> BuildSummary:
     tasks, library = plan_tasks(cfg)
     content = R.content_config(resolved, [[a.id, a.category, int(a.z_depth)] for a in library])
     digest = R.content_digest(content)
-    resolved["content_digest"] = digest  # the workers write it into every shard's log
+    worker = {**resolved["worker"], "digest": digest}  # each worker process builds it; the digest goes in every log
     claim_out_dir(out_dir, content, digest, bool(cfg.get("overwrite", False)))
     mine = job_share(tasks, int(cfg.job.index), int(cfg.job.count))
     if remove_stale(out_dir, mine):
@@ -185,9 +185,9 @@ def run(cfg: DictConfig) -> BuildSummary:
     built, skipped, samples, failures, errors = 0, len(mine) - len(pending), 0, 0, []
     with tqdm(total=total, initial=done, desc="bag-build", unit="sample", dynamic_ncols=True) as bar:
         if cfg.distributor == "ray":
-            stream = run_ray(resolved, pending, workers, cfg.ray.address, cfg.ray.num_cpus, bar.update, library)
+            stream = run_ray(worker, pending, workers, cfg.ray.address, cfg.ray.num_cpus, bar.update, library)
         else:
-            stream = run_local(resolved, pending, workers, bar.update, library)
+            stream = run_local(worker, pending, workers, bar.update, library)
         for result in stream:
             if isinstance(result, ShardResult):
                 built += not result.skipped

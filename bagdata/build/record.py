@@ -20,10 +20,11 @@ from pathlib import Path
 from bagdata.io import write_atomic
 from bagdata.reader import _BLOCK, check_key, split_member  # _BLOCK: tar block size (end-of-archive check)
 
-#: Top-level keys of the ``bag-build`` config that do not shape the shards' bytes (where and how the
-#: job runs, what it reports). Every other key - including any a new task adds - is part of the digest.
+#: Keys of the ``bag-build`` config (dotted below the top level) that do not shape the shards' bytes
+#: (where and how the job runs, what it reports). Every other key - including any a new task adds -
+#: is part of the digest.
 RUN_KEYS = ("out_dir", "num_workers", "distributor", "job", "preview", "ray", "hydra", "verbose", "overwrite",
-            "max_failure_fraction", "content_digest")
+            "max_failure_fraction", "worker.out_dir")
 #: The build record in ``out_dir``.
 RECORD_NAME = "build.json"
 
@@ -31,10 +32,22 @@ RECORD_NAME = "build.json"
 def content_config(resolved: dict, catalog: list | None = None) -> dict:
     """The part of a resolved job config that shapes the shards (``catalog``: the planned assets, e.g.
     ``[[id, category, z_depth], ...]``, stored under ``"catalog"``)."""
-    content = {k: v for k, v in resolved.items() if k not in RUN_KEYS}
+    content = _without(resolved, RUN_KEYS)
     if catalog is not None:
         content["catalog"] = [list(c) for c in catalog]
     return json.loads(json.dumps(content, sort_keys=True, default=str))
+
+
+def _without(tree: dict, dotted: tuple[str, ...]) -> dict:
+    """``tree`` less the ``dotted`` keys (``a`` or ``a.b``; absent ones ignored); ``tree`` is not changed."""
+    out = dict(tree)
+    for key in dotted:
+        head, _, rest = key.partition(".")
+        if not rest:
+            out.pop(head, None)
+        elif isinstance(out.get(head), dict):
+            out[head] = _without(out[head], (rest,))
+    return out
 
 
 def content_digest(content: dict) -> str:

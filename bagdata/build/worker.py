@@ -1,9 +1,12 @@
-"""One build worker: body model, asset library, retargeter and renderer, turning shard tasks into shards.
+"""Build workers: the per-process builders of shards, each a config node with ``_target_`` (``worker:``).
 
-A worker is built from the resolved job config inside the process that runs it (the renderer owns
-a GL context, which must not cross a fork). :meth:`BuildWorker.run_shard` skips a shard that
-exists, produces its samples one by one (a failing sample is logged with its reason and left
-out), writes the shard's log ``logs/<shard>.json`` and then the shard itself atomically.
+A worker is built from its config node (a picklable dict) inside the process that runs it - the
+renderer owns a GL context, which must not cross a fork: the wearable task's
+:class:`BuildWorker` (``conf/task/wearables.yaml``) and the object task's
+:class:`bagdata.objects.task.ObjectWorker` (``conf/task/objects.yaml``), both
+:class:`ShardWorker` subclasses: :meth:`ShardWorker.run_shard` skips a shard that exists, produces its
+samples one by one (a failing sample is logged with its reason and left out), writes the shard's
+log ``logs/<shard>.json`` and then the shard itself atomically.
 """
 
 from __future__ import annotations
@@ -19,9 +22,8 @@ from typing import Callable
 import numpy as np
 import torch
 import trimesh
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
+from bagdata import checks
 from bagdata import shards as S
 from bagdata.build.plan import SamplePlan, ShardTask
 from bagdata.io import write_atomic
@@ -80,26 +82,25 @@ def log_path(out_dir: str | Path, shard: str) -> Path:
     return Path(out_dir) / "logs" / f"{Path(shard).stem}.json"
 
 
-class BuildWorker:
-    """Builds shards. cfg: the resolved job config (plain dict or DictConfig) of ``bag-build``;
-    library: the asset library if the caller has it already (else built from ``cfg.assets``)."""
+class ShardWorker:
+    """Writes shards into ``out_dir`` from the samples :meth:`make_sample` makes (subclasses say how).
 
-    def __init__(self, cfg, library=None) -> None:
-        cfg = OmegaConf.create(cfg) if isinstance(cfg, dict) else cfg
-        self.out_dir = Path(cfg.out_dir)
-        self.digest = str(cfg.get("content_digest") or "")  # set by the job (bagdata.build.record)
-        self.body = instantiate(cfg.body.model)
-        self.library = library if library is not None else instantiate(cfg.assets.library)
-        self.retargeter = instantiate(cfg.assets.retargeter)(body_model=self.body)  # a partial (conf/assets/*)
-        self.renderer = instantiate(cfg.render)
-        self.max_inside_fraction = float(cfg.max_inside_fraction)
-        self.check_quality = bool(cfg.check_quality)
-        self.textures = TextureImages()  # asset textures, each file read once per worker
-        self.canonical = self.body.canonical_xyz().detach().cpu().numpy().astype(np.float64)
-        self.skin_faces = self.body.skin_faces.detach().cpu().numpy()
+    digest: the build's content digest (:mod:`bagdata.build.record`), written into every shard's
+    log; ``bag-build`` sets it when it hands the worker config to its processes.
+    """
+
+    def __init__(self, out_dir: str | Path, digest: str = "") -> None:
+        if not str(out_dir):
+            raise ValueError("worker.out_dir is empty: the folder the shards are written to")
+        self.out_dir = Path(out_dir)
+        self.digest = str(digest)
 
     def close(self) -> None:
-        self.renderer.close()
+        """Release what the worker holds (its renderer's GL context)."""
+
+    def make_sample(self, plan, seconds: dict) -> dict[str, bytes]:
+        """One sample's encoded members (``__key__`` included); raises ``_SampleError`` naming the stage."""
+        raise NotImplementedError
 
     # -- shards ------------------------------------------------------------------------------
     def run_shard(self, task: ShardTask, on_sample: Callable[[], None] | None = None) -> ShardResult:
@@ -131,12 +132,44 @@ class BuildWorker:
         S.write_shard(path, encoded, before_rename=write_log)
         return ShardResult(task.name, task.split, False, len(encoded), tuple(failures), seconds, size)
 
+
+class BuildWorker(ShardWorker):
+    """Builds wearable shards: bodies posed, assets retargeted onto them, RGB / XYZ tiles rendered.
+
+    out_dir: where the shards go; body_model: the selected body model; library: the asset library
+    (an :class:`~bagdata.assets.library.AssetLibrary`); retargeter: a factory
+    ``retargeter(body_model=...) -> Retargeter`` (``conf/assets/*``'s ``retargeter:``, a Hydra
+    ``_partial_``), called with ``body_model``; renderer: a :class:`~bagdata.render.RigRenderer`;
+    check_quality: signed-distance check of every retargeted asset; max_inside_fraction: with
+    ``check_quality``, an asset with more of its vertices inside the body fails its sample; digest:
+    see :class:`ShardWorker`.
+    """
+
+    def __init__(self, out_dir: str | Path, body_model, library, retargeter: Callable, renderer,
+                 check_quality: bool, max_inside_fraction: float, digest: str = "") -> None:
+        super().__init__(out_dir, digest)
+        if not callable(retargeter):
+            raise ValueError(f"worker.retargeter must be a factory retargeter(body_model=...) (a _partial_ "
+                             f"Retargeter config), got {retargeter!r}")
+        self.body_model = body_model
+        self.library = library
+        self.retargeter = retargeter(body_model=body_model)
+        self.renderer = renderer
+        self.check_quality = checks.as_bool(check_quality, "worker.check_quality")
+        self.max_inside_fraction = checks.as_float(max_inside_fraction, "worker.max_inside_fraction", lo=0.0, hi=1.0)
+        self.textures = TextureImages()  # asset textures, each file read once per worker
+        self.canonical = body_model.canonical_xyz().detach().cpu().numpy().astype(np.float64)
+        self.skin_faces = body_model.skin_faces.detach().cpu().numpy()
+
+    def close(self) -> None:
+        self.renderer.close()
+
     # -- samples -----------------------------------------------------------------------------
     def make_sample(self, plan: SamplePlan, seconds: dict) -> dict[str, bytes]:
         """One sample's encoded members (``__key__`` included); raises ``_SampleError`` naming the stage."""
         t0 = time.perf_counter()
         try:
-            body = self.body.forward_params([plan.body])
+            body = self.body_model.forward_params([plan.body])
         except Exception as e:  # noqa: BLE001 - any failure of one sample is logged and skipped
             raise _SampleError("body", f"{type(e).__name__}: {e}") from e
         verts = body.vertices[0].detach().cpu().numpy().astype(np.float64)
@@ -168,7 +201,7 @@ class BuildWorker:
             raise _SampleError("render", f"{type(e).__name__}: {e}") from e
         t3 = time.perf_counter()
         meta = S.SampleMeta(
-            key=plan.key, split=plan.split, body_model=self.body.name, shape_labels=tuple(self.body.shape_labels),
+            key=plan.key, split=plan.split, body_model=self.body_model.name, shape_labels=tuple(self.body_model.shape_labels),
             shape=tuple(plan.body.shape), arm_lambda=float(plan.body.arm_lambda), assets=tuple(refs),
             seeds={"sample": int(plan.seed), "index": int(plan.index), "body_index": int(plan.body_index)},
             resolution=self.renderer.resolution, cond_resolution=self.renderer.cond_resolution,

@@ -1,8 +1,9 @@
 """``bag-build task=objects``: the first training stage's data from any mesh collection.
 
 :class:`ObjectTask` is the job's *sample source* (``source`` in the composed config, built by
-``_target_``): it plans the shards from the collection its ``meshes`` source lists and makes the
-workers that render them. Everything else - resumable atomic shards, verification, array jobs,
+``_target_``): it plans the shards from the collection its ``meshes`` source lists;
+:class:`ObjectWorker` (``worker`` in the composed config, built by ``_target_`` in every worker
+process) renders them. Everything else - resumable atomic shards, verification, array jobs,
 local and Ray workers, the manifest and the previews - is the ``bag-build`` job's
 (:mod:`bagdata.build.job`).
 
@@ -23,12 +24,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from omegaconf import OmegaConf
 
 from bagdata import conventions as C
 from bagdata import shards as S
 from bagdata.build.plan import ShardTask, sample_seed, split_bodies
-from bagdata.build.worker import BuildWorker, _SampleError
+from bagdata.build.worker import ShardWorker, _SampleError
 from bagdata.objects.load import TEXTURE_MODES, ObjectSkip, load_object
 from bagdata.objects.normalize import DegenerateObject, place_object, surface_area
 from bagdata.objects.sample import ObjectMeta, encode_object_sample
@@ -84,39 +84,46 @@ def plan_objects(collection: ObjectCollection, num_samples: int, samples_per_obj
     return tasks
 
 
+def check_object_settings(fill: float, max_faces: int, max_file_mb: float | None, textures: str,
+                          texture_faces: int, key: str = "source") -> None:
+    """How objects are read and placed (:class:`ObjectTask`'s keys, its workers' arguments); a bad
+    value is a ``ValueError`` naming ``<key>.<name>``."""
+    if not 0.0 < float(fill) <= 1.0:
+        raise ValueError(f"{key}.fill must be in (0, 1], got {fill}")
+    for name, v in (("max_faces", max_faces), ("texture_faces", texture_faces)):
+        if int(v) < 1:
+            raise ValueError(f"{key}.{name} must be >= 1, got {v}")
+    if textures not in TEXTURE_MODES:
+        raise ValueError(f"{key}.textures must be one of {TEXTURE_MODES}, got {textures!r}")
+    if max_file_mb is not None and float(max_file_mb) <= 0:
+        raise ValueError(f"{key}.max_file_mb must be > 0 or null, got {max_file_mb}")
+
+
 class ObjectTask:
-    """The objects sample source of ``bag-build`` (``conf/task/objects.yaml``).
+    """The objects sample source of ``bag-build`` (``conf/task/objects.yaml``): plans the shards.
 
     meshes: a source with ``collect() -> ObjectCollection`` (:mod:`bagdata.objects.sources`,
-    :class:`bagdata.objects.demo.DemoSource`); fill: share of the window's side the largest side
-    of every object's bounding box is scaled to; random_yaw: turn every sample about +Y by a seeded
-    uniform angle; samples_per_object: samples (yaws) per object; max_faces: face budget of a file;
-    max_file_mb: larger files are not opened; textures: ``render`` (texture images drawn by the
-    renderer) or ``vertex`` (sampled at the vertices of the part subdivided up to about
-    ``texture_faces`` faces).
+    :class:`bagdata.objects.demo.DemoSource`); random_yaw: turn every sample about +Y by a seeded
+    uniform angle; samples_per_object: samples (yaws) per object. How the workers read and place
+    each object - fill: share of the window's side the largest side of every object's bounding box
+    is scaled to; max_faces: face budget of a file; max_file_mb: larger files are not opened;
+    textures: ``render`` (texture images drawn by the renderer) or ``vertex`` (sampled at the
+    vertices of the part subdivided up to about ``texture_faces`` faces) - are keys of this task
+    too (``source.fill``, ...; :class:`ObjectWorker` takes them from there) and are checked here,
+    before any worker starts.
     """
 
-    def __init__(self, meshes, fill: float = 0.9, random_yaw: bool = False, samples_per_object: int = 1,
-                 max_faces: int = 500_000, max_file_mb: float | None = 512.0, textures: str = "render",
-                 texture_faces: int = 20_000) -> None:
+    def __init__(self, meshes, fill: float, random_yaw: bool, samples_per_object: int, max_faces: int,
+                 max_file_mb: float | None, textures: str, texture_faces: int) -> None:
         if not hasattr(meshes, "collect"):
             raise ValueError(f"source.meshes must be a mesh source with collect() (meshes=folder|list|objaverse|demo), "
                              f"got {meshes!r}")
-        if not 0.0 < float(fill) <= 1.0:
-            raise ValueError(f"source.fill must be in (0, 1], got {fill}")
-        for name, v in (("samples_per_object", samples_per_object), ("max_faces", max_faces),
-                        ("texture_faces", texture_faces)):
-            if int(v) < 1:
-                raise ValueError(f"source.{name} must be >= 1, got {v}")
-        if textures not in TEXTURE_MODES:
-            raise ValueError(f"source.textures must be one of {TEXTURE_MODES}, got {textures!r}")
-        if max_file_mb is not None and float(max_file_mb) <= 0:
-            raise ValueError(f"source.max_file_mb must be > 0 or null, got {max_file_mb}")
+        if int(samples_per_object) < 1:
+            raise ValueError(f"source.samples_per_object must be >= 1, got {samples_per_object}")
+        check_object_settings(fill, max_faces, max_file_mb, textures, texture_faces)
         self.meshes = meshes
-        self.fill, self.random_yaw = float(fill), bool(random_yaw)
-        self.samples_per_object, self.max_faces = int(samples_per_object), int(max_faces)
-        self.max_file_bytes = None if max_file_mb is None else int(float(max_file_mb) * 2**20)
-        self.textures, self.texture_faces = textures, int(texture_faces)
+        self.random_yaw = bool(random_yaw)
+        self.samples_per_object = int(samples_per_object)
 
     def plan(self, cfg) -> tuple[list[ShardTask], ObjectCollection]:
         """The job's shard list and the collection it was planned from."""
@@ -125,43 +132,47 @@ class ObjectTask:
                              float(cfg.test_fraction), int(cfg.seed), self.random_yaw)
         return tasks, collection
 
-    def make_worker(self, cfg, library=None) -> "ObjectWorker":
-        """A worker for this process (``library``: the planned collection; unused, plans carry their files)."""
-        return ObjectWorker(cfg, self)
 
+class ObjectWorker(ShardWorker):
+    """Renders object shards (``worker:`` of ``conf/task/objects.yaml``): :meth:`ShardWorker.run_shard`
+    (skip, log, atomic write) with object samples.
 
-class ObjectWorker(BuildWorker):
-    """Renders object shards: :meth:`BuildWorker.run_shard` (skip, log, atomic write) with object samples."""
+    out_dir: where the shards go; renderer: a :class:`~bagdata.render.RigRenderer`; fill,
+    max_faces, max_file_mb, textures, texture_faces: as :class:`ObjectTask`'s; digest: see
+    :class:`~bagdata.build.worker.ShardWorker`. No body, assets or retargeter.
+    """
 
-    def __init__(self, cfg, task: ObjectTask) -> None:  # no body, assets or retargeter
-        cfg = OmegaConf.create(cfg) if isinstance(cfg, dict) else cfg
-        self.out_dir = Path(cfg.out_dir)
-        self.digest = str(cfg.get("content_digest") or "")  # set by the job (bagdata.build.record)
-        self.task = task
-        from hydra.utils import instantiate
-
-        self.renderer = instantiate(cfg.render)
+    def __init__(self, out_dir: str | Path, renderer, fill: float, max_faces: int, max_file_mb: float | None,
+                 textures: str, texture_faces: int, digest: str = "") -> None:
+        super().__init__(out_dir, digest)
+        check_object_settings(fill, max_faces, max_file_mb, textures, texture_faces, key="worker")
+        self.renderer = renderer
+        self.fill, self.max_faces, self.textures, self.texture_faces = float(fill), int(max_faces), textures, \
+            int(texture_faces)
+        self.max_file_bytes = None if max_file_mb is None else int(float(max_file_mb) * 2**20)
         self._loaded: tuple[str, object] | None = None  # (path, LoadedObject): an object's yaws are consecutive plans
+
+    def close(self) -> None:
+        self.renderer.close()
 
     def _load(self, path: str):
         """``load_object`` of ``path``, read once for the consecutive samples of one object (nothing mutates it)."""
         if self._loaded is None or self._loaded[0] != path:
-            task = self.task
             self._loaded = None
-            self._loaded = (path, load_object(path, task.max_faces, task.max_file_bytes, task.textures,
-                                              task.texture_faces))
+            self._loaded = (path, load_object(path, self.max_faces, self.max_file_bytes, self.textures,
+                                              self.texture_faces))
         return self._loaded[1]
 
     def make_sample(self, plan: ObjectPlan, seconds: dict) -> dict[str, bytes]:
         """One object sample's members (``__key__`` included); raises ``_SampleError`` with the skip reason."""
         t0 = time.perf_counter()
-        entry, task = plan.entry, self.task
+        entry = plan.entry
         try:
             obj = self._load(entry.path)
         except ObjectSkip as e:
             raise _SampleError(e.reason, e.message) from None
         try:
-            world, placement = place_object(obj.vertices, entry.up_axis, plan.yaw_deg, task.fill)
+            world, placement = place_object(obj.vertices, entry.up_axis, plan.yaw_deg, self.fill)
             pixel = 2.0 * C.RIG_HALF_EXTENT / self.renderer.resolution
             area = surface_area(world, obj.faces)
             if not area > 0.01 * pixel**2:

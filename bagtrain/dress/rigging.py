@@ -33,7 +33,8 @@ class RigResult:
 
 
 class Rigger:
-    """Binds layers to the body with ``retargeter`` (a Retargeter, or a factory taking ``body_model=``)."""
+    """Binds layers to the body with ``retargeter``: a factory ``retargeter(body_model=...) -> Retargeter``
+    (a Hydra ``_partial_``, ``conf/dress.yaml``'s ``rigging.retargeter``), called with each call's body model."""
 
     def __init__(self, retargeter):
         self.retargeter = retargeter
@@ -42,7 +43,7 @@ class Rigger:
                  category: str = "other", repose: BodyParams | None = None) -> RigResult:
         """layers: ``(name, vertices (V, 3), faces (F, 3))`` on ``body``, inner to outer."""
         t = time.perf_counter()
-        rt = self.retargeter if hasattr(self.retargeter, "bind") else self.retargeter(body_model=body_model)
+        rt = self.retargeter(body_model=body_model)
         if category not in CATEGORIES:
             raise ValueError(f"category {category!r}: expected one of {CATEGORIES}")
         target = body_model.forward_params([repose]) if repose is not None else None

@@ -22,3 +22,12 @@ source:
   max_file_mb: 512        # larger files are not opened (too_large); null: no limit
   textures: render        # render: texture images drawn by the renderer | vertex: sampled at the vertices
   texture_faces: 20000    # textures=vertex: parts subdivided up to ~this many faces before sampling
+worker:                   # built by _target_ in every worker process: reads, places and renders the objects
+  _target_: bagdata.objects.task.ObjectWorker
+  out_dir: ${out_dir}
+  renderer: ${render}
+  fill: ${source.fill}
+  max_faces: ${source.max_faces}
+  max_file_mb: ${source.max_file_mb}
+  textures: ${source.textures}
+  texture_faces: ${source.texture_faces}
