@@ -11,11 +11,11 @@ resolver:
   rounds: 2                  # proxy re-solves with raised margins where the driven visual mesh is still inside
   project_radius: 0.02       # the final projection moves neighbours within this radius too (Gaussian share)
   untangle_rounds: 8         # rounds undoing self-intersections the solve created (halve or 1-ring-average their displacement)
-  project_fields: [gaussian, smooth]  # neighbour moves of the final projection, tried in turn; the fewest crossings wins
+  project_fields: [outward, gaussian, smooth]  # neighbour moves of the final projection, tried in turn; the fewest crossings wins
   project_couple: 0.0        # smooth field: also link vertices closer than this that the mesh does not connect
   drive_smooth: 0.01         # smooth the proxy->visual displacement over about this length (0: off)
   drive_couple: 0.008        # ... linking vertices closer than this, so both sides of a thick shell (a hat brim) move as one
-  project_rounds: 8          # surface projection passes at most (stops once no surface sample is inside / under an inner layer)
+  project_rounds: 12         # surface projection passes at most (stops once no surface sample is inside / under an inner layer)
   samples_per_m2: 40000      # the solver's surface samples (area-weighted, at least min_per_face on every triangle)
   min_per_face: 4
   report_samples_per_m2: 100000  # the report's surface figures (laid out with other seeds than the solver's)
@@ -24,6 +24,9 @@ resolver:
   lift_gain: 0.5             # ... kept when it removes at least this share of the push needed
   lift_stop: 0.9             # ... stops once this share is gone (the solve deforms the cloth for the rest)
   max_area_change: 0.02      # a layer that cannot be cleared keeps the least-to-fix state within this area change (or its input)
+  outward_radius: 0.03       # "outside" for the surface constraint: body normals smoothed over this (a fringe on the nose moves forward)
+  outward_cloth_radius: 0.06 # ... then smoothed over the layer itself (a strand hanging into the mouth follows the strand on the face)
+  outward_slope: 3.0         # outward projection: a raise h fades over this times h (edges stretch about 1 / (2 slope^2) at most)
   proxy:
     _target_: bagdata.penetration.proxy.ProxyBuilder
     num_directions: 26       # 26 = cube faces, edges, corners; otherwise a Fibonacci sphere

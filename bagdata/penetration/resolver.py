@@ -26,8 +26,8 @@ from bagdata.penetration import xpbd
 from bagdata.penetration.metrics import intersecting_pairs, layer_relation
 from bagdata.penetration.proxy import ProxyBuilder
 from bagdata.penetration.smooth import smooth_displacement, smooth_field
-from bagdata.penetration.surface_penetration import (LayerSurfaceFigures, SurfaceFigures, SurfaceProbe, face_areas,
-                                         layer_surface_figures, surface_figures)
+from bagdata.penetration.surface_penetration import (LayerSurfaceFigures, OutwardField, SurfaceFigures, SurfaceProbe,
+                                                    face_areas, layer_surface_figures, surface_figures)
 from bagdata.penetration.untangle import untangle
 from bagdata.penetration.xpbd import XPBDSolver, layer_mesh, mesh_edges
 from bagdata.sdf import BodySDF, as_faces, as_points
@@ -156,7 +156,8 @@ class PenetrationResolver:
     pair_tolerance: how far (metres) an inner vertex may stick out of a covering outer layer in the report.
     untangle_rounds: rounds that undo new self-intersections of the visual mesh (0: none).
     project_fields: how the final projection moves the neighbours, tried in turn, the layer keeping
-        the result with the fewest self-intersections after untangling: ``gaussian`` (the Gaussian
+        the result with the fewest self-intersections after untangling: ``outward`` (a height field
+        along the smoothed outward directions, see ``outward_slope``), ``gaussian`` (the Gaussian
         share above) and/or ``smooth`` (a screened harmonic field fading over ``project_radius``,
         :func:`~bagdata.penetration.smooth.smooth_displacement`, so a coarse thick shell bends rather
         than folds); project_couple: metres, vertices closer than that move together in the smooth
@@ -176,6 +177,17 @@ class PenetrationResolver:
     max_area_change: a layer whose surface cannot be cleared keeps, of the projection, the driven
         proxy solve and its input, the state that leaves least to fix among those whose area changed
         by at most this (relative) and whose self-intersections did not grow (do no harm).
+    outward_radius: metres; > 0: the surface constraint judges "outside" by the body normals smoothed
+        over this radius (:class:`~bagdata.penetration.surface_penetration.OutwardField`), so a
+        fringe lying across the nose and the eye sockets moves forward, off the face, not sideways
+        off the nose's flank (0: the body normal at the vertices); outward_cloth_radius: metres, those
+        directions are then smoothed over the layer itself (a strand whose tip hangs into the mouth
+        takes the direction of the strand on the face).
+    outward_slope: the ``outward`` projection field (``project_fields``) moves the cloth as a height
+        field along those directions: the vertices that ask are raised by what they ask, the others
+        follow a screened harmonic field fading over ``outward_slope`` times the highest raise (at
+        least ``project_radius``), so a strand lifted 15 mm off the nose bends over about 45 mm
+        instead of folding (edges stretch by about ``1 / (2 outward_slope^2)`` at most).
     """
 
     def __init__(self, proxy: ProxyBuilder, solver: XPBDSolver, visual_margin: float = 0.0005,
@@ -184,11 +196,13 @@ class PenetrationResolver:
                  project_couple: float = 0.0, drive_smooth: float = 0.0, drive_couple: float = 0.0,
                  project_rounds: int = 8, samples_per_m2: float = 100_000.0, min_per_face: int = 4,
                  report_samples_per_m2: float = 100_000.0, seed: int = 0, lift_max: float = 0.05,
-                 lift_gain: float = 0.5, lift_stop: float = 0.9, max_area_change: float = 0.02) -> None:
+                 lift_gain: float = 0.5, lift_stop: float = 0.9, max_area_change: float = 0.02,
+                 outward_radius: float = 0.0, outward_cloth_radius: float = 0.06, outward_slope: float = 3.0) -> None:
         if not 0 < lift_gain <= lift_stop <= 1:
             raise ValueError(f"need 0 < lift_gain <= lift_stop <= 1, got {lift_gain}, {lift_stop}")
         non_negative = {"visual_margin": visual_margin, "pair_tolerance": pair_tolerance, "rounds": rounds, "lift_max": lift_max,
-                        "max_area_change": max_area_change,
+                        "max_area_change": max_area_change, "outward_radius": outward_radius,
+                        "outward_cloth_radius": outward_cloth_radius, "outward_slope": outward_slope,
                         "project_radius": project_radius, "untangle_rounds": untangle_rounds,
                         "project_couple": project_couple, "drive_smooth": drive_smooth, "drive_couple": drive_couple}
         for name, value in non_negative.items():
@@ -200,8 +214,10 @@ class PenetrationResolver:
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value}")
         project_fields = tuple(project_fields)
-        if not project_fields or any(m not in ("gaussian", "smooth") for m in project_fields):
-            raise ValueError(f"project_fields must be a non-empty list of 'gaussian' / 'smooth', got {project_fields}")
+        if not project_fields or any(m not in ("gaussian", "smooth", "outward") for m in project_fields):
+            raise ValueError(f"project_fields must be a non-empty list of 'gaussian' / 'smooth' / 'outward', got {project_fields}")
+        if "outward" in project_fields and not outward_radius > 0:
+            raise ValueError(f"project_fields 'outward' needs outward_radius > 0, got {outward_radius}")
         self.proxy = proxy
         self.solver = solver
         self.refine = refine
@@ -223,13 +239,22 @@ class PenetrationResolver:
         self.lift_gain = float(lift_gain)
         self.lift_stop = float(lift_stop)
         self.max_area_change = float(max_area_change)
+        self.outward_radius = float(outward_radius)
+        self.outward_cloth_radius = float(outward_cloth_radius)
+        self.outward_slope = float(outward_slope)
+
+    def outward(self, body: BodySDF) -> OutwardField | None:
+        """The smoothed outward field of ``body`` (``outward_radius``; None when 0)."""
+        return OutwardField(body, self.outward_radius) if self.outward_radius > 0 else None
 
     def probe(self, v: np.ndarray, f: np.ndarray, body: BodySDF,
-              inner: list[tuple[np.ndarray, np.ndarray]]) -> SurfaceProbe:
+              inner: list[tuple[np.ndarray, np.ndarray]], outward: OutwardField | None = None) -> SurfaceProbe:
         """The surface constraint of a layer ``v (V, 3)``, ``f (F, 3)`` over ``body`` and the solved
-        ``inner`` layers (:class:`~bagdata.penetration.surface_penetration.SurfaceProbe`)."""
+        ``inner`` layers (:class:`~bagdata.penetration.surface_penetration.SurfaceProbe`; ``outward``:
+        :meth:`outward` of the body, its directions smoothed over the layer; None: the local body normal)."""
+        dirs = None if outward is None else outward.on_cloth(v, f, self.outward_cloth_radius)
         return SurfaceProbe(f, v, body, self.visual_margin, inner, self.visual_margin, self.solver.layer_band,
-                            self.samples_per_m2, self.min_per_face, self.seed)
+                            self.samples_per_m2, self.min_per_face, self.seed, dirs)
 
     def resolve(self, body: BodySDF, layers: list[LayerInput]) -> OutfitResult:
         """Solve ``layers`` (ordered inner to outer) on ``body``."""
@@ -238,11 +263,12 @@ class PenetrationResolver:
         solved_meshes: list[wp.Mesh] = []  # solved visual meshes: what the next layers must stay outside of
         solved_visual: list[tuple[np.ndarray, np.ndarray]] = []  # solved visual vertices, faces
         out_v, out_f, reports = [], [], []
+        outward = self.outward(body)
         for layer in layers:
             v = as_points(layer.vertices, f"{layer.name} vertices")
             f = as_faces(layer.faces, v.shape[0], f"{layer.name} faces").astype(np.int64)
             t0 = time.perf_counter()
-            probe = self.probe(v, f, body, solved_visual)
+            probe = self.probe(v, f, body, solved_visual, outward)
             start, lift = self._lift(v, f, body, solved_visual)
             solves, driven, proxy_n = [], start, 0
             # the proxy solve moves the cloth where vertices are inside; a surface that only cuts in
@@ -272,16 +298,27 @@ class PenetrationResolver:
                     driven = ref.vertices
                     solves.append(ref)
             before_pairs = intersecting_pairs(v, f, self.solver.device)
+            # keep the projection that clears the surface within max_area_change with the fewest
+            # crossings: of the driven proxy solve first, then (where the proxy solve inflated the
+            # cloth, as a deep-sunk hair cap does) of the input itself
+            area0 = float(face_areas(v, f).sum())
             best = None
-            for mode in self.project_fields:  # keep the projection that leaves the fewest crossings
-                y, n_proj = self._project(driven, f, body, solved_visual, probe, mode)
-                y, y_pairs = self.untangle(start, y, f, body, solved_visual, before_pairs, probe)
-                clear = not (self._need(y, f, body, solved_visual, probe) > 0).any()
-                key = (not clear, y_pairs.shape[0])
-                if best is None or key < best[3]:
-                    best = (y, n_proj, y_pairs, key)
-                if n_proj == 0 or (clear and y_pairs.shape[0] <= before_pairs.shape[0]):
-                    break  # nothing projected (every field gives the same), or clear with no new crossing
+            for base in ([driven] if driven is start else [driven, start]):
+                for mode in self.project_fields:
+                    y, n_proj = self._project(base, f, body, solved_visual, probe, mode)
+                    y, y_pairs = self.untangle(start, y, f, body, solved_visual, before_pairs, probe)
+                    clear = not (self._need(y, f, body, solved_visual, probe) > 0).any()
+                    grown = abs(float(face_areas(y, f).sum()) / area0 - 1.0) if area0 > 0 else 0.0
+                    over = grown > self.max_area_change
+                    key = (not clear, over, grown if over else 0.0, y_pairs.shape[0], grown)
+                    if best is None or key < best[3]:
+                        best = (y, n_proj, y_pairs, key)
+                    if n_proj == 0:
+                        break  # nothing projected: every field gives the same
+                    if clear and grown <= self.max_area_change and y_pairs.shape[0] <= before_pairs.shape[0]:
+                        break  # clear, within the area bound, no new crossing
+                if not best[3][0] and not best[3][1] and best[2].shape[0] <= before_pairs.shape[0]:
+                    break
             final, projected, after_pairs, key = best
             if key[0]:  # not clear: do no harm, keep the projection only where it left less to fix
                 final, projected, after_pairs = self._least_harm(start, driven, best[:3], f, probe, before_pairs)
@@ -404,6 +441,8 @@ class PenetrationResolver:
         vertices had to be fixed."""
         from scipy.spatial import cKDTree
 
+        if mode == "outward":
+            return self._project_outward(x, f, body, inner, probe)
         x = x.copy()
         fixed = np.zeros(x.shape[0], dtype=bool)
         sigma = max(self.project_radius, 1e-9) / 2
@@ -434,6 +473,34 @@ class PenetrationResolver:
                 vec = smooth_displacement(x, f, todo, vec[todo], self.project_radius, self.project_couple)
             x += vec
         return x, int(fixed.sum())
+
+    def _project_outward(self, x: np.ndarray, f: np.ndarray, body: BodySDF,
+                         inner: list[tuple[np.ndarray, np.ndarray]], probe: SurfaceProbe):
+        """The ``outward`` field of :meth:`_project`: ``x (V, 3)`` moved as a height field ``h (V,)``
+        along the probe's smoothed outward directions; each pass raises the vertices that still ask
+        (:meth:`_need`) by what they ask, and the others follow by the screened harmonic field of
+        :func:`~bagdata.penetration.smooth.smooth_displacement` over ``outward_slope`` times the
+        highest raise (a vertex keeps the larger of its own raise and the field's). Returns the
+        positions and how many vertices asked."""
+        n = probe.outward
+        h = np.zeros(x.shape[0])
+        fixed = np.zeros(x.shape[0], dtype=bool)
+        y = x
+        for _ in range(self.project_rounds):
+            need = self._need(y, f, body, inner, probe)
+            todo = need > 0
+            if not todo.any():
+                break
+            fixed |= todo
+            h[todo] += need[todo]
+            up = np.flatnonzero(h > 0)
+            radius = max(self.project_radius, self.outward_slope * float(h.max()))
+            target = np.zeros((up.size, 3))
+            target[:, 0] = h[up]
+            couple = max(self.project_couple, 1e-4)  # unwelded seams (hair cards, UV splits) move as one
+            h = np.maximum(h, smooth_displacement(x, f, up, target, radius, couple)[:, 0])
+            y = x + h[:, None] * n
+        return y, int(fixed.sum())
 
     def untangle(self, v: np.ndarray, x: np.ndarray, f: np.ndarray, body: BodySDF,
                  inner: list[tuple[np.ndarray, np.ndarray]], before: np.ndarray,

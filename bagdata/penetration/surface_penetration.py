@@ -10,6 +10,8 @@ with all three vertices outside: vertex figures miss it, these do not. Metres, w
 - :func:`surface_figures`: :class:`SurfaceFigures` of a mesh against a body SDF.
 - :func:`layer_surface_figures`: :class:`LayerSurfaceFigures` of an inner layer against its covering
   outer layer (inner surface poking out through the outer one, along the body normal).
+- :class:`OutwardField`: the body's outward direction at a larger scale than its triangles (normals
+  smoothed over a radius), the way cloth lying over a nose, an eye socket or a brow is pushed.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from bagdata.geometry import face_areas  # (F,) triangle areas (m^2); importable from here too
+from bagdata.geometry import face_areas, vertex_normals  # face_areas: (F,) triangle areas (m^2); importable from here too
 from bagdata.penetration.metrics import _tris_cross, launch_pairs, layer_relation
 from bagdata.sdf import BodySDF, as_faces, as_points
 from bagdata.warp_mesh import warp_mesh
@@ -212,6 +214,54 @@ def layer_surface_figures(body: BodySDF, inner_vertices, inner_faces, outer_vert
                                num_samples=int(face.size), tolerance=float(tolerance), pairs=pairs)
 
 
+class OutwardField:
+    """The outward direction of ``body`` (:class:`~bagdata.sdf.BodySDF`) smoothed over about
+    ``radius`` metres: the area-weighted vertex normals diffused over the body surface (minimiser of
+    ``sum_edges |n_i - n_j|^2 / l_ij^2 + sum_i |n_i - n0_i|^2 / radius^2``, along the mesh, so the two
+    sides of a finger or an ear do not mix), renormalised. Small features (the nose, an eye socket,
+    a nostril) vanish from it: cloth crossing them moves the way the head faces, not sideways off
+    the feature's flank. Where the smoothed normals cancel (norm below ``min_norm``) the local
+    normal is kept."""
+
+    def __init__(self, body: BodySDF, radius: float = 0.03, min_norm: float = 0.3) -> None:
+        from bagdata.penetration.smooth import smooth_field
+
+        if not radius > 0:
+            raise ValueError(f"radius must be > 0, got {radius}")
+        self.body = body
+        self.radius = float(radius)
+        bv, bf = np.asarray(body.vertices, dtype=np.float64), np.asarray(body.faces, dtype=np.int64)
+        n0 = vertex_normals(bv, bf)
+        n = smooth_field(bv, bf, n0, np.zeros(bv.shape[0], dtype=bool), self.radius)
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        n = np.where(length > min_norm, n / np.maximum(length, 1e-12), n0)
+        fn = n[bf].sum(1)
+        self.face_normal = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)  # (F_body, 3)
+
+    def at(self, points: np.ndarray, face: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3) unit smoothed outward direction at the body point closest to ``points (N, 3)``
+        (``face``: the body faces of those closest points, when the caller has queried them)."""
+        if face is None:
+            face = self.body.query(points).face
+        face = np.asarray(face, dtype=np.int64)
+        return np.where((face >= 0)[:, None], self.face_normal[np.maximum(face, 0)], 0.0)
+
+    def on_cloth(self, vertices: np.ndarray, faces: np.ndarray, radius: float, couple: float = 1e-4) -> np.ndarray:
+        """(V, 3) unit outward directions for the cloth ``vertices (V, 3)``, ``faces (F, 3)``: the
+        field at each vertex, smoothed over the cloth itself by ``radius`` metres (vertices closer than
+        ``couple`` metres linked, so unwelded hair cards agree): a strand whose tip hangs into a
+        cavity that opens outside (the mouth) takes the direction of the strand lying on the face."""
+        from bagdata.penetration.smooth import smooth_field
+
+        v = as_points(vertices, "vertices")
+        f = as_faces(faces, v.shape[0]).astype(np.int64)
+        if not radius > 0:
+            raise ValueError(f"radius must be > 0, got {radius}")
+        n = smooth_field(v, f, self.at(v), np.zeros(v.shape[0], dtype=bool), radius, couple)
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        return np.where(length > 1e-9, n / np.maximum(length, 1e-12), 0.0)
+
+
 class SurfaceProbe:
     """How far (metres) each vertex of a mesh must move out for its *surface* to clear the body and
     the layers below: the solver's surface constraint (:class:`~bagdata.penetration.PenetrationResolver`).
@@ -223,6 +273,11 @@ class SurfaceProbe:
     satisfies it), each vertex taking the largest over its faces. A face crossing a body triangle
     (or an inner layer's) that no sample caught asks ``margin`` (``layer_margin``) of all its vertices.
 
+    A face asked to move goes along its own normal turned to the outside, "outside" judged by
+    ``outward`` ((V, 3) unit directions per vertex, e.g. :meth:`OutwardField.on_cloth`: the head's
+    direction over a fringe lying on the nose, not the nose's flank; None: the body normal at its
+    vertices); a face standing on edge to that direction (a hair card) moves along it.
+
     faces: (F, 3); rest: (V, 3) the positions the samples are laid out on (areas); body: the
     :class:`~bagdata.sdf.BodySDF`; inner: solved layers ``[(vertices, faces)]``. Demands are cached per
     face and recomputed only for faces whose vertices moved since the last call (cheap for the many
@@ -231,8 +286,12 @@ class SurfaceProbe:
 
     def __init__(self, faces, rest, body: BodySDF, margin: float, inner=(), layer_margin: float = 0.0,
                  band: float = 0.03, samples_per_m2: float = DEFAULT_SAMPLES_PER_M2,
-                 min_per_face: int = DEFAULT_MIN_PER_FACE, seed: int = 0) -> None:
+                 min_per_face: int = DEFAULT_MIN_PER_FACE, seed: int = 0,
+                 outward: np.ndarray | None = None) -> None:
         rest = as_points(rest, "rest vertices")
+        if outward is not None and np.shape(outward) != rest.shape:
+            raise ValueError(f"outward must have shape {rest.shape}, got {np.shape(outward)}")
+        self.outward = None if outward is None else np.asarray(outward, dtype=np.float64)
         self.faces = as_faces(faces, rest.shape[0]).astype(np.int64)
         self.num_vertices = rest.shape[0]
         self.body = body
@@ -245,7 +304,7 @@ class SurfaceProbe:
         self._body_set = TriangleSet(body.vertices, body.faces, body.device)
         self._inner_sets = [TriangleSet(lv, lf, body.device) for lv, lf in self.inner]
         self._vsdf = np.zeros(self.num_vertices)
-        self._vnormal = np.zeros((self.num_vertices, 3))
+        self._vnormal = np.zeros((self.num_vertices, 3))  # outward direction at each vertex
         self._vinner = [np.zeros(self.num_vertices) for _ in self.inner]
         self._x: np.ndarray | None = None
         self._req = np.zeros((self.faces.shape[0], 3))
@@ -289,7 +348,8 @@ class SurfaceProbe:
         reach = longest_edges(x, self.faces)
         vid = np.unique(self.faces[changed])  # the vertices that moved (and their face neighbours)
         q = self.body.query(x[vid])
-        self._vsdf[vid], self._vnormal[vid] = q.sdf, q.normal
+        self._vsdf[vid] = q.sdf
+        self._vnormal[vid] = q.normal if self.outward is None else self.outward[vid]
         near_body = changed & (self._vsdf[self.faces].min(1) <= reach + self.margin)
         near = near_body.copy()
         for k, (lv, lf) in enumerate(self.inner):
@@ -342,7 +402,12 @@ class SurfaceProbe:
             # through a coarse suit): the face moves along its normal past the highest vertex of that
             # triangle above it, plus the margin (and at least as far as its inside samples ask)
             f = ids[pairs[:, 0]]
-            high = _height_over(x[self.faces[f]], fnormal[f], ov[of[pairs[:, 1]]])
+            other = ov[of[pairs[:, 1]]]
+            high = _height_over(x[self.faces[f]], fnormal[f], other)
+            # the other triangle's vertices all below the face's plane cannot cross it: asking that
+            # much clears the pair where no vertex of it lies above the face (it crosses an edge)
+            plane = np.einsum("pkc,pc->pk", other - x[self.faces[f, 0]][:, None], fnormal[f]).max(1)
+            high = np.where(high > 0, high, np.minimum(plane, longest_edges(x, self.faces)[f]))
             lift = np.zeros(self.faces.shape[0])
             np.maximum.at(lift, f, np.maximum(high, 0.0) + max(m, 1e-4))
             hit_f = np.unique(f)
