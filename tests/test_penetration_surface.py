@@ -158,3 +158,87 @@ def test_outer_layer_rises_instead_of_inflating(sphere_body):
     assert abs(width[1] / width[0] - 1) < 0.02
     pair = out.pairs[0]
     assert pair.surface_before.area_outside_fraction > 0.5 and pair.surface_after.area_outside_fraction == 0
+
+
+def test_sheet_over_a_nose_moves_forward_off_the_face():
+    """A fringe over a nose: a coarse flat sheet in front of a head (a sphere with a narrow bump),
+    every vertex outside, the bump poking through its middle face. Solved with the outward field
+    it moves forward (along +z, the way the head faces), not sideways off the bump's flank, with a
+    small area change; oracles: winding numbers of dense points on the sheet (none inside the
+    head after) and the brute-force triangle-triangle test (crossings before)."""
+    from oracles import winding_numbers
+
+    from bagdata.penetration import LayerInput, PenetrationResolver, ProxyBuilder, XPBDSolver
+    from bagdata.penetration.surface_penetration import face_areas
+
+    r, bump, sigma, gap = 0.1, 0.015, 0.008, 0.003
+    head = trimesh.creation.icosphere(subdivisions=5, radius=1.0)
+    u = np.asarray(head.vertices)
+    angle = np.arccos(np.clip(u[:, 2], -1, 1))  # from +z, the face direction
+    hv = u * (r + bump * np.exp(-((r * angle) / sigma) ** 2))[:, None]
+    body = BodySDF(hv, head.faces)
+    g = np.linspace(-0.04, 0.04, 6)  # 16 mm spacing, no vertex on the bump's axis
+    gx, gy = np.meshgrid(g, g)
+    sv = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, r + gap)], 1)
+    k = np.arange(36).reshape(6, 6)
+    a, b, c, d = k[:-1, :-1].ravel(), k[:-1, 1:].ravel(), k[1:, 1:].ravel(), k[1:, :-1].ravel()
+    sf = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+
+    def dense(x, per=8):  # points on every face (winding numbers over 20k faces are slow)
+        bary = np.random.default_rng(0).dirichlet(np.ones(3), per)
+        return np.einsum("sk,fkc->fsc", bary, x[sf]).reshape(-1, 3)
+
+    assert (winding_numbers(sv, hv, head.faces) < 0.5).all()  # every vertex outside
+    assert (winding_numbers(dense(sv), hv, head.faces) > 0.5).any()  # the bump pokes through a face
+    resolver = PenetrationResolver(ProxyBuilder(target_edge=0.03, min_vertices=100), XPBDSolver(),
+                                   project_fields=("outward", "gaussian", "smooth"), outward_radius=0.03)
+    out = resolver.resolve(body, [LayerInput("fringe", sv, sf)])
+    x, rep = out.vertices[0], out.layers[0]
+    assert rep.surface_before.intersecting_pairs > 0
+    assert rep.converged and rep.surface_after.intersecting_pairs == 0 and rep.surface_after.max_depth == 0
+    assert (winding_numbers(dense(x), hv, head.faces) < 0.5).all()
+    # moved forward over the bump, not sideways: the sheet passes in front of the bump's apex
+    # (its height above the apex's xy, from the triangle holding it), its vertices barely slid
+    d = x - sv
+
+    def height_at_axis(y):
+        for t in y[sf]:
+            m = np.array([t[1, :2] - t[0, :2], t[2, :2] - t[0, :2]]).T
+            w1, w2 = np.linalg.solve(m, -t[0, :2])
+            if min(w1, w2, 1 - w1 - w2) >= -1e-9:
+                return t[0, 2] + w1 * (t[1, 2] - t[0, 2]) + w2 * (t[2, 2] - t[0, 2])
+        raise AssertionError("no sheet triangle over the bump's axis")
+
+    assert height_at_axis(sv) < r + bump <= height_at_axis(x)
+    assert d[:, 2].min() > -1e-6 and np.abs(d[:, :2]).max() < 0.25 * d[:, 2].max()
+    # the sheet tents over the bump (12 mm over 16 mm cells): its area grows a little, it does not inflate
+    assert 0 < face_areas(x, sf).sum() / face_areas(sv, sf).sum() - 1 < 0.08
+
+
+def test_outward_field_is_radial_on_a_sphere_and_ignores_a_small_bump():
+    """OutwardField oracle: on a sphere the smoothed outward direction is the radial one; on the
+    flank of a narrow bump (a nose) it stays near the head's direction (+z) where the local normal
+    tilts sideways; smoothed over a cloth sheet it stays a unit field."""
+    from bagdata.penetration.surface_penetration import OutwardField
+
+    s = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    u = np.asarray(s.vertices)
+    sphere = BodySDF(u * R, s.faces)
+    pts = np.random.default_rng(0).normal(size=(200, 3))
+    pts = pts / np.linalg.norm(pts, axis=1, keepdims=True) * (R + 0.01)
+    field = OutwardField(sphere, radius=0.03)
+    assert np.einsum("nc,nc->n", field.at(pts), pts / np.linalg.norm(pts, axis=1, keepdims=True)).min() > 0.999
+    angle = np.arccos(np.clip(u[:, 2], -1, 1))
+    bumped = BodySDF(u * (0.1 + 0.015 * np.exp(-((0.1 * angle) / 0.006) ** 2))[:, None], s.faces)
+    flank = np.array([[0.006, 0.0, 0.1 + 0.012]])  # beside the bump, 6 mm off its axis
+    local = bumped.query(flank).normal[0]
+    smooth = OutwardField(bumped, radius=0.03).at(flank)[0]
+    assert local[2] < 0.8 and smooth[2] > 0.95
+    g = np.linspace(-0.03, 0.03, 5)
+    gx, gy = np.meshgrid(g, g)
+    sv = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, 0.105)], 1)
+    k = np.arange(25).reshape(5, 5)
+    a, b, c, d = k[:-1, :-1].ravel(), k[:-1, 1:].ravel(), k[1:, 1:].ravel(), k[1:, :-1].ravel()
+    sf = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    n = OutwardField(bumped, radius=0.03).on_cloth(sv, sf, 0.06)
+    assert np.allclose(np.linalg.norm(n, axis=1), 1) and n[:, 2].min() > 0.9
