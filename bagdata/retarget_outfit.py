@@ -23,7 +23,7 @@ class OutfitItem:
     asset_id: str
     category: str
     z_depth: int
-    colour: np.ndarray
+    color: np.ndarray
     retargeted: RetargetedAsset
 
 
@@ -66,5 +66,5 @@ def retarget_outfit(retargeter: Retargeter, assets: list[Asset], bodies: BodyOut
     items = []
     for a in layer_order(assets):
         r = retargeter.retarget(retargeter.bind(a), bodies, index, quality=quality, sdf=sdf)
-        items.append(OutfitItem(asset_id=a.id, category=a.category, z_depth=a.z_depth, colour=a.colour, retargeted=r))
+        items.append(OutfitItem(asset_id=a.id, category=a.category, z_depth=a.z_depth, color=a.color, retargeted=r))
     return Outfit(items=tuple(items))

@@ -100,7 +100,7 @@ class SampleMeta:
     shape: tuple[float, ...]
     arm_lambda: float
     assets: tuple[AssetRef, ...]
-    seeds: dict  # {"sample": int, "colour": int, "augment": int}
+    seeds: dict  # {"sample": int, "index": int, "body_index": int}: the plan's seed and indices
     resolution: int
     cond_resolution: int
     rig: dict = field(default_factory=dict)

@@ -30,7 +30,7 @@ max_samples: null               # batch mode: the first N samples only
 write_all: false                # batch mode: also every sample's full outputs in out_dir/<key>/
 window_tolerance: 0.05          # metres the image's mask may lie off the body's front silhouette
 samples_per_m2: 20000           # surface samples for the inside-the-body figures
-colour:                         # colours from the views for meshes that come without (recon=hunyuan3d_mv, external)
+color:                          # colours from the views for meshes that come without (recon=hunyuan3d_mv, external)
   depth_tolerance: 0.02
   sharpness: 2.0
 surface:

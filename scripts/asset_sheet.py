@@ -26,11 +26,11 @@ REPO = Path(__file__).resolve().parents[1]
 BODY_GREY = np.array([0.78, 0.76, 0.74])
 
 
-def shaded_view(vertices: np.ndarray, faces: np.ndarray, face_colour: np.ndarray, view: int,
+def shaded_view(vertices: np.ndarray, faces: np.ndarray, face_color: np.ndarray, view: int,
                 resolution: int) -> np.ndarray:
     """One rig view of a coloured mesh, headlight-shaded on white.
 
-    vertices: (V, 3) metres, world frame; faces: (F, 3); face_colour: (F, 3) RGB in [0, 1].
+    vertices: (V, 3) metres, world frame; faces: (F, 3); face_color: (F, 3) RGB in [0, 1].
     Returns (resolution, resolution, 3) uint8.
     """
     from bagdata import conventions as C
@@ -44,7 +44,7 @@ def shaded_view(vertices: np.ndarray, faces: np.ndarray, face_colour: np.ndarray
     m = hits.mask
     lam = np.abs(fn[hits.face[m]] @ towards_camera)
     img = np.ones((resolution, resolution, 3)) * np.asarray(C.BACKGROUND_RGB)
-    img[m] = face_colour[hits.face[m]] * (0.35 + 0.65 * lam[:, None])
+    img[m] = face_color[hits.face[m]] * (0.35 + 0.65 * lam[:, None])
     return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
@@ -82,11 +82,11 @@ def main(argv: list[str] | None = None) -> None:
     for i, p in enumerate(params):
         outfit = retarget_outfit(retargeter, assets, bodies, i)
         verts, faces, owner = outfit.merged()
-        colours = np.stack([it.colour for it in outfit.items])[owner]
+        colors = np.stack([it.color for it in outfit.items])[owner]
         verts = np.concatenate([bodies.vertices[i].numpy(), verts])
         faces = np.concatenate([skin, faces + bodies.vertices.shape[1]])
-        colour = np.concatenate([np.tile(BODY_GREY, (len(skin), 1)), colours])
-        panels.append([shaded_view(verts, faces, colour, v, args.resolution) for v in (0, 2)])
+        color = np.concatenate([np.tile(BODY_GREY, (len(skin), 1)), colors])
+        panels.append([shaded_view(verts, faces, color, v, args.resolution) for v in (0, 2)])
         pheno = [f"{k[:3]} {v:.2f}" for k, v in zip(model.shape_labels, p.shape)]
         inside = max(it.retargeted.quality.inside_fraction for it in outfit.items)
         labels.append(f"{' '.join(pheno[:3])}\n{' '.join(pheno[3:])}\n"

@@ -23,20 +23,20 @@ from PIL import Image
 REPO = Path(__file__).resolve().parents[1]
 
 
-def generated_texture(colour: np.ndarray, size: int = 256, squares: int = 8) -> np.ndarray:
-    """(size, size, 3) uint8: a checker (``squares`` per side) of ``colour`` and its darker shade, tinted
+def generated_texture(color: np.ndarray, size: int = 256, squares: int = 8) -> np.ndarray:
+    """(size, size, 3) uint8: a checker (``squares`` per side) of ``color`` and its darker shade, tinted
     red along u and blue along v."""
     t = (np.arange(size) + 0.5) / size
     u, v = np.meshgrid(t, 1.0 - t)
     check = ((np.floor(u * squares) + np.floor(v * squares)) % 2)[..., None]
-    base = np.asarray(colour, dtype=np.float64)[None, None] * (0.55 + 0.45 * check)
+    base = np.asarray(color, dtype=np.float64)[None, None] * (0.55 + 0.45 * check)
     tint = np.stack([0.35 * u, np.zeros_like(u), 0.35 * v], -1)
     return np.round(np.clip(0.75 * base + tint, 0, 1) * 255).astype(np.uint8)
 
 
 def copy_with_textures(src: Path, dst: Path, names: list[str] | None) -> int:
     """Copy the assets (all, or those whose folder is in ``names``) with generated textures; returns the count."""
-    from bagdata.assets.makehuman import parse_mhclo, read_mhmat, thumbnail_colour
+    from bagdata.assets.makehuman import parse_mhclo, read_mhmat, thumbnail_color
 
     n = 0
     for mhclo in sorted(src.rglob("*.mhclo")):
@@ -46,13 +46,13 @@ def copy_with_textures(src: Path, dst: Path, names: list[str] | None) -> int:
         shutil.copytree(mhclo.parent, dst / rel, dirs_exist_ok=True)
         header, _ = parse_mhclo(mhclo)
         thumb = mhclo.with_suffix(".thumb")
-        colour = thumbnail_colour(thumb) if thumb.is_file() else None
-        colour = np.array([0.7, 0.6, 0.5]) if colour is None else colour
+        color = thumbnail_color(thumb) if thumb.is_file() else None
+        color = np.array([0.7, 0.6, 0.5]) if color is None else color
         if header["material"]:
             mhmat = dst / rel / header["material"]
             tex = read_mhmat(mhmat)["diffuseTexture"]
             if tex:
-                Image.fromarray(generated_texture(colour)).save(mhmat.parent / Path(tex).name)
+                Image.fromarray(generated_texture(color)).save(mhmat.parent / Path(tex).name)
         n += 1
     return n
 

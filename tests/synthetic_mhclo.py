@@ -151,6 +151,6 @@ SYNTHETIC_ASSETS = {
 
 def write_synthetic_library(root: Path) -> Path:
     """Write every :data:`SYNTHETIC_ASSETS` entry under ``root`` (``clothes/``, ``hair/``); returns ``root``."""
-    for name, (sub, group, select, off, tags, z, colour, tex, write_tex) in SYNTHETIC_ASSETS.items():
-        write_mhclo_asset(root / sub, name, group, select, off, tags, z, colour, tex, write_tex)
+    for name, (sub, group, select, off, tags, z, color, tex, write_tex) in SYNTHETIC_ASSETS.items():
+        write_mhclo_asset(root / sub, name, group, select, off, tags, z, color, tex, write_tex)
     return root

@@ -19,10 +19,10 @@ from conftest import compose
 RES = 256
 
 
-def _garment(path, w, h, colour, rgb_on=None):
-    """A w x h rectangle of ``colour`` with a transparent (or plain ``rgb_on``) margin of 5 px."""
+def _garment(path, w, h, color, rgb_on=None):
+    """A w x h rectangle of ``color`` with a transparent (or plain ``rgb_on``) margin of 5 px."""
     img = np.zeros((h + 10, w + 10, 4), np.uint8)
-    img[5:-5, 5:-5] = (*colour, 255)
+    img[5:-5, 5:-5] = (*color, 255)
     if rgb_on is not None:
         img[img[..., 3] == 0] = (*rgb_on, 255)
         img = img[..., :3]
@@ -68,8 +68,8 @@ def test_category_placement_follows_the_body_and_feeds_bag_dress(tmp_path, body_
     with torch.no_grad():
         verts = anny_body.forward_params([body]).vertices[0].numpy()
     lo, hi = verts[:, 1].min(), verts[:, 1].max()
-    for colour, category in (((30, 60, 200), "top"), ((90, 60, 30), "shoes")):
-        mask = (np.abs(rgba[..., :3].astype(int) - colour).max(-1) <= 3) & (rgba[..., 3] > 127)
+    for color, category in (((30, 60, 200), "top"), ((90, 60, 30), "shoes")):
+        mask = (np.abs(rgba[..., :3].astype(int) - color).max(-1) <= 3) & (rgba[..., 3] > 127)
         r0, r1, c0, c1 = _bbox(mask)
         (b, t), _, anchor = REGIONS[category]
         rows = C.project(np.array([[0.0, lo + t * (hi - lo), 0.0], [0.0, lo + b * (hi - lo), 0.0]]), 0, RES)[1]

@@ -60,7 +60,7 @@ def test_generated_makehuman_library(synthetic_makehuman_dir, anny_body):
     lib = instantiate(cfg.assets.library)
     assert sorted(lib.ids) == sorted(f"makehuman/{n}" for n in SYNTHETIC_ASSETS) and not lib.skipped
     assert [lib[f"makehuman/{n}"].category for n in ("synthvest", "synthcap", "synthbob")] == ["suit", "hat", "hair"]
-    np.testing.assert_allclose(lib["makehuman/synthcap"].colour, [0.1, 0.2, 0.7])
+    np.testing.assert_allclose(lib["makehuman/synthcap"].color, [0.1, 0.2, 0.7])
     cap = lib["makehuman/synthcap"]
     assert 1.55 < cap.vertices[:, 1].min() and cap.vertices[:, 1].max() < 1.9
     base = read_base_mesh() * 0.1
@@ -97,7 +97,7 @@ def test_makehuman_library(makehuman_dir):
     for a in lib:
         assert a.vertices.shape[0] == a.mhclo.ref_vertices.shape[0]
         assert a.faces.max() < a.num_vertices and np.isfinite(a.vertices).all()
-        assert ((a.colour >= 0) & (a.colour <= 1)).all()
+        assert ((a.color >= 0) & (a.color <= 1)).all()
         assert a.thumbnail is not None and a.thumbnail.is_file()
     # metres, on the ground: shoes touch y ~ 0, the fedora sits on the head (~1.6-1.9 m)
     assert lib["makehuman/shoes01"].vertices[:, 1].min() < 0.03
@@ -211,8 +211,8 @@ def test_builtin_garments(anny_body):
     # seeded colours: the same seed repeats them, another seed changes them
     again = instantiate(cfg.assets.library.builtin, body_model=anny_body).build()
     other = instantiate(cfg.assets.library.builtin, body_model=anny_body, seed=1).build()
-    assert all(np.array_equal(a.colour, b.colour) for a, b in zip(assets, again))
-    assert not all(np.array_equal(a.colour, b.colour) for a, b in zip(assets, other))
+    assert all(np.array_equal(a.color, b.color) for a, b in zip(assets, again))
+    assert not all(np.array_equal(a.color, b.color) for a, b in zip(assets, other))
 
 
 def test_asset_configs_instantiate(synthetic_makehuman_dir, tmp_path):

@@ -98,8 +98,8 @@ def test_dressed_scene_has_body_and_asset_and_no_surface_inside_the_body(oracle_
     assert np.median(d) < 0.02
     views = np.asarray(Image.open(trimesh.util.wrap_as_stream(sample["rgb.png"])).convert("RGBA")) / 255.0
     shirt = np.median(views[views[..., 3] > 0.99, :3], axis=0)
-    colours = asset.visual.vertex_colors[:, :3] / 255.0
-    assert np.abs(np.median(colours, axis=0) - shirt).max() < 0.15
+    colors = asset.visual.vertex_colors[:, :3] / 255.0
+    assert np.abs(np.median(colors, axis=0) - shirt).max() < 0.15
 
 
 def test_reposed_asset_follows_the_body(oracle_run):

@@ -135,7 +135,7 @@ def test_object_build_skips_bad_files_and_decodes_with_stock_webdataset(object_b
     assert w_left == pytest.approx(0.4 * FILL * RES, abs=2)
 
 
-def test_textures_and_vertex_colours_are_kept(object_build):
+def test_textures_and_vertex_colors_are_kept(object_build):
     out, _ = object_build
     samples = {s["meta.json"]["object_id"]: s for s in
                wds.WebDataset([str(p) for p in sorted(out.glob("train-*.tar"))], shardshuffle=False).decode("rgba8")}

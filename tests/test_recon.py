@@ -19,7 +19,7 @@ from bagdata.recon.visual_hull import body_depth_range, carve, round_cross_secti
 from conftest import compose
 
 LIFT = np.array([0.0, 0.85, 0.0])  # raw MakeHuman .obj (decimetres, origin near the hips) -> soles near y = 0
-VIEW_COLOURS = np.array([[0.9, 0.1, 0.1], [0.1, 0.8, 0.1], [0.1, 0.1, 0.9], [0.8, 0.8, 0.1]])
+VIEW_COLORS = np.array([[0.9, 0.1, 0.1], [0.1, 0.8, 0.1], [0.1, 0.1, 0.9], [0.8, 0.8, 0.1]])
 
 
 def _garment(makehuman_dir, name):
@@ -27,12 +27,12 @@ def _garment(makehuman_dir, name):
     return np.asarray(mesh.vertices) * 0.1 + LIFT, np.asarray(mesh.faces)
 
 
-def _views(vertices, faces, res, colours=VIEW_COLOURS):
+def _views(vertices, faces, res, colors=VIEW_COLORS):
     """RGBA views of a mesh with the rig: alpha = exact coverage, one flat colour per view, white outside."""
     views = np.ones((4, res, res, 4), dtype=np.float32)
     views[..., 3] = coverage_masks(vertices, faces, res, supersample=1)
     for v in range(4):
-        views[v, views[v, ..., 3] > 0, :3] = colours[v]
+        views[v, views[v, ..., 3] > 0, :3] = colors[v]
     return views
 
 
@@ -111,7 +111,7 @@ def test_the_body_gives_an_arm_its_own_depth():
         == pytest.approx(0.7, abs=2 * step)  # the torso's width and the arm's length stay
 
 
-def test_visual_hull_of_a_box_is_the_box_with_view_colours():
+def test_visual_hull_of_a_box_is_the_box_with_view_colors():
     box = trimesh.creation.box(extents=(0.6, 1.0, 0.4))
     box.apply_translation((0.1, 0.9, -0.05))
     hull = VisualHull(grid_resolution=96, smooth_iterations=0).reconstruct(_views(box.vertices, box.faces, 96))
@@ -122,7 +122,7 @@ def test_visual_hull_of_a_box_is_the_box_with_view_colours():
     for v in range(4):  # vertices facing a camera squarely take that view's colour
         facing = normals @ C.view_rotation(v)[2] > 0.95
         assert facing.sum() > 10
-        assert np.allclose(hull.colors[facing], VIEW_COLOURS[v], atol=0.05)
+        assert np.allclose(hull.colors[facing], VIEW_COLORS[v], atol=0.05)
 
 
 def test_visual_hull_reproduces_garment_silhouettes(makehuman_dir):
@@ -180,7 +180,7 @@ def test_hunyuan_adapter_with_stand_in_pipeline(makehuman_dir):
         assert img.mode == "RGBA" and arr.shape == (256, 256, 4)
         assert (arr[arr[..., 3] == 0, :3] == 255).all()  # white background
         inside = arr[..., 3] == 255
-        assert np.allclose(arr[inside, :3] / 255, VIEW_COLOURS[C.view_index(name)], atol=1 / 255)
+        assert np.allclose(arr[inside, :3] / 255, VIEW_COLORS[C.view_index(name)], atol=1 / 255)
     assert not mesh.aligned and np.abs(mesh.vertices).max() <= 1.01
     placed, fit = align_to_views(mesh, views, instantiate(cfg.fitter))
     assert placed.aligned and min(fit.view_iou) > 0.97

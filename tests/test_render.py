@@ -106,7 +106,7 @@ def test_rgb_alpha_depth_and_background(renderer, posed):
     np.testing.assert_allclose(orthographic_depth(np.zeros((2, 2)), 1.0, 5.0), 0.0)
 
 
-def test_render_sample_tiles_cond_and_seeded_colours(renderer, posed, anny_body):
+def test_render_sample_tiles_cond_and_seeded_colors(renderer, posed, anny_body):
     verts, faces, canon = posed
     # an asset: a 1 cm offset shell of the torso (body faces whose canonical height is mid-body)
     mid = (canon[faces].mean(1)[:, 1] > 0.55) & (canon[faces].mean(1)[:, 1] < 0.75)

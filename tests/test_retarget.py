@@ -227,7 +227,7 @@ def test_bad_targets(anny_body, retargeter, synthetic):
     with pytest.raises(ValueError, match="index 3 outside"):
         retargeter.retarget(b, out, 3)
     wrong = Asset(id="generic/x", category="top", z_depth=1, vertices=np.zeros((3, 3)), faces=np.array([[0, 1, 2]]),
-                  colour=np.ones(3), source="x.ply", body=BodyParams("smplx", (0.0,), 1.0))
+                  color=np.ones(3), source="x.ply", body=BodyParams("smplx", (0.0,), 1.0))
     with pytest.raises(AssetError, match="smplx"):
         retargeter.bind(wrong)
 

@@ -24,11 +24,11 @@ def library(synthetic_makehuman_dir):
     return load_library(makehuman_dir=synthetic_makehuman_dir)
 
 
-def test_mhmat_texture_found_or_colour_rules(library, synthetic_makehuman_dir):
+def test_mhmat_texture_found_or_color_rules(library, synthetic_makehuman_dir):
     vest, bob, cap = (library[f"makehuman/{n}"] for n in ("synthvest", "synthbob", "synthcap"))
     assert vest.texture is not None and vest.texture.path.name == "synthvest_diffuse.png"
     assert vest.texture.face_uvs.shape == vest.faces.shape and len(vest.texture.uvs) > vest.num_vertices  # a seam
-    assert bob.texture is None and np.allclose(bob.colour, [0.35, 0.2, 0.1])  # named texture missing: colour
+    assert bob.texture is None and np.allclose(bob.color, [0.35, 0.2, 0.1])  # named texture missing: colour
     assert cap.texture is None  # no texture named
     v, f, uv, src = split_seams(vest.vertices, vest.faces, vest.texture.uvs, vest.texture.face_uvs)
     assert np.array_equal(v, vest.vertices[src]) and np.array_equal(v[f], vest.vertices[vest.faces])
@@ -109,4 +109,4 @@ def test_generic_mesh_material_texture(tmp_path):
     (tmp_path / "boxtop.json").write_text(json.dumps({"body": body.to_dict(), "category": "top",
                                                       "texture": "blue.png"}))
     blue = load_generic_asset(tmp_path / "boxtop.obj")
-    assert (blue.texture.image[..., :3] == PRIMARIES[2]).all() and np.allclose(blue.colour, [0, 0, 1])
+    assert (blue.texture.image[..., :3] == PRIMARIES[2]).all() and np.allclose(blue.color, [0, 0, 1])

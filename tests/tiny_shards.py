@@ -16,12 +16,12 @@ def tiny_sample(i: int, resolution: int, split: str = "train") -> S.Sample:
     r = resolution
     yy, xx = np.mgrid[0:r, 0:r] + 0.5
     views_rgb, views_xyz = [], []
-    colour = rng.integers(0, 256, 3)
+    color = rng.integers(0, 256, 3)
     for v in range(4):
         cx, cy, rad = r * (0.3 + 0.4 * rng.random()), r * (0.3 + 0.4 * rng.random()), r * (0.15 + 0.2 * rng.random())
         inside = (xx - cx) ** 2 + (yy - cy) ** 2 < rad**2
         rgba = np.zeros((r, r, 4), np.uint8)
-        rgba[inside, :3] = colour
+        rgba[inside, :3] = color
         rgba[inside, 3] = 255
         views_rgb.append(rgba)
         xyz = np.zeros((r, r, 4), np.float32)

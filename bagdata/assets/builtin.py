@@ -115,11 +115,11 @@ class BuiltinGarments:
         verts, faces = check_mesh(base_mesh_world(base[used] + offsets_dm, base), remap[faces],
                                   f"built-in garment {spec.name!r}")
         return Asset(id=f"builtin/{spec.name}", category=spec.category, z_depth=spec.z_depth, vertices=verts,
-                     faces=faces, colour=seeded_colour(self.seed, spec.name), source=f"builtin:{spec.name}",
+                     faces=faces, color=seeded_color(self.seed, spec.name), source=f"builtin:{spec.name}",
                      body=None, mhclo=binding, thumbnail=None, tags=("builtin", spec.shell))
 
 
-def seeded_colour(seed: int, name: str) -> np.ndarray:
+def seeded_color(seed: int, name: str) -> np.ndarray:
     """A garment colour ``(3,)`` RGB in [0, 1], fixed by ``seed`` and ``name``."""
     rng = np.random.default_rng([int(seed), zlib.crc32(name.encode())])
     h, s, v = rng.uniform(0.0, 1.0), rng.uniform(0.35, 0.8), rng.uniform(0.35, 0.9)

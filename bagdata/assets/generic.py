@@ -8,13 +8,13 @@ body, :class:`bagdata.retarget.Retargeter`)::
       "body": {"model": "anny", "shape": [0.5, 0.5, 0.5, 0.5, 0.5, 0.5], "arm_lambda": 1.0},
       "category": "top",          # one of bagdata.assets.types.CATEGORIES
       "z_depth": 30,              # layer depth, optional (default 30)
-      "colour": [0.8, 0.2, 0.2],  # RGB in [0, 1], optional (default: the mesh's mean vertex colour, else grey)
+      "color": [0.8, 0.2, 0.2],   # RGB in [0, 1], optional (default: the mesh's mean vertex color, else grey)
       "units": "m",               # "m" (default), "dm", "cm" or "mm"; the mesh is in world axes
       "texture": "shirt.png"      # optional: a diffuse texture through the mesh's UVs (relative to the sidecar)
     }
 
 Textures: the sidecar's ``texture``, else the texture of the mesh's own material (an OBJ's ``.mtl``
-``map_Kd`` file, a GLB's base-colour image), is used where the mesh has UVs; otherwise the colour.
+``map_Kd`` file, a GLB's base-colour image), is used where the mesh has UVs; otherwise the color.
 
 An asset made on an SMPL-X body names that body's parameters and, optionally, its model file (absolute,
 or relative to the sidecar); without a file the selected SMPL-X model is taken as the source::
@@ -82,20 +82,22 @@ def load_generic_asset(mesh_path: str | Path) -> Asset:
         raise AssetError(f"{mesh_path}: cannot read mesh ({type(e).__name__}: {e})") from None
     verts, faces = check_mesh(np.asarray(mesh.vertices) * UNITS[units], np.asarray(mesh.faces), str(mesh_path))
     texture = _texture(mesh, faces, side, meta.get("texture"))
-    colour = meta.get("colour")
-    if colour is None and texture is not None:
+    if "colour" in meta:  # the spelling of sidecars before the key was named like trimesh's and pyrender's
+        raise AssetError(f"{side}: the sidecar key is spelled \"color\", not \"colour\" (rename it)")
+    color = meta.get("color")
+    if color is None and texture is not None:
         from bagdata.assets.texture import sample_texture
 
-        colour = sample_texture(texture.image, texture.uvs).mean(0) / 255.0
-    if colour is None:
+        color = sample_texture(texture.image, texture.uvs).mean(0) / 255.0
+    if color is None:
         vc = getattr(mesh.visual, "vertex_colors", None) if getattr(mesh.visual, "kind", None) == "vertex" else None
-        colour = (np.asarray(vc)[:, :3].mean(0) / 255.0) if vc is not None and len(vc) else (0.6, 0.6, 0.6)
+        color = (np.asarray(vc)[:, :3].mean(0) / 255.0) if vc is not None and len(vc) else (0.6, 0.6, 0.6)
     try:
-        colour = np.clip(np.asarray(colour, dtype=np.float64).reshape(3), 0.0, 1.0)
+        color = np.clip(np.asarray(color, dtype=np.float64).reshape(3), 0.0, 1.0)
     except (TypeError, ValueError):
-        raise AssetError(f"{side}: colour must be 3 numbers (RGB in [0, 1]), got {meta.get('colour')!r}") from None
+        raise AssetError(f"{side}: color must be 3 numbers (RGB in [0, 1]), got {meta.get('color')!r}") from None
     return Asset(id=f"generic/{mesh_path.stem}", category=category, z_depth=int(meta.get("z_depth", DEFAULT_Z_DEPTH)),
-                 vertices=verts, faces=faces, colour=colour, source=str(mesh_path), body=params, mhclo=None,
+                 vertices=verts, faces=faces, color=color, source=str(mesh_path), body=params, mhclo=None,
                  thumbnail=None, tags=tuple(meta.get("tags", ())),
                  body_model_file=None if model_file is None else model_file.resolve(), texture=texture)
 
@@ -128,7 +130,7 @@ def _texture(mesh, faces: np.ndarray, side: Path, named: str | None) -> AssetTex
 
 
 def write_generic_asset(mesh_path: str | Path, vertices: np.ndarray, faces: np.ndarray, body: BodyParams,
-                        category: str, z_depth: int = DEFAULT_Z_DEPTH, colour=None,
+                        category: str, z_depth: int = DEFAULT_Z_DEPTH, color=None,
                         model_file: str | Path | None = None) -> Path:
     """Write a mesh (metres, world frame) and its sidecar; returns the mesh path.
     model_file: the source body's model file to name in the sidecar (SMPL-X), or None."""
@@ -140,7 +142,7 @@ def write_generic_asset(mesh_path: str | Path, vertices: np.ndarray, faces: np.n
     meta = {"body": body.to_dict(), "category": category, "z_depth": int(z_depth), "units": "m"}
     if model_file is not None:
         meta["body"]["model_file"] = str(model_file)
-    if colour is not None:
-        meta["colour"] = [float(c) for c in colour]
+    if color is not None:
+        meta["color"] = [float(c) for c in color]
     sidecar_path(mesh_path).write_text(json.dumps(meta, indent=2))
     return mesh_path

@@ -272,7 +272,7 @@ def mhclo_vertices(binding: MhcloBinding, base_dm: np.ndarray) -> np.ndarray:
     return anchor + binding.offsets * mhclo_scale(binding, base_dm)
 
 
-def read_mhmat_colour(path: str | Path) -> np.ndarray | None:
+def read_mhmat_color(path: str | Path) -> np.ndarray | None:
     """The ``diffuseColor`` of a ``.mhmat`` as ``(3,)`` RGB in [0, 1], or ``None`` if absent."""
     return read_mhmat(path)["diffuseColor"]
 
@@ -300,7 +300,7 @@ def read_mhmat(path: str | Path) -> dict:
     return out
 
 
-def thumbnail_colour(path: str | Path) -> np.ndarray | None:
+def thumbnail_color(path: str | Path) -> np.ndarray | None:
     """Mean RGB ``(3,)`` in [0, 1] of the opaque pixels of a ``.thumb`` (a PNG), or ``None``."""
     from PIL import Image
 
@@ -345,11 +345,11 @@ def load_makehuman_asset(mhclo_path: str | Path, base_dm: np.ndarray, folder_kin
                          f"{obj_verts.shape[0]} vertices")
     verts = base_mesh_world(mhclo_vertices(binding, base_dm), base_dm)
     verts, faces = check_mesh(verts, faces, str(obj_path))
-    colour, texture = None, None
+    color, texture = None, None
     if header["material"]:
         mhmat = mhclo_path.parent / header["material"]
         material = read_mhmat(mhmat)
-        colour = material["diffuseColor"]
+        color = material["diffuseColor"]
         tex_file = find_texture(material["diffuseTexture"], (mhmat.parent, mhclo_path.parent))
         if tex_file is not None and len(uvs) and len(face_uvs) == len(faces) and (face_uvs >= 0).all() \
                 and face_uvs.max() < len(uvs):
@@ -357,12 +357,12 @@ def load_makehuman_asset(mhclo_path: str | Path, base_dm: np.ndarray, folder_kin
         elif material["diffuseTexture"]:
             logger.debug("%s: texture %s not found or no UVs: colour rules", mhclo_path, material["diffuseTexture"])
     thumb = mhclo_path.with_suffix(".thumb")
-    if colour is None or np.allclose(colour, colour.mean(), atol=0.05):  # white/grey: textured asset
-        colour = thumbnail_colour(thumb) if thumb.is_file() else colour
-    if colour is None:
-        colour = np.array([0.6, 0.6, 0.6])
+    if color is None or np.allclose(color, color.mean(), atol=0.05):  # white/grey: textured asset
+        color = thumbnail_color(thumb) if thumb.is_file() else color
+    if color is None:
+        color = np.array([0.6, 0.6, 0.6])
     return Asset(id=f"makehuman/{header['name']}", category=category_of(header["tags"], folder_kind),
-                 z_depth=header["z_depth"], vertices=verts, faces=faces, colour=np.asarray(colour, dtype=np.float64),
+                 z_depth=header["z_depth"], vertices=verts, faces=faces, color=np.asarray(color, dtype=np.float64),
                  source=str(mhclo_path), body=None, mhclo=binding,
                  thumbnail=thumb if thumb.is_file() else None, tags=header["tags"], texture=texture)
 

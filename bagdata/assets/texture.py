@@ -108,6 +108,6 @@ def render_mesh_of(asset, vertices: np.ndarray, faces: np.ndarray, images: Textu
     from bagdata.render.types import RenderMesh
 
     if asset.texture is None:
-        return RenderMesh(vertices, faces, tuple(float(c) for c in asset.colour))
+        return RenderMesh(vertices, faces, tuple(float(c) for c in asset.color))
     v, f, uv, _ = split_seams(vertices, faces, asset.texture.uvs, asset.texture.face_uvs)
     return RenderMesh(v, f, (1.0, 1.0, 1.0), None, uv, images(asset.texture))

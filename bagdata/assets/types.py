@@ -52,7 +52,7 @@ class Asset:
     z_depth: layer depth (MakeHuman's ``z_depth``): larger is worn further out.
     vertices: (N, 3) float64, metres, world frame, on the source body (rest pose for MakeHuman).
     faces: (F, 3) int64 triangles.
-    colour: (3,) float64 RGB in [0, 1].
+    color: (3,) float64 RGB in [0, 1].
     source: where it came from (a file path or ``"builtin:<name>"``).
     body: the source body (model, shape, arm pose) for closest-surface binding; ``None`` for a
         MakeHuman asset, whose source is the hm08 base mesh and whose binding is :attr:`mhclo`.
@@ -62,7 +62,7 @@ class Asset:
     thumbnail: path of a preview image (MakeHuman ``.thumb``, a 128x128 RGBA PNG), or ``None``.
     tags: free-form tags from the source.
     texture: the diffuse texture and UVs (:class:`AssetTexture`) where the material names an existing
-        image, else ``None`` (rendered in :attr:`colour`).
+        image, else ``None`` (rendered in :attr:`color`).
     """
 
     id: str
@@ -70,7 +70,7 @@ class Asset:
     z_depth: int
     vertices: np.ndarray
     faces: np.ndarray
-    colour: np.ndarray
+    color: np.ndarray
     source: str
     body: BodyParams | None = None
     mhclo: MhcloBinding | None = None

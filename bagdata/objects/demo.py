@@ -60,9 +60,9 @@ def _sphere_colors(src: Path) -> bytes:
 
     mesh = trimesh.load(src / "sphere.ply", process=False)
     rgb = np.round((mesh.vertex_normals * 0.5 + 0.5) * 255).astype(np.uint8)
-    coloured = trimesh.Trimesh(mesh.vertices, mesh.faces, vertex_colors=np.c_[rgb, np.full(len(rgb), 255, np.uint8)],
+    colored = trimesh.Trimesh(mesh.vertices, mesh.faces, vertex_colors=np.c_[rgb, np.full(len(rgb), 255, np.uint8)],
                                process=False)
-    return coloured.export(file_type="ply", encoding="binary")
+    return colored.export(file_type="ply", encoding="binary")
 
 
 def write_demo_collection(folder: str | Path) -> Path:

@@ -80,7 +80,7 @@ class LoadedObject:
         return [RenderMesh(w[p.start:p.stop], p.faces, p.color, p.vertex_colors, p.uvs, p.texture) for p in self.parts]
 
 
-def _material_colour(material) -> tuple[float, float, float]:
+def _material_color(material) -> tuple[float, float, float]:
     """The diffuse factor of a trimesh material (PBR baseColorFactor or simple diffuse), white if none."""
     for name in ("baseColorFactor", "diffuse"):
         c = getattr(material, name, None)
@@ -96,7 +96,7 @@ def _texture_image(material):
 
 
 def _part(mesh, textures: str, texture_faces: int, max_faces: int):
-    """(mesh, colour, vertex colours, uvs, texture, textured, coloured) of one trimesh part."""
+    """(mesh, color, vertex colors, uvs, texture, textured, colored) of one trimesh part."""
     vis = mesh.visual
     kind = getattr(vis, "kind", None)
     if kind == "texture":
@@ -107,7 +107,7 @@ def _part(mesh, textures: str, texture_faces: int, max_faces: int):
             if textures == "render":
                 uvs = np.asarray(uv, dtype=np.float64)
                 if np.isfinite(uvs).all():
-                    return (mesh, _material_colour(material), None, uvs, image_array(image, MAX_TEXTURE_SIZE),
+                    return (mesh, _material_color(material), None, uvs, image_array(image, MAX_TEXTURE_SIZE),
                             True, False)
             while len(mesh.faces) * 4 <= min(texture_faces, max_faces):
                 mesh = mesh.subdivide()  # carries the UVs: more texels reach the vertices
@@ -156,14 +156,14 @@ def load_object(path: str | Path, max_faces: int, max_file_bytes: int | None = N
     verts, faces, parts, plain, textured, colored, offset = [], [], [], [], False, False, 0
     try:
         for m in meshes:
-            m, colour, vc, uvs, tex, t, k = _part(m, textures, texture_faces, max_faces)
+            m, color, vc, uvs, tex, t, k = _part(m, textures, texture_faces, max_faces)
             v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
             textured |= t
             colored |= k
             if tex is not None:
-                parts.append(ObjectPart(offset, offset + len(v), f, colour, None, uvs, tex))
+                parts.append(ObjectPart(offset, offset + len(v), f, color, None, uvs, tex))
             else:  # untextured parts are drawn as one mesh, their colours per vertex
-                c = np.asarray(colour) * (np.ones((len(v), 3)) if vc is None else np.clip(vc, 0.0, 1.0))
+                c = np.asarray(color) * (np.ones((len(v), 3)) if vc is None else np.clip(vc, 0.0, 1.0))
                 plain.append((offset, f, c))
             verts.append(v)
             faces.append(f + offset)

@@ -194,7 +194,7 @@ def occupancy_to_mesh(occ: np.ndarray, min_component_fraction: float, sigma: flo
     return mesh
 
 
-def vertex_colours(mesh: trimesh.Trimesh, views: np.ndarray, depth_tolerance: float, sharpness: float) -> np.ndarray:
+def vertex_colors(mesh: trimesh.Trimesh, views: np.ndarray, depth_tolerance: float, sharpness: float) -> np.ndarray:
     """Colour each vertex from the views that see it.
 
     views: (4, H, H, 4) float RGBA; depth_tolerance: metres a vertex may lie behind the first
@@ -205,7 +205,7 @@ def vertex_colours(mesh: trimesh.Trimesh, views: np.ndarray, depth_tolerance: fl
     res = views.shape[1]
     v, n = mesh.vertices, mesh.vertex_normals
     weights = np.zeros((4, len(v)))
-    colours = np.zeros((4, len(v), 3))
+    colors = np.zeros((4, len(v), 3))
     facing = np.zeros((4, len(v)))
     for view in range(4):
         col, row, depth = C.project(v, view, res)
@@ -219,12 +219,12 @@ def vertex_colours(mesh: trimesh.Trimesh, views: np.ndarray, depth_tolerance: fl
         facing[view] = n @ C.view_rotation(view)[2]
         covered = views[view][ri, ci, 3] > 0.5  # a boundary vertex may fall on a background pixel
         weights[view] = visible * covered * np.clip(facing[view], 0.0, None) ** sharpness
-        colours[view] = views[view][ri, ci, :3]
+        colors[view] = views[view][ri, ci, :3]
     total = weights.sum(0)
-    out = np.einsum("vn,vnc->nc", weights, colours) / np.maximum(total, 1e-12)[:, None]
+    out = np.einsum("vn,vnc->nc", weights, colors) / np.maximum(total, 1e-12)[:, None]
     unseen = total <= 1e-12
     best = np.argmax(facing, 0)
-    out[unseen] = colours[best[unseen], np.flatnonzero(unseen)]
+    out[unseen] = colors[best[unseen], np.flatnonzero(unseen)]
     return np.clip(out, 0.0, 1.0)
 
 
@@ -250,7 +250,7 @@ class VisualHull(Reconstructor):
     grid_resolution: voxels per axis over the rig cube (>= 256 recommended; equal to the view
     resolution puts voxel centres on pixel centres); alpha_threshold: alpha above which a pixel is
     inside; min_component_fraction: drop pieces with fewer faces than this share; smooth_iterations:
-    Taubin smoothing passes on the mesh (0 keeps the exact carve); colour: colour from the views;
+    Taubin smoothing passes on the mesh (0 keeps the exact carve); color: color from the views;
     depth_tolerance: metres (visibility test); sharpness: cosine exponent of the view blend;
     cross_section: ``box`` (the plain hull) or ``superellipse`` (:func:`round_cross_sections` with
     ``exponent``); blur_voxels: Gaussian blur of the occupancy before meshing (voxels, 0: none);
@@ -263,7 +263,7 @@ class VisualHull(Reconstructor):
         alpha_threshold: float = 0.5,
         min_component_fraction: float = 0.01,
         smooth_iterations: int = 5,
-        colour: bool = True,
+        color: bool = True,
         depth_tolerance: float = 0.02,
         sharpness: float = 2.0,
         cross_section: str = "box",
@@ -281,7 +281,7 @@ class VisualHull(Reconstructor):
         self.alpha_threshold = float(alpha_threshold)
         self.min_component_fraction = float(min_component_fraction)
         self.smooth_iterations = int(smooth_iterations)
-        self.colour = bool(colour)
+        self.color = bool(color)
         self.depth_tolerance = float(depth_tolerance)
         self.sharpness = float(sharpness)
         if cross_section not in ("box", "superellipse"):
@@ -312,5 +312,5 @@ class VisualHull(Reconstructor):
             mesh = decimate(mesh, self.max_faces)
         if self.smooth_iterations > 0:
             trimesh.smoothing.filter_taubin(mesh, iterations=self.smooth_iterations)
-        colours = vertex_colours(mesh, views, self.depth_tolerance, self.sharpness) if self.colour else None
-        return ReconMesh(vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces), colors=colours, aligned=True)
+        colors = vertex_colors(mesh, views, self.depth_tolerance, self.sharpness) if self.color else None
+        return ReconMesh(vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces), colors=colors, aligned=True)

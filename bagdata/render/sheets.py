@@ -17,8 +17,8 @@ def canonical_view(vertices: np.ndarray, faces: np.ndarray, canonical_xyz: np.nd
     Returns (resolution, resolution, 3) uint8.
     """
     hits = cast_view(vertices, faces, view, resolution)
-    colour = hits.interpolate(faces, canonical_xyz)
-    image = np.where(hits.mask[..., None], colour, np.asarray(C.BACKGROUND_RGB))
+    color = hits.interpolate(faces, canonical_xyz)
+    image = np.where(hits.mask[..., None], color, np.asarray(C.BACKGROUND_RGB))
     return (np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 

@@ -167,7 +167,7 @@ def light_rotation(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
 
 #: Diffuse share of the base colour in pyrender's metallic-roughness shader (1 - F0 = 0.96, metallic 0).
 _DIFFUSE = 0.96
-#: pyrender writes ``pow(colour, 1/2.2)``.
+#: pyrender writes ``pow(color, 1/2.2)``.
 _GAMMA = 2.2
 
 

@@ -28,7 +28,7 @@ from tqdm import tqdm
 from bagdata.body.base import BodyParams
 from bagdata.cli.app import hydra_app
 from bagdata.shards import resolve_shard_urls
-from bagtrain.dress.outputs import BODY_COLOUR, turntable, views_sheet, write_report, write_scene
+from bagtrain.dress.outputs import BODY_COLOR, turntable, views_sheet, write_report, write_scene
 from bagtrain.dress.pipeline import Dresser, DressResult, LayerRequest
 from bagtrain.dress.views import OracleViews, iter_oracle_samples, oracle_sample
 
@@ -42,7 +42,7 @@ def build_dresser(cfg: DictConfig, body_model=None) -> Dresser:
                    fitter=instantiate(cfg.fitter), surface=instantiate(cfg.surface),
                    resolver=instantiate(cfg.penetration.resolver), rigger=instantiate(cfg.rigging),
                    shape_sampler=instantiate(cfg.body.shape_sampler), pose_sampler=instantiate(cfg.body.pose_sampler),
-                   window_tolerance=cfg.window_tolerance, colour=OmegaConf.to_container(cfg.colour),
+                   window_tolerance=cfg.window_tolerance, color=OmegaConf.to_container(cfg.color),
                    samples_per_m2=cfg.samples_per_m2, category=cfg.category)
 
 
@@ -103,13 +103,13 @@ def write_outputs(result: DressResult, out_dir: Path, cfg: DictConfig, inputs: d
         write_scene(out_dir / "reposed.glb", moved, (result.rig.reposed_body_vertices, body_f))
     first = result.layers[0]
     views_sheet(first.image.rgba, first.views.rgba, first.mattes.alpha).save(out_dir / "views.png")
-    meshes = [RenderMesh(body_v, body_f, BODY_COLOUR)]
+    meshes = [RenderMesh(body_v, body_f, BODY_COLOR)]
     meshes += [RenderMesh(v, f, (1.0, 1.0, 1.0), c) for _, v, f, c in layers]
     renderer = RigRenderer(int(cfg.preview.resolution), shading=cfg.preview.shading)
     try:
         turntable(renderer, meshes, int(cfg.preview.azimuths)).save(out_dir / "preview.png")
         if result.rig is not None and result.rig.reposed_vertices is not None:
-            moved = [RenderMesh(result.rig.reposed_body_vertices, body_f, BODY_COLOUR)]
+            moved = [RenderMesh(result.rig.reposed_body_vertices, body_f, BODY_COLOR)]
             moved += [RenderMesh(v, f, (1.0, 1.0, 1.0), c) for v, (_, _, f, c) in zip(result.rig.reposed_vertices, layers)]
             turntable(renderer, moved, int(cfg.preview.azimuths)).save(out_dir / "reposed.png")
     finally:

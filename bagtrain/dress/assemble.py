@@ -53,7 +53,7 @@ from PIL import Image
 
 from bagdata import conventions as C
 from bagdata.cli.app import hydra_app
-from bagtrain.dress.inputs import border_colour, choose_body, read_image_file
+from bagtrain.dress.inputs import border_color, choose_body, read_image_file
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +98,7 @@ def garment_crop(path: str, matting) -> np.ndarray:
     """The garment image (RGBA, or RGB on a plain background) cropped to its alpha: (h, w, 4) float."""
     rgba = read_image_file(path, "garment image").astype(np.float32) / 255.0
     if rgba[..., 3].min() == 1.0:
-        rgba[..., 3] = matting.matte(rgba[..., :3], border_colour(rgba[..., :3]), f"garment image {path}")
+        rgba[..., 3] = matting.matte(rgba[..., :3], border_color(rgba[..., :3]), f"garment image {path}")
     rows, cols = np.nonzero(rgba[..., 3] > 0.5)
     if rows.size == 0:
         raise ValueError(f"garment image {path}: its alpha is empty")
@@ -173,7 +173,7 @@ def _garments(cfg: DictConfig) -> list[dict]:
 def assemble(cfg: DictConfig) -> dict:
     """Render the body's front view, place the garments, write the files; returns their paths."""
     from bagdata.render import RenderMesh, RigRenderer
-    from bagtrain.dress.outputs import BODY_COLOUR
+    from bagtrain.dress.outputs import BODY_COLOR
 
     garments = _garments(cfg)
     if not garments:
@@ -192,7 +192,7 @@ def assemble(cfg: DictConfig) -> dict:
     res = int(cfg.resolution)
     renderer = RigRenderer(res)
     try:
-        front = renderer.render_rgb([RenderMesh(verts, faces, BODY_COLOUR)], views=(0,)).rgba[0]
+        front = renderer.render_rgb([RenderMesh(verts, faces, BODY_COLOR)], views=(0,)).rgba[0]
     finally:
         renderer.close()
     canvas = np.zeros((res, res, 4), np.float32)

@@ -67,7 +67,7 @@ def read_image_file(path: str | Path, what: str = "image") -> np.ndarray:
         raise ValueError(f"{what} {p}: not a readable image ({err})") from err
 
 
-def border_colour(rgb: np.ndarray, width: int = 2) -> np.ndarray:
+def border_color(rgb: np.ndarray, width: int = 2) -> np.ndarray:
     """Median colour ``(3,)`` of the outer ``width`` pixels of ``rgb (H, W, 3)`` float (the background)."""
     edge = np.concatenate([rgb[:width].reshape(-1, 3), rgb[-width:].reshape(-1, 3),
                            rgb[:, :width].reshape(-1, 3), rgb[:, -width:].reshape(-1, 3)])
@@ -104,7 +104,7 @@ def load_image(path: str | Path, mask: str | Path | None = None, matting=None) -
         if matting is None:
             raise ValueError(f"image {path}: RGB without alpha needs a mask (mask=FILE) or a matting component")
         rgb = rgba[..., :3]
-        alpha = matting.matte(rgb, background=border_colour(rgb), name=f"image {path}")
+        alpha = matting.matte(rgb, background=border_color(rgb), name=f"image {path}")
         how = "background"
     out = np.concatenate([rgba[..., :3], alpha[..., None]], -1).astype(np.float32)
     out[out[..., 3] == 0, :3] = C.BACKGROUND_RGB

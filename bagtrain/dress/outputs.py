@@ -22,16 +22,16 @@ from PIL import Image
 from bagdata import conventions as C
 
 #: Colour of the body in scenes and previews (a light grey).
-BODY_COLOUR = (0.78, 0.76, 0.74)
+BODY_COLOR = (0.78, 0.76, 0.74)
 
 
-def _mesh(vertices, faces, colors=None, colour=None) -> trimesh.Trimesh:
+def _mesh(vertices, faces, colors=None, color=None) -> trimesh.Trimesh:
     v = np.asarray(vertices, dtype=np.float64)
     vc = None
     if colors is not None:
         vc = np.round(np.clip(np.asarray(colors), 0, 1) * 255).astype(np.uint8)
-    elif colour is not None:
-        vc = np.tile(np.round(np.asarray(colour) * 255).astype(np.uint8), (len(v), 1))
+    elif color is not None:
+        vc = np.tile(np.round(np.asarray(color) * 255).astype(np.uint8), (len(v), 1))
     return trimesh.Trimesh(v, np.asarray(faces, dtype=np.int64), vertex_colors=vc, process=False)
 
 
@@ -40,7 +40,7 @@ def write_scene(path: Path, layers: list[tuple[str, np.ndarray, np.ndarray, np.n
     """A GLB with one named node per layer ``(name, vertices, faces, colors)`` (and ``body``)."""
     scene = trimesh.Scene()
     if body is not None:
-        scene.add_geometry(_mesh(body[0], body[1], colour=BODY_COLOUR), node_name="body", geom_name="body")
+        scene.add_geometry(_mesh(body[0], body[1], color=BODY_COLOR), node_name="body", geom_name="body")
     for name, v, f, c in layers:
         scene.add_geometry(_mesh(v, f, c), node_name=name, geom_name=name)
     path.write_bytes(scene.export(file_type="glb"))

@@ -96,13 +96,13 @@ class Dresser:
 
     body_model: the body model; matting, reconstructor, fitter, surface, resolver, rigger: the stage
     components; shape_sampler / pose_sampler: for ``body.seed``; window_tolerance: metres the image's
-    mask may lie off the body's front silhouette; colour: ``{depth_tolerance, sharpness}`` for
+    mask may lie off the body's front silhouette; color: ``{depth_tolerance, sharpness}`` for
     colouring meshes that come without colours; samples_per_m2: density of the surface figures;
     category: the asset category the rig binds with.
     """
 
     def __init__(self, body_model: BodyModel, matting, reconstructor, fitter, surface, resolver, rigger=None,
-                 shape_sampler=None, pose_sampler=None, window_tolerance: float = 0.05, colour: dict | None = None,
+                 shape_sampler=None, pose_sampler=None, window_tolerance: float = 0.05, color: dict | None = None,
                  samples_per_m2: float = 20000.0, category: str = "other"):
         self.body_model = body_model
         self.matting = matting
@@ -114,7 +114,7 @@ class Dresser:
         self.shape_sampler = shape_sampler
         self.pose_sampler = pose_sampler
         self.window_tolerance = float(window_tolerance)
-        self.colour = dict(colour or {"depth_tolerance": 0.02, "sharpness": 2.0})
+        self.color = dict(color or {"depth_tolerance": 0.02, "sharpness": 2.0})
         self.samples_per_m2 = float(samples_per_m2)
         self.category = category
 
@@ -186,10 +186,10 @@ class Dresser:
         if colors is None:
             import trimesh
 
-            from bagdata.recon.visual_hull import vertex_colours
+            from bagdata.recon.visual_hull import vertex_colors
 
-            colors = vertex_colours(trimesh.Trimesh(mesh.vertices, mesh.faces, process=False), mattes.rgba,
-                                    self.colour["depth_tolerance"], self.colour["sharpness"])
+            colors = vertex_colors(trimesh.Trimesh(mesh.vertices, mesh.faces, process=False), mattes.rgba,
+                                    self.color["depth_tolerance"], self.color["sharpness"])
         surf = self.surface(mesh.vertices, mesh.faces, colors, prepared.sdf)
         sec["surface"] = surf.seconds
         log.info("%s: wearable surface %d faces (dropped %d inside, %d caps, %d islands) in %.1f s", name,

@@ -51,7 +51,7 @@ class Rigger:
         for name, v, f in layers:
             digest = hashlib.sha1(np.ascontiguousarray(v, np.float64).tobytes()).hexdigest()[:12]
             asset = Asset(id=f"dress/{name}-{digest}", category=category, z_depth=0, vertices=np.asarray(v, np.float64),
-                          faces=np.asarray(f, np.int64), colour=np.full(3, 0.7), source="bag-dress", body=body)
+                          faces=np.asarray(f, np.int64), color=np.full(3, 0.7), source="bag-dress", body=body)
             binding = rt.bind(asset)
             weights.append(binding.skinning_weights)
             if target is not None:

@@ -5,7 +5,7 @@ grid_resolution: 320        # voxels per axis over the rig cube (= view resoluti
 alpha_threshold: 0.5
 min_component_fraction: 0.01  # drop pieces with fewer faces than this share
 smooth_iterations: 5        # Taubin passes on the extracted mesh
-colour: true
+color: true                 # color the mesh from the views (false: no vertex colors)
 depth_tolerance: 0.02       # metres behind the first hit still counted visible
 sharpness: 2.0              # cosine exponent of the per-view colour blend
 cross_section: superellipse # box: the plain hull | superellipse: each slice's rectangles rounded (silhouettes kept)
