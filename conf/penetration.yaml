@@ -19,6 +19,7 @@ resolver:
   samples_per_m2: 40000      # the solver's surface samples (area-weighted, at least min_per_face on every triangle)
   min_per_face: 4
   report_samples_per_m2: 100000  # the report's surface figures (laid out with other seeds than the solver's)
+  verify: true               # a layer called clear is checked on a third, independent sample set of that density (and fixed)
   seed: 0
   lift_max: 0.05             # a layer over solved layers first moves as a whole (a hat rises on the hair), at most this far
   lift_gain: 0.5             # ... kept when it removes at least this share of the push needed

@@ -169,6 +169,9 @@ class PenetrationResolver:
         constraint holds (:class:`~bagdata.penetration.surface_penetration.SurfaceProbe`).
     samples_per_m2, min_per_face: the solver's surface samples; report_samples_per_m2: the report's
         (laid out with other seeds, ``seed + 1`` and ``seed + 2``, than the solver's ``seed``).
+    verify: a layer the solver calls clear is checked on a third, independent sample set at the
+        report's density (seed ``seed + 3``) and what that finds is projected out too, so the solver
+        stops on what an independent check sees, not only on its own samples.
     lift_max, lift_gain: a layer over solved layers is first moved as a whole, as cloth resting on
         them does (a hat rises on the hair instead of inflating): the translation, at most
         ``lift_max`` metres, follows the mean push of the vertices under them until ``lift_stop`` of
@@ -197,7 +200,8 @@ class PenetrationResolver:
                  project_rounds: int = 8, samples_per_m2: float = 100_000.0, min_per_face: int = 4,
                  report_samples_per_m2: float = 100_000.0, seed: int = 0, lift_max: float = 0.05,
                  lift_gain: float = 0.5, lift_stop: float = 0.9, max_area_change: float = 0.02,
-                 outward_radius: float = 0.0, outward_cloth_radius: float = 0.06, outward_slope: float = 3.0) -> None:
+                 outward_radius: float = 0.0, outward_cloth_radius: float = 0.06, outward_slope: float = 3.0,
+                 verify: bool = True) -> None:
         if not 0 < lift_gain <= lift_stop <= 1:
             raise ValueError(f"need 0 < lift_gain <= lift_stop <= 1, got {lift_gain}, {lift_stop}")
         non_negative = {"visual_margin": visual_margin, "pair_tolerance": pair_tolerance, "rounds": rounds, "lift_max": lift_max,
@@ -242,6 +246,7 @@ class PenetrationResolver:
         self.outward_radius = float(outward_radius)
         self.outward_cloth_radius = float(outward_cloth_radius)
         self.outward_slope = float(outward_slope)
+        self.verify = bool(verify)
 
     def outward(self, body: BodySDF) -> OutwardField | None:
         """The smoothed outward field of ``body`` (``outward_radius``; None when 0)."""
@@ -302,24 +307,27 @@ class PenetrationResolver:
             # crossings: of the driven proxy solve first, then (where the proxy solve inflated the
             # cloth, as a deep-sunk hair cap does) of the input itself
             area0 = float(face_areas(v, f).sum())
-            best = None
+            best, best_done = None, False
             for base in ([driven] if driven is start else [driven, start]):
                 for mode in self.project_fields:
                     y, n_proj = self._project(base, f, body, solved_visual, probe, mode)
+                    if best is not None and self._rank(y, f, body, solved_visual, probe, area0) > best[3][:3]:
+                        continue  # cannot win: left inside or grown more than the best (untangling is dear)
                     y, y_pairs = self.untangle(start, y, f, body, solved_visual, before_pairs, probe)
-                    clear = not (self._need(y, f, body, solved_visual, probe) > 0).any()
-                    grown = abs(float(face_areas(y, f).sum()) / area0 - 1.0) if area0 > 0 else 0.0
-                    over = grown > self.max_area_change
-                    key = (not clear, over, grown if over else 0.0, y_pairs.shape[0], grown)
+                    rank = self._rank(y, f, body, solved_visual, probe, area0)
+                    key = (*rank, y_pairs.shape[0], abs(float(face_areas(y, f).sum()) / area0 - 1.0) if area0 > 0 else 0.0)
                     if best is None or key < best[3]:
                         best = (y, n_proj, y_pairs, key)
                     if n_proj == 0:
                         break  # nothing projected: every field gives the same
-                    if clear and grown <= self.max_area_change and y_pairs.shape[0] <= before_pairs.shape[0]:
+                    if best_done := (not best[3][0] and not best[3][1] and best[2].shape[0] <= before_pairs.shape[0]):
                         break  # clear, within the area bound, no new crossing
-                if not best[3][0] and not best[3][1] and best[2].shape[0] <= before_pairs.shape[0]:
+                if best_done:
                     break
             final, projected, after_pairs, key = best
+            if not key[0] and self.verify:
+                final, projected, after_pairs, key = self._verify(start, v, f, body, solved_visual, probe, best,
+                                                                  before_pairs)
             if key[0]:  # not clear: do no harm, keep the projection only where it left less to fix
                 final, projected, after_pairs = self._least_harm(start, driven, best[:3], f, probe, before_pairs)
             seconds = time.perf_counter() - t0
@@ -336,6 +344,35 @@ class PenetrationResolver:
                 pairs.append(self._pair_report(body, layers[i], layers[j], out_v[i], out_v[j]))
         return OutfitResult(names=tuple(la.name for la in layers), vertices=tuple(out_v), faces=tuple(out_f),
                             layers=tuple(reports), pairs=tuple(pairs))
+
+    def _verify(self, start, v, f, body, inner, probe: SurfaceProbe, best, before_pairs):
+        """A layer the solver's samples call clear, checked on an independent, denser sample set
+        (``report_samples_per_m2``, seed ``seed + 3``; the report's are ``seed + 1``, ``seed + 2``):
+        what it still finds is projected out with it (``outward`` field, else ``gaussian``) and
+        untangled; that state is kept when both sample sets then call it clear, else the layer
+        counts as not clear. Returns ``best`` in the form ``(positions, projected, pairs, key)``."""
+        check = SurfaceProbe(f, v, body, self.visual_margin, inner, self.visual_margin, self.solver.layer_band,
+                             self.report_samples_per_m2, self.min_per_face, self.seed + 3, probe.outward)
+        y, n_proj, pairs, key = best
+        if not (check.need(y) > 0).any():
+            return best
+        logger.info("the verification samples found surface left inside; projecting it out")
+        mode = "outward" if "outward" in self.project_fields else self.project_fields[0]
+        z, n2 = self._project(y, f, body, inner, check, mode)
+        z, z_pairs = self.untangle(start, z, f, body, inner, before_pairs, check)
+        if (self._need(z, f, body, inner, probe) > 0).any() or (self._need(z, f, body, inner, check) > 0).any():
+            return y, n_proj, pairs, (True, *key[1:])
+        grown = abs(float(face_areas(z, f).sum()) / float(face_areas(v, f).sum()) - 1.0)
+        over = grown > self.max_area_change
+        return z, n_proj + n2, z_pairs, (False, over, grown if over else 0.0, z_pairs.shape[0], grown)
+
+    def _rank(self, y, f, body, inner, probe, area0) -> tuple[bool, bool, float]:
+        """How a candidate state ``y`` of a layer ranks before its self-crossings: (not clear, area
+        change over ``max_area_change``, that change where over it, else 0); smaller is better."""
+        clear = not (self._need(y, f, body, inner, probe) > 0).any()
+        grown = abs(float(face_areas(y, f).sum()) / area0 - 1.0) if area0 > 0 else 0.0
+        over = grown > self.max_area_change
+        return (not clear, over, grown if over else 0.0)
 
     def _least_harm(self, start, driven, projected, f, probe: SurfaceProbe, before_pairs):
         """Of the states a layer reached without clearing its surface, the one whose faces still ask

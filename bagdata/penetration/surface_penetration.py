@@ -246,20 +246,57 @@ class OutwardField:
         face = np.asarray(face, dtype=np.int64)
         return np.where((face >= 0)[:, None], self.face_normal[np.maximum(face, 0)], 0.0)
 
-    def on_cloth(self, vertices: np.ndarray, faces: np.ndarray, radius: float, couple: float = 1e-4) -> np.ndarray:
-        """(V, 3) unit outward directions for the cloth ``vertices (V, 3)``, ``faces (F, 3)``: the
-        field at each vertex, smoothed over the cloth itself by ``radius`` metres (vertices closer than
-        ``couple`` metres linked, so unwelded hair cards agree): a strand whose tip hangs into a
-        cavity that opens outside (the mouth) takes the direction of the strand lying on the face."""
-        from bagdata.penetration.smooth import smooth_field
+    def on_cloth(self, vertices: np.ndarray, faces: np.ndarray, radius: float, couple: float = 1e-4,
+                 reach: float = 0.3) -> np.ndarray:
+        """(V, 3) unit outward directions for the cloth ``vertices (V, 3)``, ``faces (F, 3)``.
+
+        A vertex inside the body, or whose ray along the field (:meth:`at`) leaves the body unhit
+        within ``reach`` metres, keeps about that direction; the others, whose field direction runs into the body (a
+        strand's tip hanging into the mouth, which opens outside: the field there belongs to the
+        cavity's walls), take the directions of the cloth around them: the minimiser of
+        ``sum_edges |n_i - n_j|^2 / l_ij^2 + sum_open |n_i - n0_i|^2 / radius^2`` over the cloth
+        (vertices closer than ``couple`` metres linked, so unwelded hair cards agree), renormalised."""
+        from scipy.sparse import diags
+        from scipy.sparse.linalg import spsolve
+
+        from bagdata.penetration.smooth import graph_laplacian
 
         v = as_points(vertices, "vertices")
         f = as_faces(faces, v.shape[0]).astype(np.int64)
         if not radius > 0:
             raise ValueError(f"radius must be > 0, got {radius}")
-        n = smooth_field(v, f, self.at(v), np.zeros(v.shape[0], dtype=bool), radius, couple)
+        q = self.body.query(v)
+        n0 = self.at(v, q.face)
+        open_ = (q.sdf < 0) | ~_ray_hits(self.body, v, n0, reach)  # inside: the field leads out
+        w = np.where(open_, 1.0, 1e-4) / radius ** 2  # a cloth part with no open vertex keeps its own field
+        n = spsolve((graph_laplacian(v, f, couple) + diags(w)).tocsc(), n0 * w[:, None]).reshape(-1, 3)
         length = np.linalg.norm(n, axis=1, keepdims=True)
         return np.where(length > 1e-9, n / np.maximum(length, 1e-12), 0.0)
+
+
+@wp.kernel
+def _ray_hit_kernel(mesh: wp.uint64, p: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), reach: float,
+                    start: float, hit: wp.array(dtype=int)):
+    i = wp.tid()
+    n = d[i]
+    hit[i] = 0
+    if wp.length(n) > 0.0:
+        q = wp.mesh_query_ray(mesh, p[i] + n * start, n, reach)
+        if q.result:
+            hit[i] = 1
+
+
+def _ray_hits(body: BodySDF, points: np.ndarray, directions: np.ndarray, reach: float,
+              start: float = 1e-4) -> np.ndarray:
+    """(N,) bool: the ray from ``points (N, 3)`` (moved ``start`` metres along it) along the unit
+    ``directions (N, 3)`` hits the body surface within ``reach`` metres."""
+    dev = body.device
+    hit = wp.zeros(points.shape[0], dtype=int, device=dev)
+    wp.launch(_ray_hit_kernel, dim=points.shape[0],
+              inputs=[body.mesh_id, wp.array(points.astype(np.float32), dtype=wp.vec3, device=dev),
+                      wp.array(directions.astype(np.float32), dtype=wp.vec3, device=dev), float(reach), float(start)],
+              outputs=[hit], device=dev)
+    return hit.numpy().astype(bool)
 
 
 class SurfaceProbe:
