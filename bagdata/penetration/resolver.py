@@ -1,16 +1,25 @@
 """The penetration resolver of an outfit: assets solved inner to outer, each against the body and the
 layers already solved; visual meshes driven from their proxies; a frozen report.
 
-Per layer: proxy (:mod:`~bagdata.penetration.proxy`) -> XPBD solve of the proxy -> drive the visual
-mesh, the displacement optionally smoothed over it (``drive_smooth``, :mod:`~bagdata.penetration.smooth`) (up to ``rounds`` more proxy solves with raised margins where the driven mesh is still inside)
--> optionally (``refine``) an XPBD solve of the visual mesh itself with the driven state as rest ->
-visual vertices still inside the body or under an inner layer are projected out along the body
-normal to ``visual_margin``, their neighbours within ``project_radius`` by a Gaussian share or a
-smooth harmonic field (``project_fields``, each tried, the fewest crossings kept); the report counts the fixed vertices (``projected``) -> up to ``untangle_rounds`` rounds undo the triangle
-crossings that the solve created (pairs absent from the input): the vertices of those triangles
-have their displacement shrunk, smoothed over their mesh neighbours or shared with the crossing
-triangle, where that leaves them clear of the body and the inner layers
-(:mod:`~bagdata.penetration.untangle`).
+Per layer: a whole-layer lift off the solved layers (``lift_max``) -> where vertices are inside:
+proxy (:mod:`~bagdata.penetration.proxy`) -> XPBD solve of the proxy -> drive the visual mesh, the
+displacement optionally smoothed over it (``drive_smooth``, :mod:`~bagdata.penetration.smooth`) (up
+to ``rounds`` more proxy solves with raised margins where the driven mesh is still inside) ->
+optionally (``refine``) an XPBD solve of the visual mesh itself with the driven state as rest ->
+what the surface constraint (:class:`~bagdata.penetration.surface_penetration.SurfaceProbe`:
+vertices and surface samples inside the body or under an inner layer, faces crossed by a body
+triangle) still finds is projected out (``project_fields``, each tried, of the driven state and,
+where that grew the layer past ``max_area_change``, of the input): ``outward``, a height field
+along the body normals smoothed over the head and the cloth
+(:class:`~bagdata.penetration.surface_penetration.OutwardField`; a fringe on the nose moves forward),
+or along the body normal with the neighbours within ``project_radius`` following by a Gaussian
+share or a smooth harmonic field; the report counts the fixed vertices (``projected``) -> up to
+``untangle_rounds`` rounds undo the triangle crossings that the solve created (pairs absent from
+the input): the vertices of those triangles have their displacement shrunk, smoothed over their
+mesh neighbours or shared with the crossing triangle, where that leaves them clear of the body and
+the inner layers (:mod:`~bagdata.penetration.untangle`) -> the state kept (clear first, then within
+the area bound, then fewest crossings) is checked on an independent, denser sample set
+(``verify``).
 """
 
 from __future__ import annotations
