@@ -11,7 +11,7 @@ resolver:
   rounds: 2                  # proxy re-solves with raised margins where the driven visual mesh is still inside
   project_radius: 0.02       # the final projection moves neighbours within this radius too (Gaussian share)
   untangle_rounds: 8         # rounds undoing self-intersections the solve created (halve or 1-ring-average their displacement)
-  project_fields: [outward, gaussian, smooth]  # neighbour moves of the final projection, tried in turn; the fewest crossings wins
+  project_fields: [gaussian, smooth, outward]  # the final projection's moves, tried in turn: clear first, then within max_area_change, then fewest crossings
   project_couple: 0.0        # smooth field: also link vertices closer than this that the mesh does not connect
   drive_smooth: 0.01         # smooth the proxy->visual displacement over about this length (0: off)
   drive_couple: 0.008        # ... linking vertices closer than this, so both sides of a thick shell (a hat brim) move as one

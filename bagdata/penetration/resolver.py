@@ -282,7 +282,11 @@ class PenetrationResolver:
             v = as_points(layer.vertices, f"{layer.name} vertices")
             f = as_faces(layer.faces, v.shape[0], f"{layer.name} faces").astype(np.int64)
             t0 = time.perf_counter()
-            probe = self.probe(v, f, body, solved_visual, outward)
+            # the surface constraint; the outward field's copy orients its moves by the smoothed body
+            # normals (the ``outward`` projection), the other by the body normal at the vertices (both
+            # call the same states clear: only the directions and heights asked differ)
+            probe = self.probe(v, f, body, solved_visual)
+            far = probe if outward is None else self.probe(v, f, body, solved_visual, outward)
             start, lift = self._lift(v, f, body, solved_visual)
             solves, driven, proxy_n = [], start, 0
             # the proxy solve moves the cloth where vertices are inside; a surface that only cuts in
@@ -317,26 +321,34 @@ class PenetrationResolver:
             # cloth, as a deep-sunk hair cap does) of the input itself
             area0 = float(face_areas(v, f).sum())
             best, best_done = None, False
+            # each field with the probe its moves belong to; then, with the outward field, the
+            # body-normal fields once more oriented by it (a deep-sunk hair cap comes out less stretched)
+            tries = [(m, far if m == "outward" else probe) for m in self.project_fields]
+            tries += [(m, far) for m in self.project_fields if m != "outward" and far is not probe]
             for base in ([driven] if driven is start else [driven, start]):
-                for mode in self.project_fields:
-                    y, n_proj = self._project(base, f, body, solved_visual, probe, mode)
-                    if best is not None and self._rank(y, f, body, solved_visual, probe, area0) > best[3][:3]:
+                for mode, pr in tries:
+                    y, n_proj = self._project(base, f, body, solved_visual, pr, mode)
+                    rank = self._rank(y, f, body, solved_visual, pr, area0)
+                    if best is not None and rank > best[3][:3]:
                         continue  # cannot win: left inside or grown more than the best (untangling is dear)
-                    y, y_pairs = self.untangle(start, y, f, body, solved_visual, before_pairs, probe)
-                    rank = self._rank(y, f, body, solved_visual, probe, area0)
+                    if rank[0]:  # left inside: no untangling (dear) for a state that is only a fallback
+                        y_pairs = intersecting_pairs(y, f, self.solver.device)
+                    else:
+                        y, y_pairs = self.untangle(start, y, f, body, solved_visual, before_pairs, pr)
+                        rank = self._rank(y, f, body, solved_visual, pr, area0)
                     key = (*rank, y_pairs.shape[0], abs(float(face_areas(y, f).sum()) / area0 - 1.0) if area0 > 0 else 0.0)
                     if best is None or key < best[3]:
-                        best = (y, n_proj, y_pairs, key)
+                        best = (y, n_proj, y_pairs, key, pr, mode)
                     if n_proj == 0:
                         break  # nothing projected: every field gives the same
                     if best_done := (not best[3][0] and not best[3][1] and best[2].shape[0] <= before_pairs.shape[0]):
                         break  # clear, within the area bound, no new crossing
                 if best_done:
                     break
-            final, projected, after_pairs, key = best
+            final, projected, after_pairs, key = best[:4]
             if not key[0] and self.verify:
-                final, projected, after_pairs, key = self._verify(start, v, f, body, solved_visual, probe, best,
-                                                                  before_pairs)
+                final, projected, after_pairs, key = self._verify(start, v, f, body, solved_visual, best[4], best[:4],
+                                                                  before_pairs, best[5])
             if key[0]:  # not clear: do no harm, keep the projection only where it left less to fix
                 final, projected, after_pairs = self._least_harm(start, driven, best[:3], f, probe, before_pairs)
             seconds = time.perf_counter() - t0
@@ -354,11 +366,11 @@ class PenetrationResolver:
         return OutfitResult(names=tuple(la.name for la in layers), vertices=tuple(out_v), faces=tuple(out_f),
                             layers=tuple(reports), pairs=tuple(pairs))
 
-    def _verify(self, start, v, f, body, inner, probe: SurfaceProbe, best, before_pairs):
+    def _verify(self, start, v, f, body, inner, probe: SurfaceProbe, best, before_pairs, mode: str):
         """A layer the solver's samples call clear, checked on an independent, denser sample set
         (``report_samples_per_m2``, seed ``seed + 3``; the report's are ``seed + 1``, ``seed + 2``):
-        what it still finds is projected out with it (``outward`` field, else ``gaussian``) and
-        untangled; that state is kept when both sample sets then call it clear, else the layer
+        what it still finds is projected out with it (the winning field ``mode``, directions of
+        ``probe``) and untangled; that state is kept when both sample sets then call it clear, else the layer
         counts as not clear. Returns ``best`` in the form ``(positions, projected, pairs, key)``."""
         check = SurfaceProbe(f, v, body, self.visual_margin, inner, self.visual_margin, self.solver.layer_band,
                              self.report_samples_per_m2, self.min_per_face, self.seed + 3, probe.outward)
@@ -366,7 +378,6 @@ class PenetrationResolver:
         if not (check.need(y) > 0).any():
             return best
         logger.info("the verification samples found surface left inside; projecting it out")
-        mode = "outward" if "outward" in self.project_fields else self.project_fields[0]
         z, n2 = self._project(y, f, body, inner, check, mode)
         z, z_pairs = self.untangle(start, z, f, body, inner, before_pairs, check)
         if (self._need(z, f, body, inner, probe) > 0).any() or (self._need(z, f, body, inner, check) > 0).any():
