@@ -1,14 +1,18 @@
 """A CPU-scale reproduction of the paper's Table 2: multiview generation without and with the body.
 
-    python scripts/toy_table2.py [--work out/toy_table2] [--steps 400] [--resolution 32]   # ~40 min on 2 cores
+    python scripts/toy_table2.py [--work out/toy_table2] [--steps 1200] [--resolution 32]   # ~50 min on 2 cores
 
 1. Data: the embedded demo dataset (``bag-build``: anny bodies + built-in garments), ``--num-samples``
    samples rendered at ``--build-resolution`` and read at ``--resolution`` pixels per view (reused if
    ``WORK/data`` already holds a build). The first ``--val-shards`` train shards are held out as the
    validation set of the learning curve; the test split gives the table.
 2. Shared initialisation: tiny components (``conf/model/tiny.yaml``, VAE and UNet widths set here)
-   with their VAE trained first on the training frames (reconstruction + a small KL term): a
-   random, frozen VAE decodes nothing, so both rows would score noise. Saved as a multiview folder.
+   whose frozen parts are trained first, standing in for the pretrained ones a real run loads (a
+   random, frozen VAE decodes nothing; a random CLIP embeds every condition image alike):
+   the VAE on the training frames (reconstruction + a small KL term, a narrow posterior), then
+   rescaled exactly to Stable Diffusion's latent statistics (:mod:`bagtrain.models.vae_latents`);
+   the image encoder contrastively (condition image against the sample's other views).
+   Saved as a multiview folder.
 3. "w/o body": the multiview UNet trained by ``bag-train-mv`` for ``2 * steps`` optimizer steps.
    "w body": the same UNet after ``steps`` steps, then the XYZ ControlNet trained on it by
    ``bag-train-cn`` for ``steps`` steps - the same number of optimizer steps for both rows. With a
@@ -93,22 +97,20 @@ def model_overrides(args) -> list[str]:
             f"model.unet.sample_size={2 * args.resolution // 2 ** (n - 1)}", f"model.image_size={args.resolution}"]
 
 
-def pretrain_vae(train: list[str], val: list[str], work: Path, args) -> Path:
-    """The tiny components with a trained VAE, saved as a multiview folder (skipped if present)."""
+def train_vae(vae, train: list[str], scalings, args) -> None:
+    """The shared VAE, trained on the training frames and conditions (reconstruction + a small KL term).
+
+    It starts with a narrow constant posterior (``--vae-posterior-std``): a VAE from scratch otherwise
+    keeps a posterior wider than its latents' spread, and the diffusion targets (posterior samples)
+    become mostly unpredictable noise (a loss stuck near 1).
+    """
     import torch.nn.functional as F
-    from hydra.utils import instantiate
 
     from bagdata.reader import ReaderOptions, make_loader
-    from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
+    from bagtrain.models.vae_latents import set_posterior_std
 
-    folder = work / "init"
-    if (folder / "model_index.json").is_file():
-        log.info("using the initial model in %s", folder)
-        return folder
-    cfg = _compose("train_mv", model_overrides(args))
-    scalings = instantiate(cfg.scalings)
-    comps = instantiate(cfg.model).load(scalings)
-    vae = comps.vae.train().requires_grad_(True)
+    set_posterior_std(vae, args.vae_posterior_std)
+    vae.train().requires_grad_(True)
     opt = torch.optim.AdamW(vae.parameters(), lr=args.vae_lr, weight_decay=0.0)
     gen = torch.Generator().manual_seed(args.seed)
     step, epoch, t0 = 0, 0, time.perf_counter()
@@ -137,17 +139,88 @@ def pretrain_vae(train: list[str], val: list[str], work: Path, args) -> Path:
             if step >= args.vae_steps:
                 break
     vae.eval().requires_grad_(False)
-    with torch.no_grad():  # unit-variance latents, as SD's scaling factor does
+
+
+def train_image_encoder(encoder, feature_extractor, train: list[str], args) -> None:
+    """A stand-in for CLIP's pretraining (the real model's image encoder comes trained; a random tiny one
+    embeds every mostly-white condition image alike, so the global condition would carry nothing).
+
+    Contrastive (InfoNCE, both directions): a sample's condition image against one of its other target
+    views (left, back or right, drawn per sample), other samples of the batch as negatives; the
+    embedding learns to tell assets apart, as CLIP's does, not to reproduce pixels.
+    """
+    import torch.nn.functional as F
+
+    from bagdata.conventions import untile
+    from bagdata.reader import ReaderOptions, make_loader
+    from bagtrain.conditioning import clip_pixels, processor_geometry
+
+    size, mean, std = processor_geometry(feature_extractor)
+    encoder.train().requires_grad_(True)
+    opt = torch.optim.AdamW(encoder.parameters(), lr=args.clip_lr, weight_decay=0.0)
+    gen = torch.Generator().manual_seed(args.seed + 1)
+    step, epoch, t0 = 0, 0, time.perf_counter()
+    while step < args.clip_steps:
+        opts = ReaderOptions(batch_size=args.clip_batch_size, resolution=args.resolution,
+                             cond_resolution=args.resolution, shuffle=args.shuffle, seed=args.seed + 100 + epoch,
+                             split_by_node=False, partial=False)
+        epoch += 1
+        for batch in make_loader(train, opts):
+            views = untile(batch.rgb.permute(0, 2, 3, 1))  # (B, 4, H, W, 3), conventions' view order
+            pick = torch.randint(1, 4, (len(views),), generator=gen)
+            other = views[torch.arange(len(views)), pick].permute(0, 3, 1, 2)
+            a = F.normalize(encoder(clip_pixels(batch.cond, size, mean, std)).image_embeds, dim=-1)
+            b = F.normalize(encoder(clip_pixels(other, size, mean, std)).image_embeds, dim=-1)
+            logits = a @ b.T / args.clip_temperature
+            labels = torch.arange(len(a))
+            loss = 0.5 * (F.cross_entropy(logits, labels) + F.cross_entropy(logits.T, labels))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            if step % 100 == 0 or step == args.clip_steps:
+                log.info("image encoder step %d/%d: InfoNCE %.4f (%.0f s)", step, args.clip_steps, loss.item(),
+                         time.perf_counter() - t0)
+            if step >= args.clip_steps:
+                break
+    encoder.eval().requires_grad_(False)
+
+
+def pretrain_components(train: list[str], work: Path, args) -> Path:
+    """The tiny components with a trained VAE and image encoder, saved as a multiview folder (skipped if
+    present). The VAE's latent space is then rescaled exactly to Stable Diffusion's statistics (raw std
+    ``1 / 0.18215``): Zero123++ feeds the reference latent unscaled, so its signal must be that large."""
+    from hydra.utils import instantiate
+
+    from bagdata.reader import ReaderOptions, make_loader
+    from bagtrain.models.vae_latents import rescale_latent_space
+    from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
+
+    folder = work / "init"
+    if (folder / "model_index.json").is_file():
+        log.info("using the initial model in %s", folder)
+        return folder
+    cfg = _compose("train_mv", model_overrides(args))
+    scalings = instantiate(cfg.scalings)
+    comps = instantiate(cfg.model).load(scalings)
+    t0 = time.perf_counter()
+    train_vae(comps.vae, train, scalings, args)
+    train_image_encoder(comps.image_encoder, comps.feature_extractor, train, args)
+    vae = comps.vae
+    batch = next(iter(make_loader(train, ReaderOptions(batch_size=64, resolution=args.resolution,
+                                                       cond_resolution=args.resolution, split_by_node=False))))
+    with torch.no_grad():
         z = vae.encode(batch.rgb * scalings.image_scale).latent_dist.mode()
-    vae.register_to_config(scaling_factor=float(1.0 / z.std()))
+    vae.register_to_config(scaling_factor=1.0 / float(z.std()))  # unit-variance scaled latents, as SD's factor does
+    rescale_latent_space(vae, args.vae_latent_std / float(z.std()))  # -> raw std vae_latent_std, same scaled latents
     pipe = MultiviewPipeline(vae=vae, unet=comps.unet, image_encoder=comps.image_encoder,
                              feature_extractor=comps.feature_extractor, global_condition=comps.global_condition,
                              scheduler=make_scheduler("euler_ancestral", scalings), image_scale=scalings.image_scale,
                              latent_shift=scalings.latent_shift, latent_scale=scalings.latent_scale,
                              frame_size=2 * args.resolution, cond_size=args.resolution)
     pipe.save_pretrained(folder)
-    log.info("initial model (VAE %d steps in %.0f s, scaling factor %.3f) in %s", args.vae_steps,
-             time.perf_counter() - t0, vae.config.scaling_factor, folder)
+    log.info("initial model (VAE %d + image encoder %d steps in %.0f s, scaling factor %.5f) in %s",
+             args.vae_steps, args.clip_steps, time.perf_counter() - t0, vae.config.scaling_factor, folder)
     return folder
 
 
@@ -297,9 +370,9 @@ def plot_curve(curve: dict, path: Path, args) -> None:
         for row, style in ((WO, "o-"), (W, "s-")):
             steps = sorted(int(k) for k in curve.get(row, {}))
             ax.plot(steps, [curve[row][str(k)][col] for k in steps], style, ms=3, label=row)
-        for ref, colour, name in (("blank", "grey", "blank (white)"), ("vae", "green", "VAE reconstruction")):
+        for ref, color, name in (("blank", "grey", "blank (white)"), ("vae", "green", "VAE reconstruction")):
             if ref in curve:
-                ax.axhline(curve[ref][col], color=colour, ls="--", lw=1, label=name)
+                ax.axhline(curve[ref][col], color=color, ls="--", lw=1, label=name)
         ax.axvline(args.steps, color="k", ls=":", lw=0.8)
         ax.set_xlabel("optimizer steps", fontsize=8)
         ax.set_ylabel(label, fontsize=8)
@@ -328,12 +401,20 @@ def main() -> None:
     parser.add_argument("--vae-kl", type=float, default=1e-6, help="weight of the VAE's KL term")
     parser.add_argument("--vae-latent-noise", type=float, default=0.05,
                         help="decoder training: Gaussian noise added to the latents, times their std")
+    parser.add_argument("--vae-posterior-std", type=float, default=0.02,
+                        help="the VAE's initial (constant) posterior std: near-deterministic, as SD's")
+    parser.add_argument("--vae-latent-std", type=float, default=1 / 0.18215,
+                        help="raw latent std after the exact rescale (SD's: 1 / 0.18215)")
+    parser.add_argument("--clip-steps", type=int, default=400, help="image encoder (contrastive) steps")
+    parser.add_argument("--clip-batch-size", type=int, default=32)
+    parser.add_argument("--clip-lr", type=float, default=1e-3)
+    parser.add_argument("--clip-temperature", type=float, default=0.1)
     parser.add_argument("--unet-channels", type=int, nargs="+", default=[32, 64])
     parser.add_argument("--unet-layers", type=int, default=1)
     parser.add_argument("--cn-embedding-channels", type=int, nargs="+", default=[16, 32, 96],
                         help="ControlNet condition embedding (len - 1 stride-2 convs = the VAE factor)")
-    parser.add_argument("--steps", type=int, default=400, help="optimizer steps per stage (rows: 2 x steps)")
-    parser.add_argument("--eval-every", type=int, default=100, help="steps between learning-curve points")
+    parser.add_argument("--steps", type=int, default=1200, help="optimizer steps per stage (rows: 2 x steps)")
+    parser.add_argument("--eval-every", type=int, default=300, help="steps between learning-curve points")
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--lr", type=float, default=3e-4)
     parser.add_argument("--ema-decay", type=float, default=0.995, help="0: no EMA")
@@ -342,11 +423,11 @@ def main() -> None:
     parser.add_argument("--inference-steps", type=int, default=25)
     parser.add_argument("--scheduler", default=None, help="sampler (bag-generate's scheduler=): null keeps the "
                         "saved euler_ancestral; euler is deterministic")
-    parser.add_argument("--guidance-scale", type=float, default=1.0, help="<= 1: no classifier-free guidance")
+    parser.add_argument("--guidance-scale", type=float, default=2.0, help="<= 1: no classifier-free guidance")
     parser.add_argument("--eval-batch-size", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: fastest on a shared CPU)")
-    parser.add_argument("--stop-after", choices=["vae", "train"], default=None, help="pilot runs: stop early")
+    parser.add_argument("--stop-after", choices=["init", "train"], default=None, help="pilot runs: stop early")
     args = parser.parse_args()
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     torch.set_num_threads(args.threads)
@@ -356,9 +437,9 @@ def main() -> None:
     t0 = time.perf_counter()
     data = build_data(args.work, args)
     train, val, test = split_shards(data, args.val_shards)
-    init = pretrain_vae(train, val, args.work, args)
+    init = pretrain_components(train, args.work, args)
     curve_refs = validation_references(val, init, args.work, args)
-    if args.stop_after == "vae":
+    if args.stop_after == "init":
         return
     folders, curve = train_rows(train, val, args.work, args)
     curve.update(curve_refs)
