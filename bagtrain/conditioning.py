@@ -15,10 +15,13 @@ classifier-free-guidance negative is the same gray image and zero embedding.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -79,6 +82,29 @@ def encode_target(vae, images: torch.Tensor, s: ZeroScalings, generator: torch.G
     dist = vae.encode(images.to(vae.dtype) * s.image_scale).latent_dist
     z = dist.sample(generator=generator) * vae.config.scaling_factor
     return (z - s.latent_shift) * s.latent_scale
+
+
+@torch.no_grad()
+def target_noise_ratio(vae, images: torch.Tensor, s: ZeroScalings) -> float:
+    """How much of a training target is the VAE's sampling noise rather than the image.
+
+    images: (B, 3, 2H, 2W) target frames on [-1, 1]. Returns the mean posterior std over the std of the
+    posterior means (scale-free). A well-trained VAE's is far below 1; near 1 or above, the latents
+    :func:`encode_target` samples are mostly noise that no denoiser can predict (the loss stays flat).
+    """
+    _check_images(images, "target images")
+    dist = vae.encode(images.to(vae.dtype) * s.image_scale).latent_dist
+    return float(dist.std.float().mean() / dist.mean.float().std().clamp_min(1e-12))
+
+
+def warn_if_noisy_targets(vae, images: torch.Tensor, s: ZeroScalings, limit: float = 0.5) -> float:
+    """Log a warning when :func:`target_noise_ratio` exceeds ``limit``; returns the ratio."""
+    ratio = target_noise_ratio(vae, images, s)
+    if ratio > limit:
+        log.warning("the VAE's posterior std is %.2f x the spread of its means (> %.2f): the training targets "
+                    "are mostly sampling noise and the diffusion loss will not fall; train the VAE with a "
+                    "narrow posterior (bagtrain.models.vae_latents.set_posterior_std)", ratio, limit)
+    return ratio
 
 
 @torch.no_grad()

@@ -48,3 +48,23 @@ def test_bad_values_are_refused(bad):
         rescale_latent_space(_vae(), bad)
     with pytest.raises(ValueError, match="finite and > 0"):
         set_posterior_std(_vae(), bad)
+
+
+def test_noisy_targets_are_reported(caplog):
+    """A VAE whose posterior is wider than its means' spread gets the warning; a narrow one does not."""
+    from bagtrain.conditioning import ZeroScalings, target_noise_ratio, warn_if_noisy_targets
+
+    s, x = ZeroScalings(), torch.rand(4, 3, 16, 16, generator=torch.Generator().manual_seed(2)) * 2 - 1
+    vae = _vae()
+    with torch.no_grad():
+        spread = float(vae.encode(x * s.image_scale).latent_dist.mean.std())
+    set_posterior_std(vae, 2.0 * spread)
+    assert target_noise_ratio(vae, x, s) == pytest.approx(2.0, rel=1e-4)  # oracle: std / spread by construction
+    with caplog.at_level("WARNING", logger="bagtrain.conditioning"):
+        warn_if_noisy_targets(vae, x, s)
+    assert "mostly sampling noise" in caplog.text
+    caplog.clear()
+    set_posterior_std(vae, 0.01 * spread)
+    with caplog.at_level("WARNING", logger="bagtrain.conditioning"):
+        assert warn_if_noisy_targets(vae, x, s) == pytest.approx(0.01, rel=1e-3)
+    assert caplog.text == ""

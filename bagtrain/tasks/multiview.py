@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from diffusers import DDPMScheduler
 
 from bagtrain.conditioning import ZeroScalings, clip_pixels, encode_condition, encode_target, null_condition_image, \
-    prediction_target, processor_geometry
+    prediction_target, processor_geometry, warn_if_noisy_targets
 from bagtrain.models.loading import MultiviewComponents
 from bagtrain.models.reference_unet import ReferenceUNet, noise_reference
 from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
@@ -81,6 +81,7 @@ class MultiviewTask:
         self.model = MultiviewModel(self.reference_unet, components.global_condition)
         self._clip = processor_geometry(components.feature_extractor)
         self._originals: dict[int, tuple[torch.dtype, dict]] = {}  # id(module) -> its float32 state before a cast
+        self._targets_checked = False  # the first batch's targets are checked for VAE sampling noise
 
     # -- what the loop needs ------------------------------------------------------------------
     def frozen_modules(self) -> list[torch.nn.Module]:
@@ -131,6 +132,9 @@ class MultiviewTask:
         return model(noisy, t, cond.image_embeds, cond.keep, reference_latents=cond.reference)
 
     def loss(self, model, batch, generator: torch.Generator) -> torch.Tensor:
+        if not self._targets_checked:
+            self._targets_checked = True
+            warn_if_noisy_targets(self.c.vae, batch.rgb, self.s)
         cond = self.condition(batch, generator, self.s.cfg_dropout)
         latents = encode_target(self.c.vae, batch.rgb, self.s, generator).float()
         b, dev = len(latents), latents.device
