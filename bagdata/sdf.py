@@ -181,6 +181,7 @@ class BodySDF:
         self.vertices = verts
         self.faces = tris
         self.mesh = warp_mesh(verts, tris, device, support_winding_number=(sign == "winding"))
+        self._winding = None  # the winding-number BVH of confirm_inside, built on first use
 
     @classmethod
     def from_body(cls, out, index: int = 0, **kwargs) -> "BodySDF":
@@ -213,6 +214,31 @@ class BodySDF:
                   outputs=[sdf, normal, closest, face], device=d)
         return SDFResult(sdf=sdf.numpy().astype(np.float64), normal=normal.numpy().astype(np.float64),
                          closest=closest.numpy().astype(np.float64), face=face.numpy().astype(np.int64))
+
+    def confirm_inside(self, points, sdf: np.ndarray) -> np.ndarray:
+        """``sdf (N,)`` of ``points (N, 3)`` with the points it calls inside checked by the
+        generalised winding number (about 5x dearer, so only those): where the body surface touches
+        or passes through itself (an ear against the head, thighs pressed together) the
+        pseudo-normal sign can call a point outside the body inside; those get ``|sdf|``. With
+        ``sign="winding"`` the sign already is the winding number's and ``sdf`` is returned as is."""
+        sdf = np.asarray(sdf, dtype=np.float64).copy()
+        if self.sign == "winding":
+            return sdf
+        pts = as_points(points, "points")
+        neg = np.flatnonzero(sdf < 0)
+        if neg.size:
+            if self._winding is None:  # built on first need (a second BVH with winding support)
+                self._winding = warp_mesh(self.vertices, self.faces, self.device, support_winding_number=True)
+            d = self.device
+            out = wp.empty(neg.size, dtype=float, device=d)
+            wp.launch(_sdf_kernel, dim=neg.size,
+                      inputs=[self._winding.id, wp.array(pts[neg].astype(np.float32), dtype=wp.vec3, device=d),
+                              self.max_dist, 1],
+                      outputs=[out, wp.empty(neg.size, dtype=wp.vec3, device=d), wp.empty(neg.size, dtype=wp.vec3, device=d),
+                               wp.empty(neg.size, dtype=int, device=d)], device=d)
+            outside = out.numpy() >= 0
+            sdf[neg[outside]] = -sdf[neg[outside]]
+        return sdf
 
     def signed_distance(self, points) -> np.ndarray:
         """(N,) signed distance only (metres, negative inside)."""

@@ -242,3 +242,30 @@ def test_outward_field_is_radial_on_a_sphere_and_ignores_a_small_bump():
     sf = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
     n = OutwardField(bumped, radius=0.03).on_cloth(sv, sf, 0.06)
     assert np.allclose(np.linalg.norm(n, axis=1), 1) and n[:, 2].min() > 0.9
+
+
+def test_confirm_inside_follows_the_winding_number_where_the_pseudo_normal_fails():
+    """A closed surface whose pseudo-normal sign lies: a sphere plus an inside-out small sphere (a
+    fold of skin turned over). Points just outside the inverted part are called inside by the
+    pseudo-normal; BodySDF.confirm_inside agrees with the winding-number oracle everywhere, and
+    surface_figures of a patch over it reports nothing inside."""
+    from oracles import winding_numbers
+
+    a = trimesh.creation.icosphere(subdivisions=3, radius=R)
+    b = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    bv = np.asarray(b.vertices) + [0.5, 0, 0]
+    verts = np.concatenate([a.vertices, bv])
+    faces = np.concatenate([a.faces, np.asarray(b.faces)[:, ::-1] + len(a.vertices)])  # the small one inside out
+    body = BodySDF(verts, faces)
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(300, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    pts = np.concatenate([[0.5, 0, 0] + d * 0.06, d * rng.uniform(0.05, 0.4, (300, 1))])
+    raw = body.query(pts).sdf
+    inside = winding_numbers(pts, verts, faces) > 0.5
+    assert ((raw < 0) & ~inside).sum() > 200  # the pseudo-normal calls the air round the fold inside
+    fixed = body.confirm_inside(pts, raw)
+    assert ((fixed < 0) == inside).all() and np.allclose(np.abs(fixed), np.abs(raw))
+    v = np.array([[0.44, -0.1, -0.1], [0.44, 0.1, -0.1], [0.44, 0.1, 0.1], [0.44, -0.1, 0.1]])
+    fig = surface_figures(body, v, np.array([[0, 1, 2], [0, 2, 3]]))
+    assert fig.area_inside_fraction == 0 and fig.max_depth == 0

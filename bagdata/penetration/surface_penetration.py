@@ -157,7 +157,8 @@ def surface_figures(sdf: BodySDF, vertices, faces, *, samples_per_m2: float = DE
     d = np.ones(face.size)
     sel = near[face]
     if sel.any():
-        d[sel] = sdf.query(sample_points(v, f, face[sel], bary[sel])).sdf
+        pts = sample_points(v, f, face[sel], bary[sel])
+        d[sel] = sdf.confirm_inside(pts, sdf.query(pts).sdf)  # the inside ones by the winding number
     inside = d < 0
     total = float(area.sum())
     frac = float(weight[inside].sum() / total) if total > 0 else float(inside.mean())
@@ -400,8 +401,7 @@ class SurfaceProbe:
         sel = near[self.face]
         face, bary, share = self.face[sel], self.bary[sel], self.share[sel]
         p = sample_points(x, self.faces, face, bary)
-        q = self.body.query(p)
-        sdf = q.sdf
+        sdf = self.body.confirm_inside(p, self.body.query(p).sdf)  # as surface_figures: inside by the winding number
         demand = np.where(sdf < 0, self.margin - sdf, 0.0)
         for lv, lf in self.inner:
             under = layer_relation(p, lv, lf, self.body, self.band, self.body.device).under
@@ -441,10 +441,12 @@ class SurfaceProbe:
             f = ids[pairs[:, 0]]
             other = ov[of[pairs[:, 1]]]
             high = _height_over(x[self.faces[f]], fnormal[f], other)
-            # the other triangle's vertices all below the face's plane cannot cross it: asking that
-            # much clears the pair where no vertex of it lies above the face (it crosses an edge)
-            plane = np.einsum("pkc,pc->pk", other - x[self.faces[f, 0]][:, None], fnormal[f]).max(1)
-            high = np.where(high > 0, high, np.minimum(plane, longest_edges(x, self.faces)[f]))
+            # with the outward directions: the other triangle's vertices all below the face's plane
+            # cannot cross it, so asking that much clears a pair where no vertex of it lies above the
+            # face (it crosses an edge); the body-normal probe asks the margin there, as it always did
+            if self.outward is not None:
+                plane = np.einsum("pkc,pc->pk", other - x[self.faces[f, 0]][:, None], fnormal[f]).max(1)
+                high = np.where(high > 0, high, np.minimum(plane, longest_edges(x, self.faces)[f]))
             lift = np.zeros(self.faces.shape[0])
             np.maximum.at(lift, f, np.maximum(high, 0.0) + max(m, 1e-4))
             hit_f = np.unique(f)
