@@ -9,7 +9,7 @@
 2. Shared initialisation: tiny components (``conf/model/tiny.yaml``, VAE and UNet widths set here)
    whose frozen parts are trained first, standing in for the pretrained ones a real run loads (a
    random, frozen VAE decodes nothing; a random CLIP embeds every condition image alike):
-   the VAE on the training frames (reconstruction + a small KL term, a narrow posterior), then
+   the VAE on the training frames (reconstruction, a narrow posterior), then
    rescaled exactly to Stable Diffusion's latent statistics (:mod:`bagtrain.models.vae_latents`);
    the image encoder contrastively (condition image against the sample's other views).
    Saved as a multiview folder.
@@ -98,11 +98,11 @@ def model_overrides(args) -> list[str]:
 
 
 def train_vae(vae, train: list[str], scalings, args) -> None:
-    """The shared VAE, trained on the training frames and conditions (reconstruction + a small KL term).
+    """The shared VAE, trained on the training frames and conditions (reconstruction; a KL term only with --vae-kl).
 
-    It starts with a narrow constant posterior (``--vae-posterior-std``): a VAE from scratch otherwise
-    keeps a posterior wider than its latents' spread, and the diffusion targets (posterior samples)
-    become mostly unpredictable noise (a loss stuck near 1).
+    It starts with a narrow constant posterior (``--vae-posterior-std``) and no KL term by default: a VAE
+    from scratch otherwise keeps (or, under the KL term, grows) a posterior as wide as its latents'
+    spread, and the diffusion targets (posterior samples) become mostly unpredictable noise.
     """
     import torch.nn.functional as F
 
@@ -193,6 +193,7 @@ def pretrain_components(train: list[str], work: Path, args) -> Path:
     from hydra.utils import instantiate
 
     from bagdata.reader import ReaderOptions, make_loader
+    from bagtrain.conditioning import target_noise_ratio
     from bagtrain.models.vae_latents import rescale_latent_space
     from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
 
@@ -211,6 +212,10 @@ def pretrain_components(train: list[str], work: Path, args) -> Path:
                                                        cond_resolution=args.resolution, split_by_node=False))))
     with torch.no_grad():
         z = vae.encode(batch.rgb * scalings.image_scale).latent_dist.mode()
+    ratio = target_noise_ratio(vae, batch.rgb, scalings)
+    if ratio > 0.5:
+        raise RuntimeError(f"the trained VAE's posterior std is {ratio:.2f} x its means' spread: the diffusion "
+                           "targets would be mostly noise (lower --vae-kl)")
     vae.register_to_config(scaling_factor=1.0 / float(z.std()))  # unit-variance scaled latents, as SD's factor does
     rescale_latent_space(vae, args.vae_latent_std / float(z.std()))  # -> raw std vae_latent_std, same scaled latents
     pipe = MultiviewPipeline(vae=vae, unet=comps.unet, image_encoder=comps.image_encoder,
@@ -219,8 +224,9 @@ def pretrain_components(train: list[str], work: Path, args) -> Path:
                              latent_shift=scalings.latent_shift, latent_scale=scalings.latent_scale,
                              frame_size=2 * args.resolution, cond_size=args.resolution)
     pipe.save_pretrained(folder)
-    log.info("initial model (VAE %d + image encoder %d steps in %.0f s, scaling factor %.5f) in %s",
-             args.vae_steps, args.clip_steps, time.perf_counter() - t0, vae.config.scaling_factor, folder)
+    log.info("initial model (VAE %d + image encoder %d steps in %.0f s, scaling factor %.5f, posterior std / "
+             "means' spread %.3f) in %s", args.vae_steps, args.clip_steps, time.perf_counter() - t0,
+             vae.config.scaling_factor, ratio, folder)
     return folder
 
 
@@ -398,7 +404,8 @@ def main() -> None:
     parser.add_argument("--vae-steps", type=int, default=450)
     parser.add_argument("--vae-batch-size", type=int, default=8)
     parser.add_argument("--vae-lr", type=float, default=1e-3)
-    parser.add_argument("--vae-kl", type=float, default=1e-6, help="weight of the VAE's KL term")
+    parser.add_argument("--vae-kl", type=float, default=0.0,
+                        help="weight of the VAE's KL term (> 0 widens the posterior towards the targets' spread)")
     parser.add_argument("--vae-latent-noise", type=float, default=0.05,
                         help="decoder training: Gaussian noise added to the latents, times their std")
     parser.add_argument("--vae-posterior-std", type=float, default=0.02,
