@@ -97,6 +97,32 @@ def model_overrides(args) -> list[str]:
             f"model.unet.sample_size={2 * args.resolution // 2 ** (n - 1)}", f"model.image_size={args.resolution}"]
 
 
+def _optimize(module, lr: float, steps: int, batch_size: int, train: list[str], seed: int, loss_fn, what: str,
+              args) -> None:
+    """``steps`` AdamW steps of ``module`` on ``loss_fn(batch)`` over shuffled epochs of ``train`` (epoch e
+    shuffled with ``seed + e``); leaves the module frozen in eval mode."""
+    from bagdata.reader import ReaderOptions, make_loader
+
+    module.train().requires_grad_(True)
+    opt = torch.optim.AdamW(module.parameters(), lr=lr, weight_decay=0.0)
+    step, epoch, t0 = 0, 0, time.perf_counter()
+    while step < steps:
+        opts = ReaderOptions(batch_size=batch_size, resolution=args.resolution, cond_resolution=args.resolution,
+                             shuffle=args.shuffle, seed=seed + epoch, split_by_node=False, partial=False)
+        epoch += 1
+        for batch in make_loader(train, opts):
+            loss = loss_fn(batch)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            if step % 100 == 0 or step == steps:
+                log.info("%s step %d/%d: loss %.5f (%.0f s)", what, step, steps, loss.item(), time.perf_counter() - t0)
+            if step >= steps:
+                break
+    module.eval().requires_grad_(False)
+
+
 def train_vae(vae, train: list[str], scalings, args) -> None:
     """The shared VAE, trained on the training frames and conditions (reconstruction; a KL term only with --vae-kl).
 
@@ -106,39 +132,24 @@ def train_vae(vae, train: list[str], scalings, args) -> None:
     """
     import torch.nn.functional as F
 
-    from bagdata.reader import ReaderOptions, make_loader
     from bagtrain.models.vae_latents import set_posterior_std
 
     set_posterior_std(vae, args.vae_posterior_std)
-    vae.train().requires_grad_(True)
-    opt = torch.optim.AdamW(vae.parameters(), lr=args.vae_lr, weight_decay=0.0)
     gen = torch.Generator().manual_seed(args.seed)
-    step, epoch, t0 = 0, 0, time.perf_counter()
-    while step < args.vae_steps:
-        opts = ReaderOptions(batch_size=args.vae_batch_size, resolution=args.resolution,
-                             cond_resolution=args.resolution, shuffle=args.shuffle, seed=args.seed + epoch,
-                             split_by_node=False, partial=False)
-        epoch += 1
-        for batch in make_loader(train, opts):
-            loss = 0.0
-            for x in (batch.rgb * scalings.image_scale, batch.cond):  # target frames as encoded, and conds
-                post = vae.encode(x).latent_dist
-                z = post.sample(generator=gen)
-                # a decoder robust to small latent errors (what a diffusion sample has): noise of
-                # vae_latent_noise x the latents' std
-                z = z + args.vae_latent_noise * z.detach().std() * torch.randn(z.shape, generator=gen)
-                rec = vae.decode(z).sample
-                loss = loss + F.mse_loss(rec, x) + args.vae_kl * post.kl().mean()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            step += 1
-            if step % 100 == 0 or step == args.vae_steps:
-                log.info("vae step %d/%d: loss %.5f (%.0f s)", step, args.vae_steps, loss.item(),
-                         time.perf_counter() - t0)
-            if step >= args.vae_steps:
-                break
-    vae.eval().requires_grad_(False)
+
+    def loss_fn(batch):
+        loss = 0.0
+        for x in (batch.rgb * scalings.image_scale, batch.cond):  # target frames as encoded, and conds
+            post = vae.encode(x).latent_dist
+            z = post.sample(generator=gen)
+            # a decoder robust to small latent errors (what a diffusion sample has): noise of
+            # vae_latent_noise x the latents' std
+            z = z + args.vae_latent_noise * z.detach().std() * torch.randn(z.shape, generator=gen)
+            rec = vae.decode(z).sample
+            loss = loss + F.mse_loss(rec, x) + args.vae_kl * post.kl().mean()
+        return loss
+
+    _optimize(vae, args.vae_lr, args.vae_steps, args.vae_batch_size, train, args.seed, loss_fn, "vae", args)
 
 
 def train_image_encoder(encoder, feature_extractor, train: list[str], args) -> None:
@@ -152,38 +163,23 @@ def train_image_encoder(encoder, feature_extractor, train: list[str], args) -> N
     import torch.nn.functional as F
 
     from bagdata.conventions import untile
-    from bagdata.reader import ReaderOptions, make_loader
     from bagtrain.conditioning import clip_pixels, processor_geometry
 
     size, mean, std = processor_geometry(feature_extractor)
-    encoder.train().requires_grad_(True)
-    opt = torch.optim.AdamW(encoder.parameters(), lr=args.clip_lr, weight_decay=0.0)
     gen = torch.Generator().manual_seed(args.seed + 1)
-    step, epoch, t0 = 0, 0, time.perf_counter()
-    while step < args.clip_steps:
-        opts = ReaderOptions(batch_size=args.clip_batch_size, resolution=args.resolution,
-                             cond_resolution=args.resolution, shuffle=args.shuffle, seed=args.seed + 100 + epoch,
-                             split_by_node=False, partial=False)
-        epoch += 1
-        for batch in make_loader(train, opts):
-            views = untile(batch.rgb.permute(0, 2, 3, 1))  # (B, 4, H, W, 3), conventions' view order
-            pick = torch.randint(1, 4, (len(views),), generator=gen)
-            other = views[torch.arange(len(views)), pick].permute(0, 3, 1, 2)
-            a = F.normalize(encoder(clip_pixels(batch.cond, size, mean, std)).image_embeds, dim=-1)
-            b = F.normalize(encoder(clip_pixels(other, size, mean, std)).image_embeds, dim=-1)
-            logits = a @ b.T / args.clip_temperature
-            labels = torch.arange(len(a))
-            loss = 0.5 * (F.cross_entropy(logits, labels) + F.cross_entropy(logits.T, labels))
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            step += 1
-            if step % 100 == 0 or step == args.clip_steps:
-                log.info("image encoder step %d/%d: InfoNCE %.4f (%.0f s)", step, args.clip_steps, loss.item(),
-                         time.perf_counter() - t0)
-            if step >= args.clip_steps:
-                break
-    encoder.eval().requires_grad_(False)
+
+    def loss_fn(batch):
+        views = untile(batch.rgb.permute(0, 2, 3, 1))  # (B, 4, H, W, 3), conventions' view order
+        pick = torch.randint(1, 4, (len(views),), generator=gen)
+        other = views[torch.arange(len(views)), pick].permute(0, 3, 1, 2)
+        a = F.normalize(encoder(clip_pixels(batch.cond, size, mean, std)).image_embeds, dim=-1)
+        b = F.normalize(encoder(clip_pixels(other, size, mean, std)).image_embeds, dim=-1)
+        logits = a @ b.T / args.clip_temperature
+        labels = torch.arange(len(a))
+        return 0.5 * (F.cross_entropy(logits, labels) + F.cross_entropy(logits.T, labels))
+
+    _optimize(encoder, args.clip_lr, args.clip_steps, args.clip_batch_size, train, args.seed + 100, loss_fn,
+              "image encoder (InfoNCE)", args)
 
 
 def pretrain_components(train: list[str], work: Path, args) -> Path:
