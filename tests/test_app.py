@@ -193,3 +193,21 @@ def test_wheel_runs_commands_from_any_directory(tmp_path):
 
     bad = run(str(env_dir / "bin" / "bag-build"), "num_samplez=1")
     assert bad.returncode == 1 and bad.stderr.strip().splitlines()[-1].startswith("error: ")
+
+
+def test_spawned_build_workers_keep_warp_off_stdout(tmp_path):
+    """``bag-build`` on two spawned workers: its stdout has the job's log lines and none of Warp's start-up or
+    module-load lines (each worker takes its parent's Warp log threshold), and both shards are written."""
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
+    env.pop("HYDRA_FULL_ERROR", None)
+    out = tmp_path / "build"
+    proc = subprocess.run([sys.executable, "-m", "bagdata.cli.build", f"out_dir={out}", "num_samples=4",
+                           "samples_per_shard=2", "num_workers=2", "render.resolution=32", "test_fraction=0.0",
+                           "preview.samples=0", f"hydra.run.dir={tmp_path / 'hydra'}"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert len(sorted(out.glob("train-*.tar"))) == 2
+    assert "built 2 shards" in proc.stdout
+    warp_lines = [ln for ln in proc.stdout.splitlines() if "Warp " in ln or "load on device" in ln
+                  or ln.strip().startswith(("Devices:", "Kernel cache:"))]
+    assert not warp_lines, warp_lines[:5]

@@ -53,11 +53,24 @@ def run_inprocess(worker: dict, tasks: list[ShardTask], progress: Callable[[int]
         torch.set_num_threads(threads)
 
 
-def _process_main(worker: dict, library, tasks: mp.Queue, results: mp.Queue) -> None:
-    """Body of a local worker process: build shards from ``tasks`` until a ``None`` arrives."""
+def warp_log_level() -> int | None:
+    """This process's Warp log threshold (``warp.config.log_level``; None where Warp has no such setting)."""
+    import warp
+
+    return getattr(warp.config, "log_level", None)
+
+
+def _process_main(worker: dict, library, tasks: mp.Queue, results: mp.Queue, warp_level: int | None = None) -> None:
+    """Body of a local worker process: build shards from ``tasks`` until a ``None`` arrives. ``warp_level``:
+    the parent's Warp log threshold, so a spawned worker prints Warp's start-up and module-load lines
+    only where its parent would (a console command keeps them off stdout)."""
     import logging as _logging
 
     _logging.basicConfig(level=_logging.WARNING)
+    if warp_level is not None:
+        import warp
+
+        warp.config.log_level = warp_level
     worker_threads()
     builder = make_worker(worker, library)
     try:
@@ -93,7 +106,9 @@ def run_local(worker: dict, tasks: list[ShardTask], num_workers: int, progress: 
     n = min(num_workers, len(tasks))
     for _ in range(n):
         task_q.put(None)
-    procs = [ctx.Process(target=_process_main, args=(worker, library, task_q, result_q), daemon=True) for _ in range(n)]
+    level = warp_log_level()
+    procs = [ctx.Process(target=_process_main, args=(worker, library, task_q, result_q, level), daemon=True)
+             for _ in range(n)]
     for p in procs:
         p.start()
     left = len(tasks)
