@@ -136,6 +136,12 @@ class OutfitResult:
     pairs: tuple[LayerPairReport, ...]
 
 
+def abs_area_change(vertices: np.ndarray, faces: np.ndarray, area0: float) -> float:
+    """|area / area0 - 1| of the mesh ``vertices (V, 3)``, ``faces (F, 3)`` against a reference total
+    area ``area0`` (m^2); 0 when ``area0`` is not positive."""
+    return abs(float(face_areas(vertices, faces).sum()) / area0 - 1.0) if area0 > 0 else 0.0
+
+
 def compile_kernels(device: str = "cpu") -> float:
     """Compile (or load from Warp's cache) every kernel of the pipeline; returns the seconds taken."""
     import bagdata.penetration.collision as collision
@@ -336,7 +342,7 @@ class PenetrationResolver:
                     else:
                         y, y_pairs = self.untangle(start, y, f, body, solved_visual, before_pairs, pr)
                         rank = self._rank(y, f, body, solved_visual, pr, area0)
-                    key = (*rank, y_pairs.shape[0], abs(float(face_areas(y, f).sum()) / area0 - 1.0) if area0 > 0 else 0.0)
+                    key = (*rank, y_pairs.shape[0], abs_area_change(y, f, area0))
                     if best is None or key < best[3]:
                         best = (y, n_proj, y_pairs, key, pr, mode)
                     if n_proj == 0:
@@ -382,7 +388,7 @@ class PenetrationResolver:
         z, z_pairs = self.untangle(start, z, f, body, inner, before_pairs, check)
         if (self._need(z, f, body, inner, probe) > 0).any() or (self._need(z, f, body, inner, check) > 0).any():
             return y, n_proj, pairs, (True, *key[1:])
-        grown = abs(float(face_areas(z, f).sum()) / float(face_areas(v, f).sum()) - 1.0)
+        grown = abs_area_change(z, f, float(face_areas(v, f).sum()))
         over = grown > self.max_area_change
         return z, n_proj + n2, z_pairs, (False, over, grown if over else 0.0, z_pairs.shape[0], grown)
 
@@ -390,7 +396,7 @@ class PenetrationResolver:
         """How a candidate state ``y`` of a layer ranks before its self-crossings: (not clear, area
         change over ``max_area_change``, that change where over it, else 0); smaller is better."""
         clear = not (self._need(y, f, body, inner, probe) > 0).any()
-        grown = abs(float(face_areas(y, f).sum()) / area0 - 1.0) if area0 > 0 else 0.0
+        grown = abs_area_change(y, f, area0)
         over = grown > self.max_area_change
         return (not clear, over, grown if over else 0.0)
 
@@ -405,7 +411,7 @@ class PenetrationResolver:
             if pairs is None:
                 pairs = intersecting_pairs(x, f, self.solver.device)
             cost = float(area @ probe.face_demand(x).max(1))
-            grown = abs(float(face_areas(x, f).sum()) / float(area.sum()) - 1.0) > self.max_area_change
+            grown = abs_area_change(x, f, float(area.sum())) > self.max_area_change
             if x is not start and (pairs.shape[0] > before_pairs.shape[0] or grown):
                 continue
             if cost < best_cost:
