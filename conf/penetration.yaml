@@ -28,6 +28,10 @@ resolver:
   outward_radius: 0.03       # "outside" for the surface constraint: body normals smoothed over this (a fringe on the nose moves forward)
   outward_cloth_radius: 0.06 # ... then smoothed over the layer itself (a strand hanging into the mouth follows the strand on the face)
   outward_slope: 3.0         # outward projection: a raise h fades over this times h (edges stretch about 1 / (2 slope^2) at most)
+  relax_iterations: 80       # a cleared layer that grew is pulled taut: passes shortening the edges the solve stretched (0: never)
+  relax_from: 0.01           # ... when its area changed by more than this (relative)
+  relax_push_every: 4        # ... pushing out what sank every this many passes, then until nothing does
+  inner_yield: 0.002         # solved layers under a layer are pressed in to this far under it where they stick out (0: never)
   proxy:
     _target_: bagdata.penetration.proxy.ProxyBuilder
     num_directions: 26       # 26 = cube faces, edges, corners; otherwise a Fibonacci sphere

@@ -83,7 +83,8 @@ def _row(rep) -> str:
             f"{1e3 * a.max_depth:5.2f} -> {1e3 * b.max_depth:5.3f} mm  pairs {a.intersecting_pairs:4d} -> "
             f"{b.intersecting_pairs:3d}  disp(clear) med {1e3 * rep.disp_median_clear:5.3f} mm  area "
             f"{100 * rep.area_change:+6.2f} %  edge med {100 * rep.edge_change_median:5.2f} % max "
-            f"{100 * rep.edge_change_max:6.1f} %  lift {1e3 * rep.lift:4.1f} mm  self-x {rep.self_intersections_before}"
+            f"{100 * rep.edge_change_max:6.1f} %  lift {1e3 * rep.lift:4.1f} mm  pressed {1e3 * rep.yielded:4.1f} mm"
+            f"{'  taut' if rep.relaxed else ''}  self-x {rep.self_intersections_before}"
             f"->{rep.self_intersections_after}  {'ok' if rep.converged else 'NOT CLEAR'}  {rep.seconds:5.2f} s")
 
 
@@ -201,6 +202,8 @@ def summarise(rows, outfit_rows, compile_s: float, names: list[str]) -> None:
               f"{100 * max(abs(r.area_change) for r in lays):.2f} % | lift "
               + ", ".join(f"{la.name} {1e3 * np.median([r.lift for r in lays if r.name == la.name]):.1f} mm"
                           for la in os_[0][2].layers)
+              + " | pressed in " + ", ".join(f"{la.name} {1e3 * max(r.yielded for r in lays if r.name == la.name):.1f} mm"
+                                            for la in os_[0][2].layers)
               + f" | s median {np.median([o[3] for o in os_]):.2f} max {max(o[3] for o in os_):.2f}")
     reps = [r[2] for r in rows] + [la for o in outfit_rows for la in o[2].layers]
     if not reps:
@@ -222,6 +225,8 @@ def summarise(rows, outfit_rows, compile_s: float, names: list[str]) -> None:
         ("seconds per asset, median", float(np.median(secs)), "s", GOALS["median_s"]),
         ("CPU seconds per asset, worst", float(cpus.max()), "s", GOALS["max_s"]),
         ("CPU seconds per asset, median", float(np.median(cpus)), "s", GOALS["median_s"]),
+        ("seconds per outfit layer, worst", max((la.seconds for o in outfit_rows for la in o[2].layers), default=0.0),
+         "s", GOALS["max_s"]),
     ]
     import os
 

@@ -1,7 +1,8 @@
 """The penetration resolver of an outfit: assets solved inner to outer, each against the body and the
 layers already solved; visual meshes driven from their proxies; a frozen report.
 
-Per layer: a whole-layer lift off the solved layers (``lift_max``) -> where vertices are inside:
+Per layer: a whole-layer lift off the solved layers (``lift_max``) -> the solved layers under it
+pressed in where they stick out of it (``inner_yield``) -> where vertices are inside:
 proxy (:mod:`~bagdata.penetration.proxy`) -> XPBD solve of the proxy -> drive the visual mesh, the
 displacement optionally smoothed over it (``drive_smooth``, :mod:`~bagdata.penetration.smooth`) (up
 to ``rounds`` more proxy solves with raised margins where the driven mesh is still inside) ->
@@ -17,7 +18,8 @@ share or a smooth harmonic field; the report counts the fixed vertices (``projec
 ``untangle_rounds`` rounds undo the triangle crossings that the solve created (pairs absent from
 the input): the vertices of those triangles have their displacement shrunk, smoothed over their
 mesh neighbours or shared with the crossing triangle, where that leaves them clear of the body and
-the inner layers (:mod:`~bagdata.penetration.untangle`) -> the state kept (clear first, then within
+the inner layers (:mod:`~bagdata.penetration.untangle`) -> a kept state that grew pulled taut
+(``relax_iterations``, :mod:`~bagdata.penetration.relax`) -> the state kept (clear first, then within
 the area bound, then fewest crossings) is checked on an independent, denser sample set
 (``verify``).
 """
@@ -34,6 +36,7 @@ import warp as wp
 from bagdata.penetration import xpbd
 from bagdata.penetration.metrics import intersecting_pairs, layer_relation
 from bagdata.penetration.proxy import ProxyBuilder
+from bagdata.penetration.relax import relax_stretch
 from bagdata.penetration.smooth import smooth_displacement, smooth_field
 from bagdata.penetration.surface_penetration import (LayerSurfaceFigures, OutwardField, SurfaceFigures, SurfaceProbe,
                                                     face_areas, layer_surface_figures, surface_figures)
@@ -70,6 +73,8 @@ class LayerReport:
     self_intersections_before / after: intersecting triangle pairs of the visual mesh.
     projected: visual vertices moved by the final surface projection.
     lift: metres the layer was first moved as a whole off the layers below (0: not).
+    yielded: metres the layer was pressed in, at most, under the layers solved over it (``inner_yield``; 0: not).
+    relaxed: the kept state was pulled taut again (``relax_iterations``).
     converged: the final surface constraint holds (no surface sample of the solver inside the body
     or under an inner layer, no crossing triangle pair); xpbd_converged: every XPBD solve stopped on
     its tolerance. solve_rounds: XPBD solves run (proxy rounds, plus the refine solve);
@@ -97,6 +102,8 @@ class LayerReport:
     self_intersections_after: int
     projected: int
     lift: float
+    yielded: float
+    relaxed: bool
     converged: bool
     xpbd_converged: bool
     solve_rounds: int
@@ -184,6 +191,17 @@ class PenetrationResolver:
         constraint holds (:class:`~bagdata.penetration.surface_penetration.SurfaceProbe`).
     samples_per_m2, min_per_face: the solver's surface samples; report_samples_per_m2: the report's
         (laid out with other seeds, ``seed + 1`` and ``seed + 2``, than the solver's ``seed``).
+    relax_iterations, relax_from: a cleared layer whose area changed by more than ``relax_from``
+        (relative) is pulled taut: ``relax_iterations`` passes shorten the edges the solve stretched
+        back towards their input length, the vertices it did not move held, and push out what that
+        sinks, every ``relax_push_every`` passes (:func:`~bagdata.penetration.relax.relax_stretch`); the
+        taut state is kept when it is clear, changed the area less and crosses itself no more (0
+        iterations: never).
+    inner_yield: metres; > 0: before a layer is solved, the solved layers under it are pressed in
+        where they stick out of it (or lie less than this below it), down to this much under it and
+        no closer to the body than ``visual_margin`` plus this, as tights under a suit are; a pressed
+        layer is checked again against the body, its own inner layers and its self-crossings, and
+        pressed less where that fails (0: inner layers never move again).
     verify: a layer the solver calls clear is checked on a third, independent sample set at the
         report's density (seed ``seed + 3``) and what that finds is projected out too, so the solver
         stops on what an independent check sees, not only on its own samples.
@@ -216,18 +234,21 @@ class PenetrationResolver:
                  report_samples_per_m2: float = 100_000.0, seed: int = 0, lift_max: float = 0.05,
                  lift_gain: float = 0.5, lift_stop: float = 0.9, max_area_change: float = 0.02,
                  outward_radius: float = 0.0, outward_cloth_radius: float = 0.06, outward_slope: float = 3.0,
-                 verify: bool = True) -> None:
+                 verify: bool = True, relax_iterations: int = 0, relax_from: float = 0.01, relax_push_every: int = 1,
+                 inner_yield: float = 0.0) -> None:
         if not 0 < lift_gain <= lift_stop <= 1:
             raise ValueError(f"need 0 < lift_gain <= lift_stop <= 1, got {lift_gain}, {lift_stop}")
         non_negative = {"visual_margin": visual_margin, "pair_tolerance": pair_tolerance, "rounds": rounds, "lift_max": lift_max,
                         "max_area_change": max_area_change, "outward_radius": outward_radius,
                         "outward_cloth_radius": outward_cloth_radius, "outward_slope": outward_slope,
                         "project_radius": project_radius, "untangle_rounds": untangle_rounds,
-                        "project_couple": project_couple, "drive_smooth": drive_smooth, "drive_couple": drive_couple}
+                        "project_couple": project_couple, "drive_smooth": drive_smooth, "drive_couple": drive_couple,
+                        "relax_iterations": relax_iterations, "relax_from": relax_from,
+                        "inner_yield": inner_yield}
         for name, value in non_negative.items():
             if value < 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
-        positive = {"project_rounds": project_rounds, "samples_per_m2": samples_per_m2, "min_per_face": min_per_face,
+        positive = {"project_rounds": project_rounds, "relax_push_every": relax_push_every, "samples_per_m2": samples_per_m2, "min_per_face": min_per_face,
                     "report_samples_per_m2": report_samples_per_m2}
         for name, value in positive.items():
             if not value > 0:
@@ -262,6 +283,10 @@ class PenetrationResolver:
         self.outward_cloth_radius = float(outward_cloth_radius)
         self.outward_slope = float(outward_slope)
         self.verify = bool(verify)
+        self.relax_iterations = int(relax_iterations)
+        self.relax_from = float(relax_from)
+        self.relax_push_every = int(relax_push_every)
+        self.inner_yield = float(inner_yield)
 
     def outward(self, body: BodySDF) -> OutwardField | None:
         """The smoothed outward field of ``body`` (``outward_radius``; None when 0)."""
@@ -282,18 +307,25 @@ class PenetrationResolver:
             raise ValueError("an outfit needs at least one layer")
         solved_meshes: list[wp.Mesh] = []  # solved visual meshes: what the next layers must stay outside of
         solved_visual: list[tuple[np.ndarray, np.ndarray]] = []  # solved visual vertices, faces
-        out_v, out_f, reports = [], [], []
+        out_v, out_f, inputs, pending = [], [], [], []
+        pressed = np.zeros(len(layers))  # metres each layer was pressed in under the layers over it
         outward = self.outward(body)
         for layer in layers:
             v = as_points(layer.vertices, f"{layer.name} vertices")
             f = as_faces(layer.faces, v.shape[0], f"{layer.name} faces").astype(np.int64)
             t0 = time.perf_counter()
+            start, lift = self._lift(v, f, body, solved_visual)
+            if self.inner_yield > 0 and solved_visual:  # the layers below give way where this one presses on them
+                for j, y, depth in self._press_inner(start, f, body, inputs, solved_visual):
+                    solved_visual[j] = (y, solved_visual[j][1])
+                    solved_meshes[j] = layer_mesh(y, solved_visual[j][1], self.solver.device)
+                    out_v[j] = y
+                    pressed[j] = max(pressed[j], depth)
             # the surface constraint; the outward field's copy orients its moves by the smoothed body
             # normals (the ``outward`` projection), the other by the body normal at the vertices (both
             # call the same states clear: only the directions and heights asked differ)
             probe = self.probe(v, f, body, solved_visual)
             far = probe if outward is None else self.probe(v, f, body, solved_visual, outward)
-            start, lift = self._lift(v, f, body, solved_visual)
             solves, driven, proxy_n = [], start, 0
             # the proxy solve moves the cloth where vertices are inside; a surface that only cuts in
             # between clear vertices is left to the surface projection below
@@ -326,7 +358,7 @@ class PenetrationResolver:
             # crossings: of the driven proxy solve first, then (where the proxy solve inflated the
             # cloth, as a deep-sunk hair cap does) of the input itself
             area0 = float(face_areas(v, f).sum())
-            best, best_done = None, False
+            best, best_done, tried_taut = None, False, False
             # each field with the probe its moves belong to; then, with the outward field, the
             # body-normal fields once more oriented by it (a deep-sunk hair cap comes out less stretched)
             tries = [(m, far if m == "outward" else probe) for m in self.project_fields]
@@ -343,8 +375,14 @@ class PenetrationResolver:
                         y, y_pairs = self.untangle(start, y, f, body, solved_visual, before_pairs, pr)
                         rank = self._rank(y, f, body, solved_visual, pr, area0)
                     key = (*rank, y_pairs.shape[0], abs_area_change(y, f, area0))
+                    taut, attempt = None, False
+                    if not key[0] and not tried_taut and self.relax_iterations > 0 and key[4] > self.relax_from:
+                        tried_taut = attempt = True  # the first clear state that grew is pulled taut: often that ends the search
+                        taut = self._relax(v, y, f, body, solved_visual, pr, y_pairs, before_pairs, area0)
+                        if taut is not None:
+                            y, y_pairs, key = taut
                     if best is None or key < best[3]:
-                        best = (y, n_proj, y_pairs, key, pr, mode)
+                        best = (y, n_proj, y_pairs, key, pr, mode, attempt, taut is not None)
                     if n_proj == 0:
                         break  # nothing projected: every field gives the same
                     if best_done := (not best[3][0] and not best[3][1] and best[2].shape[0] <= before_pairs.shape[0]):
@@ -352,19 +390,33 @@ class PenetrationResolver:
                 if best_done:
                     break
             final, projected, after_pairs, key = best[:4]
+            relaxed = best[7]
+            if not key[0] and not best[6] and self.relax_iterations > 0 and key[4] > self.relax_from:
+                taut = self._relax(v, final, f, body, solved_visual, best[4], after_pairs, before_pairs, area0)
+                if relaxed := taut is not None:
+                    final, after_pairs, key = taut
             if not key[0] and self.verify:
-                final, projected, after_pairs, key = self._verify(start, v, f, body, solved_visual, best[4], best[:4],
-                                                                  before_pairs, best[5])
+                final, projected, after_pairs, key = self._verify(start, v, f, body, solved_visual, best[4],
+                                                                  (final, projected, after_pairs, key), before_pairs, best[5])
             if key[0]:  # not clear: do no harm, keep the projection only where it left less to fix
-                final, projected, after_pairs = self._least_harm(start, driven, best[:3], f, probe, before_pairs)
-            seconds = time.perf_counter() - t0
-            reports.append(self._layer_report(layer.name, v, f, final, body, solved_visual, proxy_n,
-                                              projected, solves, not key[0], t1 - t0, seconds,
-                                              before_pairs.shape[0], after_pairs.shape[0], lift))
+                final, projected, after_pairs = self._least_harm(start, driven, (final, projected, after_pairs), f,
+                                                                 probe, before_pairs)
+                relaxed = False
+            pending.append(dict(name=layer.name, v=v, f=f, proxy_n=proxy_n, projected=projected, solves=solves,
+                                clear_after=not key[0], proxy_s=t1 - t0, seconds=time.perf_counter() - t0,
+                                pairs_before=before_pairs.shape[0], pairs_after=after_pairs.shape[0], lift=lift,
+                                relaxed=relaxed))
+            inputs.append((v, f))
             solved_visual.append((final, f))
             solved_meshes.append(layer_mesh(final, f, self.solver.device))
             out_v.append(final)
             out_f.append(f)
+        reports = []  # after every layer: a layer pressed in by a later one is reported in its final state
+        for k, row in enumerate(pending):
+            if pressed[k] > 0:
+                row["pairs_after"] = intersecting_pairs(out_v[k], out_f[k], self.solver.device).shape[0]
+            reports.append(self._layer_report(final=out_v[k], body=body, inner=solved_visual[:k],
+                                              yielded=float(pressed[k]), **row))
         pairs = []
         for i in range(len(layers)):
             for j in range(i + 1, len(layers)):
@@ -391,6 +443,74 @@ class PenetrationResolver:
         grown = abs_area_change(z, f, float(face_areas(v, f).sum()))
         over = grown > self.max_area_change
         return z, n_proj + n2, z_pairs, (False, over, grown if over else 0.0, z_pairs.shape[0], grown)
+
+    def _relax(self, v, x, f, body, inner, probe: SurfaceProbe, pairs, before_pairs, area0):
+        """The cleared layer ``x (V, 3)`` (input ``v``, faces ``f``) pulled taut
+        (:func:`~bagdata.penetration.relax.relax_stretch`, what sinks pushed out along the body normal
+        by :meth:`_need`): ``(positions, self-intersecting pairs, rank key)`` when that state is clear,
+        changed the area less and crosses itself no more than ``x`` (or the input) did, else None."""
+
+        def push(y):
+            need = self._need(y, f, body, inner, probe)
+            out = np.zeros_like(y)
+            todo = need > 0
+            if todo.any():
+                out[todo] = body.query(y[todo]).normal * need[todo, None]
+            return out
+
+        moved = np.abs(x - v).max(1) > 1e-7
+        y = relax_stretch(v, x, f, moved, push, self.relax_iterations, push_every=self.relax_push_every)
+        if (self._need(y, f, body, inner, probe) > 0).any():
+            logger.debug("the taut state is not clear; kept the slack one")
+            return None
+        grown, was = abs_area_change(y, f, area0), abs_area_change(x, f, area0)
+        y_pairs = intersecting_pairs(y, f, self.solver.device)
+        if grown >= was or y_pairs.shape[0] > max(pairs.shape[0], before_pairs.shape[0]):
+            return None
+        logger.info("layer pulled taut: area change %.2f %% -> %.2f %%", 100 * was, 100 * grown)
+        over = grown > self.max_area_change
+        return y, y_pairs, (False, over, grown if over else 0.0, y_pairs.shape[0], grown)
+
+    def _press_inner(self, x, f, body, inputs, solved):
+        """Where the solved layers ``solved [(vertices, faces)]`` (inputs ``inputs``) stick out of the
+        layer ``x (V, 3)``, ``f`` about to be solved over them, or lie less than ``inner_yield`` under
+        it, they are pressed in along the body normal to ``inner_yield`` under it, no closer to the
+        body than ``visual_margin + inner_yield``; the displacement is smoothed over ``drive_smooth``.
+        A pressed layer must stay clear of the body and its own inner layers (surface included) and
+        cross itself no more; where it does not, it is pressed less (4 tries, then not at all).
+        Returns ``[(layer index, new vertices, deepest press in metres)]``."""
+        gap, band, dev = self.inner_yield, self.solver.layer_band, self.solver.device
+        out = []
+        for j, (lv, lf) in enumerate(solved):
+            rel = layer_relation(lv, x, f, body, band, dev)
+            want = np.where(rel.over >= 0, rel.over + gap,
+                            np.where((rel.under >= 0) & (rel.under < gap), gap - rel.under, 0.0))
+            if not (want > 0).any():
+                continue
+            q = body.query(lv)
+            depth = np.minimum(want, np.maximum(q.sdf - self.visual_margin - gap, 0.0))
+            below = solved[:j]
+            probe = self.probe(inputs[j][0], lf, body, below)
+            pairs0 = intersecting_pairs(lv, lf, dev).shape[0]
+            for _ in range(4):
+                still = depth <= 0
+                if still.all():
+                    break
+                d = -q.normal * depth[:, None]
+                if self.drive_smooth > 0:
+                    d = smooth_field(lv, lf, d, still, self.drive_smooth, self.drive_couple)
+                y = lv + d
+                bad = (self._need(y, lf, body, below, probe) > 0) | (body.query(y).sdf < self.visual_margin)
+                if not bad.any():
+                    if intersecting_pairs(y, lf, dev).shape[0] <= pairs0:
+                        moved = float(np.linalg.norm(d, axis=1).max())
+                        logger.info("solved layer %d pressed in by up to %.1f mm", j, 1e3 * moved)
+                        out.append((j, y, moved))
+                    break
+                ring = np.unique(lf[bad[lf].any(1)])  # the faces of what failed give way less
+                depth[ring] *= 0.5
+                depth[bad] = 0.0
+        return out
 
     def _rank(self, y, f, body, inner, probe, area0) -> tuple[bool, bool, float]:
         """How a candidate state ``y`` of a layer ranks before its self-crossings: (not clear, area
@@ -581,7 +701,7 @@ class PenetrationResolver:
         return untangle(v, x, f, before, shortfall, self.untangle_rounds, self.solver.device)
 
     def _layer_report(self, name, v, f, final, body, inner, proxy_n, projected, solves, clear_after, proxy_s,
-                      seconds, pairs_before, pairs_after, lift) -> LayerReport:
+                      seconds, pairs_before, pairs_after, lift, yielded, relaxed) -> LayerReport:
         before = body.query(v).sdf
         after = body.query(final).sdf
         s_before = surface_figures(body, v, f, samples_per_m2=self.report_samples_per_m2,
@@ -615,7 +735,7 @@ class PenetrationResolver:
             area_change=float(a1 / a0 - 1.0) if a0 > 0 else 0.0,
             edge_change_median=stat(strain, 50), edge_change_max=float(strain.max()) if strain.size else 0.0,
             self_intersections_before=int(pairs_before), self_intersections_after=int(pairs_after),
-            projected=projected, lift=float(lift), converged=bool(clear_after), xpbd_converged=all(r.converged for r in solves),
+            projected=projected, lift=float(lift), yielded=float(yielded), relaxed=bool(relaxed), converged=bool(clear_after), xpbd_converged=all(r.converged for r in solves),
             solve_rounds=len(solves), iterations=sum(r.iterations for r in solves),
             proxy_seconds=proxy_s, solve_seconds=sum(r.seconds for r in solves), seconds=seconds)
 
