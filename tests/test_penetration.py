@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from bagdata.penetration.metrics import intersecting_pairs, layer_relation, self_intersections
+from bagdata.penetration.metrics import (intersecting_pairs, intersecting_pairs_near, layer_relation,
+                                        self_intersections)
 from bagdata.penetration.resolver import LayerInput, PenetrationResolver
 from bagdata.penetration.proxy import ProxyBuilder, VisualBinding, clean_mesh, view_directions
 from bagdata.penetration.untangle import untangle, weld_index
@@ -232,6 +233,30 @@ def test_weld_index_joins_coincident_vertices():
     v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 0, 0], [1, 0, 2e-7], [0, 1, 0]])
     w = weld_index(v)
     assert w[0] == w[2] and w[1] == w[3] and len(set(w.tolist())) == 3
+
+
+def test_intersecting_pairs_near_matches_a_full_count():
+    """The incremental count (only the changed faces tested again) against the full one, on a
+    crumpled sheet whose random patches move, and on a move that touches nothing."""
+    a, b, f = _grid(25, 0.1)
+    rng = np.random.default_rng(0)
+    v = np.stack([a, b, np.zeros_like(a)], 1) + 0.006 * rng.standard_normal((a.size, 3))  # crumpled: it crosses itself
+    before = intersecting_pairs(v, f)
+    assert before.shape[0] > 20
+    differ = 0
+    for k in range(5):
+        y = v.copy()
+        centre = v[rng.integers(v.shape[0])]
+        near = np.linalg.norm(v - centre, axis=1) < 0.02 + 0.005 * k
+        y[near] += 0.01 * rng.standard_normal((int(near.sum()), 3))
+        changed = (y != v).any(1)[f].any(1)
+        full = intersecting_pairs(y, f)
+        assert np.array_equal(intersecting_pairs_near(y, f, before, changed), full)
+        differ += not np.array_equal(full, before)
+    assert differ >= 3  # the moves made and undid crossings
+    assert np.array_equal(intersecting_pairs_near(v, f, before, np.zeros(f.shape[0], bool)), before)
+    with pytest.raises(ValueError, match="changed"):
+        intersecting_pairs_near(v, f, before, np.zeros(3, bool))
 
 
 def test_untangle_undoes_crossings_of_naive_projection(sphere_body):

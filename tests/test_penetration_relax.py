@@ -120,19 +120,22 @@ def test_resolver_pulls_a_grown_layer_taut(sphere_body):
 
 def test_inner_layer_pressed_under_the_outer(sphere_body):
     """Tights 8 mm off a sphere under a suit 4 mm off it: with ``inner_yield`` the tights are pressed
-    down under the suit, so the suit grows less; both clear the body, the tights stay under the suit."""
+    down under the suit, as far as half the area bound lets them (a shell's area goes with r^2), so
+    the suit grows less; both clear the body, the tights stay under the suit."""
     inner = trimesh.creation.icosphere(subdivisions=4, radius=R + 0.008)
     outer = trimesh.creation.icosphere(subdivisions=4, radius=R + 0.004)
     layers = [LayerInput("tights", inner.vertices, inner.faces), LayerInput("suit", outer.vertices, outer.faces)]
     stiff = make_resolver().resolve(sphere_body, layers)
     soft = make_resolver(inner_yield=0.001).resolve(sphere_body, layers)
-    assert stiff.layers[0].yielded == 0 and soft.layers[0].yielded > 0.003
+    bound = 0.02 / 2  # max_area_change / 2
+    drop = (R + 0.008) * (np.sqrt(1 - bound) - 1)  # metres the shell may sink for that area (< 0)
+    assert stiff.layers[0].yielded == 0
+    assert soft.layers[0].yielded == pytest.approx(-drop, rel=0.15)
+    assert -bound - 1e-3 <= soft.layers[0].area_change < -0.6 * bound  # the tights gave way, within their share
     r_in = np.linalg.norm(soft.vertices[0], axis=1)
-    assert r_in.max() < R + 0.008 - 0.003  # pressed in
-    assert sphere_body.query(soft.vertices[0]).sdf.min() >= 0.0005 + 0.001 - 1e-4  # no closer than margin + yield
+    assert r_in.max() < R + 0.008 + 0.6 * drop  # pressed in all round
     for out in (stiff, soft):
         assert all(rep.converged and rep.surface_after.area_inside_fraction == 0 for rep in out.layers)
         pair = out.pairs[0]
         assert pair.outside_after == 0 and pair.surface_after.area_outside_fraction == 0
-    assert abs(soft.layers[1].area_change) < 0.5 * abs(stiff.layers[1].area_change)
-    assert abs(soft.layers[0].area_change) > 0  # the tights gave way
+    assert abs(soft.layers[1].area_change) < abs(stiff.layers[1].area_change) - 0.005

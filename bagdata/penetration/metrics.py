@@ -99,6 +99,56 @@ def intersecting_pairs(vertices, faces, device: str = "cpu") -> np.ndarray:
     return launch_pairs(_self_intersection_kernel, f.shape[0], [mesh.id, x, tris], device)
 
 
+@wp.kernel
+def _subset_intersection_kernel(mesh: wp.uint64, x: wp.array(dtype=wp.vec3), tris: wp.array(dtype=wp.vec3i),
+                                subset: wp.array(dtype=int), offsets: wp.array(dtype=int), write: int,
+                                hits: wp.array(dtype=int), pairs: wp.array(dtype=wp.vec2i)):
+    """Per triangle ``i = subset[k]``: how many other triangles it crosses (``write == 0``), or write
+    those pairs ``(i, j)`` from ``offsets[k]`` on (``write == 1``)."""
+    k = wp.tid()
+    i = subset[k]
+    ti = tris[i]
+    a = x[ti[0]]
+    b = x[ti[1]]
+    c = x[ti[2]]
+    query = wp.mesh_query_aabb(mesh, wp.min(wp.min(a, b), c), wp.max(wp.max(a, b), c))
+    j = int(0)
+    n = int(0)
+    while wp.mesh_query_aabb_next(query, j):
+        if j == i:
+            continue
+        if _triangles_cross(x, ti, tris[j]) == 1:
+            if write == 1:
+                pairs[offsets[k] + n] = wp.vec2i(i, j)
+            n += 1
+    if write == 0:
+        hits[k] = n
+
+
+def intersecting_pairs_near(vertices, faces, previous, changed, device: str = "cpu") -> np.ndarray:
+    """:func:`intersecting_pairs` of ``vertices (V, 3)``, ``faces (F, 3)`` from those of an earlier
+    state, ``previous (P, 2)``, that differed from this one only on the faces of the mask
+    ``changed (F,)``: the earlier pairs between unchanged faces are kept and only the changed faces
+    are tested again (cheap when few moved, as in the trial moves of an untangle pass)."""
+    v = as_points(vertices, "vertices")
+    f = as_faces(faces, v.shape[0])
+    changed = np.asarray(changed, dtype=bool)
+    if changed.shape != (f.shape[0],):
+        raise ValueError(f"changed must be ({f.shape[0]},) bool, got {changed.shape}")
+    previous = np.asarray(previous, dtype=np.int64).reshape(-1, 2)
+    keep = previous[~(changed[previous[:, 0]] | changed[previous[:, 1]])]
+    subset = np.flatnonzero(changed)
+    if subset.size == 0:
+        return keep
+    x = wp.array(v.astype(np.float32), dtype=wp.vec3, device=device)
+    mesh = warp_mesh(x, f, device)
+    tris = wp.array(f, dtype=wp.vec3i, device=device)
+    found = launch_pairs(_subset_intersection_kernel, subset.size,
+                         [mesh.id, x, tris, wp.array(subset.astype(np.int32), dtype=int, device=device)], device)
+    out = np.unique(np.concatenate([keep, np.sort(found, axis=1)]), axis=0)
+    return out[np.lexsort((out[:, 1], out[:, 0]))]
+
+
 def launch_pairs(kernel, dim: int, inputs: list, device: str) -> np.ndarray:
     """The ``(P, 2)`` int64 pairs of a count-then-write pair kernel, sorted.
 

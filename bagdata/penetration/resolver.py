@@ -381,6 +381,8 @@ class PenetrationResolver:
                         taut = self._relax(v, y, f, body, solved_visual, pr, y_pairs, before_pairs, area0)
                         if taut is not None:
                             y, y_pairs, key = taut
+                    logger.debug("candidate %s of the %s state: not clear %s, over the area bound %s, crossings %d, "
+                                 "area change %.4f", mode, "driven" if base is driven else "input", key[0], key[1], key[3], key[4])
                     if best is None or key < best[3]:
                         best = (y, n_proj, y_pairs, key, pr, mode, attempt, taut is not None)
                     if n_proj == 0:
@@ -475,9 +477,11 @@ class PenetrationResolver:
         """Where the solved layers ``solved [(vertices, faces)]`` (inputs ``inputs``) stick out of the
         layer ``x (V, 3)``, ``f`` about to be solved over them, or lie less than ``inner_yield`` under
         it, they are pressed in along the body normal to ``inner_yield`` under it, no closer to the
-        body than ``visual_margin + inner_yield``; the displacement is smoothed over ``drive_smooth``.
-        A pressed layer must stay clear of the body and its own inner layers (surface included) and
-        cross itself no more; where it does not, it is pressed less (4 tries, then not at all).
+        body than ``2 visual_margin``; the displacement is smoothed over ``drive_smooth`` and scaled
+        down where it would change the pressed layer's area (against its input) by more than half of
+        ``max_area_change`` (the layer over it may need the other half). A pressed layer must stay
+        clear of the body and its own inner layers (surface included) and cross itself no more; where
+        it does not, it is pressed less (4 tries, then not at all).
         Returns ``[(layer index, new vertices, deepest press in metres)]``."""
         gap, band, dev = self.inner_yield, self.solver.layer_band, self.solver.device
         out = []
@@ -488,7 +492,10 @@ class PenetrationResolver:
             if not (want > 0).any():
                 continue
             q = body.query(lv)
-            depth = np.minimum(want, np.maximum(q.sdf - self.visual_margin - gap, 0.0))
+            depth = np.minimum(want, np.maximum(q.sdf - 2 * self.visual_margin, 0.0))
+            area_in = float(face_areas(inputs[j][0], lf).sum())
+            solved_change = abs_area_change(lv, lf, area_in)  # what its own solve changed already
+            cap = self.max_area_change / 2
             below = solved[:j]
             probe = self.probe(inputs[j][0], lf, body, below)
             pairs0 = intersecting_pairs(lv, lf, dev).shape[0]
@@ -500,13 +507,19 @@ class PenetrationResolver:
                 if self.drive_smooth > 0:
                     d = smooth_field(lv, lf, d, still, self.drive_smooth, self.drive_couple)
                 y = lv + d
+                shrunk = abs_area_change(y, lf, area_in)
+                if shrunk > cap and shrunk > solved_change:  # about linear in the depth: scale it to the cap
+                    d *= max(0.0, cap - solved_change) / (shrunk - solved_change)
+                    y = lv + d
                 bad = (self._need(y, lf, body, below, probe) > 0) | (body.query(y).sdf < self.visual_margin)
                 if not bad.any():
+                    logger.debug("pressing layer %d: area change %.4f", j, abs_area_change(y, lf, area_in))
                     if intersecting_pairs(y, lf, dev).shape[0] <= pairs0:
                         moved = float(np.linalg.norm(d, axis=1).max())
                         logger.info("solved layer %d pressed in by up to %.1f mm", j, 1e3 * moved)
                         out.append((j, y, moved))
                     break
+                logger.debug("pressing layer %d: %d vertices would not be clear, pressing less there", j, int(bad.sum()))
                 ring = np.unique(lf[bad[lf].any(1)])  # the faces of what failed give way less
                 depth[ring] *= 0.5
                 depth[bad] = 0.0
@@ -694,8 +707,18 @@ class PenetrationResolver:
         :meth:`_need` (inner layers ``inner``, surface ``probe``). Returns the positions and their
         intersecting pairs."""
 
-        def shortfall(y):  # called for every trial move: the body is queried once per call
-            sdf = body.query(y).sdf
+        last_y, last_sdf = None, None
+
+        def shortfall(y):  # called for every trial move: the body is queried only where ``y`` changed since the last call
+            nonlocal last_y, last_sdf
+            if last_y is None:
+                sdf = body.query(y).sdf
+            else:
+                sdf = last_sdf.copy()
+                changed = np.flatnonzero((y != last_y).any(1))
+                if changed.size:
+                    sdf[changed] = body.query(y[changed]).sdf
+            last_y, last_sdf = y.copy(), sdf
             return np.maximum(self._need(y, f, body, inner, probe, sdf), self.visual_margin - sdf)
 
         return untangle(v, x, f, before, shortfall, self.untangle_rounds, self.solver.device)

@@ -10,7 +10,7 @@ import numpy as np
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components
 
-from bagdata.penetration.metrics import intersecting_pairs
+from bagdata.penetration.metrics import intersecting_pairs, intersecting_pairs_near
 from bagdata.sdf import as_faces, as_points
 
 logger = logging.getLogger(__name__)
@@ -157,7 +157,7 @@ def untangle(v, x, faces, before, shortfall: Callable[[np.ndarray], np.ndarray],
                 y[bad] = x[bad]
             else:
                 continue
-            p = intersecting_pairs(y, f, device)
+            p = intersecting_pairs_near(y, f, pairs, (y != x).any(1)[f].any(1), device)
             q = fresh(p)
             logger.debug("untangle: %d new pairs, %d vertices, %d moved -> %d new pairs",
                          new.shape[0], sel.size, int((np.abs(y - x).max(1) > 0).sum()), q.shape[0])
@@ -166,7 +166,7 @@ def untangle(v, x, faces, before, shortfall: Callable[[np.ndarray], np.ndarray],
                 best = (y, p, q)
         if len(tried) > 1:  # each cluster of new pairs takes the move that suits it best
             y = _combine(x, weld, fw, crossing_clusters(ring, fw, new, grown), new, tried)
-            p = intersecting_pairs(y, f, device)
+            p = intersecting_pairs_near(y, f, pairs, (y != x).any(1)[f].any(1), device)
             q = fresh(p)
             if not rises(y).any() and q.shape[0] < new.shape[0] and (best is None or q.shape[0] < best[2].shape[0]):
                 best = (y, p, q)
