@@ -480,8 +480,9 @@ class PenetrationResolver:
         body than ``2 visual_margin``; the displacement is smoothed over ``drive_smooth`` and scaled
         down where it would change the pressed layer's area (against its input) by more than half of
         ``max_area_change`` (the layer over it may need the other half). A pressed layer must stay
-        clear of the body and its own inner layers (surface included) and cross itself no more; where
-        it does not, it is pressed less (4 tries, then not at all).
+        clear of the body and its own inner layers (surface included) and cross itself no more: what
+        sank too far is pushed back out along the body normal, and where that does not do, the layer
+        is pressed less (4 tries, then not at all).
         Returns ``[(layer index, new vertices, deepest press in metres)]``."""
         gap, band, dev = self.inner_yield, self.solver.layer_band, self.solver.device
         out = []
@@ -511,11 +512,17 @@ class PenetrationResolver:
                 if shrunk > cap and shrunk > solved_change:  # about linear in the depth: scale it to the cap
                     d *= max(0.0, cap - solved_change) / (shrunk - solved_change)
                     y = lv + d
-                bad = (self._need(y, lf, body, below, probe) > 0) | (body.query(y).sdf < self.visual_margin)
+                for _ in range(3):  # what sank too far is pushed back out along the body normal
+                    qy = body.query(y)
+                    need = np.maximum(self._need(y, lf, body, below, probe, qy.sdf), self.visual_margin - qy.sdf)
+                    bad = need > 0
+                    if not bad.any():
+                        break
+                    y = y + qy.normal * np.where(bad, need, 0.0)[:, None]
                 if not bad.any():
                     logger.debug("pressing layer %d: area change %.4f", j, abs_area_change(y, lf, area_in))
                     if intersecting_pairs(y, lf, dev).shape[0] <= pairs0:
-                        moved = float(np.linalg.norm(d, axis=1).max())
+                        moved = float(np.linalg.norm(y - lv, axis=1).max())
                         logger.info("solved layer %d pressed in by up to %.1f mm", j, 1e3 * moved)
                         out.append((j, y, moved))
                     break
