@@ -32,6 +32,7 @@ resolver:
   relax_from: 0.01           # ... when its area changed by more than this (relative)
   relax_push_every: 4        # ... pushing out what sank every this many passes, then until nothing does
   inner_yield: 0.002         # solved layers under a layer are pressed in to this far under it where they stick out (0: never)
+  inner_yield_share: 0.7     # ... changing their area by at most this share of max_area_change (the layer over them needs the rest)
   proxy:
     _target_: bagdata.penetration.proxy.ProxyBuilder
     num_directions: 26       # 26 = cube faces, edges, corners; otherwise a Fibonacci sphere

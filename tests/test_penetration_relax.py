@@ -118,16 +118,24 @@ def test_resolver_pulls_a_grown_layer_taut(sphere_body):
     assert abs(taut.area_change) < abs(slack.area_change)
 
 
+def test_resolver_rejects_bad_relax_and_yield_settings():
+    for kw, name in (({"relax_iterations": -1}, "relax_iterations"), ({"relax_push_every": 0}, "relax_push_every"),
+                     ({"inner_yield": -0.001}, "inner_yield"), ({"inner_yield_share": 0.0}, "inner_yield_share"),
+                     ({"inner_yield_share": 1.5}, "inner_yield_share")):
+        with pytest.raises(ValueError, match=name):
+            make_resolver(**kw)
+
+
 def test_inner_layer_pressed_under_the_outer(sphere_body):
     """Tights 8 mm off a sphere under a suit 4 mm off it: with ``inner_yield`` the tights are pressed
-    down under the suit, as far as half the area bound lets them (a shell's area goes with r^2), so
+    down under the suit, as far as their share of the area bound lets them (a shell's area goes with r^2), so
     the suit grows less; both clear the body, the tights stay under the suit."""
     inner = trimesh.creation.icosphere(subdivisions=4, radius=R + 0.008)
     outer = trimesh.creation.icosphere(subdivisions=4, radius=R + 0.004)
     layers = [LayerInput("tights", inner.vertices, inner.faces), LayerInput("suit", outer.vertices, outer.faces)]
     stiff = make_resolver().resolve(sphere_body, layers)
-    soft = make_resolver(inner_yield=0.001).resolve(sphere_body, layers)
-    bound = 0.02 / 2  # max_area_change / 2
+    soft = make_resolver(inner_yield=0.001, inner_yield_share=0.5).resolve(sphere_body, layers)
+    bound = 0.02 * 0.5  # max_area_change x inner_yield_share
     drop = (R + 0.008) * (np.sqrt(1 - bound) - 1)  # metres the shell may sink for that area (< 0)
     assert stiff.layers[0].yielded == 0
     assert soft.layers[0].yielded == pytest.approx(-drop, rel=0.15)

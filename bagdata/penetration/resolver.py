@@ -199,9 +199,10 @@ class PenetrationResolver:
         iterations: never).
     inner_yield: metres; > 0: before a layer is solved, the solved layers under it are pressed in
         where they stick out of it (or lie less than this below it), down to this much under it and
-        no closer to the body than ``visual_margin`` plus this, as tights under a suit are; a pressed
-        layer is checked again against the body, its own inner layers and its self-crossings, and
-        pressed less where that fails (0: inner layers never move again).
+        no closer to the body than twice ``visual_margin``, as tights under a suit are; a pressed
+        layer is checked again against the body, its own inner layers and its self-crossings, what
+        sank too far pushed back out, and pressed less where that fails (0: inner layers never move again); inner_yield_share: the
+        pressed layer's area may change by at most this share of ``max_area_change``.
     verify: a layer the solver calls clear is checked on a third, independent sample set at the
         report's density (seed ``seed + 3``) and what that finds is projected out too, so the solver
         stops on what an independent check sees, not only on its own samples.
@@ -235,7 +236,7 @@ class PenetrationResolver:
                  lift_gain: float = 0.5, lift_stop: float = 0.9, max_area_change: float = 0.02,
                  outward_radius: float = 0.0, outward_cloth_radius: float = 0.06, outward_slope: float = 3.0,
                  verify: bool = True, relax_iterations: int = 0, relax_from: float = 0.01, relax_push_every: int = 1,
-                 inner_yield: float = 0.0) -> None:
+                 inner_yield: float = 0.0, inner_yield_share: float = 0.5) -> None:
         if not 0 < lift_gain <= lift_stop <= 1:
             raise ValueError(f"need 0 < lift_gain <= lift_stop <= 1, got {lift_gain}, {lift_stop}")
         non_negative = {"visual_margin": visual_margin, "pair_tolerance": pair_tolerance, "rounds": rounds, "lift_max": lift_max,
@@ -287,6 +288,9 @@ class PenetrationResolver:
         self.relax_from = float(relax_from)
         self.relax_push_every = int(relax_push_every)
         self.inner_yield = float(inner_yield)
+        self.inner_yield_share = float(inner_yield_share)
+        if not 0 < self.inner_yield_share <= 1:
+            raise ValueError(f"inner_yield_share must be in (0, 1], got {inner_yield_share}")
 
     def outward(self, body: BodySDF) -> OutwardField | None:
         """The smoothed outward field of ``body`` (``outward_radius``; None when 0)."""
@@ -378,7 +382,7 @@ class PenetrationResolver:
                     taut, attempt = None, False
                     if not key[0] and not tried_taut and self.relax_iterations > 0 and key[4] > self.relax_from:
                         tried_taut = attempt = True  # the first clear state that grew is pulled taut: often that ends the search
-                        taut = self._relax(v, y, f, body, solved_visual, pr, y_pairs, before_pairs, area0)
+                        taut = self._relax(v, start, y, f, body, solved_visual, pr, y_pairs, before_pairs, area0)
                         if taut is not None:
                             y, y_pairs, key = taut
                     logger.debug("candidate %s of the %s state: not clear %s, over the area bound %s, crossings %d, "
@@ -394,7 +398,7 @@ class PenetrationResolver:
             final, projected, after_pairs, key = best[:4]
             relaxed = best[7]
             if not key[0] and not best[6] and self.relax_iterations > 0 and key[4] > self.relax_from:
-                taut = self._relax(v, final, f, body, solved_visual, best[4], after_pairs, before_pairs, area0)
+                taut = self._relax(v, start, final, f, body, solved_visual, best[4], after_pairs, before_pairs, area0)
                 if relaxed := taut is not None:
                     final, after_pairs, key = taut
             if not key[0] and self.verify:
@@ -446,11 +450,12 @@ class PenetrationResolver:
         over = grown > self.max_area_change
         return z, n_proj + n2, z_pairs, (False, over, grown if over else 0.0, z_pairs.shape[0], grown)
 
-    def _relax(self, v, x, f, body, inner, probe: SurfaceProbe, pairs, before_pairs, area0):
-        """The cleared layer ``x (V, 3)`` (input ``v``, faces ``f``) pulled taut
-        (:func:`~bagdata.penetration.relax.relax_stretch`, what sinks pushed out along the body normal
-        by :meth:`_need`): ``(positions, self-intersecting pairs, rank key)`` when that state is clear,
-        changed the area less and crosses itself no more than ``x`` (or the input) did, else None."""
+    def _relax(self, v, start, x, f, body, inner, probe: SurfaceProbe, pairs, before_pairs, area0):
+        """The cleared layer ``x (V, 3)`` (input ``v``, faces ``f``; ``start``: the state the
+        projection started from) pulled taut (:func:`~bagdata.penetration.relax.relax_stretch`, what
+        sinks pushed out along the body normal by :meth:`_need`), new crossings untangled
+        (:meth:`untangle`): ``(positions, self-intersecting pairs, rank key)`` when that state is
+        clear, changed the area less and crosses itself no more than ``x`` (or the input) did, else None."""
 
         def push(y):
             need = self._need(y, f, body, inner, probe)
@@ -467,7 +472,14 @@ class PenetrationResolver:
             return None
         grown, was = abs_area_change(y, f, area0), abs_area_change(x, f, area0)
         y_pairs = intersecting_pairs(y, f, self.solver.device)
+        if grown < was and y_pairs.shape[0] > max(pairs.shape[0], before_pairs.shape[0]):
+            y, y_pairs = self.untangle(start, y, f, body, inner, before_pairs, probe)  # what the taut pass crossed
+            if (self._need(y, f, body, inner, probe) > 0).any():
+                return None
+            grown = abs_area_change(y, f, area0)
         if grown >= was or y_pairs.shape[0] > max(pairs.shape[0], before_pairs.shape[0]):
+            logger.debug("the taut state changed the area by %.2f %% (slack %.2f %%) with %d crossings (slack %d, input %d); "
+                         "kept the slack one", 100 * grown, 100 * was, y_pairs.shape[0], pairs.shape[0], before_pairs.shape[0])
             return None
         logger.info("layer pulled taut: area change %.2f %% -> %.2f %%", 100 * was, 100 * grown)
         over = grown > self.max_area_change
@@ -478,8 +490,8 @@ class PenetrationResolver:
         layer ``x (V, 3)``, ``f`` about to be solved over them, or lie less than ``inner_yield`` under
         it, they are pressed in along the body normal to ``inner_yield`` under it, no closer to the
         body than ``2 visual_margin``; the displacement is smoothed over ``drive_smooth`` and scaled
-        down where it would change the pressed layer's area (against its input) by more than half of
-        ``max_area_change`` (the layer over it may need the other half). A pressed layer must stay
+        down where it would change the pressed layer's area (against its input) by more than
+        ``inner_yield_share`` of ``max_area_change`` (the layer over it needs the rest). A pressed layer must stay
         clear of the body and its own inner layers (surface included) and cross itself no more: what
         sank too far is pushed back out along the body normal, and where that does not do, the layer
         is pressed less (4 tries, then not at all).
@@ -496,7 +508,7 @@ class PenetrationResolver:
             depth = np.minimum(want, np.maximum(q.sdf - 2 * self.visual_margin, 0.0))
             area_in = float(face_areas(inputs[j][0], lf).sum())
             solved_change = abs_area_change(lv, lf, area_in)  # what its own solve changed already
-            cap = self.max_area_change / 2
+            cap = self.max_area_change * self.inner_yield_share
             below = solved[:j]
             probe = self.probe(inputs[j][0], lf, body, below)
             pairs0 = intersecting_pairs(lv, lf, dev).shape[0]
