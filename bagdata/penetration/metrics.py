@@ -61,50 +61,21 @@ def _triangles_cross(x: wp.array(dtype=wp.vec3), ti: wp.vec3i, tj: wp.vec3i) -> 
     return _tris_cross(x[ti[0]], x[ti[1]], x[ti[2]], x[tj[0]], x[tj[1]], x[tj[2]])
 
 
-@wp.kernel
-def _self_intersection_kernel(mesh: wp.uint64, x: wp.array(dtype=wp.vec3), tris: wp.array(dtype=wp.vec3i),
-                              offsets: wp.array(dtype=int), write: int, hits: wp.array(dtype=int),
-                              pairs: wp.array(dtype=wp.vec2i)):
-    """Per triangle ``i``: how many triangles ``j > i`` it crosses (``write == 0``), or write those
-    pairs from ``offsets[i]`` on (``write == 1``)."""
-    i = wp.tid()
-    ti = tris[i]
-    a = x[ti[0]]
-    b = x[ti[1]]
-    c = x[ti[2]]
-    lo = wp.min(wp.min(a, b), c)
-    hi = wp.max(wp.max(a, b), c)
-    query = wp.mesh_query_aabb(mesh, lo, hi)
-    j = int(0)
-    n = int(0)
-    while wp.mesh_query_aabb_next(query, j):
-        if j <= i:
-            continue
-        if _triangles_cross(x, ti, tris[j]) == 1:
-            if write == 1:
-                pairs[offsets[i] + n] = wp.vec2i(i, j)
-            n += 1
-    if write == 0:
-        hits[i] = n
-
-
 def intersecting_pairs(vertices, faces, device: str = "cpu") -> np.ndarray:
     """(P, 2) int64 indices ``i < j`` of the pairs of triangles that share no vertex and intersect,
     sorted. vertices: (V, 3) float, metres; faces: (F, 3) int. Coplanar overlaps are not counted."""
     v = as_points(vertices, "vertices")
     f = as_faces(faces, v.shape[0])
-    x = wp.array(v.astype(np.float32), dtype=wp.vec3, device=device)
-    mesh = warp_mesh(x, f, device)
-    tris = wp.array(f, dtype=wp.vec3i, device=device)
-    return launch_pairs(_self_intersection_kernel, f.shape[0], [mesh.id, x, tris], device)
+    return _crossing_pairs(v, f, np.arange(f.shape[0]), True, device)
 
 
 @wp.kernel
-def _subset_intersection_kernel(mesh: wp.uint64, x: wp.array(dtype=wp.vec3), tris: wp.array(dtype=wp.vec3i),
-                                subset: wp.array(dtype=int), offsets: wp.array(dtype=int), write: int,
-                                hits: wp.array(dtype=int), pairs: wp.array(dtype=wp.vec2i)):
-    """Per triangle ``i = subset[k]``: how many other triangles it crosses (``write == 0``), or write
-    those pairs ``(i, j)`` from ``offsets[k]`` on (``write == 1``)."""
+def _self_intersection_kernel(mesh: wp.uint64, x: wp.array(dtype=wp.vec3), tris: wp.array(dtype=wp.vec3i),
+                              subset: wp.array(dtype=int), later_only: int, offsets: wp.array(dtype=int), write: int,
+                              hits: wp.array(dtype=int), pairs: wp.array(dtype=wp.vec2i)):
+    """Per triangle ``i = subset[k]``: how many other triangles ``j`` (only ``j > i`` with
+    ``later_only == 1``) it crosses (``write == 0``), or write those pairs ``(i, j)`` from
+    ``offsets[k]`` on (``write == 1``)."""
     k = wp.tid()
     i = subset[k]
     ti = tris[i]
@@ -115,7 +86,7 @@ def _subset_intersection_kernel(mesh: wp.uint64, x: wp.array(dtype=wp.vec3), tri
     j = int(0)
     n = int(0)
     while wp.mesh_query_aabb_next(query, j):
-        if j == i:
+        if j == i or (later_only == 1 and j < i):
             continue
         if _triangles_cross(x, ti, tris[j]) == 1:
             if write == 1:
@@ -123,6 +94,15 @@ def _subset_intersection_kernel(mesh: wp.uint64, x: wp.array(dtype=wp.vec3), tri
             n += 1
     if write == 0:
         hits[k] = n
+
+
+def _crossing_pairs(v: np.ndarray, f: np.ndarray, subset: np.ndarray, later_only: bool, device: str) -> np.ndarray:
+    """(P, 2) pairs ``(i, j)``, ``i`` in ``subset``, of crossing triangles of ``v (V, 3)``, ``f (F, 3)``."""
+    x = wp.array(v.astype(np.float32), dtype=wp.vec3, device=device)
+    mesh = warp_mesh(x, f, device)
+    tris = wp.array(f, dtype=wp.vec3i, device=device)
+    ids = wp.array(subset.astype(np.int32), dtype=int, device=device)
+    return launch_pairs(_self_intersection_kernel, subset.size, [mesh.id, x, tris, ids, int(later_only)], device)
 
 
 def intersecting_pairs_near(vertices, faces, previous, changed, device: str = "cpu") -> np.ndarray:
@@ -140,11 +120,7 @@ def intersecting_pairs_near(vertices, faces, previous, changed, device: str = "c
     subset = np.flatnonzero(changed)
     if subset.size == 0:
         return keep
-    x = wp.array(v.astype(np.float32), dtype=wp.vec3, device=device)
-    mesh = warp_mesh(x, f, device)
-    tris = wp.array(f, dtype=wp.vec3i, device=device)
-    found = launch_pairs(_subset_intersection_kernel, subset.size,
-                         [mesh.id, x, tris, wp.array(subset.astype(np.int32), dtype=int, device=device)], device)
+    found = _crossing_pairs(v, f, subset, False, device)
     out = np.unique(np.concatenate([keep, np.sort(found, axis=1)]), axis=0)
     return out[np.lexsort((out[:, 1], out[:, 0]))]
 
