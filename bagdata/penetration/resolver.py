@@ -201,8 +201,9 @@ class PenetrationResolver:
         where they stick out of it (or lie less than this below it), down to this much under it and
         no closer to the body than twice ``visual_margin``, as tights under a suit are; a pressed
         layer is checked again against the body, its own inner layers and its self-crossings, what
-        sank too far pushed back out, and pressed less where that fails (0: inner layers never move again); inner_yield_share: the
-        pressed layer's area may change by at most this share of ``max_area_change``.
+        sank too far pushed back out, and pressed less where that fails (0: inner layers never move
+        again); inner_yield_share: the pressed layer's area may change by at most this share of
+        ``max_area_change``.
     verify: a layer the solver calls clear is checked on a third, independent sample set at the
         report's density (seed ``seed + 3``) and what that finds is projected out too, so the solver
         stops on what an independent check sees, not only on its own samples.
@@ -249,7 +250,8 @@ class PenetrationResolver:
         for name, value in non_negative.items():
             if value < 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
-        positive = {"project_rounds": project_rounds, "relax_push_every": relax_push_every, "samples_per_m2": samples_per_m2, "min_per_face": min_per_face,
+        positive = {"project_rounds": project_rounds, "relax_push_every": relax_push_every,
+                    "samples_per_m2": samples_per_m2, "min_per_face": min_per_face,
                     "report_samples_per_m2": report_samples_per_m2}
         for name, value in positive.items():
             if not value > 0:
@@ -381,12 +383,14 @@ class PenetrationResolver:
                     key = (*rank, y_pairs.shape[0], abs_area_change(y, f, area0))
                     taut, attempt = None, False
                     if not key[0] and not tried_taut and self.relax_iterations > 0 and key[4] > self.relax_from:
-                        tried_taut = attempt = True  # the first clear state that grew is pulled taut: often that ends the search
+                        # the first clear state that grew is pulled taut: often that ends the search
+                        tried_taut = attempt = True
                         taut = self._relax(v, start, y, f, body, solved_visual, pr, y_pairs, before_pairs, area0)
                         if taut is not None:
                             y, y_pairs, key = taut
                     logger.debug("candidate %s of the %s state: not clear %s, over the area bound %s, crossings %d, "
-                                 "area change %.4f", mode, "driven" if base is driven else "input", key[0], key[1], key[3], key[4])
+                                 "area change %.4f", mode, "driven" if base is driven else "input", key[0], key[1],
+                                 key[3], key[4])
                     if best is None or key < best[3]:
                         best = (y, n_proj, y_pairs, key, pr, mode, attempt, taut is not None)
                     if n_proj == 0:
@@ -403,7 +407,8 @@ class PenetrationResolver:
                     final, after_pairs, key = taut
             if not key[0] and self.verify:
                 final, projected, after_pairs, key = self._verify(start, v, f, body, solved_visual, best[4],
-                                                                  (final, projected, after_pairs, key), before_pairs, best[5])
+                                                                  (final, projected, after_pairs, key), before_pairs,
+                                                                  best[5])
             if key[0]:  # not clear: do no harm, keep the projection only where it left less to fix
                 final, projected, after_pairs = self._least_harm(start, driven, (final, projected, after_pairs), f,
                                                                  probe, before_pairs)
@@ -478,8 +483,9 @@ class PenetrationResolver:
                 return None
             grown = abs_area_change(y, f, area0)
         if grown >= was or y_pairs.shape[0] > max(pairs.shape[0], before_pairs.shape[0]):
-            logger.debug("the taut state changed the area by %.2f %% (slack %.2f %%) with %d crossings (slack %d, input %d); "
-                         "kept the slack one", 100 * grown, 100 * was, y_pairs.shape[0], pairs.shape[0], before_pairs.shape[0])
+            logger.debug("the taut state changed the area by %.2f %% (slack %.2f %%) with %d crossings (slack %d, "
+                         "input %d); kept the slack one", 100 * grown, 100 * was, y_pairs.shape[0], pairs.shape[0],
+                         before_pairs.shape[0])
             return None
         logger.info("layer pulled taut: area change %.2f %% -> %.2f %%", 100 * was, 100 * grown)
         over = grown > self.max_area_change
@@ -491,11 +497,10 @@ class PenetrationResolver:
         it, they are pressed in along the body normal to ``inner_yield`` under it, no closer to the
         body than ``2 visual_margin``; the displacement is smoothed over ``drive_smooth`` and scaled
         down where it would change the pressed layer's area (against its input) by more than
-        ``inner_yield_share`` of ``max_area_change`` (the layer over it needs the rest). A pressed layer must stay
-        clear of the body and its own inner layers (surface included) and cross itself no more: what
-        sank too far is pushed back out along the body normal, and where that does not do, the layer
-        is pressed less (4 tries, then not at all).
-        Returns ``[(layer index, new vertices, deepest press in metres)]``."""
+        ``inner_yield_share`` of ``max_area_change`` (the layer over it needs the rest). A pressed
+        layer must stay clear of the body and its own inner layers (surface included) and cross
+        itself no more: what sank too far is pushed back out along the body normal, and where that
+        does not do, the layer is pressed less (4 tries, then not at all). Returns ``[(layer index, new vertices, deepest press in metres)]``."""
         gap, band, dev = self.inner_yield, self.solver.layer_band, self.solver.device
         out = []
         for j, (lv, lf) in enumerate(solved):
@@ -538,7 +543,8 @@ class PenetrationResolver:
                         logger.info("solved layer %d pressed in by up to %.1f mm", j, 1e3 * moved)
                         out.append((j, y, moved))
                     break
-                logger.debug("pressing layer %d: %d vertices would not be clear, pressing less there", j, int(bad.sum()))
+                logger.debug("pressing layer %d: %d vertices would not be clear, pressing less there", j,
+                             int(bad.sum()))
                 ring = np.unique(lf[bad[lf].any(1)])  # the faces of what failed give way less
                 depth[ring] *= 0.5
                 depth[bad] = 0.0
@@ -728,7 +734,7 @@ class PenetrationResolver:
 
         last_y, last_sdf = None, None
 
-        def shortfall(y):  # called for every trial move: the body is queried only where ``y`` changed since the last call
+        def shortfall(y):  # called for every trial move: the body is queried only where y moved since the last call
             nonlocal last_y, last_sdf
             if last_y is None:
                 sdf = body.query(y).sdf
@@ -777,7 +783,8 @@ class PenetrationResolver:
             area_change=float(a1 / a0 - 1.0) if a0 > 0 else 0.0,
             edge_change_median=stat(strain, 50), edge_change_max=float(strain.max()) if strain.size else 0.0,
             self_intersections_before=int(pairs_before), self_intersections_after=int(pairs_after),
-            projected=projected, lift=float(lift), yielded=float(yielded), relaxed=bool(relaxed), converged=bool(clear_after), xpbd_converged=all(r.converged for r in solves),
+            projected=projected, lift=float(lift), yielded=float(yielded), relaxed=bool(relaxed),
+            converged=bool(clear_after), xpbd_converged=all(r.converged for r in solves),
             solve_rounds=len(solves), iterations=sum(r.iterations for r in solves),
             proxy_seconds=proxy_s, solve_seconds=sum(r.seconds for r in solves), seconds=seconds)
 
