@@ -451,9 +451,8 @@ class PenetrationResolver:
         z, z_pairs = self.untangle(start, z, f, body, inner, before_pairs, check)
         if (self._need(z, f, body, inner, probe) > 0).any() or (self._need(z, f, body, inner, check) > 0).any():
             return y, n_proj, pairs, (True, *key[1:])
-        grown = abs_area_change(z, f, float(face_areas(v, f).sum()))
-        over = grown > self.max_area_change
-        return z, n_proj + n2, z_pairs, (False, over, grown if over else 0.0, z_pairs.shape[0], grown)
+        return z, n_proj + n2, z_pairs, self._clear_key(abs_area_change(z, f, float(face_areas(v, f).sum())),
+                                                        z_pairs.shape[0])
 
     def _relax(self, v, start, x, f, body, inner, probe: SurfaceProbe, pairs, before_pairs, area0):
         """The cleared layer ``x (V, 3)`` (input ``v``, faces ``f``; ``start``: the state the
@@ -463,12 +462,7 @@ class PenetrationResolver:
         clear, changed the area less and crosses itself no more than ``x`` (or the input) did, else None."""
 
         def push(y):
-            need = self._need(y, f, body, inner, probe)
-            out = np.zeros_like(y)
-            todo = need > 0
-            if todo.any():
-                out[todo] = body.query(y[todo]).normal * need[todo, None]
-            return out
+            return self._outward_push(y, self._need(y, f, body, inner, probe), body)
 
         moved = np.abs(x - v).max(1) > 1e-7
         y = relax_stretch(v, x, f, moved, push, self.relax_iterations, push_every=self.relax_push_every)
@@ -488,8 +482,24 @@ class PenetrationResolver:
                          before_pairs.shape[0])
             return None
         logger.info("layer pulled taut: area change %.2f %% -> %.2f %%", 100 * was, 100 * grown)
+        return y, y_pairs, self._clear_key(grown, y_pairs.shape[0])
+
+    def _clear_key(self, grown: float, crossings: int) -> tuple:
+        """The rank key of a clear state (see :meth:`_rank`) whose area changed by ``grown``
+        (relative, >= 0) and that has ``crossings`` self-intersecting pairs: (not clear, over the
+        area bound, the change where over it, crossings, the change)."""
         over = grown > self.max_area_change
-        return y, y_pairs, (False, over, grown if over else 0.0, y_pairs.shape[0], grown)
+        return (False, over, grown if over else 0.0, crossings, grown)
+
+    def _outward_push(self, y: np.ndarray, need: np.ndarray, body: BodySDF, normal: np.ndarray | None = None):
+        """(V, 3) displacement taking the vertices of ``y (V, 3)`` that ``need (V,)`` metres out
+        that far along the body normal (``normal``: the body's at ``y`` when the caller has it); zero
+        rows elsewhere."""
+        out = np.zeros_like(y)
+        todo = need > 0
+        if todo.any():
+            out[todo] = (body.query(y[todo]).normal if normal is None else normal[todo]) * need[todo, None]
+        return out
 
     def _press_inner(self, x, f, body, inputs, solved):
         """Where the solved layers ``solved [(vertices, faces)]`` (inputs ``inputs``) stick out of the
@@ -535,7 +545,7 @@ class PenetrationResolver:
                     bad = need > 0
                     if not bad.any():
                         break
-                    y = y + qy.normal * np.where(bad, need, 0.0)[:, None]
+                    y = y + self._outward_push(y, need, body, qy.normal)
                 if not bad.any():
                     logger.debug("pressing layer %d: area change %.4f", j, abs_area_change(y, lf, area_in))
                     if intersecting_pairs(y, lf, dev).shape[0] <= pairs0:
