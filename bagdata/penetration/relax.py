@@ -20,11 +20,11 @@ def relax_stretch(rest: np.ndarray, x: np.ndarray, faces: np.ndarray, movable: n
     Each iteration is one Jacobi pass of stretch-only distance constraints (an edge longer than at
     rest asks each end to move half its excess times ``stiffness`` towards the other, a vertex taking
     the mean of what its edges ask; shorter edges ask nothing, so the cloth never grows), applied to
-    the vertices of the mask ``movable (V,)`` only. Every
-    ``push_every`` iterations ``push(y) -> (V, 3)`` adds the displacement that takes whatever went
-    inside back out (zero rows where nothing asks; a push costs more than a pass when it queries the
-    body and other layers); after the last, up to ``settle`` more pushes until nothing asks. The
-    caller checks the result; nothing here guarantees it is clear.
+    the vertices of the mask ``movable (V,)`` only. Every ``push_every`` iterations
+    ``push(y) -> (V, 3)`` adds the displacement that takes whatever went inside back out (zero rows
+    where nothing asks; a push costs more than a pass when it queries the body and other layers);
+    after the last, up to ``settle`` more pushes until nothing asks. The caller checks the result;
+    nothing here guarantees it is clear.
     """
     rest = as_points(rest, "rest")
     x = as_points(x, "x")

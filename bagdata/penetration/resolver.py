@@ -313,7 +313,7 @@ class PenetrationResolver:
             raise ValueError("an outfit needs at least one layer")
         solved_meshes: list[wp.Mesh] = []  # solved visual meshes: what the next layers must stay outside of
         solved_visual: list[tuple[np.ndarray, np.ndarray]] = []  # solved visual vertices, faces
-        out_v, out_f, inputs, pending = [], [], [], []
+        out_v, out_f, pending = [], [], []
         pressed = np.zeros(len(layers))  # metres each layer was pressed in under the layers over it
         outward = self.outward(body)
         for layer in layers:
@@ -322,7 +322,7 @@ class PenetrationResolver:
             t0 = time.perf_counter()
             start, lift = self._lift(v, f, body, solved_visual)
             if self.inner_yield > 0 and solved_visual:  # the layers below give way where this one presses on them
-                for j, y, depth in self._press_inner(start, f, body, inputs, solved_visual):
+                for j, y, depth in self._press_inner(start, f, body, [row["v"] for row in pending], solved_visual):
                     solved_visual[j] = (y, solved_visual[j][1])
                     solved_meshes[j] = layer_mesh(y, solved_visual[j][1], self.solver.device)
                     out_v[j] = y
@@ -417,7 +417,6 @@ class PenetrationResolver:
                                 clear_after=not key[0], proxy_s=t1 - t0, seconds=time.perf_counter() - t0,
                                 pairs_before=before_pairs.shape[0], pairs_after=after_pairs.shape[0], lift=lift,
                                 relaxed=relaxed))
-            inputs.append((v, f))
             solved_visual.append((final, f))
             solved_meshes.append(layer_mesh(final, f, self.solver.device))
             out_v.append(final)
@@ -502,7 +501,7 @@ class PenetrationResolver:
         return out
 
     def _press_inner(self, x, f, body, inputs, solved):
-        """Where the solved layers ``solved [(vertices, faces)]`` (inputs ``inputs``) stick out of the
+        """Where the solved layers ``solved [(vertices, faces)]`` (input vertices ``inputs``) stick out of the
         layer ``x (V, 3)``, ``f`` about to be solved over them, or lie less than ``inner_yield`` under
         it, they are pressed in along the body normal to ``inner_yield`` under it, no closer to the
         body than ``2 visual_margin``; the displacement is smoothed over ``drive_smooth`` and scaled
@@ -510,7 +509,8 @@ class PenetrationResolver:
         ``inner_yield_share`` of ``max_area_change`` (the layer over it needs the rest). A pressed
         layer must stay clear of the body and its own inner layers (surface included) and cross
         itself no more: what sank too far is pushed back out along the body normal, and where that
-        does not do, the layer is pressed less (4 tries, then not at all). Returns ``[(layer index, new vertices, deepest press in metres)]``."""
+        does not do, the layer is pressed less (4 tries, then not at all). Returns
+        ``[(layer index, new vertices, deepest press in metres)]``."""
         gap, band, dev = self.inner_yield, self.solver.layer_band, self.solver.device
         out = []
         for j, (lv, lf) in enumerate(solved):
@@ -521,11 +521,11 @@ class PenetrationResolver:
                 continue
             q = body.query(lv)
             depth = np.minimum(want, np.maximum(q.sdf - 2 * self.visual_margin, 0.0))
-            area_in = float(face_areas(inputs[j][0], lf).sum())
+            area_in = float(face_areas(inputs[j], lf).sum())
             solved_change = abs_area_change(lv, lf, area_in)  # what its own solve changed already
             cap = self.max_area_change * self.inner_yield_share
             below = solved[:j]
-            probe = self.probe(inputs[j][0], lf, body, below)
+            probe = self.probe(inputs[j], lf, body, below)
             pairs0 = intersecting_pairs(lv, lf, dev).shape[0]
             for _ in range(4):
                 still = depth <= 0
