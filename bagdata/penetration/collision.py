@@ -58,20 +58,27 @@ def body_normal(body: wp.uint64, p: wp.vec3):
 
 
 @wp.func
-def depth_under_layer(body: wp.uint64, layer: wp.uint64, p: wp.vec3, band: float):
-    """How far (metres) ``p`` lies under an open layer: the distance to the layer along the body's
-    outward normal at ``p`` (``x = depth``, within ``band``, where the body normal at the hit is
-    within 60 degrees of it; -1 if the layer is not above ``p``), and that normal (``yzw``)."""
-    n = body_normal(body, p)
-    if wp.length(n) == 0.0:
-        return wp.vec4(-1.0, 0.0, 0.0, 0.0)
+def depth_along(body: wp.uint64, layer: wp.uint64, p: wp.vec3, n: wp.vec3, band: float) -> float:
+    """How far (metres) ``p`` lies under an open layer along the body's outward unit normal ``n`` at
+    ``p``: the distance up to the layer within ``band``, where the body normal at the hit is within
+    60 degrees of ``n``; -1 if the layer is not above ``p``."""
     up = wp.mesh_query_ray(layer, p, n, band)
     if up.result:
         # the hit must belong to the same stretch of body: a ray from the inside of an arm that
         # crosses the air to the torso's layer does not make the arm "under" it
         if wp.dot(body_normal(body, p + n * up.t), n) > 0.5:
-            return wp.vec4(up.t, n[0], n[1], n[2])
-    return wp.vec4(-1.0, n[0], n[1], n[2])
+            return up.t
+    return -1.0
+
+
+@wp.func
+def depth_under_layer(body: wp.uint64, layer: wp.uint64, p: wp.vec3, band: float):
+    """:func:`depth_along` at ``p`` (``x``; -1 if the layer is not above ``p``) along the body's
+    outward normal there, and that normal (``yzw``; zero far from the body)."""
+    n = body_normal(body, p)
+    if wp.length(n) == 0.0:
+        return wp.vec4(-1.0, 0.0, 0.0, 0.0)
+    return wp.vec4(depth_along(body, layer, p, n, band), n[0], n[1], n[2])
 
 
 @wp.kernel

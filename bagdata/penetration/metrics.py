@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from bagdata.penetration.collision import depth_under_layer
+from bagdata.penetration.collision import depth_along
 from bagdata.sdf import BodySDF, as_faces, as_points
 from bagdata.warp_mesh import warp_mesh
 
@@ -154,24 +154,22 @@ def self_intersections(vertices, faces, device: str = "cpu") -> int:
 
 
 @wp.kernel
-def _under_kernel(body: wp.uint64, layer: wp.uint64, points: wp.array(dtype=wp.vec3), band: float,
-                  under: wp.array(dtype=float), over: wp.array(dtype=float), over_face: wp.array(dtype=int)):
+def _under_kernel(body: wp.uint64, layer: wp.uint64, points: wp.array(dtype=wp.vec3), normals: wp.array(dtype=wp.vec3),
+                  reach: wp.array(dtype=float), band: float, under: wp.array(dtype=float), over: wp.array(dtype=float),
+                  over_face: wp.array(dtype=int)):
     tid = wp.tid()
     p = points[tid]
-    r = depth_under_layer(body, layer, p, band)
-    under[tid] = r[0]
-    n = wp.vec3(r[1], r[2], r[3])
+    n = normals[tid]
+    under[tid] = -1.0
     over[tid] = -1.0
     over_face[tid] = -1
-    if wp.length(n) > 0.0:
-        q = wp.mesh_query_point_sign_normal(body, p, 1.0e6)
-        reach = wp.length(p - wp.mesh_eval_position(body, q.face, q.u, q.v))
-        if q.sign < 0.0:
-            reach = 0.0
-        down = wp.mesh_query_ray(layer, p, -n, reach + 1.0e-4)
-        if down.result:
-            over[tid] = down.t
-            over_face[tid] = down.face
+    if wp.length(n) == 0.0:  # far from the body
+        return
+    under[tid] = depth_along(body, layer, p, n, band)
+    down = wp.mesh_query_ray(layer, p, -n, reach[tid] + 1.0e-4)
+    if down.result:
+        over[tid] = down.t
+        over_face[tid] = down.face
 
 
 @dataclass(frozen=True, eq=False)
@@ -193,18 +191,48 @@ class LayerRelation:
         return (self.under >= 0) | (self.over >= 0)
 
 
-def layer_relation(points, layer_vertices, layer_faces, body: BodySDF, band: float, device: str = "cpu") -> LayerRelation:
+@dataclass(frozen=True, eq=False)
+class BodyFrames:
+    """Where points stand on the body, for :func:`layer_relation`: ``normal (N, 3)`` the body's outward
+    unit normal at each point (zero far from the body), ``reach (N,)`` metres down to the body surface (0 inside)."""
+
+    normal: np.ndarray
+    reach: np.ndarray
+
+    @classmethod
+    def of(cls, points, body: BodySDF) -> "BodyFrames":
+        """The frames of ``points (N, 3)`` on ``body`` (one SDF query)."""
+        return cls.from_query(body.query(points))
+
+    @classmethod
+    def from_query(cls, q) -> "BodyFrames":
+        """The frames from a :meth:`~bagdata.sdf.BodySDF.query` result of the points."""
+        return cls(normal=q.normal, reach=np.maximum(q.sdf, 0.0))
+
+
+def layer_relation(points, layer_vertices, layer_faces, body: BodySDF, band: float, device: str = "cpu",
+                   frames: BodyFrames | None = None, mesh: wp.Mesh | None = None) -> LayerRelation:
     """:class:`LayerRelation` of ``points (N, 3)`` to the layer ``layer_vertices (L, 3), layer_faces (G, 3)``
-    on ``body``. A point sticks out of an outer layer by ``over`` where ``over > 0``."""
+    on ``body``. A point sticks out of an outer layer by ``over`` where ``over > 0``. When the caller
+    has them: ``frames``, :meth:`BodyFrames.of` the points; ``mesh``, the layer's Warp mesh."""
     p = as_points(points, "points")
     lv = as_points(layer_vertices, "layer vertices")
     lf = as_faces(layer_faces, lv.shape[0], "layer faces")
-    mesh = warp_mesh(lv, lf, device)
+    frames = BodyFrames.of(p, body) if frames is None else frames
+    if frames.normal.shape != p.shape or frames.reach.shape != (p.shape[0],):
+        raise ValueError(f"frames must hold ({p.shape[0]}, 3) normals and ({p.shape[0]},) reaches, got "
+                         f"{frames.normal.shape} and {frames.reach.shape}")
+    mesh = warp_mesh(lv, lf, device) if mesh is None else mesh
     under = wp.empty(p.shape[0], dtype=float, device=device)
     over = wp.empty(p.shape[0], dtype=float, device=device)
     face = wp.empty(p.shape[0], dtype=int, device=device)
+
+    def vec(a):
+        return wp.array(np.asarray(a, dtype=np.float32), dtype=wp.vec3, device=device)
+
     wp.launch(_under_kernel, dim=p.shape[0],
-              inputs=[body.mesh_id, mesh.id, wp.array(p.astype(np.float32), dtype=wp.vec3, device=device), band],
+              inputs=[body.mesh_id, mesh.id, vec(p), vec(frames.normal),
+                      wp.array(np.asarray(frames.reach, dtype=np.float32), dtype=float, device=device), band],
               outputs=[under, over, face], device=device)
     return LayerRelation(under=under.numpy().astype(np.float64), over=over.numpy().astype(np.float64),
                          over_face=face.numpy().astype(np.int64))

@@ -159,9 +159,10 @@ def _closest_kernel(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), face: wp.a
 
 
 def closest_on_mesh(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
-                    device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
-    """Closest triangle ``(N,)`` and its barycentric weights ``(N, 3)`` (on vertices 0, 1, 2) for ``points``."""
-    mesh = warp_mesh(vertices, faces, device)
+                    device: str = "cpu", mesh: wp.Mesh | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Closest triangle ``(N,)`` and its barycentric weights ``(N, 3)`` (on vertices 0, 1, 2) for
+    ``points`` (``mesh``: the Warp mesh of ``vertices``, ``faces`` when the caller has built it)."""
+    mesh = warp_mesh(vertices, faces, device) if mesh is None else mesh
     p = wp.array(points.astype(np.float32), dtype=wp.vec3, device=device)
     face = wp.empty(points.shape[0], dtype=int, device=device)
     bary = wp.empty(points.shape[0], dtype=wp.vec3, device=device)
