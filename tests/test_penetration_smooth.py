@@ -85,3 +85,15 @@ def test_smooth_resolver_clears_shrunk_shell_and_leaves_outside_shell(sphere_bod
 def test_project_fields_are_checked():
     with pytest.raises(ValueError, match="project_fields"):
         PenetrationResolver(ProxyBuilder(), XPBDSolver(), project_fields=("rigid",))
+
+
+def test_smooth_displacement_is_zero_beyond_its_cutoff_and_the_full_field_within():
+    x, f = path(201)  # 2 m, the fixed vertex in the middle
+    t = np.array([[0.0, 0.01, 0.0]])
+    full = smooth_displacement(x, f, np.array([100]), t, radius=0.02, cutoff=1e9)
+    cut = smooth_displacement(x, f, np.array([100]), t, radius=0.02)  # cutoff 10 radii: 0.2 m
+    far = np.abs(x[:, 0] - x[100, 0]) > 10 * 0.02 + 1e-9
+    assert far.sum() > 100 and np.abs(cut[far]).max() == 0.0 and np.abs(full[far]).max() > 0.0
+    np.testing.assert_allclose(cut, full, rtol=0, atol=0.01 * np.exp(-10 / 1.2))
+    with pytest.raises(ValueError, match="cutoff"):
+        smooth_displacement(x, f, np.array([100]), t, radius=0.02, cutoff=0.0)

@@ -10,13 +10,15 @@ from scipy.spatial import cKDTree
 
 
 def smooth_displacement(x: np.ndarray, faces: np.ndarray, fixed: np.ndarray, target: np.ndarray,
-                        radius: float, couple: float = 0.0) -> np.ndarray:
+                        radius: float, couple: float = 0.0, cutoff: float = 10.0) -> np.ndarray:
     """(V, 3) displacement, metres: exactly ``target (K, 3)`` at vertex indices ``fixed (K,)``; every
     other vertex of ``x (V, 3)`` (faces ``faces (F, 3)``) gets the minimiser of
     ``sum_edges |d_i - d_j|^2 / l_ij^2 + sum_i |d_i|^2 / radius^2``, a field that fades over about
     ``radius`` metres from the fixed vertices and is zero on components without any. ``couple`` > 0
     also links vertices closer than that (metres) that the mesh does not connect, e.g. the two sides
-    of a thick shell, so they move together."""
+    of a thick shell, so they move together. The field is solved only within ``cutoff * radius``
+    metres of the fixed vertices and is exactly zero beyond (it has faded to about ``exp(-cutoff / 1.2)``
+    of the targets there: a few parts in 10^4 for the default), so a local fix moves only what is near it."""
     x = np.asarray(x, dtype=np.float64)
     n = x.shape[0]
     fixed = np.asarray(fixed, dtype=np.int64)
@@ -25,17 +27,29 @@ def smooth_displacement(x: np.ndarray, faces: np.ndarray, fixed: np.ndarray, tar
         raise ValueError(f"fixed ({fixed.shape[0]}) and target ({target.shape[0]}) differ in length")
     if radius <= 0:
         raise ValueError(f"radius must be > 0, got {radius}")
+    if not cutoff > 0:
+        raise ValueError(f"cutoff must be > 0, got {cutoff}")
     d = np.zeros((n, 3))
     if fixed.size == 0:
         return d
-    lap = graph_laplacian(x, faces, couple) + diags(np.full(n, 1.0 / radius ** 2))
-    is_fixed = np.zeros(n, dtype=bool)
-    is_fixed[fixed] = True
-    d[fixed] = target
-    free = np.flatnonzero(~is_fixed)
+    # solved on the vertices within reach of a fixed one, with the ring of faces around them held at zero
+    near = np.isfinite(cKDTree(x[fixed]).query(x, distance_upper_bound=cutoff * radius)[0])
+    faces = np.asarray(faces, dtype=np.int64)
+    touching = near[faces].any(1)
+    in_sub = near.copy()
+    in_sub[faces[touching].ravel()] = True
+    sub = np.flatnonzero(in_sub)
+    index = np.full(n, -1, dtype=np.int64)
+    index[sub] = np.arange(sub.size)
+    lap = graph_laplacian(x[sub], index[faces[touching]], couple) + diags(np.full(sub.size, 1.0 / radius ** 2))
+    held = np.zeros((sub.size, 3))  # zero on the ring, the targets on the fixed vertices
+    held[index[fixed]] = target
+    is_held = ~near[sub]
+    is_held[index[fixed]] = True
+    hold, free = np.flatnonzero(is_held), np.flatnonzero(~is_held)
     if free.size:
-        rhs = -(lap[free][:, fixed] @ target)
-        d[free] = spsolve(lap[free][:, free].tocsc(), rhs).reshape(free.size, 3)
+        rhs = -(lap[free][:, hold] @ held[hold])
+        d[sub[free]] = spsolve(lap[free][:, free].tocsc(), rhs).reshape(free.size, 3)
     d[fixed] = target
     return d
 
