@@ -269,3 +269,38 @@ def test_confirm_inside_follows_the_winding_number_where_the_pseudo_normal_fails
     v = np.array([[0.44, -0.1, -0.1], [0.44, 0.1, -0.1], [0.44, 0.1, 0.1], [0.44, -0.1, 0.1]])
     fig = surface_figures(body, v, np.array([[0, 1, 2], [0, 2, 3]]))
     assert fig.area_inside_fraction == 0 and fig.max_depth == 0
+
+
+def test_probe_caches_match_a_fresh_probe_and_the_uncached_vertex_figures(sphere_body):
+    """SurfaceProbe recomputes only what moved and goes back to the state before its last update
+    for trial moves (as the untangle pass makes them); after each state of such a sequence its face
+    demands equal those of a new probe that sees that state first, and its vertex figures equal the
+    resolver's uncached ones (body, inner layer above, inner vertices through the layer)."""
+    from bagdata.penetration import PenetrationResolver, ProxyBuilder, XPBDSolver
+
+    inner = trimesh.creation.icosphere(subdivisions=3, radius=R + 0.004)
+    outer = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    f = np.asarray(outer.faces)
+    v = outer.vertices * (R + 0.006)
+    v[v[:, 1] > 0.25] *= (R + 0.002) / (R + 0.006)  # the top under the inner layer
+    v[v[:, 0] > 0.27] *= (R - 0.003) / (R + 0.006)  # one side inside the body
+    layers = [(np.asarray(inner.vertices), np.asarray(inner.faces))]
+    resolver = PenetrationResolver(ProxyBuilder(), XPBDSolver())
+    probe = resolver.probe(v, f, sphere_body, layers)
+    rng = np.random.default_rng(0)
+
+    def trial(x):  # a patch of vertices moved radially by up to 6 mm either way
+        centre = x[rng.integers(x.shape[0])]
+        near = np.linalg.norm(x - centre, axis=1) < 0.08
+        return x + near[:, None] * x / np.linalg.norm(x, axis=1, keepdims=True) * rng.uniform(-0.006, 0.006)
+
+    t1, t2 = trial(v), trial(v)
+    states = [v, t1, t2, v, trial(t2), t2, v]
+    for y in states:
+        fresh = resolver.probe(v, f, sphere_body, layers)
+        np.testing.assert_allclose(probe.face_demand(y), fresh.face_demand(y), atol=1e-9)
+        # (a ray from an inner vertex of this symmetric pair of spheres may meet an edge: either face counts)
+        np.testing.assert_allclose(probe.vertex_need(y), resolver._need(y, f, sphere_body, layers), atol=1e-7)
+        np.testing.assert_allclose(probe.vertex_sdf(y), sphere_body.query(y).sdf, atol=1e-9)
+    need = probe.vertex_need(v)
+    assert (need[v[:, 0] > 0.27] > 0.003).all() and (need[v[:, 1] > 0.25] > 0.002).all()

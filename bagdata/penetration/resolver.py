@@ -34,12 +34,12 @@ import numpy as np
 import warp as wp
 
 from bagdata.penetration import xpbd
-from bagdata.penetration.metrics import intersecting_pairs, layer_relation
+from bagdata.penetration.metrics import BodyFrames, intersecting_pairs, layer_relation
 from bagdata.penetration.proxy import ProxyBuilder
 from bagdata.penetration.relax import relax_stretch
 from bagdata.penetration.smooth import smooth_displacement, smooth_field
 from bagdata.penetration.surface_penetration import (LayerSurfaceFigures, OutwardField, SurfaceFigures, SurfaceProbe,
-                                                    face_areas, layer_surface_figures, surface_figures)
+                                                    face_areas, layer_surface_figures, surface_figures, vertex_demand)
 from bagdata.penetration.untangle import untangle
 from bagdata.penetration.xpbd import XPBDSolver, layer_mesh, mesh_edges
 from bagdata.sdf import BodySDF, as_faces, as_points
@@ -370,8 +370,12 @@ class PenetrationResolver:
             tries = [(m, far if m == "outward" else probe) for m in self.project_fields]
             tries += [(m, far) for m in self.project_fields if m != "outward" and far is not probe]
             for base in ([driven] if driven is start else [driven, start]):
+                if base is start and best is not None and not best[3][0] and not best[3][1]:
+                    break  # the driven state cleared within the area bound: the input is for a solve that inflated
                 for mode, pr in tries:
-                    y, n_proj = self._project(base, f, body, solved_visual, pr, mode)
+                    # once a state is clear within the area bound, a projection that outgrows the bound cannot win
+                    settled = best is not None and not best[3][0] and not best[3][1]
+                    y, n_proj = self._project(base, f, body, solved_visual, pr, mode, area0 if settled else 0.0)
                     rank = self._rank(y, f, body, solved_visual, pr, area0)
                     if best is not None and rank > best[3][:3]:
                         continue  # cannot win: left inside or grown more than the best (untangling is dear)
@@ -540,12 +544,11 @@ class PenetrationResolver:
                     d *= max(0.0, cap - solved_change) / (shrunk - solved_change)
                     y = lv + d
                 for _ in range(3):  # what sank too far is pushed back out along the body normal
-                    qy = body.query(y)
-                    need = np.maximum(self._need(y, lf, body, below, probe, qy.sdf), self.visual_margin - qy.sdf)
+                    need = np.maximum(self._need(y, lf, body, below, probe), self.visual_margin - probe.vertex_sdf(y))
                     bad = need > 0
                     if not bad.any():
                         break
-                    y = y + self._outward_push(y, need, body, qy.normal)
+                    y = y + self._outward_push(y, need, body)
                 if not bad.any():
                     logger.debug("pressing layer %d: area change %.4f", j, abs_area_change(y, lf, area_in))
                     if intersecting_pairs(y, lf, dev).shape[0] <= pairs0:
@@ -597,16 +600,15 @@ class PenetrationResolver:
         third = face_areas(v, f) / 3
         for k in range(3):
             np.add.at(area, f[:, k], third)
-        need0 = self._need(v, f, body, inner)
-        if not (need0 > 0).any():
+        need = self._need(v, f, body, inner)
+        if not (need > 0).any():
             return v, 0.0
-        t = np.zeros(3)
-        before = float(area @ need0)
+        before = float(area @ need)
+        t, best_t, best, stale = np.zeros(3), np.zeros(3), before, 0
         for _ in range(40):
-            need = self._need(v + t, f, body, inner)
             bad = need > 0
-            if not bad.any() or area @ need <= (1 - self.lift_stop) * before:
-                break
+            if not bad.any() or area @ need <= (1 - self.lift_stop) * before or stale >= 3:
+                break  # done, enough gone, or no gain over the best for three steps
             n = body.query(v[bad] + t).normal
             step = np.average(n * need[bad, None], axis=0, weights=area[bad] + 1e-12)
             if np.linalg.norm(step) < 1e-5:
@@ -614,10 +616,13 @@ class PenetrationResolver:
             t = t + step
             if np.linalg.norm(t) > self.lift_max:
                 t *= self.lift_max / np.linalg.norm(t)
+            need = self._need(v + t, f, body, inner)
+            push = float(area @ need)
+            best_t, best, stale = (t.copy(), push, 0) if push < best else (best_t, best, stale + 1)
+            if np.linalg.norm(t) >= self.lift_max:
                 break
+        t, after = best_t, best
         moved = v + t
-        need1 = self._need(moved, f, body, inner)
-        after = float(area @ need1)
         body_in = (body.query(moved).sdf < 0).sum() > (body.query(v).sdf < 0).sum()
         if after > (1 - self.lift_gain) * before or body_in:
             logger.debug("lift %.1f mm refused: push %.3g -> %.3g", 1e3 * np.linalg.norm(t), before, after)
@@ -642,42 +647,38 @@ class PenetrationResolver:
         return driven
 
     def _need(self, x: np.ndarray, f: np.ndarray, body: BodySDF,
-              inner: list[tuple[np.ndarray, np.ndarray]], probe: SurfaceProbe | None = None,
-              sdf: np.ndarray | None = None) -> np.ndarray:
+              inner: list[tuple[np.ndarray, np.ndarray]], probe: SurfaceProbe | None = None) -> np.ndarray:
         """(V,) metres each visual vertex ``x`` (faces ``f``) still has to move out: inside the body,
-        under a layer below, on a triangle that a vertex of a layer below sticks out through, or on a
-        triangle whose surface cuts into the body or dips under a layer below (``probe``).
-        ``sdf``: ``body.query(x).sdf`` when the caller has it already."""
-        sdf = body.query(x).sdf if sdf is None else sdf
-        need = np.where(sdf < 0, self.visual_margin - sdf, 0.0)
-        band, dev = self.solver.layer_band, self.solver.device
-        for lv, lf in inner:
-            under = layer_relation(x, lv, lf, body, band, dev).under
-            need = np.maximum(need, np.where(under >= 0, under + self.visual_margin, 0.0))
-            rel = layer_relation(lv, x, f, body, band, dev)  # the layer below against this one
-            out = rel.over > 0
-            if out.any():
-                tri = f[rel.over_face[out]]
-                np.maximum.at(need, tri.ravel(), np.repeat(rel.over[out] + self.visual_margin, 3))
+        under a layer below, on a triangle that a vertex of a layer below sticks out through
+        (:func:`~bagdata.penetration.surface_penetration.vertex_demand`), or on a triangle whose surface
+        cuts into the body or dips under a layer below (``probe``, built over these ``inner`` layers:
+        its cached figures, recomputed only where ``x`` moved since its last call)."""
         if probe is not None:
-            need = np.maximum(need, probe.need(x))
-        return need
+            return np.maximum(probe.vertex_need(x), probe.need(x))
+        band, dev = self.solver.layer_band, self.solver.device
+        q = body.query(x)
+        under = [layer_relation(x, lv, lf, body, band, dev, BodyFrames.from_query(q)).under for lv, lf in inner]
+        over = [layer_relation(lv, x, f, body, band, dev) for lv, lf in inner]  # the layers below against this one
+        return vertex_demand(f, q.sdf, under, over, self.visual_margin, self.visual_margin)
 
     def _project(self, x: np.ndarray, f: np.ndarray, body: BodySDF, inner: list[tuple[np.ndarray, np.ndarray]],
-                 probe: SurfaceProbe | None = None, mode: str = "gaussian"):
+                 probe: SurfaceProbe | None = None, mode: str = "gaussian", area0: float = 0.0):
         """Last resort for what :meth:`_need` still finds (surface included): move those vertices
         out along the body normal, and their neighbours within ``project_radius`` by a Gaussian share
         of it or a smooth field, so that close visual layers move together; up to ``project_rounds``
-        passes, stopping when the surface constraint holds. Returns the positions and how many
-        vertices had to be fixed."""
+        passes, stopping when the surface constraint holds, or (``area0`` > 0: the area, m^2, of the
+        input) once the area changed by more than ``max_area_change``. Returns the positions and how
+        many vertices had to be fixed."""
         from scipy.spatial import cKDTree
 
         if mode == "outward":
-            return self._project_outward(x, f, body, inner, probe)
+            return self._project_outward(x, f, body, inner, probe, area0)
         x = x.copy()
         fixed = np.zeros(x.shape[0], dtype=bool)
         sigma = max(self.project_radius, 1e-9) / 2
         for _ in range(self.project_rounds):
+            if area0 > 0 and abs_area_change(x, f, area0) > self.max_area_change:
+                break
             need = self._need(x, f, body, inner, probe)
             todo = np.flatnonzero(need > 0)
             if todo.size == 0:
@@ -706,18 +707,20 @@ class PenetrationResolver:
         return x, int(fixed.sum())
 
     def _project_outward(self, x: np.ndarray, f: np.ndarray, body: BodySDF,
-                         inner: list[tuple[np.ndarray, np.ndarray]], probe: SurfaceProbe):
+                         inner: list[tuple[np.ndarray, np.ndarray]], probe: SurfaceProbe, area0: float = 0.0):
         """The ``outward`` field of :meth:`_project`: ``x (V, 3)`` moved as a height field ``h (V,)``
         along the probe's smoothed outward directions; each pass raises the vertices that still ask
         (:meth:`_need`) by what they ask, and the others follow by the screened harmonic field of
         :func:`~bagdata.penetration.smooth.smooth_displacement` over ``outward_slope`` times the
-        highest raise (a vertex keeps the larger of its own raise and the field's). Returns the
-        positions and how many vertices asked."""
+        highest raise (a vertex keeps the larger of its own raise and the field's); ``area0`` as
+        there. Returns the positions and how many vertices asked."""
         n = probe.outward
         h = np.zeros(x.shape[0])
         fixed = np.zeros(x.shape[0], dtype=bool)
         y = x
         for _ in range(self.project_rounds):
+            if area0 > 0 and abs_area_change(y, f, area0) > self.max_area_change:
+                break
             need = self._need(y, f, body, inner, probe)
             todo = need > 0
             if not todo.any():
@@ -739,22 +742,12 @@ class PenetrationResolver:
         """:func:`~bagdata.penetration.untangle.untangle` of the solved visual vertices ``x (V, 3)``
         against the input ``v (V, 3)`` (faces ``f``, input crossings ``before (P, 2)``): no move may
         bring a vertex closer to the body than ``min(visual_margin, its SDF)`` or raise its
-        :meth:`_need` (inner layers ``inner``, surface ``probe``). Returns the positions and their
-        intersecting pairs."""
+        :meth:`_need` (inner layers ``inner``, surface ``probe``; None: :meth:`probe` of the input).
+        Returns the positions and their intersecting pairs."""
+        probe = self.probe(v, f, body, inner) if probe is None else probe
 
-        last_y, last_sdf = None, None
-
-        def shortfall(y):  # called for every trial move: the body is queried only where y moved since the last call
-            nonlocal last_y, last_sdf
-            if last_y is None:
-                sdf = body.query(y).sdf
-            else:
-                sdf = last_sdf.copy()
-                changed = np.flatnonzero((y != last_y).any(1))
-                if changed.size:
-                    sdf[changed] = body.query(y[changed]).sdf
-            last_y, last_sdf = y.copy(), sdf
-            return np.maximum(self._need(y, f, body, inner, probe, sdf), self.visual_margin - sdf)
+        def shortfall(y):  # called for every trial move: the probe's figures are recomputed only where y moved
+            return np.maximum(self._need(y, f, body, inner, probe), self.visual_margin - probe.vertex_sdf(y))
 
         return untangle(v, x, f, before, shortfall, self.untangle_rounds, self.solver.device)
 

@@ -22,7 +22,7 @@ import numpy as np
 import warp as wp
 
 from bagdata.geometry import face_areas, vertex_normals  # face_areas: (F,) triangle areas (m^2); importable from here too
-from bagdata.penetration.metrics import _tris_cross, launch_pairs, layer_relation
+from bagdata.penetration.metrics import BodyFrames, LayerRelation, _tris_cross, launch_pairs, layer_relation
 from bagdata.sdf import BodySDF, as_faces, as_points
 from bagdata.warp_mesh import warp_mesh
 
@@ -341,7 +341,12 @@ class SurfaceProbe:
         self.share = self.bary / np.sum(self.bary ** 2, axis=1, keepdims=True)
         self._body_set = TriangleSet(body.vertices, body.faces, body.device)
         self._inner_sets = [TriangleSet(lv, lf, body.device) for lv, lf in self.inner]
+        self._inner_frames = [BodyFrames.of(lv, body) for lv, _ in self.inner]  # the inner layers do not move
         self._vsdf = np.zeros(self.num_vertices)
+        self._vunder = [np.full(self.num_vertices, -1.0) for _ in self.inner]  # distance up to each inner layer
+        self._vneed: np.ndarray | None = None  # vertex_need at self._x, computed when first asked
+        self._mesh: wp.Mesh | None = None  # Warp mesh of the layer at the last vertex_need (refitted)
+        self._anchor: tuple | None = None  # the caches before the last update (see face_demand)
         self._vnormal = np.zeros((self.num_vertices, 3))  # outward direction at each vertex
         self._vinner = [np.zeros(self.num_vertices) for _ in self.inner]
         self._x: np.ndarray | None = None
@@ -354,13 +359,55 @@ class SurfaceProbe:
         if x.shape != (self.num_vertices, 3):
             raise ValueError(f"positions must have shape ({self.num_vertices}, 3), got {x.shape}")
         if self._x is None:
-            changed = np.ones(self.faces.shape[0], dtype=bool)
+            moved = np.ones(self.num_vertices, dtype=bool)
         else:
-            changed = (x != self._x).any(1)[self.faces].any(1)
-        if changed.any():
-            self._update(x, changed)
+            moved = (x != self._x).any(1)
+            if moved.any():
+                # trial moves from one state (the untangle pass): go back to the state before the last
+                # update when x lies nearer to it, so only what this trial moved is recomputed
+                back = None if self._anchor is None else (x != self._anchor[0]).any(1)
+                if back is not None and back.sum() < moved.sum():
+                    self._restore(self._anchor)
+                    moved = back
+                else:
+                    self._anchor = self._state()
+        if moved.any():
+            self._update(x, moved, moved[self.faces].any(1))
+            self._vneed = None
         self._x = x.copy()
         return self._req
+
+    def _state(self) -> tuple:
+        """A copy of the caches (positions, face demands and directions, vertex figures)."""
+        return (self._x, self._req.copy(), self._dir.copy(), self._vsdf.copy(), self._vnormal.copy(),
+                [a.copy() for a in self._vinner], [a.copy() for a in self._vunder], self._vneed)
+
+    def _restore(self, state: tuple) -> None:
+        x, req, dirs, vsdf, vnormal, vinner, vunder, vneed = state
+        self._x, self._req, self._dir, self._vsdf, self._vnormal = x, req.copy(), dirs.copy(), vsdf.copy(), vnormal.copy()
+        self._vinner, self._vunder, self._vneed = [a.copy() for a in vinner], [a.copy() for a in vunder], vneed
+
+    def vertex_need(self, x: np.ndarray) -> np.ndarray:
+        """(V,) metres each vertex must move out for its own position (:func:`vertex_demand`): inside
+        the body, under an inner layer, or on a face that an inner layer's vertex sticks out through.
+        Cached like :meth:`face_demand`; only the inner vertices' rays are cast again when ``x`` moved."""
+        self.face_demand(x)
+        if self._vneed is None:
+            dev = self.body.device
+            if self._mesh is None:  # a BVH over this layer, refitted to each new state (cheaper than a rebuild)
+                self._mesh = warp_mesh(wp.array(x.astype(np.float32), dtype=wp.vec3, device=dev), self.faces, dev)
+            else:
+                self._mesh.points.assign(x.astype(np.float32))
+                self._mesh.refit()
+            over = [layer_relation(lv, x, self.faces, self.body, self.band, dev, frames, self._mesh)
+                    for (lv, _), frames in zip(self.inner, self._inner_frames)]
+            self._vneed = vertex_demand(self.faces, self._vsdf, self._vunder, over, self.margin, self.layer_margin)
+        return self._vneed.copy()
+
+    def vertex_sdf(self, x: np.ndarray) -> np.ndarray:
+        """(V,) the body's signed distance (metres, inside < 0) at the vertices ``x (V, 3)`` (cached)."""
+        self.face_demand(x)
+        return self._vsdf.copy()
 
     def need(self, x: np.ndarray) -> np.ndarray:
         """(V,) metres each vertex must move out (0: its faces are clear)."""
@@ -380,57 +427,74 @@ class SurfaceProbe:
         n = np.linalg.norm(d, axis=1, keepdims=True)
         return np.where(n > 1e-12, d / np.maximum(n, 1e-12), 0.0)
 
-    def _update(self, x: np.ndarray, changed: np.ndarray) -> None:
-        # a face can reach into the body (or cross it) only if a vertex lies within its longest edge
-        # of the body (the SDF is 1-Lipschitz); likewise within that plus the band of an inner layer
-        reach = longest_edges(x, self.faces)
-        vid = np.unique(self.faces[changed])  # the vertices that moved (and their face neighbours)
+    def _update(self, x: np.ndarray, moved: np.ndarray, changed: np.ndarray) -> None:
+        """Recompute the caches at ``x`` for the ``moved (V,)`` vertices and the ``changed (F,)`` faces
+        (those with a moved vertex); the work is on those faces alone."""
+        cid = np.flatnonzero(changed)
+        vid = np.union1d(np.flatnonzero(moved), self.faces[cid].ravel())  # moved, and their face neighbours
+        dev = self.body.device
         q = self.body.query(x[vid])
         self._vsdf[vid] = q.sdf
         self._vnormal[vid] = q.normal if self.outward is None else self.outward[vid]
-        near_body = changed & (self._vsdf[self.faces].min(1) <= reach + self.margin)
-        near = near_body.copy()
+        frames = BodyFrames.from_query(q)
         for k, (lv, lf) in enumerate(self.inner):
-            self._vinner[k][vid] = _unsigned_distance(lv, lf, x[vid], self.body.device)
-            near |= changed & (self._vinner[k][self.faces].min(1) <= reach + self.band + self.layer_margin)
-        self._req[changed & ~near] = 0.0
-        self._dir[changed & ~near] = 0.0
+            mesh = self._inner_sets[k].mesh
+            self._vunder[k][vid] = layer_relation(x[vid], lv, lf, self.body, self.band, dev, frames, mesh).under
+            self._vinner[k][vid] = _unsigned_distance(lv, lf, x[vid], dev, mesh)
+        if not cid.size:
+            return
+        # a face can reach into the body (or cross it) only if a vertex lies within its longest edge
+        # of the body (the SDF is 1-Lipschitz); likewise within that plus the band of an inner layer
+        fc = self.faces[cid]
+        reach = longest_edges(x, fc)
+        near_body = self._vsdf[fc].min(1) <= reach + self.margin
+        near = near_body.copy()
+        for dist in self._vinner:
+            near |= dist[fc].min(1) <= reach + self.band + self.layer_margin
+        self._req[cid[~near]] = 0.0
+        self._dir[cid[~near]] = 0.0
         if not near.any():
             return
-        fids = np.flatnonzero(near)
-        sel = near[self.face]
-        face, bary, share = self.face[sel], self.bary[sel], self.share[sel]
-        p = sample_points(x, self.faces, face, bary)
-        sdf = self.body.confirm_inside(p, self.body.query(p).sdf)  # as surface_figures: inside by the winding number
+        # from here on, arrays over the near faces ``fids`` (local index ``i``: face ``fids[i]``)
+        fids, reach, near_body = cid[near], reach[near], near_body[near]
+        local = np.full(self.faces.shape[0], -1, dtype=np.int64)
+        local[fids] = np.arange(fids.size)
+        sel = local[self.face] >= 0
+        face, bary, share = local[self.face[sel]], self.bary[sel], self.share[sel]
+        ff = self.faces[fids]
+        p = np.einsum("sk,skc->sc", bary, x[ff[face]])
+        qp = self.body.query(p)
+        sdf = self.body.confirm_inside(p, qp.sdf)  # as surface_figures: inside by the winding number
         demand = np.where(sdf < 0, self.margin - sdf, 0.0)
-        for lv, lf in self.inner:
-            under = layer_relation(p, lv, lf, self.body, self.band, self.body.device).under
+        frames = BodyFrames.from_query(qp)
+        for ts, (lv, lf) in zip(self._inner_sets, self.inner):
+            under = layer_relation(p, lv, lf, self.body, self.band, dev, frames, ts.mesh).under
             demand = np.maximum(demand, np.where(under >= 0, under + self.layer_margin, 0.0))
-        req = np.zeros((self.faces.shape[0], 3))
+        req = np.zeros((fids.size, 3))
         hit = demand > 0
         for k in range(3):
             np.maximum.at(req[:, k], face[hit], demand[hit] * share[hit, k])
         # a face asked to move goes along its own normal, turned to the outside of the body at its
         # vertices: as cloth pushed by what pokes through it (the body normal deep inside a thin
         # part such as the nose points sideways, not out of the cloth)
-        vnormal = self._vnormal
-        fnormal = np.cross(x[self.faces[:, 1]] - x[self.faces[:, 0]], x[self.faces[:, 2]] - x[self.faces[:, 0]])
+        fnormal = np.cross(x[ff[:, 1]] - x[ff[:, 0]], x[ff[:, 2]] - x[ff[:, 0]])
         fnormal /= np.maximum(np.linalg.norm(fnormal, axis=1, keepdims=True), 1e-20)
-        out = vnormal[self.faces].sum(1)
+        out = self._vnormal[ff].sum(1)
         out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-20)
         cos = np.einsum("fc,fc->f", fnormal, out)
         fnormal *= np.where(cos < 0, -1.0, 1.0)[:, None]
         # a card standing across the skin (a hair card on edge) moves out along the body normal instead
         fnormal = np.where(np.abs(cos)[:, None] < 0.5, out, fnormal)
-        dirs = np.zeros((self.faces.shape[0], 3))
+        dirs = np.zeros((fids.size, 3))
         asked = np.unique(face[hit])
         dirs[asked] = fnormal[asked]
         crossing = []
         if near_body.any():
             body_ids = np.flatnonzero(near_body)
-            crossing.append((body_ids, self._body_set.cross(x, self.faces[body_ids]), self.body.vertices,
+            crossing.append((body_ids, self._body_set.cross(x, ff[body_ids]), self.body.vertices,
                              self.body.faces, self.margin))
-        crossing += [(fids, ts.cross(x, self.faces[fids]), lv, lf, self.layer_margin)
+        all_ids = np.arange(fids.size)
+        crossing += [(all_ids, ts.cross(x, ff), lv, lf, self.layer_margin)
                      for ts, (lv, lf) in zip(self._inner_sets, self.inner)]
         for ids, pairs, ov, of, m in crossing:
             if not pairs.shape[0]:
@@ -440,20 +504,39 @@ class SurfaceProbe:
             # triangle above it, plus the margin (and at least as far as its inside samples ask)
             f = ids[pairs[:, 0]]
             other = ov[of[pairs[:, 1]]]
-            high = _height_over(x[self.faces[f]], fnormal[f], other)
+            high = _height_over(x[ff[f]], fnormal[f], other)
             # with the outward directions: the other triangle's vertices all below the face's plane
             # cannot cross it, so asking that much clears a pair where no vertex of it lies above the
             # face (it crosses an edge); the body-normal probe asks the margin there, as it always did
             if self.outward is not None:
-                plane = np.einsum("pkc,pc->pk", other - x[self.faces[f, 0]][:, None], fnormal[f]).max(1)
-                high = np.where(high > 0, high, np.minimum(plane, longest_edges(x, self.faces)[f]))
-            lift = np.zeros(self.faces.shape[0])
+                plane = np.einsum("pkc,pc->pk", other - x[ff[f, 0]][:, None], fnormal[f]).max(1)
+                high = np.where(high > 0, high, np.minimum(plane, reach[f]))
+            lift = np.zeros(fids.size)
             np.maximum.at(lift, f, np.maximum(high, 0.0) + max(m, 1e-4))
             hit_f = np.unique(f)
             req[hit_f] = np.maximum(req[hit_f], lift[hit_f, None])
             dirs[hit_f] = fnormal[hit_f]
-        self._req[fids] = req[fids]
-        self._dir[fids] = dirs[fids]
+        self._req[fids] = req
+        self._dir[fids] = dirs
+
+
+def vertex_demand(faces: np.ndarray, sdf: np.ndarray, under: list[np.ndarray], over: list[LayerRelation],
+                  margin: float, layer_margin: float) -> np.ndarray:
+    """(V,) metres each vertex of a layer (``faces (F, 3)``) must move out for its own position: where
+    ``sdf (V,)`` (the body's signed distance, inside < 0) is negative, ``margin - sdf``; under an inner
+    layer (``under``: per inner layer, (V,) the distance up to it, -1 where it is not above), that
+    distance plus ``layer_margin``; and on a face that a vertex of an inner layer sticks out through
+    (``over``: per inner layer, the :class:`~bagdata.penetration.metrics.LayerRelation` of its vertices
+    to this layer), how far it sticks out plus ``layer_margin``, on the three vertices of that face."""
+    need = np.where(sdf < 0, margin - sdf, 0.0)
+    for up in under:
+        need = np.maximum(need, np.where(up >= 0, up + layer_margin, 0.0))
+    for rel in over:
+        out = rel.over > 0
+        if out.any():
+            tri = faces[rel.over_face[out]]
+            np.maximum.at(need, tri.ravel(), np.repeat(rel.over[out] + layer_margin, 3))
+    return need
 
 
 def _height_over(tri: np.ndarray, n: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -478,10 +561,12 @@ def longest_edges(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
                       np.linalg.norm(a - c, axis=1))
 
 
-def _unsigned_distance(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, device: str) -> np.ndarray:
-    """(N,) metres from ``points`` to the mesh ``vertices``, ``faces`` (closest point, Warp BVH)."""
+def _unsigned_distance(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, device: str,
+                       mesh: wp.Mesh | None = None) -> np.ndarray:
+    """(N,) metres from ``points`` to the mesh ``vertices``, ``faces`` (closest point, Warp BVH;
+    ``mesh``: its Warp mesh when the caller has built it)."""
     from bagdata.penetration.proxy import closest_on_mesh
 
-    face, bary = closest_on_mesh(vertices, faces, points, device)
+    face, bary = closest_on_mesh(vertices, faces, points, device, mesh)
     on = np.einsum("nk,nkc->nc", bary, vertices[faces[np.maximum(face, 0)]])
     return np.where(face >= 0, np.linalg.norm(points - on, axis=1), np.inf)
