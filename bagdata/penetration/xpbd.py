@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from bagdata.penetration.collision import (body_collision_kernel, layer_collision_kernel,
+from bagdata.penetration.collision import (body_collision_kernel, layer_collision_kernel, layer_frames_kernel,
                                           layer_points_kernel)
 from bagdata.sdf import BodySDF, as_faces, as_points
 from bagdata.warp_mesh import warp_mesh
@@ -217,9 +217,17 @@ class XPBDSolver:
         inside = wp.zeros(2, dtype=int, device=dev)  # found inside, still inside after the push
         extra = wp.array(extra_np.astype(np.float32), dtype=float, device=dev)
         proxy_mesh = tris = None
+        normal = wp.zeros(n, dtype=wp.vec3, device=dev)  # body normals the body collision leaves for the layers'
+        normal_ok = wp.zeros(n, dtype=int, device=dev)
+        frames = []  # per solved layer: body normal and reach at its vertices (they do not move)
         if layers:
             proxy_mesh = warp_mesh(x, f, dev)
             tris = wp.array(f, dtype=wp.vec3i, device=dev)
+            for layer in layers:
+                m = layer.points.shape[0]
+                fr = (wp.empty(m, dtype=wp.vec3, device=dev), wp.empty(m, dtype=float, device=dev))
+                wp.launch(layer_frames_kernel, dim=m, inputs=[body.mesh_id, layer.points], outputs=list(fr), device=dev)
+                frames.append(fr)
         grid = None
         if self.self_radius > 0:
             grid = wp.HashGrid(64, 64, 64, device=dev)
@@ -238,20 +246,21 @@ class XPBDSolver:
                 wp.launch(_apply_kernel, dim=n, inputs=[x, dx, count, 1.0], device=dev)
             if proxy_mesh is not None:
                 proxy_mesh.refit()
-                for layer in layers:
+                for layer, (l_normal, l_reach) in zip(layers, frames):
                     wp.launch(layer_points_kernel, dim=layer.points.shape[0],
-                              inputs=[body.mesh_id, proxy_mesh.id, tris, layer.points, self.layer_margin, extra,
+                              inputs=[proxy_mesh.id, tris, layer.points, l_normal, l_reach, self.layer_margin, extra,
                                       self.max_push * it], outputs=[dx, count], device=dev)
                 wp.launch(_apply_kernel, dim=n, inputs=[x, dx, count, 1.0], device=dev)
             inside.zero_()
             push = self.max_push * it  # gradual at first, so self-collision can follow; unbounded later
             wp.launch(body_collision_kernel, dim=n, inputs=[body.mesh_id, x, x_prev, self.thickness, extra,
-                                                             push, self.mu_s, self.mu_k], outputs=[contact, inside], device=dev)
+                                                             push, self.mu_s, self.mu_k],
+                      outputs=[contact, inside, normal, normal_ok], device=dev)
             for layer in layers:
                 wp.launch(layer_collision_kernel, dim=n,
                           inputs=[body.mesh_id, layer.id, x, x_prev, self.layer_margin, extra, push,
-                                  self.layer_band,
-                                  self.mu_s, self.mu_k], outputs=[contact, inside], device=dev)
+                                  self.layer_band, self.mu_s, self.mu_k],
+                          outputs=[contact, inside, normal, normal_ok], device=dev)
             if it == 1:
                 inside_before = int(inside.numpy()[0])
             if it % self.check_every == 0 or it == self.max_iterations:
