@@ -24,6 +24,7 @@ resolver:
   lift_max: 0.05             # a layer over solved layers first moves as a whole (a hat rises on the hair), at most this far
   lift_gain: 0.5             # ... kept when it removes at least this share of the push needed
   lift_stop: 0.9             # ... stops once this share is gone (the solve deforms the cloth for the rest)
+  lift_coherence: 0.3        # ... tried only where the pushes agree in direction (a hat off hair ~0.45, a suit off tights < 0.2)
   max_area_change: 0.02      # a layer that cannot be cleared keeps the least-to-fix state within this area change (or its input)
   outward_radius: 0.03       # "outside" for the surface constraint: body normals smoothed over this (a fringe on the nose moves forward)
   outward_cloth_radius: 0.06 # ... then smoothed over the layer itself (a strand hanging into the mouth follows the strand on the face)

@@ -304,3 +304,30 @@ def test_probe_caches_match_a_fresh_probe_and_the_uncached_vertex_figures(sphere
         np.testing.assert_allclose(probe.vertex_sdf(y), sphere_body.query(y).sdf, atol=1e-9)
     need = probe.vertex_need(v)
     assert (need[v[:, 0] > 0.27] > 0.003).all() and (need[v[:, 1] > 0.25] > 0.002).all()
+
+
+def test_lift_is_not_searched_where_the_pushes_off_the_layer_below_disagree(sphere_body):
+    """A shell lying all round under a solved shell is pushed out every way (coherence about 0): no
+    translation clears it, so the lift search is skipped after one evaluation; the search that the
+    gate skips (off centre by 2 mm, a step can be taken) finds nothing to keep. (A cap under a cap, pushed one way, is lifted: see
+    test_outer_layer_rises_instead_of_inflating.)"""
+    from bagdata.penetration import PenetrationResolver, ProxyBuilder, XPBDSolver
+
+    class Counting(PenetrationResolver):
+        calls = 0
+
+        def _need(self, *args, **kwargs):
+            Counting.calls += 1
+            return super()._need(*args, **kwargs)
+
+    inner = trimesh.creation.icosphere(subdivisions=3, radius=R + 0.006)
+    outer = trimesh.creation.icosphere(subdivisions=3, radius=R + 0.003)
+    below = [(np.asarray(inner.vertices), np.asarray(inner.faces))]
+    v, f = np.asarray(outer.vertices) + [0.002, 0.0, 0.0], np.asarray(outer.faces)  # off centre: some pull one way
+    for coherence, searched in ((0.3, False), (0.0, True)):
+        Counting.calls = 0
+        moved, lift = Counting(ProxyBuilder(), XPBDSolver(), lift_coherence=coherence)._lift(v, f, sphere_body, below)
+        assert lift == 0.0 and np.array_equal(moved, v)
+        assert (Counting.calls > 1) == searched
+    with pytest.raises(ValueError, match="lift_coherence"):
+        PenetrationResolver(ProxyBuilder(), XPBDSolver(), lift_coherence=1.5)

@@ -46,6 +46,10 @@ from bagdata.sdf import BodySDF, as_faces, as_points
 
 logger = logging.getLogger(__name__)
 
+#: metres: a projection field's moves shorter than this are dropped (its far tail), so that the surface
+#: constraint recomputes only the cloth that moved
+STILL = 1e-6
+
 
 @dataclass(frozen=True, eq=False)
 class LayerInput:
@@ -211,7 +215,10 @@ class PenetrationResolver:
         them does (a hat rises on the hair instead of inflating): the translation, at most
         ``lift_max`` metres, follows the mean push of the vertices under them until ``lift_stop`` of
         the area-weighted push needed is gone (the solve deforms the cloth for the rest); it is kept
-        when it removes at least ``lift_gain`` of it (0 ``lift_max``: never).
+        when it removes at least ``lift_gain`` of it (0 ``lift_max``: never). lift_coherence: it is tried
+        only where the pushes agree, the push-weighted mean of their body normals at least this long
+        (1: all one way; a hat pushed up off hair about 0.45, a suit pushed out all round off tights
+        under 0.2: no translation clears a layer wrapped around the body).
     max_area_change: a layer whose surface cannot be cleared keeps, of the projection, the driven
         proxy solve and its input, the state that leaves least to fix among those whose area changed
         by at most this (relative) and whose self-intersections did not grow (do no harm).
@@ -234,12 +241,14 @@ class PenetrationResolver:
                  project_couple: float = 0.0, drive_smooth: float = 0.0, drive_couple: float = 0.0,
                  project_rounds: int = 8, samples_per_m2: float = 100_000.0, min_per_face: int = 4,
                  report_samples_per_m2: float = 100_000.0, seed: int = 0, lift_max: float = 0.05,
-                 lift_gain: float = 0.5, lift_stop: float = 0.9, max_area_change: float = 0.02,
+                 lift_gain: float = 0.5, lift_stop: float = 0.9, lift_coherence: float = 0.3, max_area_change: float = 0.02,
                  outward_radius: float = 0.0, outward_cloth_radius: float = 0.06, outward_slope: float = 3.0,
                  verify: bool = True, relax_iterations: int = 0, relax_from: float = 0.01, relax_push_every: int = 1,
                  inner_yield: float = 0.0, inner_yield_share: float = 0.5) -> None:
         if not 0 < lift_gain <= lift_stop <= 1:
             raise ValueError(f"need 0 < lift_gain <= lift_stop <= 1, got {lift_gain}, {lift_stop}")
+        if not 0 <= lift_coherence <= 1:
+            raise ValueError(f"lift_coherence must be in [0, 1], got {lift_coherence}")
         non_negative = {"visual_margin": visual_margin, "pair_tolerance": pair_tolerance, "rounds": rounds, "lift_max": lift_max,
                         "max_area_change": max_area_change, "outward_radius": outward_radius,
                         "outward_cloth_radius": outward_cloth_radius, "outward_slope": outward_slope,
@@ -281,6 +290,7 @@ class PenetrationResolver:
         self.lift_max = float(lift_max)
         self.lift_gain = float(lift_gain)
         self.lift_stop = float(lift_stop)
+        self.lift_coherence = float(lift_coherence)
         self.max_area_change = float(max_area_change)
         self.outward_radius = float(outward_radius)
         self.outward_cloth_radius = float(outward_cloth_radius)
@@ -366,15 +376,18 @@ class PenetrationResolver:
             area0 = float(face_areas(v, f).sum())
             best, best_done, tried_taut = None, False, False
             # each field with the probe its moves belong to; then, with the outward field, the
-            # body-normal fields once more oriented by it (a deep-sunk hair cap comes out less stretched)
-            tries = [(m, far if m == "outward" else probe) for m in self.project_fields]
-            tries += [(m, far) for m in self.project_fields if m != "outward" and far is not probe]
+            # body-normal fields once more oriented by it (a deep-sunk hair cap comes out less stretched;
+            # not tried once a state is clear within the area bound)
+            tries = [(m, far if m == "outward" else probe, False) for m in self.project_fields]
+            tries += [(m, far, True) for m in self.project_fields if m != "outward" and far is not probe]
             for base in ([driven] if driven is start else [driven, start]):
                 if base is start and best is not None and not best[3][0] and not best[3][1]:
                     break  # the driven state cleared within the area bound: the input is for a solve that inflated
-                for mode, pr in tries:
+                for mode, pr, for_stretch in tries:
                     # once a state is clear within the area bound, a projection that outgrows the bound cannot win
                     settled = best is not None and not best[3][0] and not best[3][1]
+                    if settled and for_stretch:
+                        break
                     y, n_proj = self._project(base, f, body, solved_visual, pr, mode, area0 if settled else 0.0)
                     rank = self._rank(y, f, body, solved_visual, pr, area0)
                     if best is not None and rank > best[3][:3]:
@@ -604,6 +617,12 @@ class PenetrationResolver:
         if not (need > 0).any():
             return v, 0.0
         before = float(area @ need)
+        bad = need > 0
+        push = body.query(v[bad]).normal * (area[bad] * need[bad])[:, None]
+        if np.linalg.norm(push.sum(0)) < self.lift_coherence * before:
+            logger.debug("no lift: the pushes off the layers below disagree (coherence %.2f)",
+                         np.linalg.norm(push.sum(0)) / before)
+            return v, 0.0
         t, best_t, best, stale = np.zeros(3), np.zeros(3), before, 0
         for _ in range(40):
             bad = need > 0
@@ -703,6 +722,7 @@ class PenetrationResolver:
                     vec[js[more]] = normal[k] * share[more][:, None]
             if mode == "smooth" and self.project_radius > 0:
                 vec = smooth_displacement(x, f, todo, vec[todo], self.project_radius, self.project_couple)
+                vec[np.linalg.norm(vec, axis=1) < STILL] = 0.0  # the far tail of the field: the probe skips what did not move
             x += vec
         return x, int(fixed.sum())
 
@@ -733,6 +753,7 @@ class PenetrationResolver:
             target[:, 0] = h[up]
             couple = max(self.project_couple, 1e-4)  # unwelded seams (hair cards, UV splits) move as one
             h = np.maximum(h, smooth_displacement(x, f, up, target, radius, couple)[:, 0])
+            h[h < STILL] = 0.0
             y = x + h[:, None] * n
         return y, int(fixed.sum())
 
