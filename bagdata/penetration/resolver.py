@@ -241,7 +241,8 @@ class PenetrationResolver:
                  project_couple: float = 0.0, drive_smooth: float = 0.0, drive_couple: float = 0.0,
                  project_rounds: int = 8, samples_per_m2: float = 100_000.0, min_per_face: int = 4,
                  report_samples_per_m2: float = 100_000.0, seed: int = 0, lift_max: float = 0.05,
-                 lift_gain: float = 0.5, lift_stop: float = 0.9, lift_coherence: float = 0.3, max_area_change: float = 0.02,
+                 lift_gain: float = 0.5, lift_stop: float = 0.9, lift_coherence: float = 0.3,
+                 max_area_change: float = 0.02,
                  outward_radius: float = 0.0, outward_cloth_radius: float = 0.06, outward_slope: float = 3.0,
                  verify: bool = True, relax_iterations: int = 0, relax_from: float = 0.01, relax_push_every: int = 1,
                  inner_yield: float = 0.0, inner_yield_share: float = 0.5) -> None:
@@ -376,18 +377,15 @@ class PenetrationResolver:
             area0 = float(face_areas(v, f).sum())
             best, best_done, tried_taut = None, False, False
             # each field with the probe its moves belong to; then, with the outward field, the
-            # body-normal fields once more oriented by it (a deep-sunk hair cap comes out less stretched;
-            # not tried once a state is clear within the area bound)
-            tries = [(m, far if m == "outward" else probe, False) for m in self.project_fields]
-            tries += [(m, far, True) for m in self.project_fields if m != "outward" and far is not probe]
+            # body-normal fields once more oriented by it (a deep-sunk hair cap comes out less stretched)
+            tries = [(m, far if m == "outward" else probe) for m in self.project_fields]
+            tries += [(m, far) for m in self.project_fields if m != "outward" and far is not probe]
             for base in ([driven] if driven is start else [driven, start]):
                 if base is start and best is not None and not best[3][0] and not best[3][1]:
                     break  # the driven state cleared within the area bound: the input is for a solve that inflated
-                for mode, pr, for_stretch in tries:
+                for mode, pr in tries:
                     # once a state is clear within the area bound, a projection that outgrows the bound cannot win
                     settled = best is not None and not best[3][0] and not best[3][1]
-                    if settled and for_stretch:
-                        break
                     y, n_proj = self._project(base, f, body, solved_visual, pr, mode, area0 if settled else 0.0)
                     rank = self._rank(y, f, body, solved_visual, pr, area0)
                     if best is not None and rank > best[3][:3]:
@@ -722,7 +720,7 @@ class PenetrationResolver:
                     vec[js[more]] = normal[k] * share[more][:, None]
             if mode == "smooth" and self.project_radius > 0:
                 vec = smooth_displacement(x, f, todo, vec[todo], self.project_radius, self.project_couple)
-                vec[np.linalg.norm(vec, axis=1) < STILL] = 0.0  # the far tail of the field: the probe skips what did not move
+                vec[np.linalg.norm(vec, axis=1) < STILL] = 0.0  # the field's far tail: the probe skips what stays
             x += vec
         return x, int(fixed.sum())
 
