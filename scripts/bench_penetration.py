@@ -227,6 +227,11 @@ def summarise(rows, outfit_rows, compile_s: float, names: list[str]) -> None:
         ("CPU seconds per asset, median", float(np.median(cpus)), "s", GOALS["median_s"]),
         ("seconds per outfit layer, worst", max((la.seconds for o in outfit_rows for la in o[2].layers), default=0.0),
          "s", GOALS["max_s"]),
+        ("seconds per outfit layer, median", float(np.median([la.seconds for o in outfit_rows for la in o[2].layers]
+                                                             or [0.0])), "s", GOALS["median_s"]),
+        ("seconds per outer outfit layer (over another), median",
+         float(np.median([la.seconds for o in outfit_rows for la in o[2].layers[1:]] or [0.0])), "s",
+         GOALS["median_s"]),
     ]
     import os
 

@@ -309,8 +309,8 @@ def test_probe_caches_match_a_fresh_probe_and_the_uncached_vertex_figures(sphere
 def test_lift_is_not_searched_where_the_pushes_off_the_layer_below_disagree(sphere_body):
     """A shell lying all round under a solved shell is pushed out every way (coherence about 0): no
     translation clears it, so the lift search is skipped after one evaluation; the search that the
-    gate skips (off centre by 2 mm, a step can be taken) finds nothing to keep. (A cap under a cap, pushed one way, is lifted: see
-    test_outer_layer_rises_instead_of_inflating.)"""
+    gate skips (off centre by 2 mm, a step can be taken) finds nothing to keep. (A cap under a cap,
+    pushed one way, is lifted: see test_outer_layer_rises_instead_of_inflating.)"""
     from bagdata.penetration import PenetrationResolver, ProxyBuilder, XPBDSolver
 
     class Counting(PenetrationResolver):

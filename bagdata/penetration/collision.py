@@ -92,7 +92,8 @@ def depth_under_layer(body: wp.uint64, layer: wp.uint64, p: wp.vec3, band: float
 def layer_collision_kernel(body: wp.uint64, layer: wp.uint64, x: wp.array(dtype=wp.vec3),
                             x_prev: wp.array(dtype=wp.vec3), margin0: float, extra: wp.array(dtype=float),
                             max_push: float, band: float, mu_s: float, mu_k: float, contact: wp.array(dtype=int),
-                            inside: wp.array(dtype=int), normal: wp.array(dtype=wp.vec3), normal_ok: wp.array(dtype=int)):
+                            inside: wp.array(dtype=int), normal: wp.array(dtype=wp.vec3),
+                            normal_ok: wp.array(dtype=int)):
     """Layer collision of ``x``; the body normal at a vertex is taken from ``normal`` where
     ``normal_ok`` (:func:`body_collision_kernel`), and marked stale where this kernel moves it."""
     tid = wp.tid()

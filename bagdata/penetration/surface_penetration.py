@@ -317,9 +317,11 @@ class SurfaceProbe:
     vertices); a face standing on edge to that direction (a hair card) moves along it.
 
     faces: (F, 3); rest: (V, 3) the positions the samples are laid out on (areas); body: the
-    :class:`~bagdata.sdf.BodySDF`; inner: solved layers ``[(vertices, faces)]``. Demands are cached per
-    face and recomputed only for faces whose vertices moved since the last call (cheap for the many
-    small trial moves of the untangle pass).
+    :class:`~bagdata.sdf.BodySDF`; inner: solved layers ``[(vertices, faces)]`` (they must not move
+    while this probe is used). Demands are cached per face, and the vertex figures
+    (:meth:`vertex_need`) per vertex; both are recomputed only where vertices moved since the last
+    call, from the state before the last update where that is nearer (cheap for the many small trial
+    moves of the untangle pass, each from the same state).
     """
 
     def __init__(self, faces, rest, body: BodySDF, margin: float, inner=(), layer_margin: float = 0.0,
@@ -383,8 +385,10 @@ class SurfaceProbe:
                 [a.copy() for a in self._vinner], [a.copy() for a in self._vunder], self._vneed)
 
     def _restore(self, state: tuple) -> None:
+        """Set the caches to a copy of ``state`` (:meth:`_state`)."""
         x, req, dirs, vsdf, vnormal, vinner, vunder, vneed = state
-        self._x, self._req, self._dir, self._vsdf, self._vnormal = x, req.copy(), dirs.copy(), vsdf.copy(), vnormal.copy()
+        self._x, self._req, self._dir = x, req.copy(), dirs.copy()
+        self._vsdf, self._vnormal = vsdf.copy(), vnormal.copy()
         self._vinner, self._vunder, self._vneed = [a.copy() for a in vinner], [a.copy() for a in vunder], vneed
 
     def vertex_need(self, x: np.ndarray) -> np.ndarray:
@@ -393,16 +397,21 @@ class SurfaceProbe:
         Cached like :meth:`face_demand`; only the inner vertices' rays are cast again when ``x`` moved."""
         self.face_demand(x)
         if self._vneed is None:
-            dev = self.body.device
-            if self._mesh is None:  # a BVH over this layer, refitted to each new state (cheaper than a rebuild)
-                self._mesh = warp_mesh(wp.array(x.astype(np.float32), dtype=wp.vec3, device=dev), self.faces, dev)
-            else:
-                self._mesh.points.assign(x.astype(np.float32))
-                self._mesh.refit()
-            over = [layer_relation(lv, x, self.faces, self.body, self.band, dev, frames, self._mesh)
-                    for (lv, _), frames in zip(self.inner, self._inner_frames)]
+            over = self._inner_over(x) if self.inner else []
             self._vneed = vertex_demand(self.faces, self._vsdf, self._vunder, over, self.margin, self.layer_margin)
         return self._vneed.copy()
+
+    def _inner_over(self, x: np.ndarray) -> list[LayerRelation]:
+        """The inner layers' vertices against this layer at ``x`` (:func:`layer_relation`, on a BVH
+        of this layer built once and refitted to each new state: cheaper than a rebuild)."""
+        dev = self.body.device
+        if self._mesh is None:
+            self._mesh = warp_mesh(wp.array(x.astype(np.float32), dtype=wp.vec3, device=dev), self.faces, dev)
+        else:
+            self._mesh.points.assign(x.astype(np.float32))
+            self._mesh.refit()
+        return [layer_relation(lv, x, self.faces, self.body, self.band, dev, frames, self._mesh)
+                for (lv, _), frames in zip(self.inner, self._inner_frames)]
 
     def vertex_sdf(self, x: np.ndarray) -> np.ndarray:
         """(V,) the body's signed distance (metres, inside < 0) at the vertices ``x (V, 3)`` (cached)."""
