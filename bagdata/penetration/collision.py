@@ -78,16 +78,6 @@ def depth_along(body: wp.uint64, layer: wp.uint64, p: wp.vec3, n: wp.vec3, band:
     return -1.0
 
 
-@wp.func
-def depth_under_layer(body: wp.uint64, layer: wp.uint64, p: wp.vec3, band: float):
-    """:func:`depth_along` at ``p`` (``x``; -1 if the layer is not above ``p``) along the body's
-    outward normal there, and that normal (``yzw``; zero far from the body)."""
-    n = body_normal(body, p)
-    if wp.length(n) == 0.0:
-        return wp.vec4(-1.0, 0.0, 0.0, 0.0)
-    return wp.vec4(depth_along(body, layer, p, n, band), n[0], n[1], n[2])
-
-
 @wp.kernel
 def layer_collision_kernel(body: wp.uint64, layer: wp.uint64, x: wp.array(dtype=wp.vec3),
                             x_prev: wp.array(dtype=wp.vec3), margin0: float, extra: wp.array(dtype=float),
@@ -104,15 +94,15 @@ def layer_collision_kernel(body: wp.uint64, layer: wp.uint64, x: wp.array(dtype=
         n = normal[tid]
     else:
         n = body_normal(body, p)
-    r = wp.vec4(-1.0, n[0], n[1], n[2])
+    under = float(-1.0)  # distance up to the layer along n (-1: not under it)
     if wp.length(n) > 0.0:
-        r = wp.vec4(depth_along(body, layer, p, n, band), n[0], n[1], n[2])
+        under = depth_along(body, layer, p, n, band)
     depth = float(0.0)
-    if r[0] >= 0.0:
+    if under >= 0.0:
         contact[tid] = 1
         wp.atomic_add(inside, 0, 1)
-        depth = r[0] + margin
-        if max_push < r[0]:
+        depth = under + margin
+        if max_push < under:
             wp.atomic_add(inside, 1, 1)
     elif contact[tid] == 1 and wp.length(n) > 0.0:
         down = wp.mesh_query_ray(layer, p, -n, margin)
