@@ -117,7 +117,9 @@ def test_one_sampler_step_matches_the_step_by_hand(tiny):
         v = v[:1] + 2.5 * (v[1:] - v[:1])
         x0 = v * (-sigma * c_in) + latents * c_in**2
         expected = (decode_latents(tiny.vae, x0, s) + 1) / 2
-    torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-5)
+    # float32 through the tiny VAE decoder: the pipeline sums in another order than this hand step, and the
+    # CPU's kernels set how far that drifts (up to 1.5e-5 on an AMD EPYC); a wrong step is off by ~1e-1
+    torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-4)
 
 
 class _PerSampleDraws(MultiviewTask):
