@@ -616,7 +616,8 @@ class PenetrationResolver:
             return v, 0.0
         before = float(area @ need)
         bad = need > 0
-        push = body.query(v[bad]).normal * (area[bad] * need[bad])[:, None]
+        normal0 = body.query(v[bad]).normal  # also the first step's normals
+        push = normal0 * (area[bad] * need[bad])[:, None]
         if np.linalg.norm(push.sum(0)) < self.lift_coherence * before:
             logger.debug("no lift: the pushes off the layers below disagree (coherence %.2f)",
                          np.linalg.norm(push.sum(0)) / before)
@@ -626,7 +627,7 @@ class PenetrationResolver:
             bad = need > 0
             if not bad.any() or area @ need <= (1 - self.lift_stop) * before or stale >= 3:
                 break  # done, enough gone, or no gain over the best for three steps
-            n = body.query(v[bad] + t).normal
+            n = body.query(v[bad] + t).normal if t.any() else normal0
             step = np.average(n * need[bad, None], axis=0, weights=area[bad] + 1e-12)
             if np.linalg.norm(step) < 1e-5:
                 break
