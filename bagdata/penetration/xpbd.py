@@ -217,7 +217,7 @@ class XPBDSolver:
         inside = wp.zeros(2, dtype=int, device=dev)  # found inside, still inside after the push
         extra = wp.array(extra_np.astype(np.float32), dtype=float, device=dev)
         proxy_mesh = tris = None
-        normal = wp.zeros(n, dtype=wp.vec3, device=dev)  # body normals the body collision leaves for the layer collision
+        normal = wp.zeros(n, dtype=wp.vec3, device=dev)  # body normals left by the body collision for the layers
         normal_ok = wp.zeros(n, dtype=int, device=dev)
         frames = []  # per solved layer: body normal and reach at its vertices (they do not move)
         if layers:
