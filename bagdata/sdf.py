@@ -2,7 +2,7 @@
 
 :class:`BodySDF` wraps a triangle mesh in a ``warp.Mesh`` (a BVH) and answers, for any points,
 the signed distance (negative inside), the unit outward normal and the closest surface point.
-It is the body-collision oracle of the penetration solver (:mod:`bagdata.penetration`), the
+It is the body-collision oracle of the penetration solver (:mod:`bagtrain.penetration`), the
 retargeting step and the evaluation metrics; the API below is kept stable for them.
 
 Sign

@@ -1,5 +1,5 @@
 # bag-build: sample bodies, retarget assets onto them, render paired 2x2 RGB / XYZ tiles with the
-# conventions' rig and write webdataset shards (see bagdata/shards.py for the format).
+# conventions' rig and write webdataset shards (see bagdata/shards/format.py for the format).
 #   bag-build                                   # the embedded demo: anny + built-in garments
 #   bag-build assets=makehuman assets.dir=../shared/assets/makehuman num_samples=2000
 #   bag-build job.index=$SLURM_ARRAY_TASK_ID job.count=$SLURM_ARRAY_TASK_COUNT   # an array job

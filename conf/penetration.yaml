@@ -1,10 +1,10 @@
-# Asset-body / asset-asset penetration removal (bagdata.penetration) and its benchmark
+# Asset-body / asset-asset penetration removal (bagtrain.penetration) and its benchmark
 # (scripts/bench_penetration.py, with +assets=makehuman). Lengths in metres.
 defaults:
   - body: anny
   - _self_
 resolver:
-  _target_: bagdata.penetration.resolver.PenetrationResolver
+  _target_: bagtrain.penetration.resolver.PenetrationResolver
   visual_margin: 0.0005      # final projection of leftover visual vertices, out to this margin
   pair_tolerance: 0.001      # report: inner-layer vertices outside a covering outer layer beyond this
   refine: false              # a solve on the visual mesh itself for what the proxy missed (moves vertices one by one)
@@ -35,7 +35,7 @@ resolver:
   inner_yield: 0.002         # solved layers under a layer are pressed in to this far under it where they stick out (0: never)
   inner_yield_share: 0.7     # ... changing their area by at most this share of max_area_change (the layer over them needs the rest)
   proxy:
-    _target_: bagdata.penetration.proxy.ProxyBuilder
+    _target_: bagtrain.penetration.proxy.ProxyBuilder
     num_directions: 26       # 26 = cube faces, edges, corners; otherwise a Fibonacci sphere
     target_edge: 0.012       # ACVD proxy edge length
     min_vertices: 200
@@ -48,7 +48,7 @@ resolver:
     layer_band: ${..solver.layer_band}
     device: cpu
   solver:
-    _target_: bagdata.penetration.xpbd.XPBDSolver
+    _target_: bagtrain.penetration.xpbd.XPBDSolver
     thickness: 0.002         # body-collision margin
     layer_margin: 0.002      # margin over already-solved layers
     stretch_compliance: 0.0

@@ -1,6 +1,6 @@
 # bag-train-cn: the XYZ ControlNet on the frozen multiview UNet (README "Training the body-aligned ControlNet").
 #   bag-train-cn mv_model=outputs/train_mv/final data.shards=out/build
-#   accelerate launch -m bagtrain.train_cn ...
+#   accelerate launch -m bagtrain.cli.train_cn ...
 defaults:
   - train_mv
   - _self_

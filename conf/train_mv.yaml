@@ -1,7 +1,7 @@
 # bag-train-mv: Zero123++-style fine-tuning of the multiview UNet (README "Training the multiview model").
 #   bag-train-mv model.pretrained=/models/zero123plus-v1.2 data.shards=out/build
 #   bag-train-mv model.pretrained=/models/stable-diffusion-2-1-base model.image_encoder=/models/stable-diffusion-2-1-unclip/image_encoder data.shards=out/build
-#   accelerate launch -m bagtrain.train_mv ...   (multi-GPU / multi-node / DeepSpeed / FSDP configs pass through)
+#   accelerate launch -m bagtrain.cli.train_mv ...   (multi-GPU / multi-node / DeepSpeed / FSDP configs pass through)
 defaults:
   - model: sd2
   - bag_train@train: default

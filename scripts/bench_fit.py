@@ -25,7 +25,7 @@ from hydra.utils import instantiate
 from tqdm import tqdm
 
 from bagdata import conventions as C
-from bagdata.fit.targets import coverage_masks, silhouette_iou
+from bagtrain.fit.targets import coverage_masks, silhouette_iou
 from bagdata.geometry import axis_angle_to_matrix, rotation_angle_deg
 
 REPO = Path(__file__).resolve().parents[1]
@@ -163,7 +163,7 @@ def main(argv=None) -> None:
     print(f"picture: {picture}")
 
     if args.hull:
-        from bagdata.recon.visual_hull import VisualHull
+        from bagtrain.recon.visual_hull import VisualHull
 
         views = np.ones((4, args.resolution, args.resolution, 4), dtype=np.float32)
         views[..., 3] = target

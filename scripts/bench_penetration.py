@@ -12,7 +12,7 @@ entry (``all``: every clothes and hair item of the folder) onto each, solves eac
 the two-layer ``bench.outfits`` on each body, and prints per solve and in a summary, against the
 goals of the issue:
 
-- the surface figures after the solve (:func:`bagdata.penetration.surface_figures`, samples laid
+- the surface figures after the solve (:func:`bagtrain.penetration.surface_figures`, samples laid
   out independently of the solver's): deepest surface sample inside the body, body-cloth
   triangle pairs that intersect, share of the area inside;
 - for the outfits, the inner layer's surface sticking out of its covering layer;
@@ -38,8 +38,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_bodies import bench_bodies, body_index, body_names  # noqa: E402
 
 from bagdata.assets.makehuman import base_mesh_path, load_makehuman_asset, read_base_mesh, read_obj_groups  # noqa: E402
-from bagdata.penetration import LayerInput, compile_kernels  # noqa: E402
-from bagdata.penetration.picture import before_after_render  # noqa: E402
+from bagtrain.penetration import LayerInput, compile_kernels  # noqa: E402
+from bagtrain.penetration.picture import before_after_render  # noqa: E402
 from bagdata.sdf import BodySDF  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]

@@ -49,7 +49,7 @@ def compose(name: str, overrides: list[str]):
 
 
 def make_batches(n: int, batch_size: int, view: int, seed: int = 0):
-    from bagdata.reader import Batch
+    from bagdata.shards.reader import Batch
 
     g = torch.Generator().manual_seed(seed)
     out = []
@@ -66,9 +66,9 @@ def build_task(task_name: str, model: str, view: int, components=None):
     cfg = compose("train_mv" if task_name == "mv" else "train_cn",
                   [f"model={model}", f"data.resolution={view}", f"data.cond_resolution={view}"])
     if task_name == "mv":
-        from bagtrain.train_mv import build_task as build
+        from bagtrain.cli.train_mv import build_task as build
     else:
-        from bagtrain.train_cn import build_task as build
+        from bagtrain.cli.train_cn import build_task as build
     return cfg, build(cfg, components=components)
 
 

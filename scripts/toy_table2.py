@@ -17,7 +17,7 @@
    "w body": the same UNet after ``steps`` steps, then the XYZ ControlNet trained on it by
    ``bag-train-cn`` for ``steps`` steps - the same number of optimizer steps for both rows. With a
    constant learning rate both rows share their first ``steps`` steps (one run, resumed).
-4. Every ``--eval-every`` steps: ``bag-generate``'s library (:func:`bagtrain.generate.generate_predictions`)
+4. Every ``--eval-every`` steps: ``bag-generate``'s library (:func:`bagtrain.cli.generate.generate_predictions`)
    samples the validation set and ``bag-eval``'s (:class:`bagdata.metrics.evaluator.Evaluator`) scores
    it -> the learning curve (validation PSNR and IoU against steps, both rows).
 5. The final models (``WORK/models/{wo_body,w_body}``) generate the test split and ``bag-eval``'s
@@ -101,7 +101,7 @@ def _optimize(module, lr: float, steps: int, batch_size: int, train: list[str], 
               args) -> None:
     """``steps`` AdamW steps of ``module`` on ``loss_fn(batch)`` over shuffled epochs of ``train`` (epoch e
     shuffled with ``seed + e``); leaves the module frozen in eval mode."""
-    from bagdata.reader import ReaderOptions, make_loader
+    from bagdata.shards.reader import ReaderOptions, make_loader
 
     module.train().requires_grad_(True)
     opt = torch.optim.AdamW(module.parameters(), lr=lr, weight_decay=0.0)
@@ -188,7 +188,7 @@ def pretrain_components(train: list[str], work: Path, args) -> Path:
     ``1 / 0.18215``): Zero123++ feeds the reference latent unscaled, so its signal must be that large."""
     from hydra.utils import instantiate
 
-    from bagdata.reader import ReaderOptions, make_loader
+    from bagdata.shards.reader import ReaderOptions, make_loader
     from bagtrain.conditioning import target_noise_ratio
     from bagtrain.models.vae_latents import rescale_latent_space
     from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
@@ -243,7 +243,7 @@ def _train_overrides(train: list[str], out_dir: Path, steps: int, args) -> list[
 
 def train_to(kind: str, train: list[str], out_dir: Path, steps: int, args, mv_model: Path | None = None) -> Path:
     """Run (or resume) ``bag-train-mv`` / ``bag-train-cn``'s library ``run`` up to ``steps`` steps; its final/."""
-    from bagtrain import train_cn, train_mv
+    from bagtrain.cli import train_cn, train_mv
 
     overrides = _train_overrides(train, out_dir, steps, args)
     t = time.perf_counter()
@@ -266,7 +266,7 @@ def make_evaluator(lpips: bool):
 
 def generate(folder: Path, shards: list[str], out: Path, args, max_samples: int | None = None) -> Path:
     """``bag-generate``'s library on a saved pipeline folder, with this script's sampling settings."""
-    from bagtrain.generate import generate_predictions, load_pipeline, set_scheduler
+    from bagtrain.cli.generate import generate_predictions, load_pipeline, set_scheduler
 
     if out.exists():
         shutil.rmtree(out)
@@ -326,9 +326,9 @@ def train_rows(train: list[str], val: list[str], work: Path, args) -> tuple[dict
 
 def references(test: list[str], init: Path, out: dict[str, Path], args) -> None:
     """The reference rows: an all-white frame, and the ground truth through the shared VAE."""
-    from bagdata.reader import ReaderOptions, make_loader
+    from bagdata.shards.reader import ReaderOptions, make_loader
     from bagtrain.conditioning import decode_latents, encode_target
-    from bagtrain.generate import load_pipeline
+    from bagtrain.cli.generate import load_pipeline
 
     for folder in out.values():
         folder.mkdir(parents=True, exist_ok=True)

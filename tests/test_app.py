@@ -181,7 +181,7 @@ def test_wheel_runs_commands_from_any_directory(tmp_path):
     entry_points = wheel_zip.read(next(n for n in wheel_zip.namelist() if n.endswith("entry_points.txt"))).decode()
     targets = [ln.split("=")[1].strip() for ln in entry_points.split("[console_scripts]")[1].split("\n[")[0].splitlines()
                if "=" in ln]
-    assert {"bagdata.cli.build:main", "bagdata.cli.evaluate:main", "bagtrain.train_mv:main"} <= set(targets)
+    assert {"bagdata.cli.build:main", "bagdata.cli.evaluate:main", "bagtrain.cli.train_mv:main"} <= set(targets)
     composed = run(str(py), "-c", COMPOSE_EVERY_COMMAND, *targets)
     assert composed.returncode == 0, composed.stderr[-3000:]
     assert composed.stdout.split() == [t.split(":")[0] for t in targets]

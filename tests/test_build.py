@@ -16,7 +16,7 @@ from bagdata import shards as S
 from bagdata.body.base import BodyParams
 from bagdata.build.job import run
 from bagdata.build.plan import CatalogEntry, OutfitSampler, SamplePlan, ShardTask, job_share, make_plan
-from bagdata.build.worker import log_path
+from bagdata.shards.record import log_path
 from conftest import compose
 
 RES = 48

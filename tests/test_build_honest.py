@@ -9,9 +9,9 @@ import json
 import pytest
 
 from bagdata import shards as S
-from bagdata.build import record as R
+from bagdata.shards import record as R
 from bagdata.build.job import BuildFailed, run
-from bagdata.build.worker import log_path
+from bagdata.shards.record import log_path
 from conftest import compose
 
 SMALL = ["num_samples=4", "samples_per_body=2", "samples_per_shard=2", "render.resolution=32", "num_workers=1",

@@ -93,8 +93,8 @@ def test_job_array_shares_compose_the_whole_dataset(reference, tmp_path):
 def test_damaged_shards_are_rebuilt_to_the_same_bytes(reference, tmp_path):
     import shutil
 
-    from bagdata.build import record as R
-    from bagdata.build.worker import log_path
+    from bagdata.shards import record as R
+    from bagdata.shards.record import log_path
 
     out = tmp_path / "out"
     shutil.copytree(reference, out)

@@ -12,7 +12,7 @@ from bagtrain.conditioning import ZeroScalings
 from bagtrain.models.controlnet import ControlNetSettings, build_controlnet
 from bagtrain.pipelines.body_aligned import BodyAlignedMultiviewPipeline, render_body_xyz
 from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
-from bagtrain.train_cn import build_task
+from bagtrain.cli.train_cn import build_task
 from conftest import compose
 
 

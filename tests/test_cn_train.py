@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from bagtrain.pipelines.body_aligned import BodyAlignedMultiviewPipeline
-from bagtrain.train_cn import build_task, run
+from bagtrain.cli.train_cn import build_task, run
 from bagtrain.training.checkpoints import list_checkpoints
 from conftest import compose
 from tiny_shards import tiny_train_config, write_tiny_shards

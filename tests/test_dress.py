@@ -16,7 +16,7 @@ from PIL import Image
 from bagdata import shards as S
 from bagdata.body.base import BodyParams
 from bagdata.build.plan import SamplePlan, ShardTask
-from bagtrain.dress.app import run
+from bagtrain.cli.dress import run
 from conftest import compose
 from oracles import brute_force_closest, winding_numbers
 

@@ -14,9 +14,9 @@ from hydra.utils import instantiate
 from bagdata import shards as S
 from bagdata.body.base import BodyParams
 from bagdata.build.plan import SamplePlan, ShardTask
-from bagdata.reader import ReaderOptions, make_loader
-from bagtrain import train_cn, train_mv
-from bagtrain.dress.app import run
+from bagdata.shards.reader import ReaderOptions, make_loader
+from bagtrain.cli import train_cn, train_mv
+from bagtrain.cli.dress import run
 from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
 from conftest import compose
 

@@ -15,7 +15,7 @@ from PIL import Image
 
 from bagdata import shards as S
 from bagtrain.conditioning import ZeroScalings
-from bagtrain.generate import generate_predictions, load_pipeline, pipeline_class_name, run, sample_seed
+from bagtrain.cli.generate import generate_predictions, load_pipeline, pipeline_class_name, run, sample_seed
 from bagtrain.models.controlnet import ControlNetSettings, build_controlnet
 from bagtrain.pipelines.body_aligned import BodyAlignedMultiviewPipeline
 from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
@@ -109,7 +109,7 @@ def test_a_folder_that_is_no_pipeline_is_a_clear_error(folders, tmp_path):
 
 
 def test_scheduler_override_keeps_the_saved_noise_schedule(folders):
-    from bagtrain.generate import set_scheduler
+    from bagtrain.cli.generate import set_scheduler
 
     pipe = load_pipeline(folders / "mv")
     saved = dict(pipe.scheduler.config)

@@ -83,7 +83,7 @@ def test_sd2_folder_layout_loads_and_tokenizes_empty_prompt_like_the_tiny_ids(tm
     torch.testing.assert_close(loaded.global_condition.empty_prompt, expected)
 
 
-@pytest.mark.parametrize("cmd", [["bag-train-mv"], [sys.executable, "-m", "bagtrain.train_cn"]])
+@pytest.mark.parametrize("cmd", [["bag-train-mv"], [sys.executable, "-m", "bagtrain.cli.train_cn"]])
 def test_entry_points_find_their_configs(cmd, tmp_path):
     out = subprocess.run(cmd + ["--cfg", "job", "model=tiny", "train.max_steps=7"], capture_output=True, text=True,
                          cwd=tmp_path, timeout=120)

@@ -23,7 +23,7 @@ from hydra.utils import instantiate
 from PIL import Image
 from safetensors.torch import load_file
 
-from bagdata.reader import ReaderOptions, make_loader
+from bagdata.shards.reader import ReaderOptions, make_loader
 from bagtrain.conditioning import ZeroScalings, clip_pixels, decode_latents, encode_condition, processor_geometry
 from bagtrain.models.reference_unet import ReferenceUNet
 from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
@@ -152,7 +152,7 @@ def test_gradient_accumulation_of_two_halves_equals_one_full_batch(tiny, batch4,
 
 
 def _run_mv(shard_dir, out_dir, *extra):
-    from bagtrain.train_mv import run
+    from bagtrain.cli.train_mv import run
 
     return run(compose("train_mv", ["model=tiny", f"data.train_shards={shard_dir}", f"data.val_shards={shard_dir}",
                                     "data.num_val_samples=2", "data.resolution=32", "data.cond_resolution=32",
@@ -188,7 +188,7 @@ def test_bf16_on_cpu_leaves_every_frozen_weight_bit_identical(tiny, shard_dir, t
     mv = tmp_path / "mv"
     MultiviewPipeline(tiny.vae, tiny.unet, tiny.image_encoder, tiny.feature_extractor, tiny.global_condition,
                       make_scheduler("euler_ancestral", ZeroScalings()), frame_size=64, cond_size=32).save_pretrained(mv)
-    cmd = [sys.executable, "-m", "bagtrain.train_cn", "model=sd2", f"mv_model={mv}", f"data.train_shards={shard_dir}",
+    cmd = [sys.executable, "-m", "bagtrain.cli.train_cn", "model=sd2", f"mv_model={mv}", f"data.train_shards={shard_dir}",
            "data.resolution=32", "data.cond_resolution=32", "data.num_workers=0", "train.batch_size=2",
            "train.max_steps=1", "train.mixed_precision=bf16", f"out_dir={tmp_path / 'cn'}"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path,

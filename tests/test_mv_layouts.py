@@ -19,7 +19,7 @@ from safetensors.torch import load_file
 from bagtrain.conditioning import ZeroScalings
 from bagtrain.models.loading import PretrainedModelSpec, detect_layout
 from bagtrain.pipelines.multiview import MultiviewPipeline
-from bagtrain.train_mv import run
+from bagtrain.cli.train_mv import run
 from conftest import compose
 from model_layouts import RAMP, WRITERS, write_clip_vision, write_zero123plus
 from tiny_shards import write_tiny_shards
@@ -102,7 +102,7 @@ def test_layout_trains_two_steps_and_its_final_folder_loads(name, folders, shard
 
 def test_train_ramp_trains_the_stored_ramp_and_final_holds_it(folders, shards, tmp_path):
     cfg = _cfg("zero123plus", folders, shards, tmp_path / "run", "train.train_ramp=true", "train.lr=1e-2")
-    from bagtrain.train_mv import build_task
+    from bagtrain.cli.train_mv import build_task
 
     task = build_task(cfg)
     result = run(cfg, task)
@@ -113,7 +113,7 @@ def test_train_ramp_trains_the_stored_ramp_and_final_holds_it(folders, shards, t
 
 
 def test_the_console_command_trains_a_zero123plus_folder(folders, shards, tmp_path):
-    cmd = [sys.executable, "-m", "bagtrain.train_mv", "model=sd2", f"model.pretrained={folders['zero123plus']}",
+    cmd = [sys.executable, "-m", "bagtrain.cli.train_mv", "model=sd2", f"model.pretrained={folders['zero123plus']}",
            f"data.train_shards={Path(shards).parent}", "data.resolution=32", "data.cond_resolution=32", "data.num_workers=0",
            "train.batch_size=2", "train.max_steps=2", "train.checkpoint_every=2", f"out_dir={tmp_path / 'cli'}"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path,
@@ -140,7 +140,7 @@ def test_folders_that_are_no_known_layout_are_refused_with_what_was_found(folder
 
 def test_a_saved_multiview_folder_is_a_layout_too(folders, shards, tmp_path):
     """model.pretrained=<a bag-train-mv final/> continues from it (ramp included); bag-train-cn refuses train_ramp."""
-    from bagtrain.train_cn import build_task as build_cn
+    from bagtrain.cli.train_cn import build_task as build_cn
 
     first = run(_cfg("zero123plus", folders, shards, tmp_path / "a", "train.max_steps=1", "train.checkpoint_every=1"))
     assert detect_layout(first.final_dir) == "bag_multiview"

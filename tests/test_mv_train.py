@@ -9,7 +9,7 @@ import torch
 from safetensors.torch import load_file
 
 from bagtrain.pipelines.multiview import MultiviewPipeline
-from bagtrain.train_mv import run
+from bagtrain.cli.train_mv import run
 from bagtrain.training.checkpoints import list_checkpoints
 from tiny_shards import tiny_train_config, write_tiny_shards
 

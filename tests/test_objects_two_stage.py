@@ -8,8 +8,8 @@ import pytest
 
 from bagdata.build.job import run as build
 from bagtrain.pipelines.multiview import MultiviewPipeline
-from bagtrain.train_cn import run as train_cn
-from bagtrain.train_mv import run as train_mv
+from bagtrain.cli.train_cn import run as train_cn
+from bagtrain.cli.train_mv import run as train_mv
 from conftest import compose
 from tiny_shards import write_tiny_shards
 

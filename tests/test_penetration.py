@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from bagdata.penetration.metrics import (intersecting_pairs, intersecting_pairs_near, layer_relation,
+from bagdata.metrics.intersections import (intersecting_pairs, intersecting_pairs_near, layer_relation,
                                         self_intersections)
-from bagdata.penetration.resolver import LayerInput, PenetrationResolver
-from bagdata.penetration.proxy import ProxyBuilder, VisualBinding, clean_mesh, view_directions
-from bagdata.penetration.untangle import untangle, weld_index
-from bagdata.penetration.xpbd import XPBDSolver, bending_pairs, mesh_edges
+from bagtrain.penetration.resolver import LayerInput, PenetrationResolver
+from bagtrain.penetration.proxy import ProxyBuilder, VisualBinding, clean_mesh, view_directions
+from bagtrain.penetration.untangle import untangle, weld_index
+from bagtrain.penetration.xpbd import XPBDSolver, bending_pairs, mesh_edges
 from bagdata.sdf import BodySDF, closed_surface_report
 
 R = 0.3

@@ -8,9 +8,9 @@ import pytest
 import torch
 from hydra.utils import instantiate
 
-from bagdata.penetration.metrics import layer_relation
-from bagdata.penetration.resolver import LayerInput
-from bagdata.penetration.proxy import vertex_normals
+from bagdata.metrics.intersections import layer_relation
+from bagtrain.penetration.resolver import LayerInput
+from bagtrain.penetration.proxy import vertex_normals
 from bagdata.sdf import BodySDF
 from conftest import compose
 

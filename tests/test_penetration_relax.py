@@ -1,4 +1,4 @@
-"""Cloth that keeps its size: the taut pass (bagdata.penetration.relax) against slack and flat-sheet
+"""Cloth that keeps its size: the taut pass (bagtrain.penetration.relax) against slack and flat-sheet
 oracles, the resolver with it on a dented shell, and inner layers pressed under an outer one."""
 
 from __future__ import annotations
@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from bagdata.penetration.proxy import ProxyBuilder
-from bagdata.penetration.relax import relax_stretch
-from bagdata.penetration.resolver import LayerInput, PenetrationResolver
-from bagdata.penetration.surface_penetration import face_areas
-from bagdata.penetration.xpbd import XPBDSolver, mesh_edges
+from bagtrain.penetration.proxy import ProxyBuilder
+from bagtrain.penetration.relax import relax_stretch
+from bagtrain.penetration.resolver import LayerInput, PenetrationResolver
+from bagdata.geometry import face_areas
+from bagtrain.penetration.xpbd import XPBDSolver, mesh_edges
 from bagdata.sdf import BodySDF
 
 R = 0.3

@@ -1,4 +1,4 @@
-"""Smooth displacement fields of the penetration solve (bagdata.penetration.smooth): harmonic
+"""Smooth displacement fields of the penetration solve (bagtrain.penetration.smooth): harmonic
 oracles on a path, constant fields kept, held vertices; the resolver with them on analytic shells."""
 
 from __future__ import annotations
@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from bagdata.penetration.resolver import LayerInput, PenetrationResolver
-from bagdata.penetration.proxy import ProxyBuilder
-from bagdata.penetration.smooth import smooth_displacement, smooth_field
-from bagdata.penetration.xpbd import XPBDSolver
+from bagtrain.penetration.resolver import LayerInput, PenetrationResolver
+from bagtrain.penetration.proxy import ProxyBuilder
+from bagtrain.penetration.smooth import smooth_displacement, smooth_field
+from bagtrain.penetration.xpbd import XPBDSolver
 from bagdata.sdf import BodySDF
 
 R = 0.3

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from bagdata.penetration import cross_pairs, surface_figures, surface_samples
-from bagdata.penetration.surface_penetration import layer_surface_figures
+from bagdata.metrics.penetration import cross_pairs, surface_figures, surface_samples
+from bagdata.metrics.penetration import layer_surface_figures
 from bagdata.sdf import BodySDF
 
 R = 0.3
@@ -87,7 +87,7 @@ def test_layer_surface_figures_inner_over_outer(sphere_body):
 @pytest.fixture(scope="module")
 def coarse_shell(sphere_body):
     """A coarse icosahedral shell: every vertex outside the sphere, its faces ~9 mm inside; solved."""
-    from bagdata.penetration import LayerInput, PenetrationResolver, ProxyBuilder, XPBDSolver
+    from bagtrain.penetration import LayerInput, PenetrationResolver, ProxyBuilder, XPBDSolver
 
     shell = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
     v = shell.vertices * (R + 0.004)
@@ -121,7 +121,7 @@ def test_before_after_render_shows_skin_through_the_cloth(sphere_body, coarse_sh
     """The lit render: skin-coloured pixels show through the shell before the solve, none after."""
     from PIL import Image
 
-    from bagdata.penetration.picture import SKIN, before_after_render
+    from bagtrain.penetration.picture import SKIN, before_after_render
 
     v, f, out = coarse_shell
     path = before_after_render(tmp_path / "ba.png", sphere_body.vertices, sphere_body.faces, [f], [v],
@@ -137,7 +137,7 @@ def test_before_after_render_shows_skin_through_the_cloth(sphere_body, coarse_sh
 def test_outer_layer_rises_instead_of_inflating(sphere_body):
     """A cap (hat) sitting 7 mm inside a thicker cap (hair) on the sphere's top: solved, it moves up
     as a whole; its area and width stay within 2 %, and the hair's surface is under it."""
-    from bagdata.penetration import LayerInput, PenetrationResolver, ProxyBuilder, XPBDSolver
+    from bagtrain.penetration import LayerInput, PenetrationResolver, ProxyBuilder, XPBDSolver
 
     def cap(radius, y_min, sub):
         s = trimesh.creation.icosphere(subdivisions=sub, radius=radius)
@@ -168,8 +168,8 @@ def test_sheet_over_a_nose_moves_forward_off_the_face():
     head after) and the brute-force triangle-triangle test (crossings before)."""
     from oracles import winding_numbers
 
-    from bagdata.penetration import LayerInput, PenetrationResolver, ProxyBuilder, XPBDSolver
-    from bagdata.penetration.surface_penetration import face_areas
+    from bagtrain.penetration import LayerInput, PenetrationResolver, ProxyBuilder, XPBDSolver
+    from bagdata.geometry import face_areas
 
     r, bump, sigma, gap = 0.1, 0.015, 0.008, 0.003
     head = trimesh.creation.icosphere(subdivisions=5, radius=1.0)
@@ -219,7 +219,7 @@ def test_outward_field_is_radial_on_a_sphere_and_ignores_a_small_bump():
     """OutwardField oracle: on a sphere the smoothed outward direction is the radial one; on the
     flank of a narrow bump (a nose) it stays near the head's direction (+z) where the local normal
     tilts sideways; smoothed over a cloth sheet it stays a unit field."""
-    from bagdata.penetration.surface_penetration import OutwardField
+    from bagtrain.penetration.surface_probe import OutwardField
 
     s = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
     u = np.asarray(s.vertices)
@@ -276,7 +276,7 @@ def test_probe_caches_match_a_fresh_probe_and_the_uncached_vertex_figures(sphere
     for trial moves (as the untangle pass makes them); after each state of such a sequence its face
     demands equal those of a new probe that sees that state first, and its vertex figures equal the
     resolver's uncached ones (body, inner layer above, inner vertices through the layer)."""
-    from bagdata.penetration import PenetrationResolver, ProxyBuilder, XPBDSolver
+    from bagtrain.penetration import PenetrationResolver, ProxyBuilder, XPBDSolver
 
     inner = trimesh.creation.icosphere(subdivisions=3, radius=R + 0.004)
     outer = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
@@ -311,7 +311,7 @@ def test_lift_is_not_searched_where_the_pushes_off_the_layer_below_disagree(sphe
     translation clears it, so the lift search is skipped after one evaluation; the search that the
     gate skips (off centre by 2 mm, a step can be taken) finds nothing to keep. (A cap under a cap,
     pushed one way, is lifted: see test_outer_layer_rises_instead_of_inflating.)"""
-    from bagdata.penetration import PenetrationResolver, ProxyBuilder, XPBDSolver
+    from bagtrain.penetration import PenetrationResolver, ProxyBuilder, XPBDSolver
 
     class Counting(PenetrationResolver):
         calls = 0

@@ -12,10 +12,10 @@ import trimesh
 from hydra.utils import instantiate
 
 from bagdata import conventions as C
-from bagdata.fit.targets import coverage_masks, silhouette_iou
+from bagtrain.fit.targets import coverage_masks, silhouette_iou
 from bagdata.render.raycast import cast_view
-from bagdata.recon import ExternalMesh, Hunyuan3DMV, ReconMesh, VisualHull, align_to_views, as_views
-from bagdata.recon.visual_hull import body_depth_range, carve, round_cross_sections, voxel_centres
+from bagtrain.recon import ExternalMesh, Hunyuan3DMV, ReconMesh, VisualHull, align_to_views, as_views
+from bagtrain.recon.visual_hull import body_depth_range, carve, round_cross_sections, voxel_centres
 from conftest import compose
 
 LIFT = np.array([0.0, 0.85, 0.0])  # raw MakeHuman .obj (decimetres, origin near the hips) -> soles near y = 0

@@ -6,7 +6,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from bagdata.shards import resolve_shard_urls
-from bagdata.shardspec import split_spec
+from bagdata.shards.spec import split_spec
 
 
 @pytest.fixture

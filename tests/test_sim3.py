@@ -11,7 +11,7 @@ import trimesh
 from hydra.utils import instantiate
 
 from bagdata import conventions as C
-from bagdata.fit.silhouette import (
+from bagtrain.fit.silhouette import (
     SilhouetteRenderer,
     count_layers,
     layer_weights,
@@ -20,8 +20,8 @@ from bagdata.fit.silhouette import (
     silhouette_loss,
     soften_masks,
 )
-from bagdata.fit.sim3 import mask_moments, principal_axes
-from bagdata.fit.targets import coverage_masks, silhouette_iou
+from bagtrain.fit.sim3 import mask_moments, principal_axes
+from bagtrain.fit.targets import coverage_masks, silhouette_iou
 from bagdata.geometry import axis_angle_to_matrix, rotation_angle_deg
 from conftest import compose
 

@@ -15,7 +15,7 @@ import torch
 import webdataset as wds
 
 from bagdata import shards as S
-from bagdata.reader import ReaderOptions, count_samples, decode_members, iter_shard, make_loader
+from bagdata.shards.reader import ReaderOptions, count_samples, decode_members, iter_shard, make_loader
 from tiny_shards import tiny_sample, write_tiny_shards
 
 RES = 16
@@ -127,7 +127,7 @@ def test_truncated_shard_stops_the_run_by_default(tmp_path):
 
 def test_truncated_shard_skipped_with_a_warning_by_option(tmp_path, caplog):
     cut, whole, n = _truncated(tmp_path)
-    with caplog.at_level(logging.WARNING, logger="bagdata.reader"):
+    with caplog.at_level(logging.WARNING, logger="bagdata.shards.reader"):
         batches = list(make_loader([str(cut), str(whole)],
                                    ReaderOptions(batch_size=1, split_by_node=False, corrupt="skip")))
     assert len(batches) == n + 5  # what the cut shard holds whole, then all of the other
@@ -160,7 +160,7 @@ def test_training_data_option_stops_or_skips(tmp_path, caplog):
     with pytest.raises(ValueError, match=rf"{cut} is truncated or corrupt after {n} samples.*data.corrupt_shards=skip"):
         next(iter(stop.train_batches(batch_size=n + 5, seed=0)))
     skip = ShardData(train_shards=[str(cut), str(whole)], resolution=RES, cond_resolution=RES, corrupt_shards="skip")
-    with caplog.at_level(logging.WARNING, logger="bagdata.reader"):
+    with caplog.at_level(logging.WARNING, logger="bagdata.shards.reader"):
         batch = next(iter(skip.train_batches(batch_size=n + 5, seed=0)))
     assert len(batch) == n + 5
     assert any(str(cut) in r.getMessage() and f"after {n} samples" in r.getMessage() for r in caplog.records)

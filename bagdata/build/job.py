@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from bagdata import checks
 from bagdata.body.sampling import sample_bodies
-from bagdata.build import record as R
+from bagdata.shards import record as R
 from bagdata.build.distribute import DISTRIBUTORS, run_local, run_ray
 from bagdata.build.manifest import job_failures, write_manifest
 from bagdata.build.plan import ShardTask, catalog_for, job_share, make_plan, num_bodies_for, split_record

@@ -3,7 +3,7 @@ package versions) and what went wrong (broken assets, failed samples with reason
 
 The manifest is recomputed from the shards and the per-shard logs present in ``out_dir`` every
 time a job finishes, so it is complete after a resume and after the last job of an array; only
-shards that verify (:func:`bagdata.build.record.verify_shard`) count, and ``complete`` is true only
+shards that verify (:func:`bagdata.shards.record.verify_shard`) count, and ``complete`` is true only
 when every planned shard does and the failed samples stay within ``max_failure_fraction``.
 """
 
@@ -15,7 +15,7 @@ import platform
 from pathlib import Path
 
 from bagdata import shards as S
-from bagdata.build import record as R
+from bagdata.shards import record as R
 from bagdata.build.worker import ShardResult, log_path
 from bagdata.io import write_atomic
 
@@ -35,7 +35,7 @@ def package_versions() -> dict[str, str | None]:
 
 
 def collect(out_dir: str | Path, planned: dict[str, list[str]], digest: str | None = None) -> dict:
-    """Counts and failures of the shards that verify (:func:`bagdata.build.record.verify_shard`), from
+    """Counts and failures of the shards that verify (:func:`bagdata.shards.record.verify_shard`), from
     their logs, and the reasons the others do not. planned: split -> shard names; digest: the build's
     content digest (None: shards are taken as they are, only their tars checked)."""
     out_dir = Path(out_dir)

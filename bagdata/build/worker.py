@@ -27,6 +27,7 @@ from bagdata import checks
 from bagdata import shards as S
 from bagdata.build.plan import SamplePlan, ShardTask
 from bagdata.io import write_atomic
+from bagdata.shards.record import log_path
 from bagdata.assets.texture import TextureImages, render_mesh_of, sample_texture
 from bagdata.render import RenderMesh
 from bagdata.sdf import BodySDF
@@ -56,7 +57,7 @@ class ShardResult:
     failures: tuple[SampleFailure, ...]
     seconds: dict = field(default_factory=dict)
     bytes: int = 0
-    config_digest: str = ""  # the build's content digest (bagdata.build.record): what made the shard
+    config_digest: str = ""  # the build's content digest (bagdata.shards.record): what made the shard
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -77,15 +78,10 @@ class _SampleError(Exception):
         self.stage, self.reason = stage, reason
 
 
-def log_path(out_dir: str | Path, shard: str) -> Path:
-    """Where the log of a shard (its failures and timings) is kept."""
-    return Path(out_dir) / "logs" / f"{Path(shard).stem}.json"
-
-
 class ShardWorker:
     """Writes shards into ``out_dir`` from the samples :meth:`make_sample` makes (subclasses say how).
 
-    digest: the build's content digest (:mod:`bagdata.build.record`), written into every shard's
+    digest: the build's content digest (:mod:`bagdata.shards.record`), written into every shard's
     log; ``bag-build`` sets it when it hands the worker config to its processes.
     """
 

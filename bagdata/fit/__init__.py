@@ -1,16 +1,5 @@
-"""Sim(3) fit of a mesh to the rig's four silhouettes with a pure-PyTorch soft silhouette renderer."""
+"""Moved to :mod:`bagtrain.fit` (this alias goes in the next release)."""
 
-from bagdata.fit.silhouette import SilhouetteRenderer, SurfaceSamples, sample_surface, soften_masks
-from bagdata.fit.sim3 import FitLevel, Sim3Fitter, Sim3Result
-from bagdata.fit.targets import coverage_masks
+from bagdata._moved import moved
 
-__all__ = [
-    "FitLevel",
-    "SilhouetteRenderer",
-    "Sim3Fitter",
-    "Sim3Result",
-    "SurfaceSamples",
-    "coverage_masks",
-    "sample_surface",
-    "soften_masks",
-]
+moved(__name__, "bagtrain.fit", package=True)

@@ -1,7 +1,7 @@
 """Body-alignment metrics of an asset: how much of its surface lies inside the body, and how deep.
 
 The body's signed distance comes from :class:`bagdata.sdf.BodySDF` (negative inside, metres); the
-surface is measured by :func:`bagdata.penetration.surface_figures` (area-weighted samples on every
+surface is measured by :func:`bagtrain.penetration.surface_figures` (area-weighted samples on every
 triangle, so a coarse triangle cutting into the body with all its vertices outside still counts,
 and the exact asset-body triangle pairs that intersect). Reported: the share of the asset's surface
 area inside the body (percent), the deepest surface point or vertex ``max(0, -min sdf)`` in
@@ -41,7 +41,7 @@ def alignment_scores(asset_vertices: np.ndarray, body_sdf, asset_faces: np.ndarr
     vert_pct = 100.0 * float((sdf < 0.0).mean())
     if asset_faces is None or np.asarray(asset_faces).size == 0:
         return AlignmentScores(inside_pct=vert_pct, max_depth_cm=REPORT_SCALE * depth, vertices_inside_pct=vert_pct)
-    from bagdata.penetration.surface_penetration import surface_figures
+    from bagdata.metrics.penetration import surface_figures
 
     fig = surface_figures(body_sdf, pts, asset_faces, samples_per_m2=samples_per_m2, min_per_face=min_per_face,
                           seed=seed)
@@ -55,7 +55,7 @@ class AlignmentMetrics:
 
     sign: BodySDF's sign method ("winding" is robust to the open or multi-part body meshes a shard
     may hold; "normal" needs a closed body). device: Warp device. samples_per_m2, min_per_face,
-    seed: the surface samples (:func:`bagdata.penetration.surface_penetration.surface_samples`).
+    seed: the surface samples (:func:`bagtrain.penetration.surface_probe.surface_samples`).
     """
 
     def __init__(self, sign: str = "winding", device: str = "cpu", samples_per_m2: float = 100_000.0,

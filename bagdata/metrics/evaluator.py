@@ -14,7 +14,7 @@ Predictions are untrusted: a file that cannot be scored (an unreadable PNG or me
 or unequal sides, a front view whose size is not a view's, an empty or NaN mesh) is left out of the
 scores and listed with the reason (:attr:`EvalResult.unscorable`); the rest is scored. 16-bit PNGs
 are read at the 8 bits the ground truth has (grey 16-bit scaled, not clipped). Sample keys are
-checked (:func:`bagdata.reader.check_key`) before they name any file.
+checked (:func:`bagdata.shards.reader.check_key`) before they name any file.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from bagdata.metrics.alignment import AlignmentMetrics
 from bagdata.metrics.image import ImageMetrics
 from bagdata.metrics.report import SampleRecord
 from bagdata.metrics.shape import MetricMesh, ShapeMetrics
-from bagdata.reader import check_key
+from bagdata.shards.reader import check_key
 
 logger = logging.getLogger(__name__)
 
@@ -110,10 +110,10 @@ class GroundTruth:
 
 def read_test_split(shards) -> Iterator[GroundTruth]:
     """Samples of test shards in order, only ``rgb.png``, ``asset.ply`` and ``body.ply`` read
-    (:func:`bagdata.reader.iter_shard`: keys checked, nothing else decoded; ``pipe:`` URLs refused).
+    (:func:`bagdata.shards.reader.iter_shard`: keys checked, nothing else decoded; ``pipe:`` URLs refused).
     A truncated shard, a key with a path in it or an unreadable ground-truth member is a
     ``ValueError`` naming the shard."""
-    from bagdata.reader import check_urls, iter_shard
+    from bagdata.shards.reader import check_urls, iter_shard
     from bagdata.shards import resolve_shard_urls
 
     if shards is None or (isinstance(shards, str) and not shards.strip()):

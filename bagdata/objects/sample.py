@@ -26,7 +26,7 @@ from bagdata import shards as S
 
 #: ``meta.json`` ``kind`` of object samples (wearable samples carry no ``kind``).
 KIND = "object"
-_KEY_RE = S._KEY_RE  # the shard format's sample-key rule (one rule for both kinds of sample)
+_KEY_RE = S.KEY_RE  # the shard format's sample-key rule (one rule for both kinds of sample)
 
 
 @dataclass(frozen=True)

@@ -1,25 +1,5 @@
-"""Multiview -> 3D reconstruction back-ends (chosen in ``conf/recon``).
+"""Moved to :mod:`bagtrain.recon` (this alias goes in the next release)."""
 
-* :class:`VisualHull` (``visual_hull``, the default): voxel carving with the four silhouettes.
-* :class:`Hunyuan3DMV` (``hunyuan3d_mv``): Hunyuan3D-2mv from local weights (optional ``hy3dgen``).
-* :class:`ExternalMesh` (``external``): a mesh file from any other generator.
+from bagdata._moved import moved
 
-Meshes not yet in the world frame are placed by :func:`align_to_views` (the Sim(3) silhouette fit
-of :mod:`bagdata.fit`).
-"""
-
-from bagdata.recon.base import ReconMesh, Reconstructor, align_to_views, as_views, view_masks
-from bagdata.recon.external import ExternalMesh
-from bagdata.recon.hunyuan import Hunyuan3DMV
-from bagdata.recon.visual_hull import VisualHull
-
-__all__ = [
-    "ExternalMesh",
-    "Hunyuan3DMV",
-    "ReconMesh",
-    "Reconstructor",
-    "VisualHull",
-    "align_to_views",
-    "as_views",
-    "view_masks",
-]
+moved(__name__, "bagtrain.recon", package=True)

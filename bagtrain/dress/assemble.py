@@ -52,7 +52,6 @@ from omegaconf import DictConfig, OmegaConf
 from PIL import Image
 
 from bagdata import conventions as C
-from bagdata.cli.app import hydra_app
 from bagtrain.dress.inputs import border_color, choose_body, read_image_file
 
 log = logging.getLogger(__name__)
@@ -217,12 +216,3 @@ def assemble(cfg: DictConfig) -> dict:
     log.info("assembled %d garments on the %s body -> %s", len(garments), body_model.name, out_dir)
     return {name: out_dir / name for name in ("input.png", "mask.png", "composite.png", "body_front.png",
                                               "body.json", "layout.json")}
-
-
-@hydra_app("assemble")
-def main(cfg: DictConfig) -> None:
-    assemble(cfg)
-
-
-if __name__ == "__main__":
-    main()

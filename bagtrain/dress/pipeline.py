@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bagdata.body.base import BodyModel, BodyParams
-from bagdata.fit.targets import silhouette_iou
-from bagdata.recon.base import ReconMesh, align_to_views
+from bagtrain.fit.targets import silhouette_iou
+from bagtrain.recon.base import ReconMesh, align_to_views
 from bagdata.sdf import BodySDF
 from bagtrain.dress.inputs import InputImage, check_front_window, choose_body, load_image
 from bagtrain.dress.matting import Mattes
@@ -82,9 +82,9 @@ class DressResult:
 
 
 def surface_inside(sdf: BodySDF, vertices: np.ndarray, faces: np.ndarray, samples_per_m2: float) -> dict:
-    """How much of a surface lies inside the body (:func:`bagdata.penetration.surface_figures`):
+    """How much of a surface lies inside the body (:func:`bagtrain.penetration.surface_figures`):
     ``{"area_inside_fraction", "max_depth" (m), "intersecting_pairs", "num_samples"}``."""
-    from bagdata.penetration import surface_figures
+    from bagdata.metrics.penetration import surface_figures
 
     fig = surface_figures(sdf, vertices, faces, samples_per_m2=samples_per_m2)
     return {"area_inside_fraction": float(fig.area_inside_fraction), "max_depth": float(fig.max_depth),
@@ -186,7 +186,7 @@ class Dresser:
         if colors is None:
             import trimesh
 
-            from bagdata.recon.visual_hull import vertex_colors
+            from bagtrain.recon.visual_hull import vertex_colors
 
             colors = vertex_colors(trimesh.Trimesh(mesh.vertices, mesh.faces, process=False), mattes.rgba,
                                     self.color["depth_tolerance"], self.color["sharpness"])
@@ -199,7 +199,7 @@ class Dresser:
 
     def __call__(self, layers: list[LayerRequest], body_params: str | None = None, body_seed: int | None = None,
                  repose: BodyParams | None = None, prepared: Prepared | None = None) -> DressResult:
-        from bagdata.penetration import LayerInput
+        from bagtrain.penetration import LayerInput
 
         prepared = prepared or self.prepare(layers, body_params, body_seed)
         seconds = {"prepare": prepared.seconds}

@@ -237,7 +237,7 @@ class ModelViews(ViewSource):
         if self._pipe is None:
             import torch
 
-            from bagtrain.generate import load_pipeline
+            from bagtrain.cli.generate import load_pipeline
 
             self.check()  # a BodyAlignedMultiviewPipeline folder, so load_pipeline loads that class
             self._pipe = load_pipeline(Path(self.model).expanduser(), self.device, getattr(torch, self.dtype))

@@ -1,4 +1,4 @@
-# Training data: webdataset shards written by bag-build, read through bagdata.reader. Specs (a directory,
+# Training data: webdataset shards written by bag-build, read through bagdata.shards.reader. Specs (a directory,
 # a glob, a brace pattern, a ::-joined list; bagdata.shards.resolve_shard_urls):
 #   data.shards=out/build                      # train on out/build/train-*.tar, validate on out/build/test-*.tar
 #   data.train_shards=out/build data.val_shards=out/build/test-000000.tar

@@ -1,6 +1,6 @@
 # Hunyuan3D-2mv (optional extra: pip install 'bag-toolkit[hunyuan]'; needs torchvision at run time).
 # Weights from a local copy of tencent/Hunyuan3D-2mv; the output (normalised cube) is placed by the Sim(3) fit.
-_target_: bagdata.recon.hunyuan.Hunyuan3DMV
+_target_: bagtrain.recon.hunyuan.Hunyuan3DMV
 weights_dir: null           # e.g. /models/Hunyuan3D-2mv (holds <subfolder>/config.yaml and the checkpoint)
 subfolder: hunyuan3d-dit-v2-mv
 variant: fp16

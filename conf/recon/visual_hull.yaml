@@ -1,6 +1,6 @@
 # Built-in reconstruction (no weights): carve the rig cube with the four silhouettes, marching cubes,
 # clean, colour from the views. The default back-end and the baseline.
-_target_: bagdata.recon.visual_hull.VisualHull
+_target_: bagtrain.recon.visual_hull.VisualHull
 grid_resolution: 320        # voxels per axis over the rig cube (= view resolution puts voxel centres on pixel centres)
 alpha_threshold: 0.5
 min_component_fraction: 0.01  # drop pieces with fewer faces than this share

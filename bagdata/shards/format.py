@@ -43,7 +43,7 @@ from PIL import Image
 
 from bagdata import conventions as C
 from bagdata.io import atomic_path
-from bagdata.shardspec import resolve_shard_urls  # noqa: F401 - the one resolver of shard specs (re-exported)
+
 
 #: Version of this format, stored in every sample's ``meta.json`` (what :func:`write_shard` writes).
 FORMAT_VERSION = 2
@@ -57,7 +57,8 @@ SPLITS = ("train", "test")
 #: Member extensions of every sample, and the extra ones of test samples.
 SAMPLE_KEYS = ("cond.png", "rgb.png", "xyz.npz", "meta.json")
 TEST_EXTRA_KEYS = ("asset.ply", "body.ply")
-_KEY_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+#: the sample-key rule of every kind of sample (no dots, no path separators)
+KEY_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 _SHARD_RE = re.compile(r"^(train|test)-(\d{6})\.tar$")
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
@@ -216,7 +217,7 @@ def encode_xyz(xyz: np.ndarray) -> bytes:
 def encode_sample(sample: Sample) -> dict[str, bytes]:
     """Member bytes of one sample, keyed by extension (``cond.png`` ...); validates the key and split."""
     key = sample.meta.key
-    if not _KEY_RE.match(key):
+    if not KEY_RE.match(key):
         raise ValueError(f"sample key {key!r} must be non-empty [A-Za-z0-9_-] (no dots)")
     if sample.meta.split not in SPLITS:
         raise ValueError(f"sample {key}: split must be one of {SPLITS}, got {sample.meta.split!r}")
@@ -358,18 +359,3 @@ def decode_xyz(data) -> np.ndarray:
             raise ValueError("xyz.npz: float16 xyz holds values outside [0, 1]")
         return out
     raise ValueError(f"xyz.npz: xyz dtype {arr.dtype} is neither uint16 (format 2) nor float16 (format 1)")
-
-
-def read_shard(path: str | Path) -> list[dict[str, bytes]]:
-    """All samples of a shard as ``{"__key__": key, ext: bytes}`` dicts in file order (no webdataset).
-
-    Only the format's members are read (others are skipped unread) and keys are checked, as by
-    :func:`bagdata.reader.iter_shard`; a truncated shard or a key with a path is a ``ValueError``.
-    """
-    from bagdata.reader import iter_shard  # the reader imports this module
-
-    samples = []
-    for sample in iter_shard(str(path), decode=False):
-        sample.pop("__url__", None)
-        samples.append(sample)
-    return samples

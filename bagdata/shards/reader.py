@@ -1,0 +1,528 @@
+"""Training reader: shard URLs -> batches of tensors. Trainers depend on the shard format only here.
+
+    from bagdata.shards.reader import ReaderOptions, make_loader
+    loader = make_loader("out/build/train-{000000..000009}.tar", ReaderOptions(batch_size=8))
+    for batch in loader:                 # a Batch
+        batch = batch.to(device)
+        batch.rgb, batch.cond, batch.xyz  # see Batch for shapes and ranges
+
+Value ranges follow :mod:`bagdata.conventions`: images are RGB composited on white and mapped to
+[-1, 1]; alphas are [0, 1]; the control tile ``xyz`` stays on [0, 1] (:data:`CONTROL_RANGE`).
+
+Shards are untrusted input. Only the members the format defines are read, each by its own
+decoder (:data:`MEMBER_DECODERS`: PNG through PIL, ``xyz.npz`` through
+:func:`bagdata.shards.decode_xyz` with ``allow_pickle=False``, JSON); any other member
+(``.pyd``, ``.pth``, ``.pkl``, ...) is skipped unread, so nothing is unpickled and no code in a
+shard runs. Sample keys are checked (:func:`check_key`) before anything uses them. ``pipe:`` URLs
+(which run a shell command) are refused unless ``ReaderOptions(allow_pipe=True)``. A truncated or
+corrupt shard (or sample) stops the read with a ``ValueError`` naming the file and the samples read
+from it (``corrupt="error"``), or is skipped with a warning saying the same (``corrupt="skip"``).
+
+Distribution: shards are split across nodes by the torch.distributed rank (``split_by_node``)
+and across DataLoader workers (``split_by_worker``); with ``resample=True`` every worker draws
+shards with replacement forever (use ``epoch_length`` to bound an epoch), the usual setting for
+multi-node training. Build one loader per process and do not hand it to ``accelerator.prepare``
+(that would shard it a second time); move batches with :meth:`Batch.to`.
+"""
+
+from __future__ import annotations
+
+import functools
+import io
+import json
+import logging
+import os
+import re
+import tarfile
+import zlib
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+import webdataset as wds
+from PIL import Image
+
+from bagdata import conventions as C
+from bagdata.shards.format import SAMPLE_KEYS, TEST_EXTRA_KEYS, check_format_version, decode_xyz
+from bagdata.shards.spec import REMOTE_RE
+
+logger = logging.getLogger(__name__)
+
+#: What to do with a truncated or corrupt shard or sample: stop with an error, or skip it with a warning.
+CORRUPT_POLICIES = ("error", "skip")
+#: Tar block size: a complete tar ends with (at least) one all-zero header block.
+TAR_BLOCK = 512
+#: Largest member read into memory (a 4096^2-per-view sample's members are far smaller): a bigger
+#: one makes the shard corrupt instead of exhausting memory.
+MAX_MEMBER_BYTES = 1 << 30
+
+
+def decode_rgba_png(data: bytes) -> np.ndarray:
+    """PNG bytes -> RGBA uint8 ``(H, W, 4)`` (any PNG mode converted; nothing but PIL's PNG decoder runs)."""
+    if not bytes(data[:8]) == b"\x89PNG\r\n\x1a\n":
+        raise ValueError(f"not a PNG ({len(data)} bytes, no PNG signature)")
+    with Image.open(io.BytesIO(data), formats=["PNG"]) as im:
+        if im.mode in ("I;16", "I;16B", "I;16L", "I"):  # 16-bit grey: scale, do not clip to white
+            grey = np.asarray(im, dtype=np.float64)
+            top = 65535.0 if im.mode != "I" or grey.max() > 255 else 255.0
+            g = np.clip(np.round(grey / top * 255.0), 0, 255).astype(np.uint8)
+            return np.dstack([g, g, g, np.full_like(g, 255)])
+        return np.asarray(im.convert("RGBA")).copy()
+
+
+def decode_json(data: bytes) -> dict:
+    """UTF-8 JSON bytes -> a dict (``ValueError`` for anything else)."""
+    value = json.loads(bytes(data).decode("utf-8"))
+    if not isinstance(value, dict):
+        raise ValueError(f"meta.json must hold an object, got {type(value).__name__}")
+    return value
+
+
+#: The members of the shard format and the one decoder of each; the PLY meshes stay bytes.
+MEMBER_DECODERS: dict[str, Callable[[bytes], object]] = {
+    "cond.png": decode_rgba_png,
+    "rgb.png": decode_rgba_png,
+    "xyz.npz": decode_xyz,
+    "meta.json": decode_json,
+    "asset.ply": bytes,
+    "body.ply": bytes,
+}
+#: Members the training reader reads (the test split's meshes are left unread).
+TRAINING_MEMBERS = ("cond.png", "rgb.png", "xyz.npz", "meta.json")
+assert set(SAMPLE_KEYS) | set(TEST_EXTRA_KEYS) <= set(MEMBER_DECODERS)
+
+_BAD_KEY_CHARS = re.compile(r"[/\\\x00-\x1f:]")
+
+
+def check_key(key, where: str = "") -> str:
+    """``key`` if it is a plain sample name safe to build a file path from, else ``ValueError``
+    (naming ``where`` the key came from, if given).
+
+    Refused: empty, not a string, path separators (``/`` ``\\``), ``..``, an absolute or
+    drive path, control characters, a leading ``~`` or ``.``.
+    """
+    at = f" in {where}" if where else ""
+    if not isinstance(key, str) or not key:
+        raise ValueError(f"sample key {key!r}{at} is empty or not a string")
+    if _BAD_KEY_CHARS.search(key) or ".." in key or key.startswith(("~", ".")) or os.path.isabs(key):
+        raise ValueError(f"sample key {key!r}{at} is not a plain name (no path separators, '..', "
+                         f"absolute paths or control characters)")
+    return key
+
+
+def check_urls(urls: Iterable[str], allow_pipe: bool = False) -> list[str]:
+    """The shard URLs, refusing ``pipe:`` ones (shell commands) unless ``allow_pipe``."""
+    out = []
+    for url in urls:
+        url = str(url)
+        if url.startswith("pipe:") and not allow_pipe:
+            raise ValueError(f"shard URL {url!r} runs a shell command: refused (pipe: URLs are read only when "
+                             f"asked for: ReaderOptions(allow_pipe=True), data.allow_pipe=true for the trainers)")
+        out.append(url)
+    if not out:
+        raise ValueError("no shard URLs given")
+    return out
+
+
+def expand_urls(urls) -> list[str]:
+    """Brace patterns and ``::``-joined strings expanded (webdataset's own rules); lists as they are."""
+    if isinstance(urls, (str, Path)):
+        return list(wds.shardlists.expand_urls(str(urls)))
+    return [str(u) for u in urls]
+
+
+class _TailStream(io.RawIOBase):
+    """A read-only stream that remembers the last bytes it delivered (to find the tar's end marker)."""
+
+    def __init__(self, raw, keep: int = 64 * 1024) -> None:
+        self.raw, self.total, self.keep = raw, 0, keep
+        self.chunks: deque[tuple[int, bytes]] = deque()
+        self.kept = 0
+
+    def readable(self) -> bool:
+        return True
+
+    def read(self, n: int = -1) -> bytes:
+        data = self.raw.read(n)
+        if data:
+            self.chunks.append((self.total, bytes(data)))
+            self.total += len(data)
+            self.kept += len(data)
+            while self.chunks and self.kept - len(self.chunks[0][1]) >= self.keep:
+                self.kept -= len(self.chunks.popleft()[1])
+        return data
+
+    def readinto(self, b) -> int:
+        data = self.read(len(b))
+        b[: len(data)] = data
+        return len(data)
+
+    def bytes_at(self, start: int, n: int) -> bytes | None:
+        """Bytes ``[start, start + n)`` of the stream if still remembered."""
+        out = b""
+        for pos, chunk in self.chunks:
+            lo, hi = max(start, pos), min(start + n, pos + len(chunk))
+            if lo < hi:
+                out += chunk[lo - pos: hi - pos]
+        return out if len(out) == n else None
+
+    def close(self) -> None:
+        try:
+            self.raw.close()
+        finally:
+            super().close()
+
+
+def _open_shard(url: str) -> _TailStream:
+    if REMOTE_RE.match(url):  # the spec resolver's rule of what webdataset opens itself
+        return _TailStream(wds.gopen(url, "rb"))
+    return _TailStream(open(url.removeprefix("file:"), "rb"))
+
+
+def split_member(name: str) -> tuple[str, str]:
+    """A tar member name -> (key, extension), webdataset's rule: the key ends at the first dot of the base name."""
+    head, _, base = name.rpartition("/")
+    stem, dot, ext = base.partition(".")
+    return (f"{head}/{stem}" if head else stem), (ext if dot else "")
+
+
+@dataclass(frozen=True)
+class ShardProblem:
+    """A truncated or corrupt shard: the file, how many samples were read from it, and why."""
+
+    url: str
+    samples_read: int
+    reason: str
+    truncated: bool = True  # the tar itself is cut short or unreadable (else: a member or key is refused)
+
+    def message(self) -> str:
+        what = "is truncated or corrupt" if self.truncated else "holds a bad sample"
+        return f"shard {self.url} {what} after {self.samples_read} samples: {self.reason}"
+
+
+def iter_shard(url: str, members: Iterable[str] = tuple(MEMBER_DECODERS), decode: bool = True,
+               on_problem: Callable[[ShardProblem], None] | None = None) -> Iterator[dict]:
+    """The samples of one shard as ``{"__key__", "__url__", member: value}``, in file order.
+
+    Only the members in ``members`` (a subset of :data:`MEMBER_DECODERS`) are read, each decoded by
+    its decoder when ``decode`` (else raw bytes); every other member is skipped unread. A sample
+    whose key is not a plain name (:func:`check_key`), a member that fails to decode, a sample that
+    appears twice, or a tar that is truncated (no end-of-archive block) or unreadable is a
+    :class:`ShardProblem`: passed to ``on_problem`` (which may raise) and the rest of the shard
+    is not read. Default ``on_problem``: raise ``ValueError`` with :meth:`ShardProblem.message`.
+    """
+    wanted = set(members)
+    unknown = wanted - set(MEMBER_DECODERS)
+    if unknown:
+        raise ValueError(f"members {sorted(unknown)} are not in the shard format {sorted(MEMBER_DECODERS)}")
+
+    def fail(problem: ShardProblem) -> None:
+        if on_problem is None:
+            raise ValueError(problem.message())
+        on_problem(problem)
+
+    count, current, seen, ignored = 0, None, set(), set()
+    try:
+        stream = _open_shard(url)
+    except OSError as e:
+        fail(ShardProblem(url, 0, f"cannot open ({type(e).__name__}: {e})"))
+        return
+    with stream:
+        try:
+            tar = tarfile.open(fileobj=stream, mode="r|")
+            for info in tar:
+                if not info.isreg():
+                    continue
+                key, ext = split_member(info.name)
+                check_key(key)
+                if current is not None and key != current["__key__"]:
+                    yield current
+                    count += 1
+                    current = None
+                if current is None:
+                    if key in seen:
+                        raise ValueError(f"sample {key!r} appears twice")
+                    seen.add(key)
+                    current = {"__key__": key, "__url__": url}
+                if ext not in wanted:
+                    if ext not in MEMBER_DECODERS and ext not in ignored:
+                        ignored.add(ext)
+                        logger.warning("shard %s: ignoring member %r (not in the shard format; not read)",
+                                       url, info.name)
+                    continue
+                if ext in current:
+                    raise ValueError(f"sample {key!r} has two {ext} members")
+                if info.size > MAX_MEMBER_BYTES:
+                    raise ValueError(f"member {info.name} is {info.size} bytes, over the {MAX_MEMBER_BYTES} "
+                                     f"a sample member may have")
+                data = tar.extractfile(info).read()
+                if len(data) != info.size:
+                    raise tarfile.ReadError(f"member {info.name} is cut short")
+                try:
+                    current[ext] = MEMBER_DECODERS[ext](data) if decode else data
+                except Exception as e:  # noqa: BLE001 - any decoder failure is a corrupt member
+                    raise ValueError(f"member {info.name}: {type(e).__name__}: {e}") from None
+            if count == 0 and current is None and stream.total == 0:
+                raise tarfile.ReadError("empty file (0 bytes)")
+            end = stream.bytes_at(tar.offset, TAR_BLOCK)
+            if end is None or end.count(0) != TAR_BLOCK:
+                raise tarfile.ReadError(f"no end-of-archive block after {stream.total} bytes (truncated)")
+        except (tarfile.TarError, OSError, EOFError, zlib.error, ValueError) as e:
+            bad_sample = isinstance(e, ValueError)
+            reason = str(e) if bad_sample else f"{type(e).__name__}: {e}"
+            fail(ShardProblem(url, count, reason, truncated=not bad_sample))
+            return
+    if current is not None:
+        yield current
+
+
+def count_samples(path: str | Path) -> int:
+    """Distinct sample keys in a local shard, read from its tar headers only (seeks, no data read).
+
+    Raises ``ValueError`` naming the file when it is empty, does not open, is cut short (a member
+    runs past the end, or no end-of-archive block follows the last member), or a key is not a plain
+    name.
+    """
+    path = Path(path)
+    size = path.stat().st_size
+    if size == 0:
+        raise ValueError(f"{path}: empty file (0 bytes)")
+    keys: set[str] = set()
+    try:
+        with tarfile.open(path, "r:") as tar:
+            for m in tar:
+                if m.offset_data + m.size > size:
+                    raise ValueError(f"member {m.name} runs past the end of the file")
+                if m.isreg():
+                    keys.add(check_key(split_member(m.name)[0], str(path)))
+            end = tar.offset
+        with open(path, "rb") as fh:
+            fh.seek(end)
+            block = fh.read(TAR_BLOCK)
+        if len(block) != TAR_BLOCK or block.count(0) != TAR_BLOCK:
+            raise ValueError(f"no end-of-archive block after {end} of {size} bytes (truncated)")
+    except (tarfile.TarError, OSError) as e:
+        raise ValueError(f"{path}: not a readable tar ({type(e).__name__}: {e})") from None
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+    return len(keys)
+
+def read_shard(path: str | Path) -> list[dict[str, bytes]]:
+    """All samples of a shard as ``{"__key__": key, ext: bytes}`` dicts in file order (no webdataset).
+
+    Only the format's members are read (others are skipped unread) and keys are checked, as by
+    :func:`bagdata.shards.reader.iter_shard`; a truncated shard or a key with a path is a ``ValueError``.
+    """
+    samples = []
+    for sample in iter_shard(str(path), decode=False):
+        sample.pop("__url__", None)
+        samples.append(sample)
+    return samples
+
+
+def decode_members(sample: dict) -> dict:
+    """Stock webdataset's raw sample ``{"__key__", ext: bytes}`` -> the format's members decoded by
+    :data:`MEMBER_DECODERS`; any other member is dropped undecoded. Use instead of ``.decode()``::
+
+        wds.WebDataset(urls, shardshuffle=False).map(decode_members)
+    """
+    key = check_key(sample.get("__key__"), f"shard {sample.get('__url__', '?')}")
+    out = {"__key__": key, "__url__": sample.get("__url__")}
+    for ext, fn in MEMBER_DECODERS.items():
+        if ext in sample:
+            out[ext] = fn(sample[ext])
+    return out
+
+
+@dataclass(frozen=True)
+class ReaderOptions:
+    """How to read shards.
+
+    batch_size: samples per batch. resolution: pixels per view to resize to (None: as stored;
+    images bilinear, ``xyz`` nearest so it stays exact). cond_resolution: size of ``cond``
+    (None: as stored). shuffle: sample shuffle buffer (0: off). resample: draw shards with
+    replacement, endlessly. epoch_length: batches per epoch (with ``resample``). seed: shuffling
+    seed. split_by_node: split shards by torch.distributed rank. partial: keep a last short batch.
+    require_xyz: a sample without ``xyz.npz`` (an object sample, ``bag-build task=objects``) is an
+    error; when False it gets an all-zero ``xyz`` tile (coverage 0: no body).
+    corrupt: a truncated or corrupt shard or sample stops the read (``"error"``: ``ValueError``
+    naming the file and the samples read from it) or is skipped with a warning (``"skip"``).
+    allow_pipe: accept ``pipe:`` URLs (they run shell commands).
+    """
+
+    batch_size: int = 4
+    resolution: int | None = None
+    cond_resolution: int | None = None
+    shuffle: int = 0
+    resample: bool = False
+    epoch_length: int | None = None
+    seed: int = 0
+    split_by_node: bool = True
+    partial: bool = True
+    require_xyz: bool = True
+    corrupt: str = "error"
+    allow_pipe: bool = False
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+        for name in ("resolution", "cond_resolution", "epoch_length"):
+            v = getattr(self, name)
+            if v is not None and v < 1:
+                raise ValueError(f"{name} must be None or >= 1, got {v}")
+        if self.shuffle < 0:
+            raise ValueError(f"shuffle must be >= 0, got {self.shuffle}")
+        if self.corrupt not in CORRUPT_POLICIES:
+            raise ValueError(f"corrupt must be one of {CORRUPT_POLICIES}, got {self.corrupt!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class Batch:
+    """A batch of B samples (float32, channels first).
+
+    rgb: (B, 3, 2H, 2W) on [-1, 1], the 2x2 tile composited on white.
+    rgb_alpha: (B, 1, 2H, 2W) on [0, 1].
+    cond: (B, 3, Hc, Wc) on [-1, 1], the input image composited on white.
+    cond_alpha: (B, 1, Hc, Wc) on [0, 1].
+    xyz: (B, 4, 2H, 2W) on [0, 1]: canonical XYZ (channels 0-2) and body coverage (channel 3).
+    keys: the samples' ``__key__``; meta: their decoded ``meta.json`` dicts.
+    """
+
+    rgb: torch.Tensor
+    rgb_alpha: torch.Tensor
+    cond: torch.Tensor
+    cond_alpha: torch.Tensor
+    xyz: torch.Tensor
+    keys: tuple[str, ...]
+    meta: tuple[dict, ...]
+
+    def to(self, device, non_blocking: bool = False, dtype: torch.dtype | None = None) -> "Batch":
+        """The batch on ``device`` (tensors only; optionally cast to ``dtype``)."""
+        moved = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, torch.Tensor):
+                v = v.to(device, non_blocking=non_blocking)
+                v = v.to(dtype) if dtype is not None else v
+            moved[f.name] = v
+        return Batch(**moved)
+
+    def __len__(self) -> int:
+        return int(self.rgb.shape[0])
+
+
+def image_to_tensors(rgba: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    """RGBA uint8 ``(H, W, 4)`` -> (RGB composited on white on [-1, 1] ``(3, H, W)``, alpha ``(1, H, W)`` on [0, 1])."""
+    if rgba.dtype != np.uint8 or rgba.ndim != 3 or rgba.shape[2] != 4:
+        raise ValueError(f"expected an (H, W, 4) uint8 RGBA image, got {rgba.dtype} {rgba.shape}")
+    x = torch.from_numpy(np.array(rgba, copy=True)).float() / 255.0  # (H, W, 4)
+    rgb = C.composite_on_background(x).permute(2, 0, 1).contiguous()
+    return rgb * 2.0 - 1.0, x[..., 3:].permute(2, 0, 1).contiguous()
+
+
+def xyz_to_tensor(xyz: np.ndarray) -> torch.Tensor:
+    """Decoded xyz ``(2H, 2W, 4)`` (:func:`bagdata.shards.decode_xyz`) -> ``(4, 2H, 2W)`` float32 on [0, 1]."""
+    if xyz.ndim != 3 or xyz.shape[2] != 4:
+        raise ValueError(f"xyz must be (2H, 2W, 4), got {xyz.shape}")
+    return torch.from_numpy(np.asarray(xyz, dtype=np.float32)).permute(2, 0, 1).clamp(0.0, 1.0)
+
+
+def _resize(x: torch.Tensor, size: int | None, mode: str) -> torch.Tensor:
+    if size is None or x.shape[-1] == size:
+        return x
+    kw = {"antialias": True, "align_corners": False} if mode == "bilinear" else {}
+    return F.interpolate(x[None], size=(size, size), mode=mode, **kw)[0]
+
+
+def _resize_tile(x: torch.Tensor, per_view: int | None, mode: str) -> torch.Tensor:
+    """Resize a 2x2 tile view by view so no pixel blends across the view borders."""
+    if per_view is None or x.shape[-1] == 2 * per_view:
+        return x
+    views = C.untile(x.permute(1, 2, 0))  # (4, H, W, C)
+    views = torch.stack([_resize(v.permute(2, 0, 1), per_view, mode) for v in views])
+    return C.tile(views.permute(0, 2, 3, 1)).permute(2, 0, 1)
+
+
+def decode_sample(sample: dict, options: ReaderOptions) -> dict:
+    """One sample with its members decoded (:func:`iter_shard` or :func:`decode_members`) -> tensors (see :class:`Batch`)."""
+    key = sample.get("__key__", "?")
+    missing = [k for k in ("cond.png", "rgb.png", "meta.json") if k not in sample]
+    if "xyz.npz" not in sample and options.require_xyz:
+        missing.append("xyz.npz")
+    if missing:
+        kind = sample.get("meta.json", {}).get("kind") if isinstance(sample.get("meta.json"), dict) else None
+        hint = " (an object shard: it has no XYZ tiles)" if kind == "object" and missing == ["xyz.npz"] else ""
+        raise ValueError(f"sample {key} lacks {missing}{hint} (from {sample.get('__url__', '?')})")
+    meta = sample["meta.json"]
+    check_format_version(meta.get("format_version"), f"sample {key}")
+    rgb, rgb_alpha = image_to_tensors(sample["rgb.png"])
+    cond, cond_alpha = image_to_tensors(sample["cond.png"])
+    if "xyz.npz" in sample:
+        xyz = xyz_to_tensor(sample["xyz.npz"])
+        if xyz.shape[1:] != rgb.shape[1:]:
+            raise ValueError(f"sample {key}: xyz tile {tuple(xyz.shape[1:])} != rgb tile {tuple(rgb.shape[1:])}")
+    else:
+        xyz = torch.zeros((4, *rgb.shape[1:]), dtype=torch.float32)
+    rgba = _resize_tile(torch.cat([rgb, rgb_alpha]), options.resolution, "bilinear")
+    xyz = _resize_tile(xyz, options.resolution, "nearest")
+    conda = _resize(torch.cat([cond, cond_alpha]), options.cond_resolution, "bilinear")
+    return {"rgb": rgba[:3], "rgb_alpha": rgba[3:], "cond": conda[:3], "cond_alpha": conda[3:], "xyz": xyz,
+            "key": key, "meta": meta}
+
+
+def collate(samples: list[dict]) -> Batch:
+    """Stack decoded samples into a :class:`Batch`."""
+    stack = {k: torch.stack([s[k] for s in samples]) for k in ("rgb", "rgb_alpha", "cond", "cond_alpha", "xyz")}
+    return Batch(**stack, keys=tuple(s["key"] for s in samples), meta=tuple(s["meta"] for s in samples))
+
+
+def _read_stage(shards: Iterable[dict], options: ReaderOptions) -> Iterator[dict]:
+    """Pipeline stage: ``{"url": ...}`` shard records -> decoded sample tensors (see :func:`iter_shard`)."""
+
+    def report(problem: ShardProblem) -> None:
+        if options.corrupt == "error":
+            raise ValueError(f"{problem.message()} (data.corrupt_shards=skip reads on past it)")
+        logger.warning("%s; skipping the rest of it (data.corrupt_shards=skip)", problem.message())
+
+    for shard in shards:
+        url = shard["url"]
+        n = 0
+        for sample in iter_shard(url, TRAINING_MEMBERS, on_problem=report):
+            try:
+                out = decode_sample(sample, options)
+            except ValueError as e:
+                report(ShardProblem(url, n, str(e), truncated=False))
+                break
+            n += 1
+            yield out
+
+
+def make_dataset(urls, options: ReaderOptions) -> wds.DataPipeline:
+    """An iterable of :class:`Batch` over shard ``urls`` (brace pattern, list, or ``::``-joined)."""
+    urls = check_urls(expand_urls(urls), options.allow_pipe)
+    stages: list = [wds.ResampledShards(urls, seed=options.seed, deterministic=True) if options.resample
+                    else wds.SimpleShardList(urls)]
+    stages.append(wds.split_by_node if options.split_by_node else wds.single_node_only)
+    stages.append(wds.split_by_worker)
+    if not options.resample and options.shuffle:
+        stages.append(wds.filters.shuffle(max(1, options.shuffle // 8), seed=options.seed))
+    stages.append(wds.filters.pipelinefilter(_read_stage)(options))
+    if options.shuffle:
+        stages.append(wds.filters.shuffle(options.shuffle, seed=options.seed))
+    stages.append(wds.filters.batched(options.batch_size, collation_fn=collate, partial=options.partial))
+    dataset = wds.DataPipeline(*stages)
+    if options.epoch_length is not None:
+        dataset = dataset.with_epoch(options.epoch_length)
+    return dataset
+
+
+def make_loader(urls, options: ReaderOptions, num_workers: int = 0, pin_memory: bool = False) -> wds.WebLoader:
+    """A DataLoader yielding :class:`Batch` (batching happens inside the dataset)."""
+    if num_workers < 0:
+        raise ValueError(f"num_workers must be >= 0, got {num_workers}")
+    return wds.WebLoader(make_dataset(urls, options), batch_size=None, num_workers=num_workers,
+                         pin_memory=pin_memory, persistent_workers=num_workers > 0)

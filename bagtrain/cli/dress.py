@@ -1,0 +1,219 @@
+"""``bag-dress``: an image of a wearable and a body -> a dressed, body-aligned 3D asset (see conf/dress.yaml).
+
+    bag-dress views=oracle views.shard=out/build/test-000000.tar out_dir=out/dress
+    bag-dress views=model views.model=outputs/train_cn/final image=shirt.png body.params=body.json
+    bag-dress views=files views.path=tile.png image=shirt.png body.seed=3
+    bag-dress views=oracle shards=out/build split=test out_dir=out/dress_oracle     # batch mode
+
+One run writes ``asset.glb``, ``dressed.glb``, ``views.png``, ``preview.png``, ``report.json``
+(and ``reposed.glb`` with its turntable ``reposed.png`` with ``repose.*``) into ``out_dir``. Batch mode writes
+``out_dir/predictions/<key>.ply`` for ``bag-eval`` and ``out_dir/batch.json`` (per-sample figures,
+failures listed).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+from bagdata.body.base import BodyParams
+from bagdata.cli.app import hydra_app
+from bagdata.shards import resolve_shard_urls
+from bagtrain.dress.outputs import BODY_COLOR, turntable, views_sheet, write_report, write_scene
+from bagtrain.dress.pipeline import Dresser, DressResult, LayerRequest
+from bagtrain.dress.views import OracleViews, iter_oracle_samples, oracle_sample
+
+log = logging.getLogger(__name__)
+
+
+def build_dresser(cfg: DictConfig, body_model=None) -> Dresser:
+    """The :class:`Dresser` of a composed ``dress`` config."""
+    body_model = body_model if body_model is not None else instantiate(cfg.body.model)
+    return Dresser(body_model=body_model, matting=instantiate(cfg.matting), reconstructor=instantiate(cfg.recon),
+                   fitter=instantiate(cfg.fitter), surface=instantiate(cfg.surface),
+                   resolver=instantiate(cfg.penetration.resolver), rigger=instantiate(cfg.rigging),
+                   shape_sampler=instantiate(cfg.body.shape_sampler), pose_sampler=instantiate(cfg.body.pose_sampler),
+                   window_tolerance=cfg.window_tolerance, color=OmegaConf.to_container(cfg.color),
+                   samples_per_m2=cfg.samples_per_m2, category=cfg.category)
+
+
+def _as_list(x) -> list:
+    if x is None:
+        return []
+    if isinstance(x, (str, Path)):
+        return [str(x)]
+    return [str(v) for v in x]
+
+
+def layer_requests(cfg: DictConfig, views) -> list[LayerRequest]:
+    """One layer per image (inner to outer), all from the views source ``views``."""
+    images, masks = _as_list(cfg.image), _as_list(cfg.mask)
+    if masks and len(masks) != len(images):
+        raise ValueError(f"mask: {len(masks)} masks for {len(images)} images")
+    if not images:
+        if not isinstance(views, OracleViews):
+            raise ValueError("image: give the wearable's image (image=FILE), or use views=oracle")
+        return [LayerRequest("asset", views)]
+    if len(images) > 1 and not hasattr(views, "pipeline"):
+        raise ValueError(f"{len(images)} images need views=model (one set of views per image)")
+    return [LayerRequest(f"layer{i}" if len(images) > 1 else "asset", views, img, masks[i] if masks else None)
+            for i, img in enumerate(images)]
+
+
+def repose_target(cfg: DictConfig, body: BodyParams) -> BodyParams | None:
+    """``repose.arm_lambda`` / ``repose.shape`` applied to ``body`` (None when neither is set)."""
+    r = cfg.repose
+    if r.arm_lambda is None and r.shape is None:
+        return None
+    shape = body.shape if r.shape is None else tuple(float(x) for x in r.shape)
+    lam = body.arm_lambda if r.arm_lambda is None else float(r.arm_lambda)
+    if len(shape) != len(body.shape) or not 0.0 <= lam <= 1.0:
+        raise ValueError(f"repose: shape needs {len(body.shape)} values and arm_lambda in [0, 1], got {shape}, {lam}")
+    return BodyParams(body.model, shape, lam)
+
+
+def _scalars(d: dict) -> dict:
+    """The plain numbers and strings of a report dict (arrays and nested figures left out)."""
+    return {k: v for k, v in d.items() if isinstance(v, (bool, int, float, str, np.integer, np.floating))}
+
+
+def write_outputs(result: DressResult, out_dir: Path, cfg: DictConfig, inputs: dict) -> dict:
+    """asset.glb, dressed.glb, (reposed.glb), views.png, preview.png, report.json; returns the report."""
+    from bagdata.render import RenderMesh, RigRenderer
+
+    t = time.perf_counter()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    prep = result.prepared
+    body_v = prep.body_out.vertices[0].detach().cpu().numpy().astype(np.float64)
+    body_f = prep.body_out.skin_faces.detach().cpu().numpy()
+    layers = [(la.name, v, la.surface.faces, la.surface.colors) for la, v in zip(result.layers, result.vertices)]
+    write_scene(out_dir / "asset.glb", layers)
+    write_scene(out_dir / "dressed.glb", layers, (body_v, body_f))
+    if result.rig is not None and result.rig.reposed_vertices is not None:
+        moved = [(n, v, f, c) for (n, _, f, c), v in zip(layers, result.rig.reposed_vertices)]
+        write_scene(out_dir / "reposed.glb", moved, (result.rig.reposed_body_vertices, body_f))
+    first = result.layers[0]
+    views_sheet(first.image.rgba, first.views.rgba, first.mattes.alpha).save(out_dir / "views.png")
+    meshes = [RenderMesh(body_v, body_f, BODY_COLOR)]
+    meshes += [RenderMesh(v, f, (1.0, 1.0, 1.0), c) for _, v, f, c in layers]
+    renderer = RigRenderer(int(cfg.preview.resolution), shading=cfg.preview.shading)
+    try:
+        turntable(renderer, meshes, int(cfg.preview.azimuths)).save(out_dir / "preview.png")
+        if result.rig is not None and result.rig.reposed_vertices is not None:
+            moved = [RenderMesh(result.rig.reposed_body_vertices, body_f, BODY_COLOR)]
+            moved += [RenderMesh(v, f, (1.0, 1.0, 1.0), c) for v, (_, _, f, c) in zip(result.rig.reposed_vertices, layers)]
+            turntable(renderer, moved, int(cfg.preview.azimuths)).save(out_dir / "reposed.png")
+    finally:
+        renderer.close()
+    seconds = dict(result.seconds)
+    seconds["outputs"] = time.perf_counter() - t
+    pen = result.penetration
+    report = {
+        "inputs": inputs,
+        "body": prep.body.to_dict(),
+        "front_window_overlap": list(prep.front_overlap),
+        "seconds": seconds,
+        "seconds_total": float(sum(seconds.values())),
+        "layers": [{
+            "name": la.name,
+            "image": la.image.source, "alpha_from": la.image.alpha_from,
+            "views": la.views.source, "matting": list(la.mattes.methods),
+            "reconstruction": {"vertices": len(la.mesh.vertices), "faces": len(la.mesh.faces)},
+            "fit": None if la.fit is None else {"scale": la.fit.scale, "rotation": la.fit.rotation.tolist(),
+                                                "translation": la.fit.translation.tolist(), "loss": la.fit.loss,
+                                                "yaw_init_deg": la.fit.yaw_init_deg, "seconds": la.fit.seconds},
+            "view_iou": dict(zip(("front", "left", "back", "right"), la.view_iou)),
+            "surface": {"faces": len(la.surface.faces), "dropped_inside": la.surface.dropped_inside,
+                        "dropped_caps": la.surface.dropped_caps, "dropped_islands": la.surface.dropped_islands},
+            "penetration": {"vertices": {"inside_before": rep.inside_before, "inside_after": rep.inside_after,
+                                         "max_depth_before": rep.max_depth_before, "max_depth_after": rep.max_depth_after},
+                            "surface": {"before": b, "after": a}, "report": _scalars(asdict(rep))},
+        } for la, rep, b, a in zip(result.layers, pen.layers, result.surface_before, result.surface_after)],
+        "layer_pairs": [_scalars(asdict(p)) for p in pen.pairs],
+        "reposed": None if result.rig is None or result.rig.reposed_body is None else result.rig.reposed_body.to_dict(),
+        "outputs": sorted(p.name for p in out_dir.iterdir() if p.is_file()) + ["report.json"],
+    }
+    return write_report(out_dir / "report.json", report)
+
+
+def dress_once(cfg: DictConfig) -> dict:
+    """One dressing run from the config; returns the report."""
+    body_model = instantiate(cfg.body.model)
+    dresser = build_dresser(cfg, body_model)
+    views = instantiate(cfg.views)
+    views.check()  # the views source first: a missing model folder or shard is named before anything else
+    layers = layer_requests(cfg, views)
+    prepared = dresser.prepare(layers, cfg.body.params, cfg.body.seed)
+    result = dresser(layers, repose=repose_target(cfg, prepared.body), prepared=prepared)
+    inputs = {"image": _as_list(cfg.image) or None, "mask": _as_list(cfg.mask) or None,
+              "body": {"params": cfg.body.params, "seed": cfg.body.seed, "model": body_model.name},
+              "views": OmegaConf.to_container(cfg.views), "recon": cfg.recon._target_}
+    report = write_outputs(result, Path(cfg.out_dir), cfg, inputs)
+    log.info("wrote %s in %.1f s", cfg.out_dir, report["seconds_total"])
+    return report
+
+
+def dress_batch(cfg: DictConfig) -> dict:
+    """Batch mode: every sample of the test shards with its oracle views -> predictions/<key>.ply."""
+    if cfg.views._target_ != "bagtrain.dress.views.OracleViews":
+        raise ValueError("shards=... (batch mode) needs views=oracle")
+    urls = resolve_shard_urls(cfg.shards, cfg.split)
+    out_dir = Path(cfg.out_dir)
+    preds = out_dir / "predictions"
+    preds.mkdir(parents=True, exist_ok=True)
+    body_model = instantiate(cfg.body.model)
+    dresser = build_dresser(cfg, body_model)
+    dresser.rigger = None  # evaluation scores the solved asset; rigging is not needed
+    rows, failures = [], []
+    limit = None if cfg.max_samples is None else int(cfg.max_samples)
+    samples = list(itertools.islice(iter_oracle_samples(urls), limit))  # stops reading at max_samples
+    for url, files in tqdm(samples, desc="bag-dress", unit="sample"):
+        key = files.get("__key__", "?")
+        t = time.perf_counter()
+        try:
+            sample = oracle_sample(files, url)
+            result = dresser([LayerRequest("asset", OracleViews.from_sample(sample))])
+            la = result.layers[0]
+            mesh = trimesh.Trimesh(result.vertices[0], la.surface.faces, process=False,
+                                   vertex_colors=None if la.surface.colors is None else
+                                   np.round(np.clip(la.surface.colors, 0, 1) * 255).astype(np.uint8))
+            mesh.export(preds / f"{key}.ply")
+            if cfg.write_all:
+                write_outputs(result, out_dir / key, cfg, {"shard": url, "key": key})
+            rep = result.penetration.layers[0]
+            rows.append({"key": key, "shard": url, "categories": list(sample.categories),
+                         "assets": list(sample.asset_ids), "seconds": time.perf_counter() - t,
+                         "stage_seconds": result.seconds, "view_iou": list(la.view_iou),
+                         "surface_before": result.surface_before[0], "surface_after": result.surface_after[0],
+                         "inside_before": rep.inside_before, "inside_after": rep.inside_after})
+        except Exception as err:  # noqa: BLE001 - a failing sample is logged, skipped and listed
+            log.warning("sample %s failed: %s: %s", key, type(err).__name__, err)
+            failures.append({"key": key, "shard": url, "reason": f"{type(err).__name__}: {err}"})
+    summary = {"shards": urls, "num_samples": len(samples), "done": len(rows), "failures": failures,
+               "samples": rows,
+               "median_seconds": float(np.median([r["seconds"] for r in rows])) if rows else None}
+    log.info("dressed %d of %d samples (%d failed) -> %s", len(rows), len(samples), len(failures), preds)
+    return write_report(out_dir / "batch.json", summary)
+
+
+def run(cfg: DictConfig) -> dict:
+    """The command: batch mode when ``shards`` is set, else one run."""
+    return dress_batch(cfg) if cfg.shards is not None else dress_once(cfg)
+
+
+@hydra_app("dress")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

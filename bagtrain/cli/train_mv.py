@@ -1,0 +1,48 @@
+"""``bag-train-mv``: fine-tune the multiview UNet (Hydra ``conf/train_mv.yaml``; also ``accelerate launch -m``)."""
+
+from __future__ import annotations
+
+import logging
+
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from bagdata.cli.app import hydra_app
+from bagtrain.tasks.multiview import MultiviewTask
+from bagtrain.training.loop import TrainResult, train
+
+log = logging.getLogger(__name__)
+
+
+def build_task(cfg: DictConfig, components=None) -> MultiviewTask:
+    """The task of a composed config (loads the model unless ``components`` are given)."""
+    scalings = instantiate(cfg.scalings)
+    data = instantiate(cfg.data)
+    if data.resolution is None or data.cond_resolution is None:
+        raise ValueError("data.resolution and data.cond_resolution must be set (pixels per view / condition image)")
+    components = components if components is not None else instantiate(cfg.model).load(scalings)
+    return MultiviewTask(components, scalings, instantiate(cfg.validation), 2 * data.resolution, data.cond_resolution,
+                         train_ramp=bool(cfg.train.get("train_ramp", False)))
+
+
+def run(cfg: DictConfig, task=None) -> TrainResult:
+    """Train from a composed config; returns the :class:`TrainResult`."""
+    task = task if task is not None else build_task(cfg)
+    data, settings = instantiate(cfg.data), instantiate(cfg.train)
+    return train(task, lambda seed, skip: data.train_batches(settings.batch_size, seed, skip), settings, cfg.out_dir,
+                 seed=cfg.seed, resume=cfg.resume, val_batch=data.val_batch(),
+                 hparams=_flat(OmegaConf.to_container(cfg.train, resolve=True)))
+
+
+def _flat(d: dict) -> dict:
+    return {k: v for k, v in d.items() if not k.startswith("_")}
+
+
+@hydra_app("train_mv")
+def main(cfg: DictConfig) -> None:
+    result = run(cfg)
+    log.info("done: %d steps, final model in %s", max(result.losses, default=0), result.final_dir)
+
+
+if __name__ == "__main__":
+    main()
