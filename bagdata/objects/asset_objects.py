@@ -51,7 +51,8 @@ class AssetObjectSource:
         if not folder:
             raise ValueError("meshes.folder is not set (where the asset meshes are written)")
         if not hasattr(library, "skipped") or not hasattr(library, "__iter__"):
-            raise ValueError(f"meshes.library must be an asset library (assets=builtin|makehuman|folder), got {library!r}")
+            raise ValueError(f"meshes.library must be an asset library (assets=builtin|makehuman|folder), "
+                             f"got {library!r}")
         self.library = library
         self.folder = Path(os.path.expanduser(str(folder)))
 

@@ -160,8 +160,8 @@ class ProceduralSource:
         if path.is_file():
             theirs = json.loads(path.read_text())
             if theirs != mine:
-                raise ValueError(f"meshes.folder={str(self.folder)!r} holds procedural objects of {theirs}, not {mine}: "
-                                 "pass another meshes.folder")
+                raise ValueError(f"meshes.folder={str(self.folder)!r} holds procedural objects of {theirs}, "
+                                 f"not {mine}: pass another meshes.folder")
         else:
             self.folder.mkdir(parents=True, exist_ok=True)
             write_atomic(path, json.dumps(mine, sort_keys=True))
