@@ -4,6 +4,7 @@
     bag-dress views=model views.model=outputs/train_cn/final image=shirt.png body.params=body.json
     bag-dress views=files views.path=tile.png image=shirt.png body.seed=3
     bag-dress views=oracle shards=out/build split=test out_dir=out/dress_oracle     # batch mode
+    bag-dress views=predictions views.dir=out/preds/w_body shards=out/build out_dir=out/dress_w_body
 
 One run writes ``asset.glb``, ``dressed.glb``, ``views.png``, ``preview.png``, ``report.json``
 (and ``reposed.glb`` with its turntable ``reposed.png`` with ``repose.*``) into ``out_dir``. Batch mode writes
@@ -30,7 +31,7 @@ from bagdata.cli.app import hydra_app
 from bagdata.shards import resolve_shard_urls
 from bagtrain.dress.outputs import BODY_COLOR, turntable, views_sheet, write_report, write_scene
 from bagtrain.dress.pipeline import Dresser, DressResult, LayerRequest
-from bagtrain.dress.views import OracleViews, iter_oracle_samples, oracle_sample
+from bagtrain.dress.views import OracleViews, PredictionViews, iter_oracle_samples, oracle_sample
 
 log = logging.getLogger(__name__)
 
@@ -163,9 +164,13 @@ def dress_once(cfg: DictConfig) -> dict:
 
 
 def dress_batch(cfg: DictConfig) -> dict:
-    """Batch mode: every sample of the test shards with its oracle views -> predictions/<key>.ply."""
-    if cfg.views._target_ != "bagtrain.dress.views.OracleViews":
-        raise ValueError("shards=... (batch mode) needs views=oracle")
+    """Batch mode: every sample of the test shards with its oracle views (``views=oracle``) or its frame
+    in a predictions folder (``views=predictions views.dir=PATH``) -> predictions/<key>.ply."""
+    views = instantiate(cfg.views)
+    if not isinstance(views, (OracleViews, PredictionViews)):
+        raise ValueError("shards=... (batch mode) needs views=oracle or views=predictions views.dir=PATH")
+    if isinstance(views, PredictionViews):
+        views.check()  # the folder, before any heavy work
     urls = resolve_shard_urls(cfg.shards, cfg.split)
     out_dir = Path(cfg.out_dir)
     preds = out_dir / "predictions"
@@ -181,7 +186,9 @@ def dress_batch(cfg: DictConfig) -> dict:
         t = time.perf_counter()
         try:
             sample = oracle_sample(files, url)
-            result = dresser([LayerRequest("asset", OracleViews.from_sample(sample))])
+            source = views.for_sample(sample) if isinstance(views, PredictionViews) else OracleViews.from_sample(sample)
+            source.check()
+            result = dresser([LayerRequest("asset", source)])
             la = result.layers[0]
             mesh = trimesh.Trimesh(result.vertices[0], la.surface.faces, process=False,
                                    vertex_colors=None if la.surface.colors is None else
@@ -191,7 +198,7 @@ def dress_batch(cfg: DictConfig) -> dict:
                 write_outputs(result, out_dir / key, cfg, {"shard": url, "key": key})
             rep = result.penetration.layers[0]
             rows.append({"key": key, "shard": url, "categories": list(sample.categories),
-                         "assets": list(sample.asset_ids), "seconds": time.perf_counter() - t,
+                         "assets": list(sample.asset_ids), "views": la.views.source, "seconds": time.perf_counter() - t,
                          "stage_seconds": result.seconds, "view_iou": list(la.view_iou),
                          "surface_before": result.surface_before[0], "surface_after": result.surface_after[0],
                          "inside_before": rep.inside_before, "inside_after": rep.inside_after})

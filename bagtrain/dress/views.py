@@ -8,7 +8,10 @@ Sources (``conf/views/*.yaml``):
 * :class:`OracleViews` (``views=oracle views.shard=PATH views.key=KEY``): a test sample's
   ground-truth tile, its input image and its body (the upper bound of the geometry half);
 * :class:`FileViews` (``views=files views.path=TILE.png`` or four files): views from any other
-  multiview generator, a 2x2 tile ``[[front, left], [back, right]]`` or four images.
+  multiview generator, a 2x2 tile ``[[front, left], [back, right]]`` or four images;
+* :class:`PredictionViews` (``views=predictions views.dir=PATH``, batch mode): every test sample's
+  views from a predictions folder (``bag-generate``'s ``<key>.png`` 2x2 frames), its input image
+  and body from its shard, as the oracle's - so a model's generated views go on to 3D.
 """
 
 from __future__ import annotations
@@ -255,3 +258,49 @@ class ModelViews(ViewSource):
                    generator=gen, output_type="np", progress=False).images[0]
         rgba = check_views(out, f"views.model {self.model} output")
         return Views(rgba, False, f"model:{self.model}", time.perf_counter() - t)
+
+
+# ------------------------------------------------------------------------------------------------
+class SampleViews(OracleViews):
+    """A test sample's inputs (its image and body, as :class:`OracleViews` gives them) with its views
+    read from ``path``, a 2x2 frame (RGB on white, or RGBA) of another generator."""
+
+    def __init__(self, sample: OracleSample, path: str | Path):
+        super().__init__(sample=sample)
+        self.path = Path(path)
+
+    def check(self) -> None:
+        if not self.path.is_file():
+            raise ValueError(f"views.dir: no prediction {self.path.name} for sample {self._sample.key} "
+                             f"in {self.path.parent}")
+
+    def generate(self, image, body, body_model) -> Views:
+        t = time.perf_counter()
+        rgba = check_views(read_image_file(str(self.path), "prediction"), f"prediction {self.path}")
+        return Views(rgba, bool(rgba[..., 3].min() < 1.0), f"predictions:{self.path}", time.perf_counter() - t)
+
+
+class PredictionViews(ViewSource):
+    """Views from a predictions folder, one ``<key>.png`` 2x2 frame per test sample (``bag-generate``'s
+    layout, the one ``bag-eval`` reads). Batch mode only (``bag-dress shards=... views=predictions
+    views.dir=PATH``): :meth:`for_sample` pairs each shard sample with its frame."""
+
+    def __init__(self, dir: str | None = None):  # noqa: A002 - the config key users type
+        self.dir = None if dir is None else Path(str(dir)).expanduser()
+
+    def check(self) -> None:
+        if self.dir is None:
+            raise ValueError("views=predictions: set views.dir=PATH (a folder of <key>.png frames, as bag-generate "
+                             "writes)")
+        if not self.dir.is_dir():
+            raise ValueError(f"views.dir {self.dir}: no such folder (a folder of <key>.png frames)")
+
+    def for_sample(self, sample: OracleSample) -> SampleViews:
+        """The sample's inputs with its frame ``dir/<key>.png``; a key with a path in it is refused."""
+        if Path(sample.key).name != sample.key or sample.key in ("", ".", ".."):
+            raise ValueError(f"sample key {sample.key!r}: not a file name; refused")
+        return SampleViews(sample, self.dir / f"{sample.key}.png")
+
+    def generate(self, image, body, body_model) -> Views:
+        raise ValueError("views=predictions needs batch mode: shards=PATH (each test sample's frame is read by "
+                         "its key)")
