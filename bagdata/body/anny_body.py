@@ -73,7 +73,8 @@ class AnnyBody(BodyModel):
         self.arm_joints = tuple(
             (self.joint_names.index(f"upperarm01.{s}"), self.joint_names.index(f"lowerarm01.{s}")) for s in "LR"
         )
-        parents = list(self.model.bone_parents)
+        parents = [int(p) for p in self.model.bone_parents]
+        self.joint_parents = tuple(parents)
         self._arm_subtrees = [self._subtree(parents, shoulder) for shoulder, _ in self.arm_joints]
         self._to_world = torch.as_tensor(C.ANNY_TO_WORLD, dtype=self.dtype)
         self._up_native = torch.tensor([0.0, 0.0, 1.0], dtype=self.dtype)

@@ -70,7 +70,8 @@ class NativeOutput:
 class BodyModel(abc.ABC):
     """Common part of every body model.
 
-    Subclasses set ``name``, ``shape_labels``, ``joint_names``, ``faces``, ``skin_vertex_mask``,
+    Subclasses set ``name``, ``shape_labels``, ``joint_names``, ``joint_parents`` (each joint's parent
+    index, -1 for the root; parents precede children), ``faces``, ``skin_vertex_mask``,
     ``skinning_weights``, ``arm_joints`` (left and right shoulder->elbow joint index pairs) and
     implement :meth:`_native_forward` and :meth:`default_shape`.
     """
@@ -78,6 +79,7 @@ class BodyModel(abc.ABC):
     name: str
     shape_labels: tuple[str, ...]
     joint_names: tuple[str, ...]
+    joint_parents: tuple[int, ...]
     faces: torch.Tensor  # (F, 3) int64
     skin_vertex_mask: torch.Tensor  # (V,) bool: vertices of the visible skin
     skinning_weights: torch.Tensor  # (V, J)

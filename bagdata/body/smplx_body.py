@@ -28,6 +28,13 @@ REQUIRED_KEYS = ("v_template", "f", "shapedirs", "posedirs", "J_regressor", "wei
 NUM_JOINTS = 55
 L_SHOULDER, R_SHOULDER, L_ELBOW, R_ELBOW = 16, 17, 18, 19
 GENDERS = ("neutral", "male", "female")
+_FINGERS = tuple(f"{f}{k}" for f in ("index", "middle", "pinky", "ring", "thumb") for k in (1, 2, 3))
+#: SMPL-X's 55 joint names in the model's joint order (body, jaw and eyes, then the left and right hands).
+JOINT_NAMES = ("pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",
+               "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar", "right_collar", "head",
+               "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist", "jaw",
+               "left_eye_smplhf", "right_eye_smplhf", *(f"left_{f}" for f in _FINGERS),
+               *(f"right_{f}" for f in _FINGERS))
 
 
 def load_smplx_arrays(path: Path) -> dict[str, np.ndarray]:
@@ -101,7 +108,8 @@ class SMPLXBody(BodyModel):
         else:
             self.hand_mean = torch.cat([t(arrays["hands_meanl"]), t(arrays["hands_meanr"])])
         self.shape_labels = tuple(f"beta{i}" for i in range(num_betas))
-        self.joint_names = tuple(f"joint{i}" for i in range(NUM_JOINTS))
+        self.joint_names = JOINT_NAMES
+        self.joint_parents = tuple(int(p) for p in self.parents.tolist())
         self.skin_vertex_mask = torch.ones(self.v_template.shape[0], dtype=torch.bool)
         self.root_joint = 0
         self.arm_joints = ((L_SHOULDER, L_ELBOW), (R_SHOULDER, R_ELBOW))
