@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from bagdata.geometry import face_areas, vertex_normals  # face_areas: (F,) triangle areas (m^2); importable from here too
-from bagdata.metrics.intersections import BodyFrames, LayerRelation, launch_pairs, layer_relation, tris_cross
+from bagdata.geometry import face_areas
+from bagdata.metrics.intersections import launch_pairs, layer_relation, tris_cross
 from bagdata.sdf import BodySDF, as_faces, as_points
 from bagdata.warp_mesh import warp_mesh
 
@@ -214,3 +214,10 @@ def layer_surface_figures(body: BodySDF, inner_vertices, inner_faces, outer_vert
     return LayerSurfaceFigures(area_outside_fraction=float(weight[out].sum() / total) if total > 0 else 0.0,
                                max_outside=float(max(0.0, rel.over.max())), intersecting_pairs=int(pairs.shape[0]),
                                num_samples=int(face.size), tolerance=float(tolerance), pairs=pairs)
+
+
+def longest_edges(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) metres, the longest edge of each triangle."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    return np.maximum(np.maximum(np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1)),
+                      np.linalg.norm(a - c, axis=1))

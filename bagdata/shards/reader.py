@@ -27,7 +27,6 @@ multi-node training. Build one loader per process and do not hand it to ``accele
 
 from __future__ import annotations
 
-import functools
 import io
 import json
 import logging

@@ -16,8 +16,8 @@ import numpy as np
 import warp as wp
 
 from bagdata.geometry import vertex_normals
-from bagdata.metrics.intersections import BodyFrames, LayerRelation, launch_pairs, layer_relation
-from bagdata.metrics.penetration import (DEFAULT_MIN_PER_FACE, DEFAULT_SAMPLES_PER_M2, TriangleSet, sample_points,
+from bagdata.metrics.intersections import BodyFrames, LayerRelation, layer_relation
+from bagdata.metrics.penetration import (DEFAULT_MIN_PER_FACE, DEFAULT_SAMPLES_PER_M2, TriangleSet, longest_edges,
                                          surface_samples)
 from bagdata.sdf import BodySDF, as_faces, as_points
 from bagdata.warp_mesh import warp_mesh
@@ -369,13 +369,6 @@ def _height_over(tri: np.ndarray, n: np.ndarray, pts: np.ndarray) -> np.ndarray:
     u, w = (d22 * q1 - d12 * q2) / det, (d11 * q2 - d12 * q1) / det
     inside = (u >= 0) & (w >= 0) & (u + w <= 1)
     return np.where(inside, h, 0.0).max(1)
-
-
-def longest_edges(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F,) metres, the longest edge of each triangle."""
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    return np.maximum(np.maximum(np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1)),
-                      np.linalg.norm(a - c, axis=1))
 
 
 def _unsigned_distance(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, device: str,
