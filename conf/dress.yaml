@@ -51,6 +51,10 @@ rigging:
     clearance: 0.0              # keep the solved layer where it is
     max_fix_depth: 0.03
     refine_iterations: 2
+  max_influences: 4             # joints a vertex keeps (glTF JOINTS_0/WEIGHTS_0); the re-pose uses the same
+  clip_to_lambda: 1.0           # the GLB's animation: the input arm pose -> this one (null: no clip)
+  clip_seconds: 1.0
+  clip_keys: 11
 preview:
   resolution: 256               # pixels per turntable frame
   azimuths: 8

@@ -134,3 +134,66 @@ def test_glb_accessors_read_back():
     assert glb.gltf["materials"][0]["doubleSided"] and "animations" not in glb.gltf
     with pytest.raises(ValueError, match="every parent"):
         Skeleton(("a", "b"), (1, -1), heads[:2])
+
+
+@pytest.fixture(scope="module")
+def anny_rig(anny_body, tmp_path_factory):
+    """A shirt-like band (the T-posed anny torso and arms between 1.0 and 1.5 m, 1.5 cm out) rigged by
+    the configured Rigger, written as dressed.glb and read back."""
+    import torch
+    from hydra.utils import instantiate
+
+    from bagdata.body.base import BodyParams
+    from bagtrain.dress.outputs import write_rigged_scene
+    from conftest import compose
+
+    body = BodyParams("anny", tuple(float(x) for x in anny_body.default_shape()), 0.0)
+    with torch.no_grad():
+        out = anny_body.forward_params([body])
+    v = out.vertices[0].numpy()
+    faces = out.skin_faces.numpy()
+    keep = faces[(v[faces, 1].min(1) > 1.0) & (v[faces, 1].max(1) < 1.5)]
+    used, inv = np.unique(keep, return_inverse=True)
+    from bagdata.geometry import vertex_normals
+
+    n = vertex_normals(v, faces)[used]
+    band = (v[used] + 0.015 * n, inv.reshape(-1, 3))
+    rigger = instantiate(compose("dress").rigging)
+    rig = rigger(anny_body, body, [("shirt", *band)])
+    path = write_rigged_scene(tmp_path_factory.mktemp("glb") / "dressed.glb", rig, [None], faces)
+    return anny_body, body, band, rigger, rig, read_glb(path), out
+
+
+def test_anny_glb_shows_the_input_pose_and_names_anny_bones(anny_rig):
+    anny_body, body, band, _, rig, glb, out = anny_rig
+    skin = glb.gltf["skins"][0]
+    assert [glb.gltf["nodes"][j]["name"] for j in skin["joints"]] == list(anny_body.joint_names)
+    for name in ("body", "shirt"):
+        prim = glb.gltf["meshes"][glb.gltf["nodes"][glb.node_index(name)]["mesh"]]["primitives"][0]
+        w = glb.accessor(prim["attributes"]["WEIGHTS_0"])
+        assert w.shape[1] == 4 and np.allclose(w.sum(1), 1, atol=1e-6)
+    shown, faces = skinned_positions(glb, "body")
+    posed = out.vertices[0].numpy()
+    used = np.unique(out.skin_faces.numpy())
+    assert np.abs(shown - posed[used]).max() < 1e-5 and len(faces) == len(out.skin_faces)
+    shirt, _ = skinned_positions(glb, "shirt")
+    assert np.abs(shirt - band[0]).max() < 1e-4  # the layer where it was dressed
+    assert np.abs(rig.rest_vertices[0] - band[0]).max() > 0.05  # ... stored in anny's rest (A) pose
+
+
+@pytest.mark.parametrize("arm_lambda", [0.3, 0.6, 1.0])
+def test_anny_glb_skin_matches_the_toolkit_repose(anny_rig, arm_lambda):
+    """The GLB's clip at the key of ``arm_lambda``, skinned as glTF says, against the Rigger's own LBS
+    re-pose of the layer and the body model's forward pass: within 1 mm (float32 file: ~1e-5 m)."""
+    from bagdata.body.base import BodyParams
+
+    anny_body, body, band, rigger, _, glb, out = anny_rig
+    target = BodyParams(body.model, body.shape, arm_lambda)
+    moved = rigger(anny_body, body, [("shirt", *band)], repose=target)
+    seconds = arm_lambda * rigger.clip_seconds / (rigger.clip_to_lambda - body.arm_lambda)
+    shirt, _ = skinned_positions(glb, "shirt", animation=0, time=seconds)
+    body_v, _ = skinned_positions(glb, "body", animation=0, time=seconds)
+    used = np.unique(out.skin_faces.numpy())
+    assert np.abs(shirt - band[0]).max() > 0.05  # it moved
+    assert np.linalg.norm(shirt - moved.reposed_vertices[0], axis=1).max() < 1e-3
+    assert np.linalg.norm(body_v - moved.reposed_body_vertices[used], axis=1).max() < 1e-3

@@ -1,7 +1,9 @@
 """What bag-dress writes: GLB scenes, the views sheet, the turntable preview and the report.
 
-* ``asset.glb``: the dressed layers (vertex colours from the views), world frame, metres;
-* ``dressed.glb`` / ``reposed.glb``: the body and each layer as named nodes (``body``, ``<layer>``);
+* ``asset.glb``: the dressed layers (vertex colours from the views), world frame, metres, skinned to
+  the body's skeleton (:func:`write_rigged_scene`, :mod:`bagtrain.dress.gltf_skin`);
+* ``dressed.glb``: the same with the body (``body``) skinned too; ``reposed.glb``: the body and each
+  layer re-posed, static, as named nodes (``body``, ``<layer>``);
 * ``views.png``: input image | the four views | their mattes;
 * ``preview.png``: a turntable of the dressed body at ``azimuths`` angles, lit, through the
   project's renderer (:class:`bagdata.render.RigRenderer`: the body turned about the rig's vertical
@@ -45,6 +47,22 @@ def write_scene(path: Path, layers: list[tuple[str, np.ndarray, np.ndarray, np.n
         scene.add_geometry(_mesh(v, f, c), node_name=name, geom_name=name)
     path.write_bytes(scene.export(file_type="glb"))
     return path
+
+
+def write_rigged_scene(path: Path, rig, colors: list[np.ndarray | None],
+                       body_faces: np.ndarray | None = None) -> Path:
+    """A skinned GLB of a :class:`~bagtrain.dress.rigging.RigResult`: one node per layer (``colors``
+    ``(V, 3)`` each), and with ``body_faces`` the body (``body``, its unused vertices dropped); the
+    skeleton in the input pose and the rig's clip as an animation."""
+    from bagtrain.dress.gltf_skin import SkinnedMesh, compact, write_rigged_glb
+
+    meshes = []
+    if body_faces is not None:
+        v, f, w = compact(rig.body_rest_vertices, body_faces, rig.body_weights)
+        meshes.append(SkinnedMesh("body", v, f, w, base_color=BODY_COLOR))
+    for name, v, f, w, c in zip(rig.names, rig.rest_vertices, rig.faces, rig.skinning_weights, colors):
+        meshes.append(SkinnedMesh(name, v, f, w, colors=c))
+    return write_rigged_glb(path, rig.skeleton, meshes, rig.pose, rig.clip)
 
 
 def _to_uint8(rgba: np.ndarray) -> np.ndarray:
