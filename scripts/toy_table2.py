@@ -10,8 +10,8 @@
    whose frozen parts are trained first, standing in for the pretrained ones a real run loads (a
    random, frozen VAE decodes nothing; a random CLIP embeds every condition image alike):
    the VAE on the training frames (reconstruction, a narrow posterior), then
-   rescaled exactly to Stable Diffusion's latent statistics (:mod:`bagtrain.models.vae_latents`);
-   the image encoder contrastively (condition image against the sample's other views).
+   rescaled exactly to Stable Diffusion's latent statistics; the image encoder contrastively (condition
+   image against the sample's other views) - :mod:`bagtrain.component_pretraining`.
    Saved as a multiview folder.
 3. "w/o body": the multiview UNet trained by ``bag-train-mv`` for ``2 * steps`` optimizer steps.
    "w body": the same UNet after ``steps`` steps, then the XYZ ControlNet trained on it by
@@ -97,101 +97,13 @@ def model_overrides(args) -> list[str]:
             f"model.unet.sample_size={2 * args.resolution // 2 ** (n - 1)}", f"model.image_size={args.resolution}"]
 
 
-def _optimize(module, lr: float, steps: int, batch_size: int, train: list[str], seed: int, loss_fn, what: str,
-              args) -> None:
-    """``steps`` AdamW steps of ``module`` on ``loss_fn(batch)`` over shuffled epochs of ``train`` (epoch e
-    shuffled with ``seed + e``); leaves the module frozen in eval mode."""
-    from bagdata.shards.reader import ReaderOptions, make_loader
-
-    module.train().requires_grad_(True)
-    opt = torch.optim.AdamW(module.parameters(), lr=lr, weight_decay=0.0)
-    step, epoch, t0 = 0, 0, time.perf_counter()
-    while step < steps:
-        opts = ReaderOptions(batch_size=batch_size, resolution=args.resolution, cond_resolution=args.resolution,
-                             shuffle=args.shuffle, seed=seed + epoch, split_by_node=False, partial=False)
-        epoch += 1
-        for batch in make_loader(train, opts):
-            loss = loss_fn(batch)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            step += 1
-            if step % 100 == 0 or step == steps:
-                log.info("%s step %d/%d: loss %.5f (%.0f s)", what, step, steps, loss.item(), time.perf_counter() - t0)
-            if step >= steps:
-                break
-    module.eval().requires_grad_(False)
-
-
-def train_vae(vae, train: list[str], scalings, args) -> None:
-    """The shared VAE, trained on the training frames and conditions (reconstruction; a KL term only with --vae-kl).
-
-    It starts with a narrow constant posterior (``--vae-posterior-std``) and no KL term by default: a VAE
-    from scratch otherwise keeps (or, under the KL term, grows) a posterior as wide as its latents'
-    spread, and the diffusion targets (posterior samples) become mostly unpredictable noise.
-    """
-    import torch.nn.functional as F
-
-    from bagtrain.models.vae_latents import set_posterior_std
-
-    set_posterior_std(vae, args.vae_posterior_std)
-    gen = torch.Generator().manual_seed(args.seed)
-
-    def loss_fn(batch):
-        loss = 0.0
-        for x in (batch.rgb * scalings.image_scale, batch.cond):  # target frames as encoded, and conds
-            post = vae.encode(x).latent_dist
-            z = post.sample(generator=gen)
-            # a decoder robust to small latent errors (what a diffusion sample has): noise of
-            # vae_latent_noise x the latents' std
-            z = z + args.vae_latent_noise * z.detach().std() * torch.randn(z.shape, generator=gen)
-            rec = vae.decode(z).sample
-            loss = loss + F.mse_loss(rec, x) + args.vae_kl * post.kl().mean()
-        return loss
-
-    _optimize(vae, args.vae_lr, args.vae_steps, args.vae_batch_size, train, args.seed, loss_fn, "vae", args)
-
-
-def train_image_encoder(encoder, feature_extractor, train: list[str], args) -> None:
-    """A stand-in for CLIP's pretraining (the real model's image encoder comes trained; a random tiny one
-    embeds every mostly-white condition image alike, so the global condition would carry nothing).
-
-    Contrastive (InfoNCE, both directions): a sample's condition image against one of its other target
-    views (left, back or right, drawn per sample), other samples of the batch as negatives; the
-    embedding learns to tell assets apart, as CLIP's does, not to reproduce pixels.
-    """
-    import torch.nn.functional as F
-
-    from bagdata.conventions import untile
-    from bagtrain.conditioning import clip_pixels, processor_geometry
-
-    size, mean, std = processor_geometry(feature_extractor)
-    gen = torch.Generator().manual_seed(args.seed + 1)
-
-    def loss_fn(batch):
-        views = untile(batch.rgb.permute(0, 2, 3, 1))  # (B, 4, H, W, 3), conventions' view order
-        pick = torch.randint(1, 4, (len(views),), generator=gen)
-        other = views[torch.arange(len(views)), pick].permute(0, 3, 1, 2)
-        a = F.normalize(encoder(clip_pixels(batch.cond, size, mean, std)).image_embeds, dim=-1)
-        b = F.normalize(encoder(clip_pixels(other, size, mean, std)).image_embeds, dim=-1)
-        logits = a @ b.T / args.clip_temperature
-        labels = torch.arange(len(a))
-        return 0.5 * (F.cross_entropy(logits, labels) + F.cross_entropy(logits.T, labels))
-
-    _optimize(encoder, args.clip_lr, args.clip_steps, args.clip_batch_size, train, args.seed + 100, loss_fn,
-              "image encoder (InfoNCE)", args)
-
-
 def pretrain_components(train: list[str], work: Path, args) -> Path:
-    """The tiny components with a trained VAE and image encoder, saved as a multiview folder (skipped if
-    present). The VAE's latent space is then rescaled exactly to Stable Diffusion's statistics (raw std
-    ``1 / 0.18215``): Zero123++ feeds the reference latent unscaled, so its signal must be that large."""
+    """The tiny components with a trained VAE and image encoder (:mod:`bagtrain.component_pretraining`),
+    saved as a multiview folder (skipped if present)."""
     from hydra.utils import instantiate
 
-    from bagdata.shards.reader import ReaderOptions, make_loader
-    from bagtrain.conditioning import target_noise_ratio
-    from bagtrain.models.vae_latents import rescale_latent_space
-    from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
+    from bagtrain.component_pretraining import (EncoderPretraining, ShardReading, VAEPretraining,
+                                                pretrain_multiview_folder)
 
     folder = work / "init"
     if (folder / "model_index.json").is_file():
@@ -200,30 +112,13 @@ def pretrain_components(train: list[str], work: Path, args) -> Path:
     cfg = _compose("train_mv", model_overrides(args))
     scalings = instantiate(cfg.scalings)
     comps = instantiate(cfg.model).load(scalings)
-    t0 = time.perf_counter()
-    train_vae(comps.vae, train, scalings, args)
-    train_image_encoder(comps.image_encoder, comps.feature_extractor, train, args)
-    vae = comps.vae
-    batch = next(iter(make_loader(train, ReaderOptions(batch_size=64, resolution=args.resolution,
-                                                       cond_resolution=args.resolution, split_by_node=False))))
-    with torch.no_grad():
-        z = vae.encode(batch.rgb * scalings.image_scale).latent_dist.mode()
-    ratio = target_noise_ratio(vae, batch.rgb, scalings)
-    if ratio > 0.5:
-        raise RuntimeError(f"the trained VAE's posterior std is {ratio:.2f} x its means' spread: the diffusion "
-                           "targets would be mostly noise (lower --vae-kl)")
-    vae.register_to_config(scaling_factor=1.0 / float(z.std()))  # unit-variance scaled latents, as SD's factor does
-    rescale_latent_space(vae, args.vae_latent_std / float(z.std()))  # -> raw std vae_latent_std, same scaled latents
-    pipe = MultiviewPipeline(vae=vae, unet=comps.unet, image_encoder=comps.image_encoder,
-                             feature_extractor=comps.feature_extractor, global_condition=comps.global_condition,
-                             scheduler=make_scheduler("euler_ancestral", scalings), image_scale=scalings.image_scale,
-                             latent_shift=scalings.latent_shift, latent_scale=scalings.latent_scale,
-                             frame_size=2 * args.resolution, cond_size=args.resolution)
-    pipe.save_pretrained(folder)
-    log.info("initial model (VAE %d + image encoder %d steps in %.0f s, scaling factor %.5f, posterior std / "
-             "means' spread %.3f) in %s", args.vae_steps, args.clip_steps, time.perf_counter() - t0,
-             vae.config.scaling_factor, ratio, folder)
-    return folder
+    vae = VAEPretraining(steps=args.vae_steps, batch_size=args.vae_batch_size, lr=args.vae_lr, kl=args.vae_kl,
+                         latent_noise=args.vae_latent_noise, posterior_std=args.vae_posterior_std,
+                         latent_std=args.vae_latent_std)
+    enc = EncoderPretraining(steps=args.clip_steps, batch_size=args.clip_batch_size, lr=args.clip_lr,
+                             temperature=args.clip_temperature)
+    return pretrain_multiview_folder(comps, scalings, train, folder, vae, enc,
+                                     ShardReading(args.resolution, args.shuffle, args.seed))
 
 
 def _train_overrides(train: list[str], out_dir: Path, steps: int, args) -> list[str]:
