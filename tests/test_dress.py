@@ -17,6 +17,7 @@ from bagdata import shards as S
 from bagdata.body.base import BodyParams
 from bagdata.build.plan import SamplePlan, ShardTask
 from bagtrain.cli.dress import run
+from bagtrain.dress.gltf_read import read_glb, skinned_positions
 from conftest import compose
 from oracles import brute_force_closest, winding_numbers
 
@@ -81,14 +82,25 @@ def test_oracle_run_writes_every_output(oracle_run):
         assert im.size == (4 * 64, 64)
 
 
+def _shown(path, name: str) -> trimesh.Trimesh:
+    """A node of a skinned GLB as a glTF viewer shows it (skinned in numpy from the spec), with its colours."""
+    glb = read_glb(path)
+    v, f = skinned_positions(glb, name)
+    prim = glb.gltf["meshes"][glb.gltf["nodes"][glb.node_index(name)]["mesh"]]["primitives"][0]
+    colors = prim["attributes"].get("COLOR_0")
+    vc = None if colors is None else np.round(glb.accessor(colors) * 255).astype(np.uint8)
+    return trimesh.Trimesh(v, f, vertex_colors=vc, process=False)
+
+
 def test_dressed_scene_has_body_and_asset_and_no_surface_inside_the_body(oracle_run, test_shard):
     out, _ = oracle_run
     scene = trimesh.load(out / "dressed.glb")
     assert isinstance(scene, trimesh.Scene) and set(scene.geometry) == {"body", "asset"}
-    body, asset = scene.geometry["body"], scene.geometry["asset"]
+    body, asset = _shown(out / "dressed.glb", "body"), _shown(out / "dressed.glb", "asset")
     sample = {f["__key__"]: f for f in S.read_shard(test_shard)}["tee"]
     gt_body = trimesh.load(trimesh.util.wrap_as_stream(sample["body.ply"]), file_type="ply", process=False)
-    assert np.allclose(body.vertices, gt_body.vertices, atol=1e-5)  # the sample's own body
+    used = np.unique(gt_body.faces)
+    assert np.allclose(body.vertices, gt_body.vertices[used], atol=1e-5)  # the sample's own body, as skinned
     points, _ = trimesh.sample.sample_surface(asset, 3000, seed=0)  # the surface, not only the vertices
     assert _surface_depths(points, body).max() <= 1e-3
     # the asset is the t-shirt: close to the ground-truth surface, coloured like its views
@@ -105,12 +117,20 @@ def test_dressed_scene_has_body_and_asset_and_no_surface_inside_the_body(oracle_
 def test_reposed_asset_follows_the_body(oracle_run):
     out, report = oracle_run
     assert report["reposed"]["arm_lambda"] == 1.0
-    dressed, reposed = trimesh.load(out / "dressed.glb"), trimesh.load(out / "reposed.glb")
-    assert not np.allclose(dressed.geometry["body"].vertices, reposed.geometry["body"].vertices, atol=1e-3)
+    reposed = trimesh.load(out / "reposed.glb")
+    used = np.unique(reposed.geometry["body"].faces)
+    assert not np.allclose(_shown(out / "dressed.glb", "body").vertices, reposed.geometry["body"].vertices[used],
+                           atol=1e-3)
     body, asset = reposed.geometry["body"], reposed.geometry["asset"]
     pts = asset.vertices[np.random.default_rng(0).choice(len(asset.vertices), 100, replace=False)]
     d = np.linalg.norm(pts - brute_force_closest(pts, body.vertices, body.faces), axis=1)
     assert np.median(d) < 0.02  # the sleeves came down with the arms
+    # dressed.glb's clip ends in the A-pose: a glTF viewer shows there what the toolkit's re-pose made
+    glb = read_glb(out / "dressed.glb")
+    end = float(glb.accessor(glb.gltf["animations"][0]["samplers"][0]["input"]).max())
+    for name, want in (("asset", asset.vertices), ("body", body.vertices[used])):
+        got, _ = skinned_positions(glb, name, animation=0, time=end)
+        assert np.linalg.norm(got - want, axis=1).max() < 1e-3, name
 
 
 def test_batch_mode_writes_predictions_and_lists_a_failing_sample(test_shard, tmp_path):

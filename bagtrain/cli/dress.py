@@ -29,7 +29,7 @@ from tqdm import tqdm
 from bagdata.body.base import BodyParams
 from bagdata.cli.app import hydra_app
 from bagdata.shards import resolve_shard_urls
-from bagtrain.dress.outputs import BODY_COLOR, turntable, views_sheet, write_report, write_scene
+from bagtrain.dress.outputs import BODY_COLOR, turntable, views_sheet, write_report, write_rigged_scene, write_scene
 from bagtrain.dress.pipeline import Dresser, DressResult, LayerRequest
 from bagtrain.dress.views import OracleViews, PredictionViews, iter_oracle_samples, oracle_sample
 
@@ -97,8 +97,13 @@ def write_outputs(result: DressResult, out_dir: Path, cfg: DictConfig, inputs: d
     body_v = prep.body_out.vertices[0].detach().cpu().numpy().astype(np.float64)
     body_f = prep.body_out.skin_faces.detach().cpu().numpy()
     layers = [(la.name, v, la.surface.faces, la.surface.colors) for la, v in zip(result.layers, result.vertices)]
-    write_scene(out_dir / "asset.glb", layers)
-    write_scene(out_dir / "dressed.glb", layers, (body_v, body_f))
+    if result.rig is not None:  # skinned to the body's skeleton, in the input pose, with the clip
+        colors = [c for _, _, _, c in layers]
+        write_rigged_scene(out_dir / "asset.glb", result.rig, colors)
+        write_rigged_scene(out_dir / "dressed.glb", result.rig, colors, body_f)
+    else:
+        write_scene(out_dir / "asset.glb", layers)
+        write_scene(out_dir / "dressed.glb", layers, (body_v, body_f))
     if result.rig is not None and result.rig.reposed_vertices is not None:
         moved = [(n, v, f, c) for (n, _, f, c), v in zip(layers, result.rig.reposed_vertices)]
         write_scene(out_dir / "reposed.glb", moved, (result.rig.reposed_body_vertices, body_f))
@@ -140,6 +145,10 @@ def write_outputs(result: DressResult, out_dir: Path, cfg: DictConfig, inputs: d
                             "surface": {"before": b, "after": a}, "report": _scalars(asdict(rep))},
         } for la, rep, b, a in zip(result.layers, pen.layers, result.surface_before, result.surface_after)],
         "layer_pairs": [_scalars(asdict(p)) for p in pen.pairs],
+        "rig": None if result.rig is None else {
+            "joints": len(result.rig.skeleton.names), "max_influences": max(int((w > 0).sum(1).max())
+                                                                        for w in result.rig.skinning_weights),
+            "clip_keys": 0 if result.rig.clip is None else len(result.rig.clip[0])},
         "reposed": None if result.rig is None or result.rig.reposed_body is None else result.rig.reposed_body.to_dict(),
         "outputs": sorted(p.name for p in out_dir.iterdir() if p.is_file()) + ["report.json"],
     }
