@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import os
 import shutil
+import site
 import subprocess
 import sys
+import sysconfig
 import venv
 import zipfile
 from pathlib import Path
@@ -133,14 +135,25 @@ for target in sys.argv[1:]:
     print(module)
 """
 
+def caller_site_dirs() -> list[str]:
+    """The site directories this interpreter installs into and reads: sysconfig's purelib/platlib of
+    ``sys.prefix`` (a venv's own site-packages inside a venv, not its base interpreter's), then ``site``'s
+    (Debian's dist-packages beside them) and the user site where it is on; existing ones, in order, once each."""
+    dirs = [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"], *site.getsitepackages()]
+    if site.ENABLE_USER_SITE:
+        dirs.append(site.getusersitepackages())
+    return [d for d in dict.fromkeys(dirs) if Path(d).is_dir()]
+
+
 #: What a wheel is built from (everything pyproject.toml reads).
 SOURCES = ("pyproject.toml", "README.md", "bagdata", "bagtrain", "conf")
 
 
 @pytest.mark.slow
 def test_wheel_runs_commands_from_any_directory(tmp_path):
-    """Build a wheel, install it into a fresh venv (the machine's packages, torch included, seen through
-    --system-site-packages) and run ``bag-build --cfg job`` and a one-body ``bag-bodies`` from elsewhere."""
+    """Build a wheel, install it with --no-deps into a fresh venv that sees the caller's own packages (torch
+    included) through a ``.pth`` file - the caller's interpreter may be the system one, a venv or pyenv - and run
+    ``bag-build --cfg job`` and a one-body ``bag-bodies`` from elsewhere."""
     src = tmp_path / "src"
     src.mkdir()
     for name in SOURCES:
@@ -155,8 +168,12 @@ def test_wheel_runs_commands_from_any_directory(tmp_path):
     assert packed == {"bag_conf/" + p.relative_to(REPO / "conf").as_posix() for p in (REPO / "conf").rglob("*.yaml")}
 
     env_dir = tmp_path / "venv"
-    venv.create(env_dir, system_site_packages=True, with_pip=False)
+    venv.create(env_dir, system_site_packages=False, with_pip=False)
     py = env_dir / "bin" / "python"
+    nested_site = Path(subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                                      check=True, capture_output=True, text=True).stdout.strip())
+    # plain path lines: the caller's .pth files (its editable install of this checkout) are not processed there
+    (nested_site / "caller_site_packages.pth").write_text("\n".join(caller_site_dirs()) + "\n")
     subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "--no-index", "-q",
                     str(wheel)], check=True, capture_output=True, timeout=300)
 
