@@ -175,8 +175,9 @@ def assemble(cfg: DictConfig) -> dict:
     from bagtrain.dress.outputs import BODY_COLOR
 
     garments = _garments(cfg)
-    if not garments:
-        raise ValueError("garments: give at least one garment image ('garments=[{image: FILE, category: top}]' or layout=FILE)")
+    if not garments and not cfg.tryon.write:
+        raise ValueError("garments: give at least one garment image ('garments=[{image: FILE, category: top}]' or "
+                         "layout=FILE), or tryon.write=true for the try-on person image alone")
     for g in garments:
         if "image" not in g:
             raise ValueError(f"garment {g}: needs an image")
@@ -203,16 +204,31 @@ def assemble(cfg: DictConfig) -> dict:
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     u8 = lambda x: np.round(np.clip(x, 0, 1) * 255).astype(np.uint8)  # noqa: E731
-    image = canvas.copy()
-    image[image[..., 3] == 0, :3] = C.BACKGROUND_RGB
-    Image.fromarray(u8(image), "RGBA").save(out_dir / "input.png")
-    Image.fromarray(u8((canvas[..., 3] > 0.5).astype(np.float32)), "L").save(out_dir / "mask.png")
-    a = canvas[..., 3:4]
-    base = C.composite_on_background(front)
-    Image.fromarray(u8(canvas[..., :3] * a + base * (1 - a)), "RGB").save(out_dir / "composite.png")
+    if garments:
+        image = canvas.copy()
+        image[image[..., 3] == 0, :3] = C.BACKGROUND_RGB
+        Image.fromarray(u8(image), "RGBA").save(out_dir / "input.png")
+        Image.fromarray(u8((canvas[..., 3] > 0.5).astype(np.float32)), "L").save(out_dir / "mask.png")
+        a = canvas[..., 3:4]
+        base = C.composite_on_background(front)
+        Image.fromarray(u8(canvas[..., :3] * a + base * (1 - a)), "RGB").save(out_dir / "composite.png")
     Image.fromarray(u8(front), "RGBA").save(out_dir / "body_front.png")
     (out_dir / "body.json").write_text(json.dumps(body.to_dict()))
-    (out_dir / "layout.json").write_text(json.dumps({"garments": placed}, indent=1, default=str))
+    names = ["body_front.png", "body.json"]
+    if garments:
+        (out_dir / "layout.json").write_text(json.dumps({"garments": placed}, indent=1, default=str))
+        names += ["input.png", "mask.png", "composite.png", "layout.json"]
+    else:
+        for stale in ("input.png", "mask.png", "composite.png", "layout.json"):
+            (out_dir / stale).unlink(missing_ok=True)  # no garments: nothing of an earlier run may pass for this body
+    if cfg.tryon.write:
+        from bagtrain.dress.tryon import person_framing, render_person
+
+        t = cfg.tryon
+        framing = person_framing(verts[np.unique(faces)], t.width, t.height, t.fill, "body.json")  # the skin alone
+        person = render_person(verts, faces, framing, t.body_color, t.shading)
+        Image.fromarray(u8(person), "RGB").save(out_dir / "tryon_person.png")
+        (out_dir / "tryon.json").write_text(framing.to_json())
+        names += ["tryon_person.png", "tryon.json"]
     log.info("assembled %d garments on the %s body -> %s", len(garments), body_model.name, out_dir)
-    return {name: out_dir / name for name in ("input.png", "mask.png", "composite.png", "body_front.png",
-                                              "body.json", "layout.json")}
+    return {name: out_dir / name for name in names}
