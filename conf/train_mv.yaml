@@ -11,6 +11,11 @@ defaults:
 out_dir: outputs/train_mv
 verbose: false            # true: a failing run prints its full traceback (as HYDRA_FULL_ERROR=1 does)
 resume: null  # latest | a checkpoint folder (out_dir/checkpoints/step-XXXXXXXX)
+# A resume is refused, naming the keys, when its config (or number of processes) differs from the checkpoint's
+# outside these dotted keys (a key covers its sub-keys; docs/resume.md):
+resume_may_change: [train.max_steps, train.log_every, train.checkpoint_every, train.checkpoint_limit,
+                    train.validate_every, validation, data.num_val_samples, data.val_shards]
+resume_allow_changes: []  # further keys this resume accepts, logged: 'resume_allow_changes=[train.lr]'; [*]: all
 seed: 0
 
 scalings:  # Zero123++ v1.2

@@ -9,6 +9,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from bagdata.cli.app import hydra_app
 from bagtrain.tasks.multiview import MultiviewTask
+from bagtrain.training.checkpoints import ResumeRules
 from bagtrain.training.loop import TrainResult, train
 
 log = logging.getLogger(__name__)
@@ -31,7 +32,8 @@ def run(cfg: DictConfig, task=None) -> TrainResult:
     data, settings = instantiate(cfg.data), instantiate(cfg.train)
     return train(task, lambda seed, skip: data.train_batches(settings.batch_size, seed, skip), settings, cfg.out_dir,
                  seed=cfg.seed, resume=cfg.resume, val_batch=data.val_batch(),
-                 hparams=_flat(OmegaConf.to_container(cfg.train, resolve=True)))
+                 hparams=_flat(OmegaConf.to_container(cfg.train, resolve=True)),
+                 rules=ResumeRules.from_config(OmegaConf.to_container(cfg, resolve=True)))
 
 
 def _flat(d: dict) -> dict:

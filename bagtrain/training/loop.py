@@ -28,8 +28,8 @@ from PIL import Image
 from tqdm.auto import tqdm
 
 from bagdata.io import atomic_path
-from bagtrain.training.checkpoints import EMA_FILE, batch_seed, checkpoint_dir, load_ema, prune_checkpoints, \
-    read_train_state, resolve_resume, save_ema, write_train_state
+from bagtrain.training.checkpoints import EMA_FILE, ResumeRules, batch_seed, check_resume, checkpoint_dir, load_ema, \
+    prune_checkpoints, read_train_state, resolve_resume, save_ema, write_run_record, write_train_state
 from bagtrain.training.grid import image_grid
 from bagtrain.training.settings import TrainSettings
 
@@ -69,8 +69,14 @@ def make_optimizer(params, s: TrainSettings) -> torch.optim.Optimizer:
 
 
 def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_dir: str | Path, seed: int = 0,
-          resume: str | None = None, val_batch=None, hparams: dict | None = None) -> TrainResult:
-    """Run ``s.max_steps`` optimizer steps of ``task`` on ``batches(seed, skip)`` (an iterator of batches)."""
+          resume: str | None = None, val_batch=None, hparams: dict | None = None,
+          rules: ResumeRules | None = None) -> TrainResult:
+    """Run ``s.max_steps`` optimizer steps of ``task`` on ``batches(seed, skip)`` (an iterator of batches).
+
+    ``rules``: the run's config as checkpoints record it and a resume compares it
+    (:func:`~bagtrain.training.checkpoints.check_resume`); None compares the number of processes only.
+    """
+    rules = rules if rules is not None else ResumeRules({})
     out_dir = Path(out_dir)
     acc = Accelerator(gradient_accumulation_steps=s.grad_accum, mixed_precision=s.mixed_precision, log_with="tensorboard",
                       project_config=ProjectConfiguration(project_dir=str(out_dir), logging_dir=str(out_dir / "logs")))
@@ -92,6 +98,7 @@ def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_d
     step, consumed = 0, 0
     ckpt = resolve_resume(out_dir, resume)
     if ckpt is not None:
+        check_resume(ckpt, rules, acc.num_processes)  # before anything is loaded: a refusal names the keys
         acc.load_state(str(ckpt))
         step, consumed = read_train_state(ckpt)
         if ema is not None:
@@ -136,7 +143,7 @@ def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_d
         if step % s.log_every == 0 or step == s.max_steps:
             acc.log({"train/loss": step_loss, "train/lr": sched.get_last_lr()[0]}, step=step)
         if step % s.checkpoint_every == 0 or step == s.max_steps:
-            ckpts.append(_save_checkpoint(acc, out_dir, step, consumed, s.checkpoint_limit, ema, names))
+            ckpts.append(_save_checkpoint(acc, out_dir, step, consumed, s.checkpoint_limit, ema, names, rules))
         if val_batch is not None and acc.is_main_process and (step % s.validate_every == 0 or step == s.max_steps):
             grids.append(_validate(task, acc, model, val_batch, out_dir, step, seed, ema))
         t0, c0 = time.perf_counter(), time.process_time()
@@ -154,7 +161,7 @@ def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_d
 
 
 def _save_checkpoint(acc: Accelerator, out_dir: Path, step: int, consumed: int, limit: int | None, ema,
-                     names: list[str]) -> Path:
+                     names: list[str], rules: ResumeRules) -> Path:
     path = checkpoint_dir(out_dir, step)
     if acc.is_main_process and limit is not None:
         prune_checkpoints(out_dir, limit - 1)
@@ -163,6 +170,7 @@ def _save_checkpoint(acc: Accelerator, out_dir: Path, step: int, consumed: int, 
     if acc.is_main_process:
         if ema is not None:
             save_ema(ema, names, path / EMA_FILE)
+        write_run_record(path, rules, acc.num_processes)
         write_train_state(path, step, consumed)  # written last: marks the checkpoint complete
     acc.wait_for_everyone()
     return path
