@@ -24,8 +24,7 @@ from PIL import Image
 from safetensors.torch import load_file
 
 from bagdata.shards.reader import ReaderOptions, make_loader
-from bagtrain.conditioning import ZeroScalings, clip_pixels, decode_latents, encode_condition, processor_geometry
-from bagtrain.models.reference_unet import ReferenceUNet
+from bagtrain.conditioning import ZeroScalings, encode_condition
 from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
 from bagtrain.tasks.multiview import MultiviewTask, ValidationSettings
 from bagtrain.training.checkpoints import EMA_FILE
@@ -93,33 +92,79 @@ def test_reference_latent_is_noised_at_the_targets_timestep(tiny, batch4):
                                + (1 - abar).sqrt()[:, None, None, None] * ref_noise)
 
 
+class _NaiveAttention:
+    """Attention written out for the hand step: ``softmax(q k^T / sqrt(d)) v`` per head through the
+    module's own projections; on self-attention (``attn1``) it stores its input in ``mode["now"] ==
+    "write"`` and attends over ``[own, stored]`` in ``"read"`` (reference-only attention, Zero123++),
+    independent of :mod:`bagtrain.models.reference_attention` and of diffusers' processors."""
+
+    def __init__(self, name: str, store: dict, mode: dict) -> None:
+        self.name, self.store, self.mode = name, store, mode
+
+    def __call__(self, attn, hidden_states, encoder_hidden_states=None, attention_mask=None, temb=None):
+        assert attention_mask is None and attn.group_norm is None and attn.spatial_norm is None
+        assert not attn.residual_connection and attn.norm_q is None and hidden_states.ndim == 3
+        context = encoder_hidden_states
+        if self.name.endswith("attn1.processor"):
+            assert context is None
+            if self.mode["now"] == "write":
+                self.store[self.name] = hidden_states
+            own = hidden_states
+            context = torch.cat([own, self.store[self.name]], 1) if self.mode["now"] == "read" else own
+        q, k, v = attn.to_q(hidden_states), attn.to_k(context), attn.to_v(context)
+        b, n, c = q.shape
+        d = c // attn.heads
+
+        def heads(x):  # (B, N, C) -> (B, heads, N, d)
+            return x.reshape(b, -1, attn.heads, d).transpose(1, 2)
+
+        w = torch.softmax(heads(q) @ heads(k).transpose(-1, -2) / d**0.5, dim=-1)
+        out = (w @ heads(v)).transpose(1, 2).reshape(b, n, c)
+        return attn.to_out[1](attn.to_out[0](out)) / attn.rescale_output_factor
+
+
 def test_one_sampler_step_matches_the_step_by_hand(tiny):
+    """One Euler-ancestral step from t = 999 to sigma = 0 against a step built from other parts: the
+    CLIP image processor itself (not :func:`clip_pixels`), the diffusers VAE's posterior mean (not
+    :func:`encode_condition`), a copy of the stock UNet in float64 with written-out attention (not
+    :class:`ReferenceUNet`), the sigma of the schedule, and the latent scalings undone by hand."""
     s = ZeroScalings()
     pipe = MultiviewPipeline(tiny.vae, tiny.unet, tiny.image_encoder, tiny.feature_extractor, tiny.global_condition,
                              make_scheduler("euler_ancestral", s), frame_size=64, cond_size=32)
-    cond = torch.rand(1, 3, 32, 32, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    pixels = torch.randint(0, 256, (32, 32, 3), generator=torch.Generator().manual_seed(1), dtype=torch.uint8)
+    cond = pixels.permute(2, 0, 1)[None].float() / 255 * 2 - 1  # exact 8-bit values: the processor sees the same image
     got = pipe(cond, num_inference_steps=1, guidance_scale=2.5, generator=torch.Generator().manual_seed(3),
                output_type="pt", progress=False).images
     # by hand: one trailing step from t = 999 to sigma = 0 is the v-prediction's x0
     abar = torch.cumprod(1 - torch.linspace(s.beta_start, s.beta_end, 1000, dtype=torch.float64), 0)[999]
     sigma = float(((1 - abar) / abar).sqrt())
     c_in = 1.0 / (sigma**2 + 1) ** 0.5
+    unet, vae = copy.deepcopy(tiny.unet).double(), copy.deepcopy(tiny.vae).double()
+    store, mode = {}, {"now": None}
+    unet.set_attn_processor({name: _NaiveAttention(name, store, mode) for name in unet.attn_processors})
     with torch.no_grad():
         g = torch.Generator().manual_seed(3)
-        latents = torch.randn(1, 4, 8, 8, generator=g) * sigma  # trailing spacing: init_noise_sigma = sigma_max
-        ref_noise = torch.randn(2, 4, 4, 4, generator=g)  # the 32 px condition image -> 4x4 latents
-        ref = torch.cat([encode_condition(tiny.vae, torch.zeros_like(cond)), encode_condition(tiny.vae, cond)])
-        embeds = tiny.image_encoder(clip_pixels(cond, *processor_geometry(tiny.feature_extractor))).image_embeds
+        latents = (torch.randn(1, 4, 8, 8, generator=g) * sigma).double()  # trailing: init_noise_sigma = sigma_max
+        ref_noise = torch.randn(2, 4, 4, 4, generator=g).double()  # the 32 px condition image -> 4x4 latents
+        images = torch.cat([torch.zeros_like(cond), cond]).double()  # the null condition image is gray
+        ref = vae.encode(images).latent_dist.mean
+        clip_in = tiny.feature_extractor(images=pixels.numpy(), return_tensors="pt").pixel_values
+        embeds = tiny.image_encoder(clip_in).image_embeds.double()
         gc = tiny.global_condition
-        ehs = torch.cat([gc.empty_prompt[None], gc.empty_prompt[None] + embeds[:, None, :] * gc.ramp[None]])
-        v = ReferenceUNet(tiny.unet)(torch.cat([latents] * 2) * c_in, torch.full((2,), 999.0), ehs,
-                                     reference_latents=(ref + sigma * ref_noise) * c_in)
+        empty, ramp = gc.empty_prompt.double()[None], gc.ramp.double()[None]
+        ehs = torch.cat([empty, empty + embeds[:, None, :] * ramp])
+        t = torch.full((2,), 999.0, dtype=torch.float64)
+        mode["now"] = "write"
+        unet(((ref + sigma * ref_noise) * c_in), t, ehs)
+        mode["now"] = "read"
+        v = unet(torch.cat([latents] * 2) * c_in, t, ehs).sample
         v = v[:1] + 2.5 * (v[1:] - v[:1])
         x0 = v * (-sigma * c_in) + latents * c_in**2
-        expected = (decode_latents(tiny.vae, x0, s) + 1) / 2
-    # float32 through the tiny VAE decoder: the pipeline sums in another order than this hand step, and the
-    # CPU's kernels set how far that drifts (up to 1.5e-5 on an AMD EPYC); a wrong step is off by ~1e-1
-    torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-4)
+        z = (x0 / s.latent_scale + s.latent_shift) / vae.config.scaling_factor
+        expected = ((vae.decode(z).sample / s.image_scale).clamp(-1, 1) + 1) / 2
+    assert len(store) == len([n for n in unet.attn_processors if n.endswith("attn1.processor")]) > 0
+    # the pipeline runs in float32 (this step in float64); a wrong step is off by ~1e-1
+    torch.testing.assert_close(got, expected.float(), rtol=1e-4, atol=1e-4)
 
 
 class _PerSampleDraws(MultiviewTask):
