@@ -30,6 +30,7 @@ from tqdm.auto import tqdm
 from bagdata.io import atomic_path
 from bagtrain.training.checkpoints import EMA_FILE, ResumeRules, batch_seed, check_resume, checkpoint_dir, load_ema, \
     prune_checkpoints, read_train_state, resolve_resume, save_ema, write_run_record, write_train_state
+from bagtrain.training.finite import BadStepGuard, check_finite_weights, gradient_norm
 from bagtrain.training.grid import image_grid
 from bagtrain.training.settings import TrainSettings
 
@@ -113,6 +114,7 @@ def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_d
     data = batches(seed, consumed)
     bar = tqdm(total=s.max_steps, initial=step, desc="train", disable=not acc.is_main_process)
     running, t0, c0 = [], time.perf_counter(), time.process_time()
+    guard = BadStepGuard(s.max_bad_steps, s.lr)
     model.train()
     while step < s.max_steps:
         batch = next(data).to(acc.device)
@@ -122,13 +124,16 @@ def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_d
             with acc.autocast():
                 loss = task.loss(model, batch, gen)
             acc.backward(loss)
-            if acc.sync_gradients and s.max_grad_norm > 0:
-                acc.clip_grad_norm_(model.parameters(), s.max_grad_norm)
-            optimizer.step()
-            sched.step()
+            running.append(acc.gather(loss.detach().float().reshape(1)).mean().item())
+            good = not acc.sync_gradients or _good_step(acc, model, guard, step + 1, running, s.max_grad_norm)
+            if good:
+                optimizer.step()
+                sched.step()
             optimizer.zero_grad(set_to_none=True)
-        running.append(acc.gather(loss.detach().float().reshape(1)).mean().item())
         if not acc.sync_gradients:
+            continue
+        if not good:
+            running = []
             continue
         step += 1
         if ema is not None:
@@ -143,6 +148,7 @@ def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_d
         if step % s.log_every == 0 or step == s.max_steps:
             acc.log({"train/loss": step_loss, "train/lr": sched.get_last_lr()[0]}, step=step)
         if step % s.checkpoint_every == 0 or step == s.max_steps:
+            check_finite_weights(unwrapped.named_parameters(), step, "checkpoint")
             ckpts.append(_save_checkpoint(acc, out_dir, step, consumed, s.checkpoint_limit, ema, names, rules))
         if val_batch is not None and acc.is_main_process and (step % s.validate_every == 0 or step == s.max_steps):
             grids.append(_validate(task, acc, model, val_batch, out_dir, step, seed, ema))
@@ -153,11 +159,26 @@ def train(task, batches: Callable[[int, int], Iterator], s: TrainSettings, out_d
     if acc.is_main_process:
         if ema is not None:
             ema.copy_to(unwrapped.parameters())
+        check_finite_weights(unwrapped.named_parameters(), step, "final/")
         final_dir = out_dir / "final"
         task.save_final(unwrapped, final_dir)
         log.info("saved %s%s", final_dir, " (EMA weights)" if ema is not None else "")
     acc.end_training()
     return TrainResult(losses, tuple(walls), tuple(cpus), tuple(ckpts), tuple(grids), final_dir, start_step)
+
+
+def _good_step(acc: Accelerator, model, guard: BadStepGuard, step: int, running: list[float],
+               max_grad_norm: float) -> bool:
+    """Whether optimizer step ``step`` may go on: its loss and (without fp16's loss scaler, which skips
+    overflowing steps itself) its gradient norm finite, the same answer on every process; clips the
+    gradients to ``max_grad_norm`` (> 0)."""
+    if max_grad_norm > 0:
+        norm = acc.clip_grad_norm_(model.parameters(), max_grad_norm)
+    else:
+        norm = None
+    norm = gradient_norm(model.parameters()) if norm is None else float(norm)
+    norm = acc.gather(torch.tensor([norm], device=acc.device)).max().item()  # max: inf/nan win
+    return guard.check(step, sum(running) / len(running), None if acc.scaler is not None else norm)
 
 
 def _save_checkpoint(acc: Accelerator, out_dir: Path, step: int, consumed: int, limit: int | None, ema,

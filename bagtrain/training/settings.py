@@ -14,6 +14,8 @@ class TrainSettings:
     max_steps: optimizer steps. batch_size: samples per process per micro-batch.
     grad_accum: micro-batches per optimizer step. lr, weight_decay, adam_beta1/2, adam_eps,
     max_grad_norm: AdamW. use_8bit_adam: bitsandbytes' AdamW8bit (must be installed).
+    max_bad_steps: optimizer steps with a non-finite loss or gradient a run may skip (each with a
+    warning) before it stops (:mod:`bagtrain.training.finite`).
     lr_scheduler, warmup_steps: a diffusers ``get_scheduler`` name and its warm-up.
     mixed_precision: no | fp16 | bf16. gradient_checkpointing: on the trained model.
     ema, ema_decay: an exponential moving average of the trained weights (validation and ``final`` use it).
@@ -31,6 +33,7 @@ class TrainSettings:
     adam_beta2: float = 0.999
     adam_eps: float = 1e-8
     max_grad_norm: float = 1.0
+    max_bad_steps: int = 3
     use_8bit_adam: bool = False
     lr_scheduler: str = "constant_with_warmup"
     warmup_steps: int = 500
@@ -48,6 +51,8 @@ class TrainSettings:
         for name in ("max_steps", "batch_size", "grad_accum", "checkpoint_every", "validate_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"train.{name} must be >= 1, got {getattr(self, name)}")
+        if self.max_bad_steps < 0:
+            raise ValueError(f"train.max_bad_steps must be >= 0, got {self.max_bad_steps}")
         if self.warmup_steps < 0:
             raise ValueError(f"train.warmup_steps must be >= 0, got {self.warmup_steps}")
         if self.mixed_precision not in MIXED_PRECISION:

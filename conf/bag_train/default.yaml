@@ -9,6 +9,7 @@ adam_beta1: 0.9
 adam_beta2: 0.999
 adam_eps: 1.0e-8
 max_grad_norm: 1.0
+max_bad_steps: 3  # steps with a non-finite loss or gradient skipped (with a warning) before the run stops
 use_8bit_adam: false
 lr_scheduler: constant_with_warmup
 warmup_steps: 500
