@@ -99,6 +99,8 @@ def test_relax_rejects_bad_input():
 
 
 def make_resolver(**kw):
+    """A resolver with the taut pass and the inner-layer press off unless ``kw`` turns them on."""
+    kw = {"relax_iterations": 0, "inner_yield": 0.0, **kw}
     return PenetrationResolver(ProxyBuilder(target_edge=0.03, min_vertices=100), XPBDSolver(), **kw)
 
 

@@ -191,7 +191,8 @@ def test_sheet_over_a_nose_moves_forward_off_the_face():
     assert (winding_numbers(sv, hv, head.faces) < 0.5).all()  # every vertex outside
     assert (winding_numbers(dense(sv), hv, head.faces) > 0.5).any()  # the bump pokes through a face
     resolver = PenetrationResolver(ProxyBuilder(target_edge=0.03, min_vertices=100), XPBDSolver(),
-                                   project_fields=("outward", "gaussian", "smooth"), outward_radius=0.03)
+                                   project_fields=("outward", "gaussian", "smooth"), outward_radius=0.03,
+                                   relax_iterations=0)  # the outward field alone (no pulling taut after)
     out = resolver.resolve(body, [LayerInput("fringe", sv, sf)])
     x, rep = out.vertices[0], out.layers[0]
     assert rep.surface_before.intersecting_pairs > 0

@@ -239,15 +239,15 @@ class PenetrationResolver:
 
     def __init__(self, proxy: ProxyBuilder, solver: XPBDSolver, visual_margin: float = 0.0005,
                  pair_tolerance: float = 0.001, refine: bool = False, rounds: int = 2,
-                 project_radius: float = 0.02, untangle_rounds: int = 8, project_fields: tuple[str, ...] = ("gaussian",),
-                 project_couple: float = 0.0, drive_smooth: float = 0.0, drive_couple: float = 0.0,
-                 project_rounds: int = 8, samples_per_m2: float = 100_000.0, min_per_face: int = 4,
+                 project_radius: float = 0.02, untangle_rounds: int = 8,
+                 project_fields: tuple[str, ...] = ("gaussian", "smooth", "outward"), project_couple: float = 0.0, drive_smooth: float = 0.01, drive_couple: float = 0.008,
+                 project_rounds: int = 12, samples_per_m2: float = 40_000.0, min_per_face: int = 4,
                  report_samples_per_m2: float = 100_000.0, seed: int = 0, lift_max: float = 0.05,
                  lift_gain: float = 0.5, lift_stop: float = 0.9, lift_coherence: float = 0.3,
                  max_area_change: float = 0.02,
-                 outward_radius: float = 0.0, outward_cloth_radius: float = 0.06, outward_slope: float = 3.0,
-                 verify: bool = True, relax_iterations: int = 0, relax_from: float = 0.01, relax_push_every: int = 1,
-                 inner_yield: float = 0.0, inner_yield_share: float = 0.5) -> None:
+                 outward_radius: float = 0.03, outward_cloth_radius: float = 0.06, outward_slope: float = 3.0,
+                 verify: bool = True, relax_iterations: int = 80, relax_from: float = 0.01, relax_push_every: int = 4,
+                 inner_yield: float = 0.002, inner_yield_share: float = 0.7) -> None:
         if not 0 < lift_gain <= lift_stop <= 1:
             raise ValueError(f"need 0 < lift_gain <= lift_stop <= 1, got {lift_gain}, {lift_stop}")
         if not 0 <= lift_coherence <= 1:
