@@ -134,6 +134,19 @@ def test_xyz_equals_the_reference(rendered, reference):
     assert err.max() <= 1e-4
 
 
+def test_straight_uint8_equals_the_float_path():
+    """The 8-bit straight-alpha path of the lit views is bit for bit the float path it replaces."""
+    from bagdata.render.rasterize import straight_uint8, to_uint8, unpremultiply
+
+    rng = np.random.default_rng(0)
+    a = rng.choice([0, 1, 2, 128, 254, 255], size=(3, 40, 40)).astype(np.uint8)
+    c = (rng.random((3, 40, 40, 3)) * (a[..., None] + 1)).astype(np.uint8)  # premultiplied: colour <= alpha
+    pre = np.concatenate([c, a[..., None]], axis=-1)
+    naive = unpremultiply(pre.astype(np.float32) / 255.0)
+    naive[naive[..., 3] == 0, :3] = C.BACKGROUND_RGB
+    assert np.array_equal(straight_uint8(pre, to_uint8(np.asarray(C.BACKGROUND_RGB))), to_uint8(naive))
+
+
 def test_fixed_sample_covers_every_view():
     """The reference is meaningful: the body and every asset lie inside the rig's window."""
     assets, bv, _, _ = fixed_sample()

@@ -24,6 +24,15 @@ Every pyrender workaround of this stack lives in this module and nowhere else:
    ``platform`` argument sets it before importing pyrender and refuses a conflicting one.
 6. pyrender's EGL ``delete_context`` terminates the display every context of the process shares:
    :meth:`RigRenderer.close` destroys its own context only.
+7. pyrender draws one view per frame and reads colour and depth back after each: :func:`_tiled`
+   draws the views of one call into the tiles of one frame (viewport and scissor per view, the
+   rig's 2x2 order) and reads the frame back once, depth only where asked for.
+
+Speed (issue #26): the views of a call share one frame and one read back; the lit views are
+turned straight in 8 bits (:func:`~bagdata.render.rasterize.straight_uint8`, bit for bit what the
+float path gives) without a float copy of the frame; a sample's XYZ depends on its body only, so
+:meth:`RigRenderer.render_assets` renders the assets alone and a caller with several samples per
+body renders :meth:`RigRenderer.render_xyz` once for them (``bag-build``'s worker does).
 """
 
 from __future__ import annotations
@@ -38,7 +47,8 @@ from bagdata import conventions as C
 from bagdata.render.types import (ColorJitter, CondAugment, Lighting, RenderedSample, RenderMesh, RgbViews,
                                   lambert_shade, light_rotation)
 from bagdata.geometry import vertex_normals
-from bagdata.render.rasterize import resize_rgba, resolve_face_ids, to_uint8, unpremultiply, vertex_face_incidence
+from bagdata.render.rasterize import (resize_rgba, resolve_face_ids, straight_uint8, to_uint8, unpremultiply,
+                                      vertex_face_incidence)
 
 
 def orthographic_depth(pyrender_depth: np.ndarray, znear: float, zfar: float) -> np.ndarray:
@@ -116,6 +126,60 @@ def _float_target_renderer_class(pyrender):
     return _FloatTargetRenderer
 
 
+def _tiled(pyrender, base):
+    """``base`` (a pyrender ``Renderer``) drawing each view into a tile of one frame (workaround 7).
+
+    Set :attr:`tile` ``(x0, y0, size)`` (GL pixels, origin bottom left) before each ``render``: the
+    viewport and the scissor box (so the clear stays inside the tile) are set to it. Nothing is
+    read back per view; :meth:`read` reads a region of the frame once all its tiles are drawn.
+    """
+    from OpenGL import GL
+
+    class _Tiled(base):
+        tile = (0, 0, 1)
+
+        def _configure_forward_pass_viewport(self, flags):
+            super()._configure_forward_pass_viewport(flags)
+            x0, y0, size = self.tile
+            GL.glViewport(x0, y0, size, size)
+            GL.glScissor(x0, y0, size, size)
+            GL.glEnable(GL.GL_SCISSOR_TEST)
+
+        def _read_main_framebuffer(self, scene, flags):
+            return None
+
+        def read(self, width: int, height: int, depth: bool):
+            """The frame's bottom-left ``width x height`` region, top row first: colour (H, W, 4)
+            (uint8, or float32 for the float target) and, if ``depth``, pyrender's depth (H, W) float32."""
+            GL.glDisable(GL.GL_SCISSOR_TEST)
+            floating = self._main_fb_ms == self._main_fb  # the float target has no multisample buffer
+            if not floating:  # resolve the multisample frame
+                GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._main_fb_ms)
+                GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self._main_fb)
+                bits = GL.GL_COLOR_BUFFER_BIT
+                GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, bits, GL.GL_LINEAR)
+                if depth:
+                    GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, GL.GL_DEPTH_BUFFER_BIT,
+                                         GL.GL_NEAREST)
+            GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._main_fb)
+            kind, dtype = (GL.GL_FLOAT, np.float32) if floating else (GL.GL_UNSIGNED_BYTE, np.uint8)
+            color = np.frombuffer(GL.glReadPixels(0, 0, width, height, GL.GL_RGBA, kind), dtype=dtype)
+            color = color.reshape(height, width, 4)[::-1]
+            if not depth:
+                return color, None
+            d = np.frombuffer(GL.glReadPixels(0, 0, width, height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT),
+                              dtype=np.float32).reshape(height, width)[::-1]
+            # pyrender's conversion (perspective formula, 0 where nothing was drawn): see workaround 2
+            n, f = C.RIG_ZNEAR, C.RIG_ZFAR
+            out = np.zeros_like(d)
+            hit = d != 1.0
+            out[hit] = (2.0 * n * f) / (f + n - (2.0 * d[hit] - 1.0) * (f - n))
+            return color, out
+
+    _Tiled.__name__ = f"_Tiled{base.__name__}"
+    return _Tiled
+
+
 class _NoopRenderer:
     def delete(self) -> None:
         pass
@@ -156,10 +220,12 @@ class RigRenderer:
         self.color_jitter = color_jitter or ColorJitter(0.0, 0.0, 0.0)
         self.roughness = float(roughness)
         self._pr = _import_pyrender(platform)
-        size = max(self.resolution, self.cond_resolution)
-        self._offscreen = self._pr.OffscreenRenderer(size, size)
-        self._float = _float_target_renderer_class(self._pr)(size, size)
+        frame = 2 * max(self.resolution, self.cond_resolution)  # four views in one frame (workaround 7)
+        self._offscreen = self._pr.OffscreenRenderer(frame, frame)  # the GL context
+        self._lit = _tiled(self._pr, self._pr.Renderer)(frame, frame)
+        self._float = _tiled(self._pr, _float_target_renderer_class(self._pr))(frame, frame)
         self._incidence: tuple = (None, None)
+        self._background = to_uint8(np.asarray(C.BACKGROUND_RGB))
 
     # -- public -----------------------------------------------------------------------------
     def render_sample(self, assets: Sequence[RenderMesh], body_vertices: np.ndarray, body_faces: np.ndarray,
@@ -168,16 +234,31 @@ class RigRenderer:
 
         assets: the retargeted asset(s) (world frame); body_*: the posed body (skin faces) and its
         per-vertex canonical XYZ on [0, 1]; rng: the sample's generator (colours, augmentation).
+        The same as :meth:`render_assets` with the XYZ tile of :meth:`render_xyz`.
         """
+        return self.render_assets(assets, C.tile(self.render_xyz(body_vertices, body_faces, body_attributes)), rng)
+
+    def render_assets(self, assets: Sequence[RenderMesh], xyz: np.ndarray, rng: np.random.Generator) -> RenderedSample:
+        """A sample whose body XYZ tile is already rendered (it depends on the body only: samples of
+        one body share it): jittered asset colours, the RGB tile and ``cond``.
+
+        assets: the retargeted asset(s) (world frame); xyz: (2R, 2R, 4) float32, ``C.tile`` of
+        :meth:`render_xyz`; rng: the sample's generator (colours, augmentation).
+        """
+        xyz = np.asarray(xyz)
+        if xyz.shape != (2 * self.resolution, 2 * self.resolution, 4):
+            raise ValueError(f"xyz must be the (2R, 2R, 4) tile of render_xyz for R={self.resolution}, got {xyz.shape}")
         colors = tuple(self.color_jitter(m.color, rng) if not m.textured else tuple(m.color) for m in assets)
         meshes = [RenderMesh(m.vertices, m.faces, c, m.vertex_colors, m.uvs, m.texture) for m, c in zip(assets, colors)]
-        rgb = self.render_rgb(meshes).rgba
-        xyz = self.render_xyz(body_vertices, body_faces, body_attributes)
+        if not meshes:
+            raise ValueError("render_assets needs at least one mesh")
+        color, _ = self._lit_views(meshes, self.lighting, self.resolution, (0, 1, 2, 3), depth=False)
+        rgb = straight_uint8(color, self._background)  # bit for bit to_uint8 of render_rgb's views
         if self.cond_augment.probability == 0 and self.cond_resolution == self.resolution:
             cond = rgb[0]  # the front view as is
         else:
-            cond = self.render_cond(meshes, rng)
-        return RenderedSample(rgb=to_uint8(C.tile(rgb)), xyz=C.tile(xyz), cond=to_uint8(cond), colors=colors)
+            cond = to_uint8(self.render_cond(meshes, rng))
+        return RenderedSample(rgb=C.tile(rgb), xyz=xyz, cond=cond, colors=colors)
 
     def render_rgb(self, meshes: Sequence[RenderMesh], lighting: Lighting | None = None,
                    resolution: int | None = None, views: Sequence[int] = (0, 1, 2, 3)) -> RgbViews:
@@ -185,25 +266,26 @@ class RigRenderer:
         if not meshes:
             raise ValueError("render_rgb needs at least one mesh")
         res = int(resolution or self.resolution)
+        color, d = self._lit_views(meshes, lighting or self.lighting, res, views, depth=True)
+        straight = unpremultiply(color.astype(np.float32) / 255.0)
+        straight[straight[..., 3] == 0, :3] = C.BACKGROUND_RGB  # readers that drop alpha see white
+        return RgbViews(rgba=straight, depth=np.stack([orthographic_depth(x, C.RIG_ZNEAR, C.RIG_ZFAR) for x in d]))
+
+    def _lit_views(self, meshes: Sequence[RenderMesh], lighting: Lighting, res: int, views: Sequence[int],
+                   depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """The lit views as the multisample target resolves them: (n, res, res, 4) uint8 premultiplied
+        RGBA and, if ``depth``, pyrender's depth (n, res, res) float32 (else None)."""
         if self.shading == "lambert":
-            return self._render_rgb_lambert(meshes, lighting or self.lighting, res, views)
-        scene = self._pr.Scene(bg_color=np.zeros(4), ambient_light=np.full(3, float((lighting or self.lighting).ambient)))
+            return self._lit_views_lambert(meshes, lighting, res, views, depth)
+        scene = self._pr.Scene(bg_color=np.zeros(4), ambient_light=np.full(3, float(lighting.ambient)))
         for m in meshes:
             scene.add(self._lit_mesh(m))
-        cam, lights = self._add_rig(scene, lighting or self.lighting)
+        cam, lights = self._add_rig(scene, lighting)
         flags = self._pr.RenderFlags.RGBA
-        rgba, depth = [], []
-        for v in views:
-            self._place(scene, cam, lights, v)
-            color, d = self._render(self._offscreen, scene, flags, res)
-            straight = unpremultiply(color.astype(np.float32) / 255.0)
-            straight[straight[..., 3] == 0, :3] = C.BACKGROUND_RGB  # readers that drop alpha see white
-            rgba.append(straight)
-            depth.append(orthographic_depth(d, C.RIG_ZNEAR, C.RIG_ZFAR))  # workaround 2
-        return RgbViews(rgba=np.stack(rgba), depth=np.stack(depth))
+        return self._draw(self._lit, [(scene, cam, lights)] * len(views), views, flags, res, depth)
 
-    def _render_rgb_lambert(self, meshes: Sequence[RenderMesh], lighting: Lighting, res: int,
-                            views: Sequence[int]) -> RgbViews:
+    def _lit_views_lambert(self, meshes: Sequence[RenderMesh], lighting: Lighting, res: int, views: Sequence[int],
+                           depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """``shading="lambert"``: lighting per vertex on the CPU (:func:`lambert_shade`), drawn with
         pyrender's unlit flat shader (4x MSAA); several times cheaper than its PBR shader on llvmpipe."""
         geo = []
@@ -214,7 +296,7 @@ class RigRenderer:
                 albedo = albedo * np.asarray(m.vertex_colors, dtype=np.float64)
             geo.append((v.astype(np.float32), f.astype(np.uint32), vertex_normals(v, f), albedo, m))
         flags = self._pr.RenderFlags.RGBA | self._pr.RenderFlags.FLAT
-        rgba, depth = [], []
+        scenes = []
         for view in views:
             scene = self._pr.Scene(bg_color=np.zeros(4), ambient_light=np.zeros(3))
             for v, f, n, albedo, m in geo:
@@ -227,13 +309,8 @@ class RigRenderer:
                         baseColorFactor=np.ones(4, dtype=np.float32), baseColorTexture=self._texture(m),
                         doubleSided=True, alphaMode="OPAQUE"))]))
             cam, _ = self._add_rig(scene, None)
-            self._place(scene, cam, [], view)
-            color, d = self._render(self._offscreen, scene, flags, res)
-            straight = unpremultiply(color.astype(np.float32) / 255.0)
-            straight[straight[..., 3] == 0, :3] = C.BACKGROUND_RGB
-            rgba.append(straight)
-            depth.append(orthographic_depth(d, C.RIG_ZNEAR, C.RIG_ZFAR))
-        return RgbViews(rgba=np.stack(rgba), depth=np.stack(depth))
+            scenes.append((scene, cam, []))
+        return self._draw(self._lit, scenes, views, flags, res, depth)
 
     def render_xyz(self, vertices: np.ndarray, faces: np.ndarray, attributes: np.ndarray,
                    views: Sequence[int] = (0, 1, 2, 3)) -> np.ndarray:
@@ -288,14 +365,10 @@ class RigRenderer:
         scene.add(self._pr.Mesh([prim]))
         cam, lights = self._add_rig(scene, None)
         flags = self._pr.RenderFlags.FLAT | self._pr.RenderFlags.RGBA
-        out = []
-        for v in views:
-            self._place(scene, cam, lights, v)
-            color, _ = self._render(self._float, scene, flags, self.resolution)
-            ids = np.rint(color[..., 0] * _ID_BASE).astype(np.int64) + _ID_BASE * np.rint(
-                color[..., 1] * _ID_BASE).astype(np.int64)
-            out.append(np.where(color[..., 3] > 0.5, ids, -1))
-        return np.stack(out)
+        color, _ = self._draw(self._float, [(scene, cam, lights)] * len(views), views, flags, self.resolution, False)
+        ids = np.rint(color[..., 0] * _ID_BASE).astype(np.int64) + _ID_BASE * np.rint(
+            color[..., 1] * _ID_BASE).astype(np.int64)
+        return np.where(color[..., 3] > 0.5, ids, -1)
 
     def render_cond(self, meshes: Sequence[RenderMesh], rng: np.random.Generator) -> np.ndarray:
         """The ``cond`` image: the front view, augmented per :attr:`cond_augment`. (Rc, Rc, 4) float32 on [0, 1]."""
@@ -318,6 +391,7 @@ class RigRenderer:
         platform = off._platform
         platform.make_current()
         self._float.delete()
+        self._lit.delete()
         off._renderer.delete()
         if hasattr(platform, "_egl_display"):
             # pyrender's delete_context() calls eglTerminate on the display, which every EGL
@@ -387,11 +461,27 @@ class RigRenderer:
             lp[:3, :3] = pose[:3, :3] @ rot
             scene.set_pose(node, lp)
 
-    def _render(self, renderer, scene, flags, res: int):
-        off = self._offscreen
-        off._platform.make_current()
-        renderer.viewport_width = renderer.viewport_height = res
+    def _draw(self, renderer, scenes, views: Sequence[int], flags, res: int, depth: bool):
+        """Draw view ``views[k]`` of ``scenes[k]`` (``(scene, camera node, lights)``) into tile ``k``
+        of one frame (the rig's 2x2 order; one view: the frame's corner) and read the frame back once.
+
+        Returns colour (n, res, res, 4) (uint8 or float32, the renderer's target) and depth
+        (n, res, res) float32 (pyrender's, see :func:`orthographic_depth`) or None.
+        """
+        n = len(views)
+        if not 1 <= n <= 4:
+            raise ValueError(f"1 to 4 views per call, got {n}")
+        side = res if n == 1 else 2 * res
+        platform = self._offscreen._platform
+        platform.make_current()
         try:
-            return renderer.render(scene, flags | self._pr.RenderFlags.OFFSCREEN)
+            for k, ((scene, cam, lights), v) in enumerate(zip(scenes, views)):
+                row, col = divmod(k, 2)
+                renderer.tile = (col * res, side - (row + 1) * res, res)
+                self._place(scene, cam, lights, v)
+                renderer.render(scene, flags | self._pr.RenderFlags.OFFSCREEN)
+            color, d = renderer.read(side, side, depth)
         finally:
-            off._platform.make_uncurrent()
+            platform.make_uncurrent()
+        tiles = [(slice(k // 2 * res, (k // 2 + 1) * res), slice(k % 2 * res, (k % 2 + 1) * res)) for k in range(n)]
+        return (np.stack([color[t] for t in tiles]), None if d is None else np.stack([d[t] for t in tiles]))
