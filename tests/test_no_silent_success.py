@@ -66,3 +66,32 @@ def test_a_few_bad_steps_are_skipped_and_the_run_goes_on(monkeypatch):
     assert guard.check(3, 0.5, None)  # fp16: the gradient is the loss scaler's business
     with pytest.raises(NonFiniteTraining, match=r"at step 3: loss inf, .*train.max_bad_steps=2"):
         guard.check(3, float("inf"), 1.0)
+
+
+@pytest.mark.parametrize("command, override, key, nearest", [
+    ("train_mv", "data.resolution=33", "data.resolution=33", "use 32 or 40"),
+    ("train_cn", "data.cond_resolution=20", "data.cond_resolution=20", "use 16 or 24"),
+])
+def test_a_resolution_the_vae_cannot_map_is_refused(tmp_path, monkeypatch, capsys, train_shards, command, override,
+                                                    key, nearest):
+    from bagtrain.cli import train_cn, train_mv
+
+    main = {"train_mv": train_mv.main, "train_cn": train_cn.main}[command]
+    code, lines = run_main(monkeypatch, capsys, main, *_tiny_training(tmp_path / "run", train_shards, override,
+                                                                      "train.max_steps=1"))
+    assert code == 1
+    assert lines[-1].startswith(f"error: {key}: not a multiple of 8, the VAE's downsampling") and nearest in lines[-1]
+    assert not (tmp_path / "run" / "final").exists()
+
+
+def test_the_valid_sizes_come_from_the_vae_config():
+    from diffusers import AutoencoderKL
+
+    from bagtrain.models.vae_latents import check_image_size, vae_downsampling
+
+    vae = AutoencoderKL(block_out_channels=[8, 8, 8], down_block_types=["DownEncoderBlock2D"] * 3,
+                        up_block_types=["UpDecoderBlock2D"] * 3, norm_num_groups=8, latent_channels=4)
+    assert vae_downsampling(vae) == 4 and vae.encode(torch.zeros(1, 3, 36, 36)).latent_dist.mean.shape[-1] == 9
+    assert check_image_size("data.resolution", 36, vae) == 36
+    with pytest.raises(ValueError, match=r"data.resolution=2: not a multiple of 4, .*use 4$"):
+        check_image_size("data.resolution", 2, vae)

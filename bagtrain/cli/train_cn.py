@@ -40,6 +40,7 @@ def build_task(cfg: DictConfig, components=None) -> ControlNetTask:
         raise ValueError("data.require_xyz=false: the ControlNet is conditioned on the XYZ tiles, so it trains on "
                          "wearable shards only (object shards have none)")
     components = components if components is not None else load_multiview(cfg, scalings)
+    train_mv.check_resolutions(data, components.vae)
     return ControlNetTask(components, scalings, instantiate(cfg.validation), 2 * data.resolution,
                           data.cond_resolution, instantiate(cfg.controlnet))
 

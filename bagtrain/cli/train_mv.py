@@ -8,6 +8,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from bagdata.cli.app import hydra_app
+from bagtrain.models.vae_latents import check_image_size
 from bagtrain.tasks.multiview import MultiviewTask
 from bagtrain.training.checkpoints import ResumeRules
 from bagtrain.training.loop import TrainResult, train
@@ -22,8 +23,18 @@ def build_task(cfg: DictConfig, components=None) -> MultiviewTask:
     if data.resolution is None or data.cond_resolution is None:
         raise ValueError("data.resolution and data.cond_resolution must be set (pixels per view / condition image)")
     components = components if components is not None else instantiate(cfg.model).load(scalings)
+    check_resolutions(data, components.vae)
     return MultiviewTask(components, scalings, instantiate(cfg.validation), 2 * data.resolution, data.cond_resolution,
                          train_ramp=bool(cfg.train.get("train_ramp", False)))
+
+
+def check_resolutions(data, vae) -> None:
+    """``data.resolution`` and ``data.cond_resolution`` (set) both multiples of the VAE's downsampling, so
+    the saved ``frame_size`` / ``cond_size`` are the sizes the model makes (ValueError naming the key)."""
+    if data.resolution is None or data.cond_resolution is None:
+        raise ValueError("data.resolution and data.cond_resolution must be set (pixels per view / condition image)")
+    check_image_size("data.resolution", data.resolution, vae)
+    check_image_size("data.cond_resolution", data.cond_resolution, vae)
 
 
 def run(cfg: DictConfig, task=None) -> TrainResult:

@@ -45,3 +45,22 @@ def rescale_latent_space(vae, factor: float) -> None:
     conv.bias[c:] += 2.0 * math.log(factor)
     vae.post_quant_conv.weight /= factor
     vae.register_to_config(scaling_factor=float(vae.config.scaling_factor) / factor)
+
+
+def vae_downsampling(vae) -> int:
+    """Pixels per latent of an ``AutoencoderKL``: 2 per down block after the first (8 for Stable Diffusion's)."""
+    return 2 ** (len(vae.config.block_out_channels) - 1)
+
+
+def check_image_size(key: str, value: int, vae) -> int:
+    """``value`` (pixels per view or condition image, from config ``key``) if the VAE maps it exactly to
+    latents (a multiple of :func:`vae_downsampling`); else a ValueError naming the key and the nearest
+    valid values (a size between multiples would be cropped by the encoder and the decoder alike)."""
+    factor = vae_downsampling(vae)
+    if value % factor == 0:
+        return value
+    low = value // factor * factor
+    nearest = f"{low} or {low + factor}" if low > 0 else f"{factor}"
+    raise ValueError(f"{key}={value}: not a multiple of {factor}, the VAE's downsampling (its "
+                     f"{len(vae.config.block_out_channels)} blocks), so the model would not make {value} px images; "
+                     f"use {nearest}")
