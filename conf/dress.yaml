@@ -27,6 +27,7 @@ out_dir: out/dress
 shards: null                    # batch mode: test shards (a directory, glob, brace pattern or list) -> out_dir/predictions/<key>.ply
 split: test                     # the split of a shard directory
 max_samples: null               # batch mode: the first N samples only
+overwrite: false                # batch mode: redo every sample (else a rerun skips verified ones, refuses a new config)
 write_all: false                # batch mode: also every sample's full outputs in out_dir/<key>/
 window_tolerance: 0.05          # metres the image's mask may lie off the body's front silhouette
 samples_per_m2: 20000           # surface samples for the inside-the-body figures

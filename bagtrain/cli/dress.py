@@ -9,7 +9,9 @@
 One run writes ``asset.glb``, ``dressed.glb``, ``views.png``, ``preview.png``, ``report.json``
 (and ``reposed.glb`` with its turntable ``reposed.png`` with ``repose.*``) into ``out_dir``. Batch mode writes
 ``out_dir/predictions/<key>.ply`` for ``bag-eval`` and ``out_dir/batch.json`` (per-sample figures,
-failures listed).
+failures listed; counts of samples done, skipped and failed). A rerun into the same ``out_dir`` skips the
+samples whose prediction verifies (:mod:`bagtrain.batch_ledger`: key, config digest, file complete) and refuses
+another config unless ``overwrite=true``.
 """
 
 from __future__ import annotations
@@ -28,12 +30,16 @@ from tqdm import tqdm
 
 from bagdata.body.base import BodyParams
 from bagdata.cli.app import hydra_app
+from bagdata.io import atomic_path
 from bagdata.shards import resolve_shard_urls
+from bagtrain.batch_ledger import batch_content, open_batch
 from bagtrain.dress.outputs import BODY_COLOR, turntable, views_sheet, write_report, write_rigged_scene, write_scene
 from bagtrain.dress.pipeline import Dresser, DressResult, LayerRequest
 from bagtrain.dress.views import OracleViews, PredictionViews, iter_oracle_samples, oracle_sample
 
 log = logging.getLogger(__name__)
+#: Top-level ``dress`` keys that do not shape batch mode's predictions (where and how much runs, what is reported).
+BATCH_RUN_KEYS = ("out_dir", "verbose", "overwrite", "max_samples", "write_all")
 
 
 def build_dresser(cfg: DictConfig, body_model=None) -> Dresser:
@@ -187,11 +193,19 @@ def dress_batch(cfg: DictConfig) -> dict:
     body_model = instantiate(cfg.body.model)
     dresser = build_dresser(cfg, body_model)
     dresser.rigger = None  # evaluation scores the solved asset; rigging is not needed
-    rows, failures = [], []
+    ledger = open_batch(out_dir, batch_content(OmegaConf.to_container(cfg, resolve=True), BATCH_RUN_KEYS),
+                        bool(cfg.overwrite), "bag-dress")
+    rows, failures, skipped = [], [], 0
     limit = None if cfg.max_samples is None else int(cfg.max_samples)
     samples = list(itertools.islice(iter_oracle_samples(urls), limit))  # stops reading at max_samples
     for url, files in tqdm(samples, desc="bag-dress", unit="sample"):
         key = files.get("__key__", "?")
+        pred = preds / f"{key}.ply"
+        required = (pred, out_dir / key / "report.json") if cfg.write_all else (pred,)
+        if ledger.is_done(key, required):
+            skipped += 1
+            rows.append(dict(ledger.row(key) or {"key": key}, skipped=True))
+            continue
         t = time.perf_counter()
         try:
             sample = oracle_sample(files, url)
@@ -202,7 +216,8 @@ def dress_batch(cfg: DictConfig) -> dict:
             mesh = trimesh.Trimesh(result.vertices[0], la.surface.faces, process=False,
                                    vertex_colors=None if la.surface.colors is None else
                                    np.round(np.clip(la.surface.colors, 0, 1) * 255).astype(np.uint8))
-            mesh.export(preds / f"{key}.ply")
+            with atomic_path(pred) as tmp:
+                mesh.export(tmp, file_type="ply")
             if cfg.write_all:
                 write_outputs(result, out_dir / key, cfg, {"shard": url, "key": key})
             rep = result.penetration.layers[0]
@@ -211,13 +226,17 @@ def dress_batch(cfg: DictConfig) -> dict:
                          "stage_seconds": result.seconds, "view_iou": list(la.view_iou),
                          "surface_before": result.surface_before[0], "surface_after": result.surface_after[0],
                          "inside_before": rep.inside_before, "inside_after": rep.inside_after})
+            written = [pred] + (sorted(p for p in (out_dir / key).iterdir() if p.is_file()) if cfg.write_all else [])
+            ledger.record(key, written, rows[-1])
         except Exception as err:  # noqa: BLE001 - a failing sample is logged, skipped and listed
             log.warning("sample %s failed: %s: %s", key, type(err).__name__, err)
             failures.append({"key": key, "shard": url, "reason": f"{type(err).__name__}: {err}"})
-    summary = {"shards": urls, "num_samples": len(samples), "done": len(rows), "failures": failures,
-               "samples": rows,
-               "median_seconds": float(np.median([r["seconds"] for r in rows])) if rows else None}
-    log.info("dressed %d of %d samples (%d failed) -> %s", len(rows), len(samples), len(failures), preds)
+    timed = [r["seconds"] for r in rows if "seconds" in r]
+    summary = {"shards": urls, "num_samples": len(samples), "done": len(rows) - skipped, "skipped": skipped,
+               "failed": len(failures), "failures": failures, "samples": rows,
+               "median_seconds": float(np.median(timed)) if timed else None}
+    log.info("dressed %d of %d samples, %d skipped (verified before), %d failed -> %s", len(rows) - skipped,
+             len(samples), skipped, len(failures), preds)
     return write_report(out_dir / "batch.json", summary)
 
 
