@@ -7,7 +7,7 @@ defaults:
   - body: anny
   - fit                         # recon: visual_hull | hunyuan3d_mv | external, and the Sim(3) fitter
   - views: model                # model | oracle | files
-  - matting: background         # background | external
+  - matting: background         # background | external | grounded_sam
   - penetration@penetration     # conf/penetration.yaml: its resolver (penetration.resolver.*) is used
   - _self_
 penetration:                    # ... not its benchmark settings
@@ -16,6 +16,7 @@ penetration:                    # ... not its benchmark settings
   body: null
 image: null                     # the wearable's image (RGBA, RGB + mask, or RGB on a plain background); a list: layers inner to outer
 mask: null                      # a mask for an RGB image (a list with a list of images)
+tryon: null                     # route (c): bag-assemble's tryon.json; image= is then the try-on result (its body is used)
 body:
   params: null                  # a BodyParams JSON (or a shard's meta.json); body=smplx: an SMPL-X parameters file (betas)
   seed: null                    # or sample the body with this seed
@@ -56,6 +57,12 @@ rigging:
   clip_to_lambda: 1.0           # the GLB's animation: the input arm pose -> this one (null: no clip)
   clip_seconds: 1.0
   clip_keys: 11
+texture:                        # a base-colour texture baked from the four views into a UV atlas (null: vertex colours only)
+  _target_: bagtrain.dress.texture_bake.TextureBaker
+  resolution: 1024              # texels per side
+  padding: 4                    # texels between charts, and padded round each
+  depth_tolerance: 0.02         # metres behind the first hit of a view's pixel that still count as seen
+  min_alpha: 0.5                # matte coverage a view's pixel needs
 preview:
   resolution: 256               # pixels per turntable frame
   azimuths: 8

@@ -87,7 +87,7 @@ def _shown(path, name: str) -> trimesh.Trimesh:
     glb = read_glb(path)
     v, f = skinned_positions(glb, name)
     prim = glb.gltf["meshes"][glb.gltf["nodes"][glb.node_index(name)]["mesh"]]["primitives"][0]
-    colors = prim["attributes"].get("COLOR_0")
+    colors = prim["attributes"].get("COLOR_0", prim["attributes"].get("_COLOR_0"))  # _COLOR_0 beside a texture
     vc = None if colors is None else np.round(glb.accessor(colors) * 255).astype(np.uint8)
     return trimesh.Trimesh(v, f, vertex_colors=vc, process=False)
 
@@ -97,6 +97,10 @@ def test_dressed_scene_has_body_and_asset_and_no_surface_inside_the_body(oracle_
     scene = trimesh.load(out / "dressed.glb")
     assert isinstance(scene, trimesh.Scene) and set(scene.geometry) == {"body", "asset"}
     body, asset = _shown(out / "dressed.glb", "body"), _shown(out / "dressed.glb", "asset")
+    glb = read_glb(out / "dressed.glb")  # the asset carries UVs and a baked base-colour texture
+    prim = glb.gltf["meshes"][glb.gltf["nodes"][glb.node_index("asset")]["mesh"]]["primitives"][0]
+    assert "TEXCOORD_0" in prim["attributes"] and "baseColorTexture" in \
+        glb.gltf["materials"][prim["material"]]["pbrMetallicRoughness"]
     sample = {f["__key__"]: f for f in S.read_shard(test_shard)}["tee"]
     gt_body = trimesh.load(trimesh.util.wrap_as_stream(sample["body.ply"]), file_type="ply", process=False)
     used = np.unique(gt_body.faces)
@@ -128,9 +132,9 @@ def test_reposed_asset_follows_the_body(oracle_run):
     # dressed.glb's clip ends in the A-pose: a glTF viewer shows there what the toolkit's re-pose made
     glb = read_glb(out / "dressed.glb")
     end = float(glb.accessor(glb.gltf["animations"][0]["samplers"][0]["input"]).max())
-    for name, want in (("asset", asset.vertices), ("body", body.vertices[used])):
-        got, _ = skinned_positions(glb, name, animation=0, time=end)
-        assert np.linalg.norm(got - want, axis=1).max() < 1e-3, name
+    for name, want in (("asset", asset), ("body", body)):
+        got, faces = skinned_positions(glb, name, animation=0, time=end)  # the atlas splits seams: same faces
+        assert np.linalg.norm(got[faces] - want.vertices[want.faces], axis=-1).max() < 1e-3, name
 
 
 def test_batch_mode_writes_predictions_and_lists_a_failing_sample(test_shard, tmp_path):

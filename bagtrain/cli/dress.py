@@ -103,10 +103,14 @@ def write_outputs(result: DressResult, out_dir: Path, cfg: DictConfig, inputs: d
     body_v = prep.body_out.vertices[0].detach().cpu().numpy().astype(np.float64)
     body_f = prep.body_out.skin_faces.detach().cpu().numpy()
     layers = [(la.name, v, la.surface.faces, la.surface.colors) for la, v in zip(result.layers, result.vertices)]
+    textures = [None] * len(layers)
+    if result.rig is not None and cfg.get("texture") is not None:  # baked from each layer's views
+        baker = instantiate(cfg.texture)
+        textures = [baker(v, f, la.mattes.rgba, c) for la, (_, v, f, c) in zip(result.layers, layers)]
     if result.rig is not None:  # skinned to the body's skeleton, in the input pose, with the clip
         colors = [c for _, _, _, c in layers]
-        write_rigged_scene(out_dir / "asset.glb", result.rig, colors)
-        write_rigged_scene(out_dir / "dressed.glb", result.rig, colors, body_f)
+        write_rigged_scene(out_dir / "asset.glb", result.rig, colors, textures=textures)
+        write_rigged_scene(out_dir / "dressed.glb", result.rig, colors, body_f, textures=textures)
     else:
         write_scene(out_dir / "asset.glb", layers)
         write_scene(out_dir / "dressed.glb", layers, (body_v, body_f))
@@ -144,12 +148,17 @@ def write_outputs(result: DressResult, out_dir: Path, cfg: DictConfig, inputs: d
                                                 "translation": la.fit.translation.tolist(), "loss": la.fit.loss,
                                                 "yaw_init_deg": la.fit.yaw_init_deg, "seconds": la.fit.seconds},
             "view_iou": dict(zip(("front", "left", "back", "right"), la.view_iou)),
+            "texture": None if tex is None else {
+                "resolution": int(tex.image.shape[0]), "seen_fraction": tex.seen_fraction,
+                "view_share": dict(zip(("front", "left", "back", "right"), tex.view_share)),
+                "atlas_vertices": len(tex.atlas.vertex_map), "seconds": tex.seconds},
             "surface": {"faces": len(la.surface.faces), "dropped_inside": la.surface.dropped_inside,
                         "dropped_caps": la.surface.dropped_caps, "dropped_islands": la.surface.dropped_islands},
             "penetration": {"vertices": {"inside_before": rep.inside_before, "inside_after": rep.inside_after,
                                          "max_depth_before": rep.max_depth_before, "max_depth_after": rep.max_depth_after},
                             "surface": {"before": b, "after": a}, "report": _scalars(asdict(rep))},
-        } for la, rep, b, a in zip(result.layers, pen.layers, result.surface_before, result.surface_after)],
+        } for la, rep, b, a, tex in zip(result.layers, pen.layers, result.surface_before, result.surface_after,
+                                         textures)],
         "layer_pairs": [_scalars(asdict(p)) for p in pen.pairs],
         "rig": None if result.rig is None else {
             "joints": len(result.rig.skeleton.names), "max_influences": max(int((w > 0).sum(1).max())
@@ -167,12 +176,19 @@ def dress_once(cfg: DictConfig) -> dict:
     dresser = build_dresser(cfg, body_model)
     views = instantiate(cfg.views)
     views.check()  # the views source first: a missing model folder or shard is named before anything else
-    layers = layer_requests(cfg, views)
-    prepared = dresser.prepare(layers, cfg.body.params, cfg.body.seed)
+    body_params = cfg.body.params
+    if cfg.tryon is not None:  # route (c): a try-on result on the body of bag-assemble's tryon.json
+        from bagtrain.dress.tryon import tryon_layers
+
+        layers, body_params = tryon_layers(cfg, views, dresser.matting)
+    else:
+        layers = layer_requests(cfg, views)
+    prepared = dresser.prepare(layers, body_params, cfg.body.seed)
     result = dresser(layers, repose=repose_target(cfg, prepared.body), prepared=prepared)
     inputs = {"image": _as_list(cfg.image) or None, "mask": _as_list(cfg.mask) or None,
-              "body": {"params": cfg.body.params, "seed": cfg.body.seed, "model": body_model.name},
-              "views": OmegaConf.to_container(cfg.views), "recon": cfg.recon._target_}
+              "body": {"params": body_params, "seed": cfg.body.seed, "model": body_model.name},
+              "views": OmegaConf.to_container(cfg.views), "recon": cfg.recon._target_, "tryon": cfg.tryon,
+              "segmentation": dresser.matting.report() if hasattr(dresser.matting, "report") else None}
     report = write_outputs(result, Path(cfg.out_dir), cfg, inputs)
     log.info("wrote %s in %.1f s", cfg.out_dir, report["seconds_total"])
     return report

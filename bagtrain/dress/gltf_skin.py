@@ -183,7 +183,8 @@ def top_influences(weights: np.ndarray, count: int = 4) -> tuple[np.ndarray, np.
 class SkinnedMesh:
     """One skinned mesh: rest vertices ``(V, 3)`` metres, faces ``(F, 3)``, weights ``(V, J)`` (at
     most 4 non-zero), vertex colours ``(V, 3)`` in 0..1 or None, a base colour ``(3,)``, and
-    optionally UVs ``(V, 2)`` with a PNG base-colour texture."""
+    optionally UVs ``(V, 2)`` with a PNG base-colour texture (the vertex colours then go to the
+    application attribute ``_COLOR_0``: glTF's COLOR_0 would multiply the texture)."""
 
     name: str
     rest_vertices: np.ndarray
@@ -227,7 +228,7 @@ def rigged_glb(skeleton: Skeleton, meshes: list[SkinnedMesh], pose: np.ndarray,
         tex = b.texture(m.texture_png, f"{m.name}_base_color") if m.texture_png is not None else None
         mat = b.material(m.name, (*m.base_color, 1.0), texture=tex)
         mesh = b.mesh(m.name, m.rest_vertices, m.faces, material=mat, normals=n, colors=m.colors, uv=m.uv,
-                      joints=ji, weights=jw)
+                      joints=ji, weights=jw, color_attribute="COLOR_0" if tex is None else "_COLOR_0")
         b.node(m.name, mesh=mesh, skin=skin, root=True)
     if clip is not None:
         times, transforms = clip

@@ -103,10 +103,13 @@ class GlbBuilder:
 
     def mesh(self, name: str, positions: np.ndarray, faces: np.ndarray, material: int | None = None,
              normals: np.ndarray | None = None, colors: np.ndarray | None = None, uv: np.ndarray | None = None,
-             joints: np.ndarray | None = None, weights: np.ndarray | None = None) -> int:
+             joints: np.ndarray | None = None, weights: np.ndarray | None = None,
+             color_attribute: str = "COLOR_0") -> int:
         """A one-primitive triangle mesh. positions/normals ``(V, 3)``; faces ``(F, 3)`` indices;
-        colors ``(V, 3|4)`` in 0..1 (COLOR_0, unsigned bytes); uv ``(V, 2)`` (TEXCOORD_0, v down as
-        glTF has it); joints ``(V, 4)`` skin joint indices and weights ``(V, 4)`` (JOINTS_0/WEIGHTS_0)."""
+        colors ``(V, 3|4)`` in 0..1 (unsigned bytes, as ``color_attribute``: COLOR_0, which viewers
+        multiply into the base colour, or an application attribute such as ``_COLOR_0``); uv ``(V, 2)``
+        (TEXCOORD_0, v down as glTF has it); joints ``(V, 4)`` skin joint indices and weights ``(V, 4)``
+        (JOINTS_0/WEIGHTS_0)."""
         v = np.asarray(positions, np.float64)
         f = np.asarray(faces, np.int64)
         if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
@@ -122,7 +125,10 @@ class GlbBuilder:
             c = np.clip(np.asarray(colors, np.float64), 0, 1)
             if c.shape[1] == 3:
                 c = np.concatenate([c, np.ones((len(c), 1))], 1)
-            attrs["COLOR_0"] = self.accessor(np.round(c * 255), "uint8", "VEC4", ARRAY_BUFFER, normalized=True)
+            if color_attribute != "COLOR_0" and not color_attribute.startswith("_"):
+                raise ValueError(f"mesh {name!r}: colours go to COLOR_0 or an attribute named _NAME, got "
+                                 f"{color_attribute!r}")
+            attrs[color_attribute] = self.accessor(np.round(c * 255), "uint8", "VEC4", ARRAY_BUFFER, normalized=True)
         if (joints is None) != (weights is None):
             raise ValueError(f"mesh {name!r}: joints and weights come together")
         if joints is not None:

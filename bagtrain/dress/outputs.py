@@ -49,19 +49,29 @@ def write_scene(path: Path, layers: list[tuple[str, np.ndarray, np.ndarray, np.n
     return path
 
 
-def write_rigged_scene(path: Path, rig, colors: list[np.ndarray | None],
-                       body_faces: np.ndarray | None = None) -> Path:
+def write_rigged_scene(path: Path, rig, colors: list[np.ndarray | None], body_faces: np.ndarray | None = None,
+                       textures: list | None = None) -> Path:
     """A skinned GLB of a :class:`~bagtrain.dress.rigging.RigResult`: one node per layer (``colors``
-    ``(V, 3)`` each), and with ``body_faces`` the body (``body``, its unused vertices dropped); the
-    skeleton in the input pose and the rig's clip as an animation."""
+    ``(V, 3)`` each; ``textures``: a :class:`~bagtrain.dress.texture_bake.BakedTexture` or None per
+    layer, its atlas splitting the layer's seam vertices), and with ``body_faces`` the body (``body``,
+    its unused vertices dropped); the skeleton in the input pose and the rig's clip as an animation."""
     from bagtrain.dress.gltf_skin import SkinnedMesh, compact, write_rigged_glb
 
     meshes = []
     if body_faces is not None:
         v, f, w = compact(rig.body_rest_vertices, body_faces, rig.body_weights)
         meshes.append(SkinnedMesh("body", v, f, w, base_color=BODY_COLOR))
-    for name, v, f, w, c in zip(rig.names, rig.rest_vertices, rig.faces, rig.skinning_weights, colors):
-        meshes.append(SkinnedMesh(name, v, f, w, colors=c))
+    textures = textures or [None] * len(rig.names)
+    for name, v, f, w, c, tex in zip(rig.names, rig.rest_vertices, rig.faces, rig.skinning_weights, colors, textures):
+        if tex is None:
+            meshes.append(SkinnedMesh(name, v, f, w, colors=c))
+            continue
+        at = tex.atlas
+        if not np.array_equal(at.vertex_map[at.faces], f):
+            raise ValueError(f"layer {name!r}: its texture atlas was made for other faces")
+        meshes.append(SkinnedMesh(name, v[at.vertex_map], at.faces, w[at.vertex_map],
+                                  colors=None if c is None else np.asarray(c)[at.vertex_map], uv=at.uv,
+                                  texture_png=tex.png()))
     return write_rigged_glb(path, rig.skeleton, meshes, rig.pose, rig.clip)
 
 
