@@ -17,6 +17,7 @@ body_source: xyz              # body-aligned model: xyz (each sample's xyz tile)
 seed: 0                       # sample <key> draws from its own generator, seeded by (seed, key)
 batch_size: 4
 max_samples: null             # only the first N samples
+overwrite: false              # true: redo every sample (else a rerun skips verified ones, refuses a new config)
 device: cpu
 dtype: null                   # null (as saved) | float32 | float16 | bfloat16
 num_threads: null             # torch intra-op threads (null: torch's default)

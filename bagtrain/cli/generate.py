@@ -14,6 +14,10 @@ four views (:mod:`bagdata.conventions`' layout, RGB on white), the layout ``bag-
 Seeding: sample ``<key>`` draws all its noise from its own ``torch.Generator`` seeded by
 :func:`sample_seed` ``(seed, key)``, so its images do not depend on the batch size, the batch it
 falls in or the order of the shards.
+
+Resuming: ``out_dir`` keeps a ledger (:mod:`bagtrain.batch_ledger`); a rerun skips the frames that verify (key,
+config digest - the pipeline folder's files included - and a complete file), refuses another config naming the
+keys unless ``overwrite=true``, and ``generate.json`` counts the samples done, skipped and failed.
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ from PIL import Image
 from tqdm import tqdm
 
 from bagdata.cli.app import hydra_app, torch_threads
+from bagdata.io import atomic_path, write_atomic
+from bagtrain.batch_ledger import BatchLedger, batch_content, folder_fingerprint, open_batch
 
 logger = logging.getLogger(__name__)
 
@@ -38,6 +44,9 @@ PIPELINE_CLASSES = ("MultiviewPipeline", "BodyAlignedMultiviewPipeline")
 BODY_SOURCES = ("xyz", "params")
 #: Samplers a run may switch to (on the saved training schedule; trailing timestep spacing).
 SCHEDULERS = ("euler_ancestral", "euler", "ddpm")
+#: Top-level ``generate`` keys that do not shape the frames (where and how much runs; images do not depend on
+#: the batch size, see sample_seed).
+RUN_KEYS = ("out_dir", "verbose", "overwrite", "max_samples", "batch_size", "num_threads")
 
 
 def pipeline_class_name(folder: str | Path) -> str:
@@ -110,17 +119,22 @@ def body_params_of(meta: dict, key: str):
 
 @dataclass(frozen=True)
 class GenerateResult:
-    """What a run wrote: the folder, the keys (in shard order) and the files."""
+    """What a run wrote: the folder, the keys (in shard order) and the files, written now or kept; of them
+    the keys ``skipped`` (verified from an earlier run); ``failed``: ``{"key", "reason"}`` of the samples that
+    failed (with ``keep_going``)."""
 
     out_dir: Path
     keys: tuple[str, ...]
     files: tuple[Path, ...]
+    skipped: tuple[str, ...] = ()
+    failed: tuple[dict, ...] = ()
 
 
 def generate_predictions(pipe, shards, out_dir: str | Path, *, num_inference_steps: int, guidance_scale: float,
                          controlnet_conditioning_scale: float = 1.0, seed: int = 0, batch_size: int = 4,
                          body_source: str = "xyz", body_model=None, max_samples: int | None = None,
-                         split: str | None = "test", progress: bool = True) -> GenerateResult:
+                         split: str | None = "test", progress: bool = True, ledger: BatchLedger | None = None,
+                         keep_going: bool = False) -> GenerateResult:
     """Generate ``out_dir/<key>.png`` (2x2 frame) for every sample of ``shards``.
 
     pipe: a loaded pipeline (:func:`load_pipeline`). shards: a shard spec (a folder, whose
@@ -128,6 +142,8 @@ def generate_predictions(pipe, shards, out_dir: str | Path, *, num_inference_ste
     :func:`bagdata.shards.resolve_shard_urls`).
     body_source: ``xyz`` (each sample's xyz tile) or ``params`` (its body parameters, rendered with
     ``body_model``, a :class:`bagdata.body.BodyModel`); only used by the body-aligned pipeline.
+    ledger: skip the samples it verifies and record each frame written. keep_going: a failing batch is
+    logged and its samples listed as failed (else its exception ends the run).
     Returns the keys and files written; ValueError on bad settings or an empty split.
     """
     from bagdata.shards.reader import ReaderOptions, make_loader
@@ -153,43 +169,74 @@ def generate_predictions(pipe, shards, out_dir: str | Path, *, num_inference_ste
                             shuffle=0, split_by_node=False, partial=True)
     keys: list[str] = []
     files: list[Path] = []
+    skipped: list[str] = []
+    failed: list[dict] = []
+    seen = 0
+
+    def frames(batch) -> list[np.ndarray]:
+        generators = [torch.Generator().manual_seed(sample_seed(seed, k)) for k in batch.keys]
+        common = dict(num_inference_steps=int(num_inference_steps), guidance_scale=float(guidance_scale),
+                      generator=generators, output_type="np", progress=False)
+        if aligned:
+            body = {"xyz": batch.xyz} if body_source == "xyz" else {
+                "body": [body_params_of(m, k) for m, k in zip(batch.meta, batch.keys)], "body_model": body_model}
+            return pipe(batch.cond, **body, controlnet_conditioning_scale=float(controlnet_conditioning_scale),
+                        **common).images
+        return pipe(batch.cond, **common).images
+
     bar = tqdm(total=max_samples, desc="bag-generate", unit="sample", disable=not progress)
     try:
         for batch in make_loader(urls, options):
-            if max_samples is not None and len(keys) + len(batch) > max_samples:
-                n = max_samples - len(keys)
-                batch = _head(batch, n)
-            generators = [torch.Generator().manual_seed(sample_seed(seed, k)) for k in batch.keys]
-            common = dict(num_inference_steps=int(num_inference_steps), guidance_scale=float(guidance_scale),
-                          generator=generators, output_type="np", progress=False)
-            if aligned:
-                body = {"xyz": batch.xyz} if body_source == "xyz" else {
-                    "body": [body_params_of(m, k) for m, k in zip(batch.meta, batch.keys)], "body_model": body_model}
-                images = pipe(batch.cond, **body, controlnet_conditioning_scale=float(controlnet_conditioning_scale),
-                              **common).images
-            else:
-                images = pipe(batch.cond, **common).images
+            if max_samples is not None and seen + len(batch) > max_samples:
+                batch = _take(batch, range(max_samples - seen))
+            seen += len(batch)
+            bar.update(len(batch))
+            order, kept = batch.keys, set()
+            if ledger is not None:  # verified frames of an earlier run stay
+                kept = {k for k in batch.keys if ledger.is_done(k, (out_dir / f"{k}.png",))}
+                skipped += [k for k in order if k in kept]
+                batch = _take(batch, [i for i, k in enumerate(order) if k not in kept])
+            try:
+                images = frames(batch) if len(batch) else []
+            except Exception as err:  # noqa: BLE001 - with keep_going a failing batch is logged and listed
+                if not keep_going:
+                    raise
+                logger.warning("samples %s failed: %s: %s", list(batch.keys), type(err).__name__, err)
+                failed += [{"key": k, "reason": f"{type(err).__name__}: {err}"} for k in batch.keys]
+                images = []
             for key, image in zip(batch.keys, images):
                 path = out_dir / f"{key}.png"
-                Image.fromarray(np.asarray(image)).save(path)
-                keys.append(key)
-                files.append(path)
-            bar.update(len(batch))
-            if max_samples is not None and len(keys) >= max_samples:
+                with atomic_path(path) as tmp:
+                    Image.fromarray(np.asarray(image)).save(tmp, format="PNG")
+                if ledger is not None:
+                    ledger.record(key, [path])
+                kept.add(key)
+            keys += [k for k in order if k in kept]  # shard order
+            files += [out_dir / f"{k}.png" for k in order if k in kept]
+            if max_samples is not None and seen >= max_samples:
                 break
     finally:
         bar.close()
     if not keys:
-        raise ValueError(f"the shards {shards!r} hold no sample")
-    logger.info("wrote %d predictions to %s", len(keys), out_dir)
-    return GenerateResult(out_dir=out_dir, keys=tuple(keys), files=tuple(files))
+        raise ValueError(f"the shards {shards!r} gave no prediction" + (f" ({failed[0]['reason']})" if failed else ""))
+    logger.info("%d predictions in %s: %d generated, %d skipped (verified before), %d failed", len(keys), out_dir,
+                len(keys) - len(skipped), len(skipped), len(failed))
+    return GenerateResult(out_dir=out_dir, keys=tuple(keys), files=tuple(files), skipped=tuple(skipped),
+                          failed=tuple(failed))
 
 
-def _head(batch, n: int):
-    """The first ``n`` samples of a :class:`bagdata.shards.reader.Batch`."""
+def _take(batch, rows):
+    """The samples ``rows`` (indices, in order) of a :class:`bagdata.shards.reader.Batch`."""
     from dataclasses import fields
 
-    return type(batch)(**{f.name: getattr(batch, f.name)[:n] for f in fields(batch)})
+    rows = list(rows)
+    index = torch.as_tensor(rows, dtype=torch.long)
+    picked = {}
+    for f in fields(batch):
+        value = getattr(batch, f.name)
+        picked[f.name] = value[index] if isinstance(value, torch.Tensor) else \
+            None if value is None else tuple(value[i] for i in rows)
+    return type(batch)(**picked)
 
 
 def run(cfg) -> GenerateResult:
@@ -203,6 +250,16 @@ def run(cfg) -> GenerateResult:
         return _run(cfg)
 
 
+def batch_ledger(cfg) -> BatchLedger:
+    """The resume ledger of ``cfg.out_dir`` (the config less RUN_KEYS, plus the pipeline folder's file sizes and
+    times); another config is refused naming the keys, unless ``overwrite=true``."""
+    from omegaconf import OmegaConf
+
+    content = batch_content(OmegaConf.to_container(cfg, resolve=True), RUN_KEYS,
+                            {"pipeline_files": folder_fingerprint(cfg.pipeline)})
+    return open_batch(cfg.out_dir, content, bool(cfg.get("overwrite", False)), "bag-generate")
+
+
 def _run(cfg) -> GenerateResult:
     from hydra.utils import instantiate
 
@@ -210,6 +267,7 @@ def _run(cfg) -> GenerateResult:
     if cfg.dtype not in dtype:
         raise ValueError(f"dtype must be null, float32, float16 or bfloat16, got {cfg.dtype!r}")
     pipe = set_scheduler(load_pipeline(cfg.pipeline, cfg.device, dtype[cfg.dtype]), cfg.get("scheduler"))
+    ledger = batch_ledger(cfg)
     body_model = None
     if is_body_aligned(pipe) and cfg.body_source == "params":
         body_model = instantiate(cfg.body.model)
@@ -218,12 +276,14 @@ def _run(cfg) -> GenerateResult:
         num_inference_steps=int(cfg.num_inference_steps), guidance_scale=float(cfg.guidance_scale),
         controlnet_conditioning_scale=float(cfg.controlnet_conditioning_scale), seed=int(cfg.seed),
         batch_size=int(cfg.batch_size), body_source=str(cfg.body_source), body_model=body_model,
-        max_samples=None if cfg.max_samples is None else int(cfg.max_samples))
+        max_samples=None if cfg.max_samples is None else int(cfg.max_samples), ledger=ledger, keep_going=True)
     settings = {"pipeline": str(Path(cfg.pipeline).resolve()), "class": type(pipe).__name__, "scheduler": type(pipe.scheduler).__name__,
                 "num_inference_steps": int(cfg.num_inference_steps), "guidance_scale": float(cfg.guidance_scale),
                 "controlnet_conditioning_scale": float(cfg.controlnet_conditioning_scale), "seed": int(cfg.seed),
-                "body_source": str(cfg.body_source), "samples": len(result.keys)}
-    (result.out_dir / "generate.json").write_text(json.dumps(settings, indent=2) + "\n")
+                "body_source": str(cfg.body_source), "samples": len(result.keys),
+                "done": len(result.keys) - len(result.skipped), "skipped": len(result.skipped),
+                "failed": len(result.failed), "failures": list(result.failed)}
+    write_atomic(result.out_dir / "generate.json", json.dumps(settings, indent=2) + "\n")
     return result
 
 
