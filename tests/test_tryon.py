@@ -79,3 +79,31 @@ def test_a_try_on_result_comes_back_where_the_framing_says(made, tmp_path):
     Image.fromarray(result[:, : W]).save(tmp_path / "square.png")
     with pytest.raises(ValueError, match="the framing is 96 x 128"):
         tryon_input(framing, str(tmp_path / "square.png"), None, None, 256)
+@pytest.mark.parametrize("views", ["oracle", "files"])
+def test_bag_dress_takes_the_try_on_result_back(made, tmp_path, views, one_torch_thread):
+    from bagdata import shards as S
+    from bagtrain.cli.dress import run
+
+    out, shard, body, files = made
+    det, seg = write_grounded_sam(tmp_path / "models", steer=True)
+    result = np.asarray(Image.open(files["tryon_person.png"]).convert("RGB")).copy()
+    result[H // 4: H // 2, W // 3: 2 * W // 3] = (200, 20, 20)
+    Image.fromarray(result).save(tmp_path / "result.png")
+    source = [f"views.shard={shard}"]
+    if views == "files":
+        (tmp_path / "tile.png").write_bytes(S.read_shard(shard)[0]["rgb.png"])
+        source = [f"views.path={tmp_path / 'tile.png'}"]
+    cfg = compose("dress", [f"views={views}", *source, f"tryon={files['tryon.json']}",
+                            f"image={tmp_path / 'result.png'}", "matting=grounded_sam", f"matting.detector={det}",
+                            f"matting.segmenter={seg}", "matting.box_threshold=0", "matting.text_threshold=0",
+                            "category=top", f"out_dir={tmp_path / 'out'}", *FAST])
+    report = run(cfg)
+    assert report["body"] == body.to_dict()  # the body the person image was made for
+    seg_report = report["inputs"]["segmentation"][0]
+    assert seg_report["prompt"] == "shirt" and seg_report["mask_pixels"] > 0 and len(seg_report["box"]) == 4
+    assert report["layers"][0]["alpha_from"] == "grounded_sam" and report["layers"][0]["image"].startswith("tryon:")
+    assert report["front_window_overlap"][0] > 0.2  # the steered mask is the detector's (large) box
+    assert (tmp_path / "out" / "asset.glb").is_file() and json.loads((tmp_path / "out" / "report.json").read_text())
+    with pytest.raises(ValueError, match="tryon: the body is the framing's"):
+        run(compose("dress", [f"views={views}", *source, f"tryon={files['tryon.json']}", "body.seed=1",
+                              f"image={tmp_path / 'result.png'}", f"out_dir={tmp_path / 'out2'}"]))

@@ -167,3 +167,21 @@ def body_file(framing: Framing, framing_path: str | Path) -> str:
     """The framing's body file as a path (relative to the framing file's folder)."""
     p = Path(framing.body).expanduser()
     return str(p if p.is_absolute() else Path(framing_path).expanduser().parent / p)
+
+
+def tryon_layers(cfg, views, matting):
+    """bag-dress's layer and body file for ``tryon=FILE image=RESULT`` (``mask=`` optional): the result
+    segmented into the front window at the framing's own scale (256..1024 px), the framing's body."""
+    from bagdata import conventions as C
+    from bagtrain.dress.pipeline import LayerRequest
+
+    if cfg.body.params is not None or cfg.body.seed is not None:
+        raise ValueError(f"tryon: the body is the framing's ({cfg.tryon}); drop body.params / body.seed")
+    if cfg.image is None or not isinstance(cfg.image, str):
+        raise ValueError("tryon: give the try-on result as one image=FILE")
+    framing = Framing.read(cfg.tryon)
+    if cfg.mask is None and hasattr(matting, "check"):
+        matting.check()
+    res = int(np.clip(round(2 * C.RIG_HALF_EXTENT / framing.metres_per_pixel), 256, 1024))
+    image = tryon_input(framing, cfg.image, cfg.mask, matting, res)
+    return [LayerRequest("asset", views, image)], body_file(framing, cfg.tryon)
