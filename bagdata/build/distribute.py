@@ -5,10 +5,15 @@ picklable dict with ``_target_``) and a list of :class:`~bagdata.build.plan.Shar
 :class:`~bagdata.build.worker.ShardResult` as shards finish, ticking ``progress`` once per sample.
 Every worker process builds its worker (and GL context) from that node itself
 (:func:`make_worker`); local workers are *spawned*, never forked.
+
+A full disk (``ENOSPC``) while a shard is written is not one shard's failure: every later shard would fail
+too, so the backends stop and raise :class:`DiskFull` naming the shard (its temporary is gone; the shards
+written before stay whole).
 """
 
 from __future__ import annotations
 
+import errno
 import logging
 import multiprocessing as mp
 import queue
@@ -24,6 +29,24 @@ from bagdata.build.worker import ShardResult, worker_threads
 logger = logging.getLogger(__name__)
 
 DISTRIBUTORS = ("local", "ray")
+
+
+class DiskFull(OSError):
+    """No space left on the device while shard ``shard`` was written (``errno`` is ``ENOSPC``)."""
+
+    def __init__(self, shard: str, message: str) -> None:
+        super().__init__(message)
+        self.errno = errno.ENOSPC
+        self.shard = shard
+
+
+def is_disk_full(err: BaseException) -> bool:
+    """Whether ``err`` (or the error it was raised from) is an ``ENOSPC`` (or quota) ``OSError``."""
+    while err is not None:
+        if isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        err = err.__cause__ or err.__context__
+    return False
 
 
 def make_worker(worker: dict, library=None):
@@ -44,7 +67,12 @@ def run_inprocess(worker: dict, tasks: list[ShardTask], progress: Callable[[int]
     builder = make_worker(worker, library)
     try:
         for task in tasks:
-            result = builder.run_shard(task, on_sample=lambda: progress(1))
+            try:
+                result = builder.run_shard(task, on_sample=lambda: progress(1))
+            except Exception as e:
+                if is_disk_full(e):
+                    raise DiskFull(task.name, str(e)) from e
+                raise
             if result.skipped:
                 progress(len(task.samples))
             yield result
@@ -78,6 +106,9 @@ def _process_main(worker: dict, library, tasks: mp.Queue, results: mp.Queue, war
             try:
                 result = builder.run_shard(task, on_sample=lambda: results.put(("sample", None)))
             except Exception as e:  # noqa: BLE001 - a shard that cannot be written is reported, not fatal
+                if is_disk_full(e):  # every later shard would fail too: report it and take no more
+                    results.put(("disk_full", (task.name, str(e))))
+                    break
                 logger.exception("shard %s failed", task.name)
                 results.put(("error", (task.name, f"{type(e).__name__}: {e}")))
                 continue
@@ -124,6 +155,10 @@ def run_local(worker: dict, tasks: list[ShardTask], num_workers: int, progress: 
             if kind == "sample":
                 progress(1)
                 continue
+            if kind == "disk_full":
+                for p in procs:  # the others would only fill the disk further: stop them now
+                    p.terminate()
+                raise DiskFull(*payload)
             left -= 1
             if kind == "shard" and payload.skipped:
                 progress(next(len(t.samples) for t in tasks if t.name == payload.name))

@@ -8,11 +8,14 @@ rebuilt. A rerun with a different content config (another seed, resolution, body
 into the same ``out_dir`` is refused with an error naming the differing keys, unless
 ``overwrite=true`` (the other build's shards are deleted and rebuilt). A job in which more than
 ``max_failure_fraction`` of its samples fail (every one, say) ends with :class:`BuildFailed` after
-writing the manifest, which then says ``complete: false``.
+writing the manifest, which then says ``complete: false``. A full disk ends the job with one
+:class:`~bagdata.build.distribute.DiskFull` line naming the shard, ``out_dir`` and how many verified shards
+are kept; the temporaries of the interrupted shards are deleted, and the same command resumes once there is space.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import tarfile
@@ -27,7 +30,7 @@ from tqdm import tqdm
 from bagdata import checks
 from bagdata.body.sampling import sample_bodies
 from bagdata.shards import record as R
-from bagdata.build.distribute import DISTRIBUTORS, run_local, run_ray
+from bagdata.build.distribute import DISTRIBUTORS, DiskFull, run_local, run_ray
 from bagdata.build.manifest import job_failures, write_manifest
 from bagdata.build.plan import ShardTask, catalog_for, job_share, make_plan, num_bodies_for, split_record
 from bagdata.build.preview import write_previews
@@ -150,6 +153,21 @@ def claim_out_dir(out_dir: Path, content: dict, digest: str, overwrite: bool) ->
     R.write_record(out_dir, content, digest)
 
 
+@contextlib.contextmanager
+def _stop_on_full_disk(out_dir: Path, mine: list[ShardTask], digest: str):
+    """Turn a :class:`DiskFull` of the shard writers into one line that says what is kept and what to do,
+    after deleting the interrupted shards' temporaries (they only take space)."""
+    try:
+        yield
+    except DiskFull as e:
+        remove_stale(out_dir, mine)
+        kept = sum(R.verify_shard(out_dir, t.name, digest) is None for t in mine)
+        raise DiskFull(e.shard, f"no space left on the device writing {e.shard} into out_dir={out_dir} ({kept} of "
+                                f"{len(mine)} shards written and verified, kept); free space there (or move out_dir "
+                                f"to a larger disk) and rerun the same command: it resumes from the verified "
+                                f"shards") from e
+
+
 def run(cfg: DictConfig) -> BuildSummary:
     """Run the job described by the composed ``conf/build.yaml``."""
     t0 = time.perf_counter()
@@ -183,7 +201,8 @@ def run(cfg: DictConfig) -> BuildSummary:
     total = sum(len(t.samples) for t in mine)
     done = total - sum(len(t.samples) for t in pending)
     built, skipped, samples, failures, errors = 0, len(mine) - len(pending), 0, 0, []
-    with tqdm(total=total, initial=done, desc="bag-build", unit="sample", dynamic_ncols=True) as bar:
+    with tqdm(total=total, initial=done, desc="bag-build", unit="sample", dynamic_ncols=True) as bar, \
+            _stop_on_full_disk(out_dir, mine, digest):
         if cfg.distributor == "ray":
             stream = run_ray(worker, pending, workers, cfg.ray.address, cfg.ray.num_cpus, bar.update, library)
         else:
