@@ -120,11 +120,11 @@ class ShardData:
     train_shards: Any = None
     val_shards: Any = None
     mix: Any = None
-    resolution: int | None = None
-    cond_resolution: int | None = None
-    shuffle: int = 0
+    resolution: int | None = 320
+    cond_resolution: int | None = 320
+    shuffle: int = 1000
     resample: bool = False
-    num_workers: int = 0
+    num_workers: int = 4
     num_val_samples: int = 4
     require_xyz: bool = False
     corrupt_shards: str = "error"

@@ -114,7 +114,8 @@ def test_the_body_gives_an_arm_its_own_depth():
 def test_visual_hull_of_a_box_is_the_box_with_view_colors():
     box = trimesh.creation.box(extents=(0.6, 1.0, 0.4))
     box.apply_translation((0.1, 0.9, -0.05))
-    hull = VisualHull(grid_resolution=96, smooth_iterations=0).reconstruct(_views(box.vertices, box.faces, 96))
+    hull = VisualHull(grid_resolution=96, smooth_iterations=0, cross_section="box", blur_voxels=0.0,
+                      max_faces=0).reconstruct(_views(box.vertices, box.faces, 96))  # the plain hull
     assert hull.aligned and hull.colors is not None
     assert np.allclose(hull.to_trimesh().bounds, box.bounds, atol=2.1 / 96)
     assert hull.to_trimesh().volume == pytest.approx(box.volume, rel=0.08)

@@ -156,10 +156,11 @@ def test_training_data_option_stops_or_skips(tmp_path, caplog):
     from bagtrain.data import ShardData
 
     cut, whole, n = _truncated(tmp_path)
-    stop = ShardData(train_shards=[str(cut), str(whole)], resolution=RES, cond_resolution=RES)
+    one_process = {"resolution": RES, "cond_resolution": RES, "shuffle": 0, "num_workers": 0}
+    stop = ShardData(train_shards=[str(cut), str(whole)], **one_process)
     with pytest.raises(ValueError, match=rf"{cut} is truncated or corrupt after {n} samples.*data.corrupt_shards=skip"):
         next(iter(stop.train_batches(batch_size=n + 5, seed=0)))
-    skip = ShardData(train_shards=[str(cut), str(whole)], resolution=RES, cond_resolution=RES, corrupt_shards="skip")
+    skip = ShardData(train_shards=[str(cut), str(whole)], corrupt_shards="skip", **one_process)
     with caplog.at_level(logging.WARNING, logger="bagdata.shards.reader"):
         batch = next(iter(skip.train_batches(batch_size=n + 5, seed=0)))
     assert len(batch) == n + 5

@@ -129,7 +129,7 @@ def load_generic_folder(folder: str | Path, retargeter=None, max_faces: int | No
 
 
 def load_library(makehuman_dir: str | Path | None = None, generic_dir: str | Path | None = None,
-                 builtin=None, retargeter=None, body_model=None, max_faces: int | None = None) -> AssetLibrary:
+                 builtin=None, retargeter=None, body_model=None, max_faces: int | None = 300_000) -> AssetLibrary:
     """Load the configured asset sources into one :class:`AssetLibrary`.
 
     makehuman_dir: folder of ``.mhclo`` assets (relative paths: against the repository root).

@@ -249,7 +249,7 @@ class ImageScores:
 class ImageMetrics:
     """PSNR, SSIM and (optionally) LPIPS of predicted views against ground-truth views.
 
-    ssim: an :class:`SSIMConfig` or its fields as a mapping.
+    ssim: an :class:`SSIMConfig` or its fields as a mapping (None: its defaults).
     psnr_max_db: optional cap on PSNR (dB); None keeps ``+inf`` for exact matches.
     lpips: a :class:`bagdata.metrics.lpips.LPIPSMetric` or None (then LPIPS is "not computed").
     resize_target: if the ground truth has another resolution than the prediction, resize it to the
@@ -257,8 +257,8 @@ class ImageMetrics:
     silhouette: a :class:`SilhouetteConfig` or its fields as a mapping (None: its defaults).
     """
 
-    def __init__(self, ssim=None, psnr_max_db: float | None = None, lpips=None,
-                 resize_target: bool = True, silhouette=None) -> None:
+    def __init__(self, ssim=SSIMConfig(), psnr_max_db: float | None = None, lpips=None,
+                 resize_target: bool = True, silhouette=SilhouetteConfig()) -> None:
         if ssim is None:
             ssim = SSIMConfig()
         elif not isinstance(ssim, SSIMConfig):

@@ -84,7 +84,7 @@ class RandomModelSpec:
     vae: dict
     image_encoder: dict
     text_encoder: dict
-    image_size: int = 224
+    image_size: int
     seed: int = 0
 
     def load(self, scalings: ZeroScalings) -> MultiviewComponents:

@@ -259,17 +259,17 @@ class VisualHull(Reconstructor):
 
     def __init__(
         self,
-        grid_resolution: int = 256,
+        grid_resolution: int = 320,
         alpha_threshold: float = 0.5,
         min_component_fraction: float = 0.01,
         smooth_iterations: int = 5,
         color: bool = True,
         depth_tolerance: float = 0.02,
         sharpness: float = 2.0,
-        cross_section: str = "box",
+        cross_section: str = "superellipse",
         exponent: float = 2.0,
-        blur_voxels: float = 0.0,
-        max_faces: int = 0,
+        blur_voxels: float = 0.7,
+        max_faces: int = 30_000,
     ):
         if int(grid_resolution) < 8:
             raise ValueError(f"grid_resolution must be >= 8, got {grid_resolution!r}")
