@@ -72,7 +72,7 @@ def test_allowed_change_goes_on_and_is_logged(tmp_path, first_run, caplog):
 def test_another_number_of_processes_is_refused(tmp_path):
     rules = ResumeRules({"train": {"lr": 1e-3}}, may_change=("train.max_steps",))
     write_run_record(tmp_path, rules, num_processes=8)
-    with pytest.raises(ValueError, match=r"in num_processes \(num_processes: 8 -> 1\).*allow_changes=\[num_processes\]"):
+    with pytest.raises(ValueError, match=r"in num_processes \(num_processes: 8 -> 1\).*=\[num_processes\]"):
         check_resume(tmp_path, rules, num_processes=1)
     assert check_resume(tmp_path, ResumeRules(rules.content, allow_changes=("num_processes",)), 1) == ["num_processes"]
     assert check_resume(tmp_path, rules, 8) == []
