@@ -24,6 +24,7 @@ import torch
 import trimesh
 
 from bagdata import checks
+from bagdata import conventions as C
 from bagdata import shards as S
 from bagdata.build.plan import SamplePlan, ShardTask
 from bagdata.io import write_atomic
@@ -156,27 +157,40 @@ class BuildWorker(ShardWorker):
         self.textures = TextureImages()  # asset textures, each file read once per worker
         self.canonical = body_model.canonical_xyz().detach().cpu().numpy().astype(np.float64)
         self.skin_faces = body_model.skin_faces.detach().cpu().numpy()
+        self._shared: _BodyShared | None = None  # what the samples of the current body share
 
     def close(self) -> None:
         self.renderer.close()
 
     # -- samples -----------------------------------------------------------------------------
     def make_sample(self, plan: SamplePlan, seconds: dict) -> dict[str, bytes]:
-        """One sample's encoded members (``__key__`` included); raises ``_SampleError`` naming the stage."""
+        """One sample's encoded members (``__key__`` included); raises ``_SampleError`` naming the stage.
+
+        What depends on the body only (its posed mesh, signed distance, XYZ tile and encoded
+        ``xyz.npz``, body PLY) is made once for the consecutive samples of one body (the plan puts
+        them in a row) and kept until the next body: the bytes are those a fresh build gives.
+        """
         t0 = time.perf_counter()
-        try:
-            body = self.body_model.forward_params([plan.body])
-        except Exception as e:  # noqa: BLE001 - any failure of one sample is logged and skipped
-            raise _SampleError("body", f"{type(e).__name__}: {e}") from e
-        verts = body.vertices[0].detach().cpu().numpy().astype(np.float64)
+        shared = self._shared
+        if shared is None or shared.key != (plan.body_index, plan.body):
+            self._shared = None
+            try:
+                body = self.body_model.forward_params([plan.body])
+            except Exception as e:  # noqa: BLE001 - any failure of one sample is logged and skipped
+                raise _SampleError("body", f"{type(e).__name__}: {e}") from e
+            shared = _BodyShared((plan.body_index, plan.body), body,
+                                 body.vertices[0].detach().cpu().numpy().astype(np.float64))
+            self._shared = shared
+        body, verts = shared.output, shared.vertices
         t1 = time.perf_counter()
         meshes, refs = [], []
         try:
-            sdf = BodySDF(verts, self.skin_faces) if self.check_quality else None  # one per body, all its assets
+            if self.check_quality and shared.sdf is None:
+                shared.sdf = BodySDF(verts, self.skin_faces)  # one per body, all its assets
             for asset_id in plan.asset_ids:
                 asset = self.library[asset_id]
                 moved = self.retargeter.retarget(self.retargeter.bind(asset), body, 0, quality=self.check_quality,
-                                                 sdf=sdf)
+                                                 sdf=shared.sdf if self.check_quality else None)
                 q = moved.quality
                 if q is not None and q.inside_fraction > self.max_inside_fraction:
                     raise ValueError(f"{asset_id}: {q.inside_fraction:.0%} of its vertices inside the body "
@@ -191,8 +205,10 @@ class BuildWorker(ShardWorker):
             raise _SampleError("retarget", f"{type(e).__name__}: {e}") from e
         t2 = time.perf_counter()
         try:
+            if shared.xyz is None:
+                shared.xyz = C.tile(self.renderer.render_xyz(verts, self.skin_faces, self.canonical))
             rng = np.random.default_rng(plan.seed)
-            img = self.renderer.render_sample(meshes, verts, self.skin_faces, self.canonical, rng)
+            img = self.renderer.render_assets(meshes, shared.xyz, rng)
         except Exception as e:  # noqa: BLE001
             raise _SampleError("render", f"{type(e).__name__}: {e}") from e
         t3 = time.perf_counter()
@@ -202,17 +218,37 @@ class BuildWorker(ShardWorker):
             seeds={"sample": int(plan.seed), "index": int(plan.index), "body_index": int(plan.body_index)},
             resolution=self.renderer.resolution, cond_resolution=self.renderer.cond_resolution,
             rig=S.rig_metadata(self.renderer.resolution))
-        extra = {}
-        if plan.split == "test":
-            extra = {"asset_ply": _ply(meshes, img.colors), "body_ply": _ply([RenderMesh(verts, self.skin_faces)], None)}
         try:
-            files = S.encode_sample(S.Sample(meta, cond=img.cond, rgb=img.rgb, xyz=img.xyz, **extra))
+            extra = {}
+            if plan.split == "test":
+                if shared.body_ply is None:
+                    shared.body_ply = _ply([RenderMesh(verts, self.skin_faces)], None)
+                extra = {"asset_ply": _ply(meshes, img.colors), "body_ply": shared.body_ply}
+            sample = S.Sample(meta, cond=img.cond, rgb=img.rgb, xyz=img.xyz, **extra)
+            if shared.xyz_npz is None:
+                shared.xyz_npz = S.encode_xyz(img.xyz)
+            files = S.encode_sample(sample, xyz_npz=shared.xyz_npz)
         except Exception as e:  # noqa: BLE001
             raise _SampleError("encode", f"{type(e).__name__}: {e}") from e
         t4 = time.perf_counter()
         for stage, dt in zip(STAGES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
             seconds[stage] += dt
         return {"__key__": plan.key, **files}
+
+
+class _BodyShared:
+    """What the consecutive samples of one body share, made once when the first needs it.
+
+    key: ``(body_index, BodyParams)``; output: the body model's output; vertices: (V, 3) float64,
+    metres, world frame; sdf: its BodySDF (with ``check_quality``); xyz: (2R, 2R, 4) float32 tile;
+    xyz_npz: its encoded member; body_ply: its PLY (test split).
+    """
+
+    __slots__ = ("key", "output", "vertices", "sdf", "xyz", "xyz_npz", "body_ply")
+
+    def __init__(self, key: tuple, output, vertices: np.ndarray) -> None:
+        self.key, self.output, self.vertices = key, output, vertices
+        self.sdf = self.xyz = self.xyz_npz = self.body_ply = None
 
 
 def _ply(meshes: list[RenderMesh], colors) -> bytes:

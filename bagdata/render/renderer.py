@@ -383,6 +383,18 @@ class RigRenderer:
             img[img[..., 3] == 0, :3] = C.BACKGROUND_RGB
         return img
 
+    def gl_renderer(self) -> str:
+        """The ``GL_RENDERER`` string of this renderer's context (``llvmpipe ...`` on CPU, the GPU's name
+        under EGL on a CUDA machine)."""
+        from OpenGL import GL
+
+        platform = self._offscreen._platform
+        platform.make_current()
+        try:
+            return GL.glGetString(GL.GL_RENDERER).decode()
+        finally:
+            platform.make_uncurrent()
+
     def close(self) -> None:
         """Free the GL resources and the context (workaround 6: never terminate the shared EGL display)."""
         if self._offscreen is None:

@@ -214,8 +214,12 @@ def encode_xyz(xyz: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def encode_sample(sample: Sample) -> dict[str, bytes]:
-    """Member bytes of one sample, keyed by extension (``cond.png`` ...); validates the key and split."""
+def encode_sample(sample: Sample, xyz_npz: bytes | None = None) -> dict[str, bytes]:
+    """Member bytes of one sample, keyed by extension (``cond.png`` ...); validates the key and split.
+
+    xyz_npz: :func:`encode_xyz` of ``sample.xyz`` where the caller has it already (samples of one
+    body share their XYZ tile, so ``bag-build``'s worker encodes it once per body), else None.
+    """
     key = sample.meta.key
     if not KEY_RE.match(key):
         raise ValueError(f"sample key {key!r} must be non-empty [A-Za-z0-9_-] (no dots)")
@@ -231,7 +235,7 @@ def encode_sample(sample: Sample) -> dict[str, bytes]:
     files = {
         "cond.png": encode_png(sample.cond),
         "rgb.png": encode_png(sample.rgb),
-        "xyz.npz": encode_xyz(sample.xyz),
+        "xyz.npz": encode_xyz(sample.xyz) if xyz_npz is None else bytes(xyz_npz),
         "meta.json": json.dumps(sample.meta.to_dict(), sort_keys=True).encode(),
     }
     if sample.meta.split == "test":
