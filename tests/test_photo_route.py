@@ -102,3 +102,53 @@ def test_parameter_files_are_read_without_pickles_and_bad_keys_named(tmp_path):
              transl=np.array([0, 0, -3.0]), K=np.eye(3))
     with pytest.raises(ValueError, match="in front of the camera"):
         read_photo_body(tmp_path / "behind.npz", (640, 480))
+
+
+@pytest.mark.parametrize("views", ["oracle", "files"])
+def test_bag_fit_photo_then_bag_dress(scene, tmp_path, views, one_torch_thread):
+    """The whole route on CPU: bag-fit-photo segments the shirt with Grounded SAM (tiny steered models),
+    bag-dress takes input.png and body.json with the rig's own views of the shirt (a tile, or a shard)."""
+    import io
+
+    from bagdata import conventions as C
+    from bagdata import shards as S
+    from bagdata.body.base import BodyParams
+    from bagdata.render import RenderMesh, RigRenderer
+    from bagtrain.cli.dress import run
+    from route_layouts import write_grounded_sam
+    from route_shards import FAST
+
+    tmp, _ = scene
+    det, seg = write_grounded_sam(tmp_path / "models", steer=True)
+    smplx = [f"body.model.model_dir={tmp / 'smplx'}"]
+    files = fit_photo(compose("fit_photo", [f"photo={tmp / 'photo.png'}", f"params={tmp / 'fit.npz'}", *smplx,
+                                            f"matting.detector={det}", f"matting.segmenter={seg}",
+                                            "matting.box_threshold=0", "matting.text_threshold=0", "resolution=128",
+                                            f"out_dir={tmp_path / 'fit'}"]))
+    route = json.loads(files["route.json"].read_text())
+    assert route["segmentation"][0]["prompt"] == "shirt" and route["arm_lambda"] == pytest.approx(LAMBDA, abs=0.011)
+    model = SMPLXBody(tmp / "smplx")
+    body = BodyParams.from_dict(json.loads(files["body.json"].read_text()))
+    with torch.no_grad():
+        rig = model.forward_params([body]).vertices[0].numpy()
+    v, f, is_shirt = dressed(rig, model.skin_faces.numpy(), shirt_faces(model))
+    renderer = RigRenderer(64, shading="lambert")
+    try:
+        tile = C.tile(renderer.render_rgb([RenderMesh(v, f[is_shirt], (0.8, 0.1, 0.1))]).rgba)
+    finally:
+        renderer.close()
+    png = io.BytesIO()
+    Image.fromarray(np.round(tile * 255).astype(np.uint8), "RGBA").save(png, format="PNG")
+    if views == "files":
+        (tmp_path / "tile.png").write_bytes(png.getvalue())
+        source = [f"views.path={tmp_path / 'tile.png'}"]
+    else:
+        meta = {"body_model": "smplx", "shape": list(body.shape), "arm_lambda": body.arm_lambda, "assets": []}
+        S.write_shard(tmp_path / "test-000000.tar", [{"__key__": "shirt", "rgb.png": png.getvalue(),
+                                                      "cond.png": files["input.png"].read_bytes(),
+                                                      "meta.json": json.dumps(meta).encode()}])
+        source = [f"views.shard={tmp_path / 'test-000000.tar'}"]
+    report = run(compose("dress", ["body=smplx", *smplx, f"views={views}", *source, f"image={files['input.png']}",
+                                   f"body.params={files['body.json']}", f"out_dir={tmp_path / 'out'}", *FAST]))
+    assert report["body"] == body.to_dict() and report["front_window_overlap"][0] > 0.1  # the steered box is large
+    assert min(report["layers"][0]["view_iou"].values()) > 0.5 and (tmp_path / "out" / "asset.glb").is_file()
