@@ -95,3 +95,153 @@ def test_the_valid_sizes_come_from_the_vae_config():
     assert check_image_size("data.resolution", 36, vae) == 36
     with pytest.raises(ValueError, match=r"data.resolution=2: not a multiple of 4, .*use 4$"):
         check_image_size("data.resolution", 2, vae)
+
+
+# ------------------------------------------------------------------------------------------------
+# decoders: shard members PNG (8-bit RGBA, the stated size) only; user images PNG / JPEG / WebP only
+# ------------------------------------------------------------------------------------------------
+def _encoded(array, fmt: str) -> bytes:
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(array).save(buf, format=fmt)
+    return buf.getvalue()
+
+
+@pytest.fixture
+def foreign_plugins(monkeypatch):
+    """PIL's EPS and TIFF plugins made to record (and refuse) every file they are asked to open."""
+    from PIL import EpsImagePlugin, TiffImagePlugin
+
+    opened = []
+    for cls in (EpsImagePlugin.EpsImageFile, TiffImagePlugin.TiffImageFile):
+        def spy(self, _format=cls.format):
+            opened.append(_format)
+            raise SyntaxError(f"the {_format} plugin was asked to open this file")
+        monkeypatch.setattr(cls, "_open", spy)
+    return opened
+
+
+def _shard_with_member(path: Path, member: str, replace) -> Path:
+    """A one-sample test shard (tiny_shards, 32 px) whose ``member`` is ``replace(its RGBA array)`` bytes."""
+    from bagdata import shards as S
+    from tiny_shards import tiny_sample
+
+    sample = tiny_sample(0, 32, "test")
+    files = {"__key__": sample.meta.key, **S.encode_sample(sample)}
+    files[member] = replace(sample.rgb if member == "rgb.png" else sample.cond)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    S.write_shard(path, [files])
+    return path
+
+
+BAD_MEMBERS = [
+    ("rgb.png", lambda a: _encoded(a[..., :3], "JPEG"), "not a PNG (JPEG data)"),
+    ("rgb.png", lambda a: _encoded(a[..., :3], "EPS"), "not a PNG (EPS data)"),
+    ("cond.png", lambda a: _encoded(a, "TIFF"), "not a PNG (TIFF data)"),
+    ("rgb.png", lambda a: _encoded(a[..., :3], "PNG"), "a PNG of mode RGB, not the 8-bit RGBA PNG"),
+    ("rgb.png", lambda a: _encoded(a[:48, :48], "PNG"), "48x48 px, but meta.json's resolution=32 makes it 64x64"),
+]
+
+
+@pytest.mark.parametrize("member, replace, reason", BAD_MEMBERS)
+def test_bag_dress_oracle_refuses_a_member_that_is_not_its_png(tmp_path, monkeypatch, capsys, foreign_plugins,
+                                                              member, replace, reason):
+    from bagtrain.cli import dress
+
+    shard = _shard_with_member(tmp_path / "test-000000.tar", member, replace)
+    code, lines = run_main(monkeypatch, capsys, dress.main, "views=oracle", f"views.shard={shard}",
+                           f"out_dir={tmp_path / 'out'}")
+    assert code == 1
+    assert lines[-1].startswith(f"error: shard {shard}, sample tiny000000: member {member}: {reason}"), lines[-1]
+    assert foreign_plugins == [] and not (tmp_path / "out" / "asset.glb").exists()
+
+
+@pytest.mark.parametrize("member, replace, reason", BAD_MEMBERS[::2])
+def test_training_refuses_a_member_that_is_not_its_png(tmp_path, monkeypatch, capsys, foreign_plugins, member,
+                                                       replace, reason):
+    from bagtrain.cli import train_mv
+
+    shard = _shard_with_member(tmp_path / "train-000000.tar", member, replace)
+    code, lines = run_main(monkeypatch, capsys, train_mv.main,
+                           *_tiny_training(tmp_path / "run", str(shard), "train.max_steps=1", "data.shuffle=0"))
+    assert code == 1
+    assert lines[-1].startswith(f"error: shard {shard} holds a bad sample after 0 samples: ") and reason in lines[-1]
+    assert "tiny000000" in lines[-1] and member in lines[-1], lines[-1]
+    assert foreign_plugins == []
+
+
+@pytest.mark.parametrize("fmt", ["EPS", "TIFF", "GIF"])
+def test_a_user_image_of_another_format_is_refused_unopened(tmp_path, monkeypatch, capsys, foreign_plugins, fmt):
+    import numpy as np
+
+    from bagtrain.cli import dress
+
+    from tiny_shards import tiny_sample
+
+    image = tmp_path / "photo.png"  # the name says PNG; the bytes do not
+    image.write_bytes(_encoded(np.full((32, 32, 3), 200, np.uint8), fmt))
+    tile = tmp_path / "tile.png"
+    tile.write_bytes(_encoded(tiny_sample(0, 32).rgb, "PNG"))
+    for views, what in ((image, "views file"), (tile, "image")):
+        code, lines = run_main(monkeypatch, capsys, dress.main, "views=files", f"views.path={views}",
+                               f"image={image}", "body.seed=0", f"out_dir={tmp_path / 'out'}")
+        assert code == 1
+        assert lines[-1] == f"error: {what} {image}: not a readable image ({fmt} data; expected PNG / JPEG / WEBP)"
+    assert foreign_plugins == []
+
+
+def test_user_images_in_the_three_formats_decode_alike():
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    from bagdata.decoders import decode_image
+
+    rgb = np.zeros((16, 16, 3), np.uint8)
+    rgb[4:12, 4:12] = (200, 40, 40)
+    png = decode_image(_encoded(rgb, "PNG"))
+    assert png.shape == (16, 16, 4) and np.array_equal(png[..., :3], rgb) and (png[..., 3] == 255).all()
+    for fmt in ("JPEG", "WEBP"):
+        data = _encoded(rgb, fmt)
+        with Image.open(io.BytesIO(data)) as im:  # PIL's own reading, any plugin: the same pixels
+            assert im.format == fmt and np.array_equal(decode_image(data), np.asarray(im.convert("RGBA")))
+
+
+def test_a_worker_error_is_the_same_one_line_as_without_workers(tmp_path, monkeypatch, capsys, one_torch_thread):
+    from bagtrain.cli import train_mv
+
+    urls = write_tiny_shards(tmp_path / "shards", 5, per_shard=5)
+    shard = tmp_path / "shards" / "train-000000.tar"
+    shard.write_bytes(shard.read_bytes()[: int(shard.stat().st_size * 0.55)])
+    last = {}
+    for workers in (0, 4):
+        code, lines = run_main(monkeypatch, capsys, train_mv.main, *_tiny_training(
+            tmp_path / f"run{workers}", urls, "train.max_steps=4", "data.shuffle=0", f"data.num_workers={workers}"))
+        assert code == 1
+        last[workers] = lines[-1]
+    assert last[0].startswith(f"error: shard {shard} is truncated or corrupt after ") and len(last[0]) < 300
+    assert last[4] == last[0]
+
+
+def test_unwrap_rebuilds_the_workers_exception_from_torchs_wrapper():
+    from torch._utils import ExceptionWrapper
+
+    from bagdata.shards.worker_errors import unwrap_worker_error
+
+    try:
+        try:
+            raise KeyError("inner")
+        except KeyError:
+            raise OSError("disk gone: /x/y.tar\nsecond line") from None
+    except OSError:
+        wrapped = ExceptionWrapper(where="in DataLoader worker process 3")
+    with pytest.raises(OSError) as caught:
+        wrapped.reraise()
+    assert "Original Traceback" in str(caught.value)
+    plain = unwrap_worker_error(caught.value)
+    assert type(plain) is OSError and str(plain) == "disk gone: /x/y.tar\nsecond line"
+    assert unwrap_worker_error(ValueError("a plain error")) is None

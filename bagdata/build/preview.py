@@ -10,6 +10,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from bagdata import conventions as C
 from bagdata import shards as S
+from bagdata.decoders import decode_rgba_png
 from bagdata.io import atomic_path
 
 
@@ -22,10 +23,7 @@ def xyz_picture(xyz: np.ndarray) -> np.ndarray:
 
 def sample_row(files: dict[str, bytes], height: int) -> np.ndarray:
     """One sheet row (height, ~2.5*height, 3) uint8 from a sample's member bytes."""
-    import io
-
-    cond = np.asarray(Image.open(io.BytesIO(files["cond.png"])).convert("RGBA"))
-    rgb = np.asarray(Image.open(io.BytesIO(files["rgb.png"])).convert("RGBA"))
+    cond, rgb = decode_rgba_png(files["cond.png"]), decode_rgba_png(files["rgb.png"])
     panels = [C.composite_on_background(cond), C.composite_on_background(rgb)]
     if "xyz.npz" in files:  # object samples (bag-build task=objects) have no xyz tile
         panels.append(xyz_picture(S.decode_xyz(files["xyz.npz"])))

@@ -113,8 +113,9 @@ def read_test_split(shards) -> Iterator[GroundTruth]:
     (:func:`bagdata.shards.reader.iter_shard`: keys checked, nothing else decoded; ``pipe:`` URLs refused).
     A truncated shard, a key with a path in it or an unreadable ground-truth member is a
     ``ValueError`` naming the shard."""
-    from bagdata.shards.reader import check_urls, iter_shard
+    from bagdata.decoders import decode_rgba_png
     from bagdata.shards import resolve_shard_urls
+    from bagdata.shards.reader import check_urls, iter_shard
 
     if shards is None or (isinstance(shards, str) and not shards.strip()):
         raise ValueError("no test shards given: set shards=DIR (a bag-build out_dir: its test-*.tar), a glob or a list")
@@ -128,7 +129,7 @@ def read_test_split(shards) -> Iterator[GroundTruth]:
             try:
                 yield GroundTruth(
                     key=key,
-                    rgb=load_image(sample["rgb.png"]) if "rgb.png" in sample else None,
+                    rgb=decode_rgba_png(sample["rgb.png"]) if "rgb.png" in sample else None,
                     asset=load_mesh(sample["asset.ply"], "ply") if "asset.ply" in sample else None,
                     body=load_mesh(sample["body.ply"], "ply") if "body.ply" in sample else None,
                 )

@@ -10,7 +10,8 @@ Value ranges follow :mod:`bagdata.conventions`: images are RGB composited on whi
 [-1, 1]; alphas are [0, 1]; the control tile ``xyz`` stays on [0, 1] (:data:`CONTROL_RANGE`).
 
 Shards are untrusted input. Only the members the format defines are read, each by its own
-decoder (:data:`MEMBER_DECODERS`: PNG through PIL, ``xyz.npz`` through
+decoder (:data:`MEMBER_DECODERS`: 8-bit RGBA PNG through PIL's PNG plugin alone,
+:func:`bagdata.decoders.decode_rgba_png`, its size held against ``meta.json``; ``xyz.npz`` through
 :func:`bagdata.shards.decode_xyz` with ``allow_pickle=False``, JSON); any other member
 (``.pyd``, ``.pth``, ``.pkl``, ...) is skipped unread, so nothing is unpickled and no code in a
 shard runs. Sample keys are checked (:func:`check_key`) before anything uses them. ``pipe:`` URLs
@@ -43,11 +44,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 import webdataset as wds
-from PIL import Image
 
 from bagdata import conventions as C
+from bagdata.decoders import check_member_size, decode_rgba_png  # noqa: F401 - decode_rgba_png: public here too
 from bagdata.shards.format import SAMPLE_KEYS, TEST_EXTRA_KEYS, check_format_version, decode_xyz
 from bagdata.shards.spec import REMOTE_RE
+from bagdata.shards.worker_errors import ShardLoader
 
 logger = logging.getLogger(__name__)
 
@@ -58,19 +60,6 @@ TAR_BLOCK = 512
 #: Largest member read into memory (a 4096^2-per-view sample's members are far smaller): a bigger
 #: one makes the shard corrupt instead of exhausting memory.
 MAX_MEMBER_BYTES = 1 << 30
-
-
-def decode_rgba_png(data: bytes) -> np.ndarray:
-    """PNG bytes -> RGBA uint8 ``(H, W, 4)`` (any PNG mode converted; nothing but PIL's PNG decoder runs)."""
-    if not bytes(data[:8]) == b"\x89PNG\r\n\x1a\n":
-        raise ValueError(f"not a PNG ({len(data)} bytes, no PNG signature)")
-    with Image.open(io.BytesIO(data), formats=["PNG"]) as im:
-        if im.mode in ("I;16", "I;16B", "I;16L", "I"):  # 16-bit grey: scale, do not clip to white
-            grey = np.asarray(im, dtype=np.float64)
-            top = 65535.0 if im.mode != "I" or grey.max() > 255 else 255.0
-            g = np.clip(np.round(grey / top * 255.0), 0, 255).astype(np.uint8)
-            return np.dstack([g, g, g, np.full_like(g, 255)])
-        return np.asarray(im.convert("RGBA")).copy()
 
 
 def decode_json(data: bytes) -> dict:
@@ -458,6 +447,11 @@ def decode_sample(sample: dict, options: ReaderOptions) -> dict:
         raise ValueError(f"sample {key} lacks {missing}{hint} (from {sample.get('__url__', '?')})")
     meta = sample["meta.json"]
     check_format_version(meta.get("format_version"), f"sample {key}")
+    for member in ("rgb.png", "cond.png"):
+        try:
+            check_member_size(sample[member], member, meta)
+        except ValueError as e:
+            raise ValueError(f"sample {key}: member {member}: {e}") from None
     rgb, rgb_alpha = image_to_tensors(sample["rgb.png"])
     cond, cond_alpha = image_to_tensors(sample["cond.png"])
     if "xyz.npz" in sample:
@@ -519,9 +513,10 @@ def make_dataset(urls, options: ReaderOptions) -> wds.DataPipeline:
     return dataset
 
 
-def make_loader(urls, options: ReaderOptions, num_workers: int = 0, pin_memory: bool = False) -> wds.WebLoader:
-    """A DataLoader yielding :class:`Batch` (batching happens inside the dataset)."""
+def make_loader(urls, options: ReaderOptions, num_workers: int = 0, pin_memory: bool = False) -> ShardLoader:
+    """A DataLoader yielding :class:`Batch` (batching happens inside the dataset); a worker's error is
+    raised as itself (:mod:`bagdata.shards.worker_errors`), as with ``num_workers=0``."""
     if num_workers < 0:
         raise ValueError(f"num_workers must be >= 0, got {num_workers}")
-    return wds.WebLoader(make_dataset(urls, options), batch_size=None, num_workers=num_workers,
+    return ShardLoader(make_dataset(urls, options), batch_size=None, num_workers=num_workers,
                          pin_memory=pin_memory, persistent_workers=num_workers > 0)

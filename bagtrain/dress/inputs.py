@@ -22,10 +22,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from PIL import Image, UnidentifiedImageError
+from PIL import Image
 
 from bagdata import conventions as C
 from bagdata.body.base import BodyModel, BodyParams
+from bagdata.decoders import USER_IMAGE_FORMATS, decode_image
 from bagdata.body.sampling import sample_bodies
 
 
@@ -47,24 +48,11 @@ class InputImage:
         return Image.fromarray(np.round(np.clip(self.rgba, 0, 1) * 255).astype(np.uint8), "RGBA")
 
 
-def decode_rgba(source) -> np.ndarray:
-    """An image (a path or a binary file object) as uint8 ``(H, W, 4)`` RGBA (grey and palette
-    images converted); PIL's errors pass through for the caller to name the source."""
-    with Image.open(source) as im:
-        im.load()
-        return np.asarray(im.convert("RGBA")).copy()
-
-
 def read_image_file(path: str | Path, what: str = "image") -> np.ndarray:
-    """An image file as uint8 ``(H, W, 4)`` RGBA (grey and palette images converted); raises
-    ValueError naming the file when it is missing or not an image."""
-    p = Path(path).expanduser()
-    if not p.is_file():
-        raise ValueError(f"{what} {p}: no such file")
-    try:
-        return decode_rgba(p)
-    except (UnidentifiedImageError, OSError, SyntaxError) as err:
-        raise ValueError(f"{what} {p}: not a readable image ({err})") from err
+    """An image file (PNG, JPEG or WebP: :data:`bagdata.decoders.USER_IMAGE_FORMATS`, no other PIL
+    plugin runs) as uint8 ``(H, W, 4)`` RGBA (grey and palette images converted); raises ValueError
+    naming the file when it is missing, of another format or unreadable."""
+    return decode_image(path, what, USER_IMAGE_FORMATS)
 
 
 def border_color(rgb: np.ndarray, width: int = 2) -> np.ndarray:

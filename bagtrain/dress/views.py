@@ -16,7 +16,6 @@ Sources (``conf/views/*.yaml``):
 
 from __future__ import annotations
 
-import io
 import json
 import time
 from dataclasses import dataclass
@@ -26,7 +25,8 @@ import numpy as np
 
 from bagdata import conventions as C
 from bagdata.body.base import BodyParams
-from bagtrain.dress.inputs import InputImage, decode_rgba, image_from_array, read_image_file
+from bagdata.decoders import check_member_size, decode_rgba_png
+from bagtrain.dress.inputs import InputImage, image_from_array, read_image_file
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,11 +120,14 @@ class OracleSample:
     asset_ids: tuple[str, ...]
 
 
-def _png(data: bytes, where: str) -> np.ndarray:
+def _member_png(files: dict, member: str, meta: dict, where: str) -> np.ndarray:
+    """A sample's ``rgb.png`` / ``cond.png``: an 8-bit RGBA PNG of the size ``meta`` gives it, decoded by
+    PIL's PNG plugin alone (:func:`bagdata.decoders.decode_rgba_png`); ValueError naming ``where``
+    (the shard and the key) and the member otherwise."""
     try:
-        return decode_rgba(io.BytesIO(data))
-    except Exception as err:  # noqa: BLE001 - a broken member names its sample
-        raise ValueError(f"{where}: unreadable PNG ({err})") from err
+        return check_member_size(decode_rgba_png(files[member]), member, meta)
+    except ValueError as err:
+        raise ValueError(f"{where}: member {member}: {err}") from None
 
 
 def oracle_sample(files: dict, where: str) -> OracleSample:
@@ -134,10 +137,11 @@ def oracle_sample(files: dict, where: str) -> OracleSample:
     if missing:
         raise ValueError(f"{where}#{key}: lacks {missing}")
     meta = json.loads(files["meta.json"])
+    where = f"shard {where}, sample {key}"
     body = BodyParams(model=str(meta["body_model"]), shape=tuple(float(x) for x in meta["shape"]),
                       arm_lambda=float(meta["arm_lambda"]))
-    views = check_views(_png(files["rgb.png"], f"{where}#{key} rgb.png"), f"{where}#{key} rgb.png")
-    image = image_from_array(_png(files["cond.png"], f"{where}#{key} cond.png"), f"{where}#{key} cond.png")
+    views = check_views(_member_png(files, "rgb.png", meta, where), f"{where}, member rgb.png")
+    image = image_from_array(_member_png(files, "cond.png", meta, where), f"{where}, member cond.png")
     assets = meta.get("assets", [])
     return OracleSample(key=key, image=image, body=body, views=views, asset_ply=files.get("asset.ply"),
                         categories=tuple(a["category"] for a in assets), asset_ids=tuple(a["id"] for a in assets))
