@@ -5,6 +5,8 @@
 #   bag-build task=objects meshes=folder meshes.root=/data/meshes out_dir=out/objects
 #   bag-build task=objects meshes=list meshes.list_file=/data/meshes.txt
 #   bag-build task=objects meshes=objaverse meshes.uids=/data/uids.txt num_workers=16
+#   bag-build task=objects meshes=procedural meshes.num_objects=5000 out_dir=out/objects_procedural   # no files needed
+#   bag-build task=objects meshes=assets assets=makehuman source.random_yaw=true source.samples_per_object=8
 # The job machinery is bag-build's: resumable atomic shards, job.index/job.count arrays, distributor=ray.
 defaults:
   - /meshes: demo
