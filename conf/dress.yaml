@@ -31,6 +31,7 @@ max_samples: null               # batch mode: the first N samples only
 overwrite: false                # batch mode: redo every sample (else a rerun skips verified ones, refuses a new config)
 write_all: false                # batch mode: also every sample's full outputs in out_dir/<key>/
 window_tolerance: 0.05          # metres the image's mask may lie off the body's front silhouette
+min_front_overlap: 0.4          # the share of the image's mask on that silhouette below which the run stops
 samples_per_m2: 20000           # surface samples for the inside-the-body figures
 color:                          # colours from the views for meshes that come without (recon=hunyuan3d_mv, external)
   depth_tolerance: 0.02
@@ -63,6 +64,7 @@ texture:                        # a base-colour texture baked from the four view
   padding: 4                    # texels between charts, and padded round each
   depth_tolerance: 0.02         # metres behind the first hit of a view's pixel that still count as seen
   min_alpha: 0.5                # matte coverage a view's pixel needs
+  blend_sharpness: 2.0          # views that see a texel blended by cosine ** this; null: the most head-on view only
 preview:
   resolution: 256               # pixels per turntable frame
   azimuths: 8

@@ -35,10 +35,11 @@ def _scene():
     return v, f, atlas, views, colors
 
 
-def test_bake_on_a_known_layout():
+@pytest.mark.parametrize("blend", [None, 2.0])
+def test_bake_on_a_known_layout(blend):
     v, f, atlas, views, colors = _scene()
     views[1:, ..., :3] = 0.0  # the other views are black: a texel taken from them would show
-    baker = TextureBaker(resolution=R, padding=2, depth_tolerance=0.02)
+    baker = TextureBaker(resolution=R, padding=2, depth_tolerance=0.02, blend_sharpness=blend)
     baked = baker(v, f, views, colors, atlas=atlas)
     img = baked.image / 255.0
     centres = (np.arange(R) + 0.5) / R
@@ -106,3 +107,22 @@ def test_texture_config_instantiates_with_the_python_defaults():
     assert isinstance(baker, TextureBaker)
     for name, p in inspect.signature(TextureBaker).parameters.items():
         assert cfg[name] == p.default, name
+
+
+@pytest.mark.parametrize("blend, expect", [(None, (1.0, 0.0, 0.0)), (2.0, (0.75, 0.0, 0.25))])
+def test_a_texel_seen_by_two_views(blend, expect):
+    """A quad turned 30 degrees towards the body's left: cosine 0.866 to the front camera, 0.5 to the left
+    one. The front view is red, the left blue: the most head-on view gives red, the blend 3:1."""
+    a = np.radians(30.0)
+    right, up = np.array([np.cos(a), 0.0, -np.sin(a)]), np.array([0.0, 1.0, 0.0])
+    c = np.array([0.0, 1.0, 0.0])
+    v = np.stack([c - 0.3 * right + 0.3 * up, c + 0.3 * right + 0.3 * up, c + 0.3 * right - 0.3 * up,
+                  c - 0.3 * right - 0.3 * up])
+    f = np.array([[0, 3, 2], [0, 2, 1]])
+    atlas = UvAtlas(np.arange(4), f, np.array([[0.1, 0.1], [0.9, 0.1], [0.9, 0.9], [0.1, 0.9]]))
+    views = np.ones((4, RES, RES, 4))
+    views[0, ..., :3] = (1.0, 0.0, 0.0)
+    views[1, ..., :3] = (0.0, 0.0, 1.0)
+    baked = TextureBaker(resolution=R, padding=0, blend_sharpness=blend)(v, f, views, np.zeros((4, 3)), atlas=atlas)
+    inner = baked.image[16:48, 16:48].reshape(-1, 3) / 255.0
+    np.testing.assert_allclose(inner, np.tile(expect, (len(inner), 1)), atol=1.0 / 255)

@@ -5,9 +5,13 @@
   UVs follow glTF: ``(0, 0)`` is the top-left corner of the image, ``v`` grows downwards.
 * :func:`rasterize_uv`: which triangle, and where in it, each texel centre lies.
 * :class:`TextureBaker`: every covered texel takes its point on the surface (in the pose of the
-  views) and the colour of the **view that sees it most head-on** (largest cosine between the
-  surface normal and the direction to that camera, among the views where the point is the first
-  surface hit within ``depth_tolerance`` and inside the matte). Texels no view sees take the mesh's
+  views) and the colours of the views that see it (the point is the first surface hit of the view's
+  pixel within ``depth_tolerance`` and inside the matte, and faces the camera): blended by
+  ``cosine ** blend_sharpness`` (the cosine between the surface normal and the direction to the
+  camera), or with ``blend_sharpness=None`` the colour of the **view that sees it most head-on**.
+  On visual-hull geometry the blend (2) reads 0.7 dB closer to the input views than the most
+  head-on view (docs/assets_gltf.md): the hull's surface lies off the garment's, and one view's
+  colour at a grazing point is another view's edge. Texels no view sees take the mesh's
   vertex colours interpolated there. Charts are then padded outwards by ``padding`` texels (seams
   do not bleed the background under bilinear filtering and mipmaps), and the empty rest of the image
   takes the mean colour.
@@ -144,11 +148,13 @@ class TextureBaker:
 
     resolution: texels per side; padding: texels between charts and of padding around them;
     depth_tolerance: metres a point may lie behind the first surface hit of its pixel and count as
-    seen; min_alpha: matte coverage a view's pixel needs. Defaults: ``conf/dress.yaml`` (``texture:``).
+    seen; min_alpha: matte coverage a view's pixel needs; blend_sharpness: None takes each texel from
+    the most head-on view; a number blends the views that see it by ``cosine ** blend_sharpness``
+    (as the vertex colours are). Defaults: ``conf/dress.yaml`` (``texture:``).
     """
 
     def __init__(self, resolution: int = 1024, padding: int = 4, depth_tolerance: float = 0.02,
-                 min_alpha: float = 0.5):
+                 min_alpha: float = 0.5, blend_sharpness: float | None = 2.0):
         if int(resolution) < 16 or int(padding) < 0:
             raise ValueError(f"texture.resolution must be >= 16 and texture.padding >= 0, got {resolution}, {padding}")
         if not depth_tolerance > 0 or not 0 < min_alpha <= 1:
@@ -158,6 +164,9 @@ class TextureBaker:
         self.padding = int(padding)
         self.depth_tolerance = float(depth_tolerance)
         self.min_alpha = float(min_alpha)
+        if blend_sharpness is not None and not blend_sharpness > 0:
+            raise ValueError(f"texture.blend_sharpness must be > 0 or null, got {blend_sharpness}")
+        self.blend_sharpness = None if blend_sharpness is None else float(blend_sharpness)
 
     def __call__(self, vertices: np.ndarray, faces: np.ndarray, views: np.ndarray, vertex_colors: np.ndarray,
                  atlas: UvAtlas | None = None) -> BakedTexture:
@@ -201,6 +210,10 @@ class TextureBaker:
         best = np.argmax(facing, 0)
         seen = np.isfinite(facing.max(0))
         texel = colors[best, np.arange(len(points))]
+        if self.blend_sharpness is not None:  # the seen views blended by cosine ** sharpness instead
+            w = np.where(np.isfinite(facing), np.clip(facing, 0, None), 0.0) ** self.blend_sharpness
+            blended = np.einsum("kn,knc->nc", w, colors) / np.maximum(w.sum(0), 1e-12)[:, None]
+            texel = np.where((w.sum(0) > 0)[:, None], blended, texel)
         fallback = np.einsum("nk,nkc->nc", tb, np.asarray(vertex_colors, np.float64)[tf])
         texel[~seen] = fallback[~seen]
         image = np.zeros((self.resolution, self.resolution, 3))
