@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
-REPO = Path(__file__).resolve().parents[1]
+from bagdata.cli.app import compose_config
+
 BODY_GREY = np.array([0.78, 0.76, 0.74])
 
 
@@ -60,9 +60,8 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
 
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
-        body_cfg = compose("bodies")
-        asset_cfg = compose(f"assets/{args.source}", args.override)
+    body_cfg = compose_config("bodies")
+    asset_cfg = compose_config(f"assets/{args.source}", args.override)
     model = instantiate(body_cfg.body.model)
     lib_cfg = asset_cfg.assets.library
     library = instantiate(lib_cfg, builtin={"body_model": model}) if args.source == "builtin" else instantiate(lib_cfg)

@@ -11,7 +11,8 @@ the steady figure (samples / worker busy seconds per worker).
 
 ``--baseline REF`` measures another git revision in the same run: the revision is checked out with
 ``git worktree add`` into a temporary folder, and the same measurements run on it (its own
-``bagdata`` and ``conf/`` through ``PYTHONPATH``) in turns with this checkout's, ``--rounds`` times
+``bagdata`` through ``PYTHONPATH`` and its own ``conf/`` folder) in turns with the installed toolkit's
+(the packaged configs), ``--rounds`` times
 each; the best figure of each side is kept and each figure's ratio printed. Absolute figures on a
 shared machine move by 1.5x from hour to hour: compare the ratios of one run. The two jobs build the
 same plan, so their shards are compared too: the share of RGB pixels within 1/255, XYZ coverage and
@@ -41,7 +42,12 @@ REPO = Path(__file__).resolve().parents[1]
 GOAL_STEADY, GOAL_E2E, GOAL_E2E_SAMPLES, GOAL_MB = 12.0, 10.0, 2000, 0.35
 
 
-def compose(overrides: list[str], repo: Path = REPO):
+def compose(overrides: list[str], repo: Path | None = None):
+    """``build`` with ``overrides``: the packaged configs, or a baseline checkout's own ``conf/`` (``--baseline``)."""
+    if repo is None:
+        from bagdata.cli.app import compose_config
+
+        return compose_config("build", overrides)
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
@@ -63,7 +69,7 @@ def gl_renderer_of(renderer) -> str:
         platform.make_uncurrent()
 
 
-def per_stage(resolution: int, samples: int, assets: str, extra: list[str], repo: Path) -> dict:
+def per_stage(resolution: int, samples: int, assets: str, extra: list[str], repo: Path | None) -> dict:
     """Time each stage of ``samples`` samples on one in-process worker."""
     import torch
     from hydra.utils import instantiate
@@ -99,7 +105,7 @@ def per_stage(resolution: int, samples: int, assets: str, extra: list[str], repo
             "bytes": size / n, "gl_renderer": gl}
 
 
-def end_to_end(resolution: int, samples: int, workers: int, assets: str, extra: list[str], repo: Path,
+def end_to_end(resolution: int, samples: int, workers: int, assets: str, extra: list[str], repo: Path | None,
                out_dir: Path) -> dict:
     """Run the whole job into ``out_dir``; samples/s with and without start-up."""
     from bagdata.build.job import run
@@ -117,7 +123,7 @@ def end_to_end(resolution: int, samples: int, workers: int, assets: str, extra: 
             "startup_s": max(0.0, wall - busy), "bytes": manifest["bytes_per_sample"]}
 
 
-def measure(args, repo: Path, keep: Path | None) -> dict:
+def measure(args, repo: Path | None, keep: Path | None) -> dict:
     """Both parts at every resolution, in this process, on the ``bagdata`` importable here."""
     import bagdata
 
@@ -201,11 +207,13 @@ def compare_shards(new_dir: Path, base_dir: Path) -> dict:
             "xyz_coverage_diff": xyz_cov_diff / max(xyz_cov, 1), "xyz_max_diff": xyz_max}
 
 
-def _subprocess(args, repo: Path, keep: Path | None) -> dict:
-    """:func:`measure` in a fresh interpreter whose ``bagdata`` and ``conf/`` are ``repo``'s."""
+def _subprocess(args, repo: Path | None, keep: Path | None) -> dict:
+    """:func:`measure` in a fresh interpreter whose ``bagdata`` and ``conf/`` are ``repo``'s (None: the installed
+    toolkit's)."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "figures.json"
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--repo", str(repo), "--json", str(out),
+        cmd = [sys.executable, str(Path(__file__).resolve()), *(["--repo", str(repo)] if repo else []),
+               "--json", str(out),
                "--samples", str(args.samples), "--workers", str(args.workers), "--assets", args.assets,
                "--resolutions", *map(str, args.resolutions)]
         if args.e2e_samples:
@@ -214,8 +222,9 @@ def _subprocess(args, repo: Path, keep: Path | None) -> dict:
             cmd += ["--keep", str(keep)]
         if args.set:
             cmd += ["--set", *args.set]
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(repo), os.environ.get("PYTHONPATH", "")]).rstrip(
-            os.pathsep)}
+        env = dict(os.environ)
+        if repo is not None:
+            env["PYTHONPATH"] = os.pathsep.join([str(repo), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
         subprocess.run(cmd, cwd=repo, env=env, check=True, stdout=subprocess.DEVNULL)
         return json.loads(out.read_text())
 
@@ -258,7 +267,7 @@ def main(argv=None) -> None:
     ap.add_argument("--rounds", type=int, default=1, help="with --baseline: turns of each side (best kept)")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                     help="extra bag-build overrides, e.g. render.shading=lambert")
-    ap.add_argument("--repo", type=Path, default=REPO, help=argparse.SUPPRESS)  # internal: the measured checkout
+    ap.add_argument("--repo", type=Path, default=None, help=argparse.SUPPRESS)  # internal: a baseline checkout
     ap.add_argument("--json", type=Path, default=None, help=argparse.SUPPRESS)  # internal: figures to this file
     ap.add_argument("--keep", type=Path, default=None, help=argparse.SUPPRESS)  # internal: keep the job's shards
     args = ap.parse_args(argv)
@@ -272,7 +281,7 @@ def main(argv=None) -> None:
           f"load average {os.getloadavg()[0]:.1f} (machine may be shared)", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        sides = {"this": REPO}
+        sides: dict[str, Path | None] = {"this": None}
         if args.baseline:
             sides[args.baseline] = _worktree(args.baseline, tmp)
         runs = {k: [] for k in sides}

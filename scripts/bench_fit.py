@@ -20,15 +20,15 @@ from pathlib import Path
 import numpy as np
 import torch
 import trimesh
-from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from tqdm import tqdm
 
 from bagdata import conventions as C
-from bagtrain.fit.targets import coverage_masks, silhouette_iou
+from bagdata.assets import resolve_path
+from bagdata.cli.app import compose_config
 from bagdata.geometry import axis_angle_to_matrix, rotation_angle_deg
+from bagtrain.fit.targets import coverage_masks, silhouette_iou
 
-REPO = Path(__file__).resolve().parents[1]
 BODY_HEIGHT = 1.7  # metres; the shift goal is 10 % of it
 GOALS = {"rot_deg": 0.5, "scale_pct": 0.5, "shift_mm": 2.0}
 
@@ -89,21 +89,22 @@ def save_picture(path: Path, target: np.ndarray, before: list, after: list, titl
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--makehuman-dir", type=Path, default=REPO.parent / "shared" / "assets" / "makehuman")
+    parser.add_argument("--makehuman-dir", type=Path, default=None,
+                        help="the MakeHuman assets (default: assets.dir of the packaged assets/makehuman config)")
     parser.add_argument("--garments", default="male_casualsuit01,shoes01", help="comma-separated; default ~20k faces")
     parser.add_argument("--trials", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--resolution", type=int, default=256, help="pixels per view")
     parser.add_argument("--supersample", type=int, default=4, help="target anti-aliasing (sub-pixels per axis)")
     parser.add_argument("--hull", action="store_true", help="also time the visual hull and check its IoU")
-    parser.add_argument("--out", type=Path, default=REPO / "out")
+    parser.add_argument("--out", type=Path, default=Path("out"))
     parser.add_argument("overrides", nargs="*", help="Hydra overrides of conf/fit.yaml, e.g. fitter.seed=1")
     args = parser.parse_args(argv)
 
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
-        cfg = compose(config_name="fit", overrides=args.overrides)
+    cfg = compose_config("fit", args.overrides)
     fitter = instantiate(cfg.fitter)
-    vertices, faces = load_garment(args.makehuman_dir, args.garments.split(","))
+    folder = args.makehuman_dir or resolve_path(compose_config("assets/makehuman").assets.dir)
+    vertices, faces = load_garment(folder, args.garments.split(","))
     t0 = time.perf_counter()
     masks = coverage_masks(vertices, faces, args.resolution, args.supersample)
     print(f"garment {args.garments}: {len(faces)} faces; targets {args.resolution}^2 x4 "

@@ -39,18 +39,14 @@ def main() -> None:
     if args.threads is not None:
         torch.set_num_threads(args.threads)
 
-    from pathlib import Path
-
-    from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 
+    from bagdata.cli.app import compose_config
     from bagdata.metrics.image import ImageMetrics, psnr, split_views, ssim
     from bagdata.metrics.shape import MetricMesh, ShapeMetrics, SurfaceQuery, sample_surface
 
-    conf = Path(__file__).resolve().parents[1] / "conf"
-    with initialize_config_dir(config_dir=str(conf), version_base=None):
-        cfg = compose(config_name="bodies")
-        eval_cfg = compose(config_name="eval")
+    cfg = compose_config("bodies")
+    eval_cfg = compose_config("eval")
     model = instantiate(cfg.body.model)
     out = model.forward(torch.zeros(1, len(model.shape_labels)), torch.ones(1))
     faces = np.asarray(out.skin_faces)

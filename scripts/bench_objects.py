@@ -20,15 +20,12 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-
 
 def compose(overrides: list[str]):
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
+    """The packaged ``build`` config with ``overrides``."""
+    from bagdata.cli.app import compose_config
 
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
-        return hydra_compose(config_name="build", overrides=overrides)
+    return compose_config("build", overrides)
 
 
 def _object_overrides(tmp: str, samples: int, meshes: str) -> list[str]:

@@ -6,7 +6,7 @@
 
 Composes conf/penetration.yaml with ``+assets=makehuman`` (the asset folder is ``assets.dir``, as
 for bag-build and scripts/bench_retarget.py), builds ``bench.num_bodies`` bodies
-(scripts/bench_bodies.py: thin, heavy, heavy-muscular, thin-frail, then sampled with
+(:mod:`bagdata.body.bench_bodies`: thin, heavy, heavy-muscular, thin-frail, then sampled with
 ``bench.seed``; the same bodies as scripts/bench_retarget.py), retargets every ``bench.assets``
 entry (``all``: every clothes and hair item of the folder) onto each, solves each asset alone and
 the two-layer ``bench.outfits`` on each body, and prints per solve and in a summary, against the
@@ -28,42 +28,19 @@ from __future__ import annotations
 import logging
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
-from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_bodies import bench_bodies, body_index, body_names  # noqa: E402
+from bagdata.assets.library import load_makehuman_entries, makehuman_entries, resolve_path
+from bagdata.assets.makehuman import base_mesh_path, read_obj_groups
+from bagdata.body.bench_bodies import bench_bodies, body_index, body_names
+from bagdata.cli.app import compose_config
+from bagdata.sdf import BodySDF
+from bagtrain.penetration import LayerInput, compile_kernels
+from bagtrain.penetration.picture import before_after_render
 
-from bagdata.assets.makehuman import base_mesh_path, load_makehuman_asset, read_base_mesh, read_obj_groups  # noqa: E402
-from bagtrain.penetration import LayerInput, compile_kernels  # noqa: E402
-from bagtrain.penetration.picture import before_after_render  # noqa: E402
-from bagdata.sdf import BodySDF  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
 GOALS = {"depth_mm": 1.0, "pairs": 0, "disp_clear_mm": 1.0, "area_pct": 2.0, "max_s": 10.0, "median_s": 2.0}
-
-
-def folder_entries(folder: Path) -> list[str]:
-    """Every ``clothes/<name>`` and ``hair/<name>`` folder holding a ``.mhclo`` file."""
-    return sorted(f"{kind}/{d.name}" for kind in ("clothes", "hair") if (folder / kind).is_dir()
-                  for d in (folder / kind).iterdir() if d.is_dir() and any(d.glob("*.mhclo")))
-
-
-def load_assets(entries, folder: Path) -> dict:
-    """``{entry: Asset}`` for folder entries such as ``clothes/shoes01`` (``helper/...`` entries excluded)."""
-    base = read_base_mesh()
-    out = {}
-    for entry in entries:
-        if entry.startswith("helper/"):
-            continue
-        found = sorted((folder / entry).glob("*.mhclo"))
-        if not found:
-            raise ValueError(f"bench asset {entry!r}: no .mhclo file in {folder / entry}")
-        out[entry] = load_makehuman_asset(found[0], base, folder_kind=Path(entry).parts[0])
-    return out
 
 
 def helper_shell(name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -90,8 +67,7 @@ def _row(rep) -> str:
 
 def main(overrides: list[str]) -> None:
     logging.basicConfig(level=logging.WARNING)
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
-        cfg = compose("penetration", overrides=["+assets=makehuman", *overrides])
+    cfg = compose_config("penetration", ["+assets=makehuman", *overrides])
     bench = cfg.bench
     if bench.cold_compile:  # measure a first run: compile into a fresh, empty kernel cache
         import tempfile
@@ -101,18 +77,17 @@ def main(overrides: list[str]) -> None:
         wp.config.kernel_cache_dir = tempfile.mkdtemp(prefix="warp_cold_")
     compile_s = compile_kernels(cfg.resolver.solver.device)
     print(f"kernel compilation ({'cold, empty cache' if bench.cold_compile else 'cache load'}): {compile_s:.2f} s")
-    folder = Path(cfg.assets.dir)
-    folder = folder if folder.is_absolute() else (REPO / folder)
+    folder = resolve_path(cfg.assets.dir)
     if not folder.is_dir():
         raise ValueError(f"assets.dir={cfg.assets.dir!r}: no such folder ({folder})")
-    entries = folder_entries(folder) if bench.assets in ("all", None) else list(bench.assets)
+    entries = makehuman_entries(folder) if bench.assets in ("all", None) else list(bench.assets)
     outfits = [list(o) for o in bench.outfits]
     model = instantiate(cfg.body.model)
     retargeter = instantiate(cfg.assets.retargeter)(body_model=model)
     resolver = instantiate(cfg.resolver)
     wanted = list(dict.fromkeys([*entries, *(e for o in outfits for e in o),
                                  *([bench.asset] if bench.picture else [])]))
-    library = load_assets(wanted, folder)
+    library = load_makehuman_entries(wanted, folder)
     helpers = {e: helper_shell(e.split("/", 1)[1]) for o in outfits for e in o if e.startswith("helper/")}
     bindings = {e: retargeter.bind(a) for e, a in library.items()}
     bodies = bench_bodies(model, cfg.body, bench.num_bodies, bench.seed)

@@ -8,7 +8,7 @@ milliseconds per asset per body to retarget (with and without the signed-distanc
     python scripts/bench_retarget.py assets.dir=/path/to/makehuman assets.retargeter.clearance=0
 
 Hydra overrides of conf/penetration.yaml with ``+assets=makehuman``, as scripts/bench_penetration.py:
-the same bodies for the same ``bench.num_bodies`` and ``bench.seed`` (scripts/bench_bodies.py), the
+the same bodies for the same ``bench.num_bodies`` and ``bench.seed`` (:mod:`bagdata.body.bench_bodies`), the
 asset folder ``assets.dir``, the assets ``bench.assets`` (``all``: every clothes and hair item),
 ``bench.builtin=true`` adds the built-in procedural garments.
 """
@@ -18,33 +18,27 @@ from __future__ import annotations
 import logging
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
-from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_bodies import bench_bodies  # noqa: E402
-from bench_penetration import folder_entries, load_assets  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
+from bagdata.assets.library import load_makehuman_entries, makehuman_entries, resolve_path
+from bagdata.body.bench_bodies import bench_bodies
+from bagdata.cli.app import compose_config
 
 
 def main(overrides: list[str]) -> None:
     logging.basicConfig(level=logging.WARNING)
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
-        cfg = compose("penetration", overrides=["+assets=makehuman", *overrides])
-        builtin_cfg = compose("assets/builtin")
+    cfg = compose_config("penetration", ["+assets=makehuman", *overrides])
+    builtin_cfg = compose_config("assets/builtin")
     bench = cfg.bench
     model = instantiate(cfg.body.model)
-    folder = Path(cfg.assets.dir)
-    folder = folder if folder.is_absolute() else (REPO / folder)
+    folder = resolve_path(cfg.assets.dir)
     if not folder.is_dir():
         raise ValueError(f"assets.dir={cfg.assets.dir!r}: no such folder ({folder})")
-    entries = folder_entries(folder) if bench.assets in ("all", None) else list(bench.assets)
-    library = list(load_assets(entries, folder).values())
+    entries = makehuman_entries(folder) if bench.assets in ("all", None) else list(bench.assets)
+    library = list(load_makehuman_entries(entries, folder).values())
     if bench.builtin:
         library += list(instantiate(builtin_cfg.assets.library, builtin={"body_model": model}))
     retargeter = instantiate(cfg.assets.retargeter)(body_model=model)

@@ -29,7 +29,6 @@ import statistics
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -37,15 +36,12 @@ from accelerate import Accelerator
 from diffusers import DDPMScheduler
 from diffusers.optimization import get_scheduler
 
-REPO = Path(__file__).resolve().parents[1]
-
 
 def compose(name: str, overrides: list[str]):
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
+    """The packaged config ``name`` with ``overrides``."""
+    from bagdata.cli.app import compose_config
 
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
-        return hydra_compose(config_name=name, overrides=overrides)
+    return compose_config(name, overrides)
 
 
 def make_batches(n: int, batch_size: int, view: int, seed: int = 0):

@@ -18,11 +18,9 @@ import io
 import sys
 import tempfile
 import zipfile
-from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
 TOLERANCE = 1e-4
 
 
@@ -65,7 +63,6 @@ def main(argv=None) -> None:
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="extra bag-build overrides")
     args = ap.parse_args(argv)
     import torch
-    from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 
     from bagdata import shards as S
@@ -73,9 +70,11 @@ def main(argv=None) -> None:
     from bagdata.build.worker import STAGES
 
     torch.set_num_threads(1)
-    with tempfile.TemporaryDirectory() as tmp, initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
-        default_fraction = float(compose("build").test_fraction)
-        cfg = compose("build", [f"out_dir={tmp}", f"num_samples={args.samples}", "samples_per_body=1",
+    from bagdata.cli.app import compose_config
+
+    with tempfile.TemporaryDirectory() as tmp:
+        default_fraction = float(compose_config("build").test_fraction)
+        cfg = compose_config("build", [f"out_dir={tmp}", f"num_samples={args.samples}", "samples_per_body=1",
                                 f"samples_per_shard={args.samples}", "test_fraction=0.99", f"assets={args.assets}",
                                 f"render.resolution={args.resolution}", *args.set])
         tasks, _ = plan_tasks(cfg)

@@ -44,10 +44,10 @@ ROWS = {"w/o body": "wo_body", "w body": "w_body", "stage 2 (fine-tuned on weara
 
 
 def _compose(name: str, overrides: list[str]):
-    from hydra import compose, initialize_config_dir
+    """The packaged config ``name`` with ``overrides``."""
+    from bagdata.cli.app import compose_config
 
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
-        return compose(config_name=name, overrides=overrides)
+    return compose_config(name, overrides)
 
 
 def _build(out: Path, overrides: list[str]) -> Path:

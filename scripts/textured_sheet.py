@@ -20,7 +20,6 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-REPO = Path(__file__).resolve().parents[1]
 
 
 def generated_texture(color: np.ndarray, size: int = 256, squares: int = 8) -> np.ndarray:
@@ -59,17 +58,21 @@ def copy_with_textures(src: Path, dst: Path, names: list[str] | None) -> int:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--makehuman-dir", type=Path, default=REPO.parent / "shared" / "assets" / "makehuman")
+    ap.add_argument("--makehuman-dir", type=Path, default=None,
+                    help="the MakeHuman assets (default: assets.dir of the packaged assets/makehuman config)")
     ap.add_argument("--assets", nargs="*", default=["fedora01", "male_casualsuit02", "female_casualsuit01", "bob02",
                                                     "shoes02", "short02"], help="asset folder names")
     ap.add_argument("--resolution", type=int, default=512, help="pixels per view of the renders (then cropped)")
-    ap.add_argument("--out", type=Path, default=REPO / "docs" / "images" / "textured_assets.png")
+    ap.add_argument("--out", type=Path, default=Path("docs") / "images" / "textured_assets.png")
     args = ap.parse_args()
+    from bagdata.assets import resolve_path
+    from bagdata.cli.app import compose_config
+
+    args.makehuman_dir = args.makehuman_dir or resolve_path(compose_config("assets/makehuman").assets.dir)
     if not (args.makehuman_dir / "clothes").is_dir():
         raise SystemExit(f"error: no MakeHuman library at {args.makehuman_dir} (makehumancommunity/makehuman-assets, "
                          f"folder base/)")
     import torch
-    from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
     from PIL import ImageDraw
 
@@ -79,8 +82,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         lib_dir = Path(tmp) / "makehuman"
         copy_with_textures(args.makehuman_dir, lib_dir, args.assets)
-        with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
-            cfg = compose("build", ["assets=makehuman", f"assets.dir={lib_dir}", f"render.resolution={args.resolution}"])
+        cfg = compose_config("build", ["assets=makehuman", f"assets.dir={lib_dir}",
+                                       f"render.resolution={args.resolution}"])
         body = instantiate(cfg.body.model)
         library = instantiate(cfg.assets.library)
         retargeter = instantiate(cfg.assets.retargeter)(body_model=body)

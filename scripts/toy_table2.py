@@ -44,7 +44,6 @@ import torch
 from PIL import Image
 
 REPO = Path(__file__).resolve().parents[1]
-CONF = REPO / "conf"
 log = logging.getLogger("toy_table2")
 WO, W = "w/o body", "w body"
 #: the validation figures of a learning-curve point
@@ -52,10 +51,10 @@ CURVE_COLUMNS = ("psnr_front", "psnr_all", "ssim_all", "iou_front", "iou_all")
 
 
 def _compose(name: str, overrides: list[str]):
-    from hydra import compose, initialize_config_dir
+    """The packaged config ``name`` with ``overrides``."""
+    from bagdata.cli.app import compose_config
 
-    with initialize_config_dir(config_dir=str(CONF), version_base=None):
-        return compose(config_name=name, overrides=overrides)
+    return compose_config(name, overrides)
 
 
 def build_data(work: Path, args) -> Path:

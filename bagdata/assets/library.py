@@ -98,6 +98,31 @@ def load_makehuman_folder(folder: str | Path, base_dm: np.ndarray | None = None,
     return AssetLibrary(assets, skipped)
 
 
+def makehuman_entries(folder: str | Path) -> list[str]:
+    """Every ``clothes/<name>`` and ``hair/<name>`` subfolder of a MakeHuman ``folder`` holding a ``.mhclo`` file."""
+    folder = resolve_path(folder)
+    return sorted(f"{kind}/{d.name}" for kind in ("clothes", "hair") if (folder / kind).is_dir()
+                  for d in (folder / kind).iterdir() if d.is_dir() and any(d.glob("*.mhclo")))
+
+
+def load_makehuman_entries(entries, folder: str | Path) -> dict[str, Asset]:
+    """``{entry: Asset}`` for MakeHuman folder entries such as ``clothes/shoes01`` (the first ``.mhclo`` of
+    each; ``helper/...`` entries, anny's base-mesh shells, are left out). A missing entry raises ValueError."""
+    from bagdata.assets.makehuman import load_makehuman_asset, read_base_mesh
+
+    folder = resolve_path(folder)
+    base = read_base_mesh()
+    out = {}
+    for entry in entries:
+        if entry.startswith("helper/"):
+            continue
+        found = sorted((folder / entry).glob("*.mhclo"))
+        if not found:
+            raise ValueError(f"asset entry {entry!r}: no .mhclo file in {folder / entry}")
+        out[entry] = load_makehuman_asset(found[0], base, folder_kind=Path(entry).parts[0])
+    return out
+
+
 def load_generic_folder(folder: str | Path, retargeter=None, max_faces: int | None = None) -> AssetLibrary:
     """Every mesh under ``folder`` with a JSON sidecar (:mod:`bagdata.assets.generic`).
 

@@ -19,10 +19,13 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import logging
 import os
 import sys
+import tempfile
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import hydra
@@ -35,6 +38,10 @@ CONFIG_PATH = "pkg://bag_conf"
 FULL_ERROR_ENV = "HYDRA_FULL_ERROR"
 #: Exceptions whose message says all (others are printed with their type name).
 _PLAIN = (ValueError, OSError)
+#: What Warp's native library prints on stderr where no NVIDIA driver is installed (Warp then runs on the CPU).
+NO_DRIVER_NOTICE = "Could not find or load the NVIDIA CUDA driver"
+
+log = logging.getLogger(__name__)
 
 
 def error_line(err: BaseException) -> str:
@@ -64,6 +71,19 @@ def _verbose_requested(cfg: DictConfig | None, argv: list[str]) -> bool:
     return any(a.lstrip("+").lower() in ("verbose=true", "verbose=1") for a in argv[1:])
 
 
+def compose_config(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
+    """The packaged config ``config_name`` (``pkg://bag_conf``) composed with ``overrides``, outside a command.
+
+    For scripts and library users: ``compose_config("bench/penetration", ["bench.num_bodies=4"])`` is what a
+    command with that primary config would run with (less its ``hydra:`` node); found however the toolkit was
+    installed, never through the working directory.
+    """
+    from hydra import compose, initialize_config_module
+
+    with initialize_config_module(config_module=CONFIG_PATH.removeprefix("pkg://"), version_base=None):
+        return compose(config_name=config_name, overrides=list(overrides))
+
+
 def hydra_app(config_name: str) -> Callable[[Callable[[DictConfig], Any]], Callable[[], Any]]:
     """Decorator for a console command's ``main(cfg)``; the packaged config ``config_name`` is its primary config.
 
@@ -75,6 +95,7 @@ def hydra_app(config_name: str) -> Callable[[Callable[[DictConfig], Any]], Calla
         @functools.wraps(task)
         def guarded(cfg: DictConfig) -> Any:
             try:
+                start_warp(report=True)  # after Hydra set up logging: the device line goes to the command's log
                 return task(cfg)
             except Exception as err:
                 raise _TaskError(err, _verbose_requested(cfg, sys.argv)) from err
@@ -137,6 +158,73 @@ def quiet_warp() -> None:
         warp.config.log_level = getattr(warp, "LOG_WARNING", 30)
     else:  # warp < 1.10
         warp.config.quiet = True
+
+
+@dataclass(frozen=True)
+class WarpStart:
+    """How Warp started: its version, its CUDA devices and the lines its native library printed on stderr
+    (captured, so a CPU-only machine does not show Warp's driver notice once per process)."""
+
+    version: str
+    cuda_devices: int
+    native_lines: tuple[str, ...]
+
+    @property
+    def summary(self) -> str:
+        """One line for the log: the version and where the toolkit's Warp kernels run."""
+        cuda = f"{self.cuda_devices} CUDA device(s)" if self.cuda_devices else "no CUDA device"
+        driver = " (no NVIDIA driver found)" if any(NO_DRIVER_NOTICE in ln for ln in self.native_lines) else ""
+        return (f"Warp {self.version}: {cuda}{driver}; the toolkit's Warp kernels run on the device their "
+                f"components are given, cpu by default")
+
+
+def start_warp(report: bool = True) -> WarpStart | None:
+    """Start Warp now with the stderr of its native library captured (:func:`quiet_warp` keeps its Python-side
+    start-up lines off stdout; a command runs it first).
+
+    ``report``: log :attr:`WarpStart.summary` once (a command's own log). The driver notice of a machine
+    without an NVIDIA driver is dropped; any other captured line is logged as a warning. Returns None where
+    Warp had already started in this process (nothing to report) or is not installed."""
+    try:
+        import warp
+    except ImportError:  # pragma: no cover - warp-lang is a dependency
+        return None
+    if _warp_started(warp):
+        return None
+    lines = _stderr_lines_of(warp.init)
+    start = WarpStart(str(warp.__version__), int(warp.get_cuda_device_count()), tuple(lines))
+    if report:
+        log.info("%s", start.summary)
+    for line in lines:
+        if NO_DRIVER_NOTICE not in line:
+            log.warning("Warp: %s", line)
+    return start
+
+
+def _warp_started(warp) -> bool:
+    """Whether Warp's runtime exists in this process (``warp.init()`` ran)."""
+    context = getattr(getattr(warp, "_src", None), "context", None) or getattr(warp, "context", None)
+    return getattr(context, "runtime", None) is not None
+
+
+def _stderr_lines_of(call: Callable[[], Any]) -> list[str]:
+    """Run ``call`` with file descriptor 2 (what native code prints to) sent to a temporary file; its lines."""
+    sys.stderr.flush()
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr at all: nothing to capture
+        call()
+        return []
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            call()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        sink.seek(0)
+        text = sink.read().decode("utf-8", "replace")
+    return [ln.strip() for ln in text.splitlines() if ln.strip()]
 
 
 class _TaskError(Exception):

@@ -1,5 +1,6 @@
 """The bodies of the benchmarks (scripts/bench_penetration.py, scripts/bench_retarget.py): the same
-bodies for the same ``bench.num_bodies`` and ``bench.seed`` in both."""
+bodies for the same ``bench.num_bodies`` and ``bench.seed`` (``conf/bench/penetration.yaml``) in both:
+four extreme phenotypes first, then bodies drawn by the configured samplers."""
 
 from __future__ import annotations
 
