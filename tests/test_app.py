@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from bagdata.cli.app import FULL_ERROR_ENV, error_line, hydra_app, torch_threads
+from bagdata.cli.app import FULL_ERROR_ENV, NO_DRIVER_NOTICE, error_line, hydra_app, torch_threads
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -225,6 +225,38 @@ def test_spawned_build_workers_keep_warp_off_stdout(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert len(sorted(out.glob("train-*.tar"))) == 2
     assert "built 2 shards" in proc.stdout
-    warp_lines = [ln for ln in proc.stdout.splitlines() if "Warp " in ln or "load on device" in ln
-                  or ln.strip().startswith(("Devices:", "Kernel cache:"))]
+    ours = [ln for ln in proc.stdout.splitlines() if "[bagdata.cli.app]" in ln and "Warp " in ln]
+    assert len(ours) == 1 and "Warp kernels run on" in ours[0], ours  # the toolkit says it once, in its log
+    warp_lines = [ln for ln in proc.stdout.splitlines() if ("Warp " in ln or "load on device" in ln
+                  or ln.strip().startswith(("Devices:", "Kernel cache:"))) and ln not in ours]
     assert not warp_lines, warp_lines[:5]
+    assert NO_DRIVER_NOTICE not in proc.stderr and "Warp CUDA" not in proc.stderr, proc.stderr[-2000:]
+
+
+def test_start_warp_captures_the_native_driver_notice_and_logs_one_line(tmp_path):
+    """In a fresh process: bare ``warp.init()`` prints whatever its native library prints on stderr (on a machine
+    without an NVIDIA driver, the driver notice); ``start_warp`` leaves stderr without it and logs one summary."""
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    bare = subprocess.run([sys.executable, "-c", "import warp; warp.config.log_level = warp.LOG_WARNING; warp.init()"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    script = ("import logging, sys; logging.basicConfig(stream=sys.stdout, level=logging.INFO, format='%(message)s')\n"
+              "from bagdata.cli.app import quiet_warp, start_warp\n"
+              "quiet_warp(); first = start_warp(); again = start_warp()\n"
+              "print('started', first.cuda_devices, again)\n")
+    quiet = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True,
+                           timeout=300)
+    assert quiet.returncode == 0, quiet.stderr[-2000:]
+    assert NO_DRIVER_NOTICE not in quiet.stderr and "Warp CUDA" not in quiet.stderr, quiet.stderr
+    summaries = [ln for ln in quiet.stdout.splitlines() if ln.startswith("Warp ")]
+    assert len(summaries) == 1 and ("no NVIDIA driver found" in summaries[0]) == (NO_DRIVER_NOTICE in bare.stderr)
+    assert quiet.stdout.splitlines()[-1].endswith(" None")  # a second start reports nothing
+    assert "Module " not in quiet.stdout and "initialized" not in quiet.stdout
+
+
+def test_stderr_lines_of_native_writes_are_captured(capfd):
+    from bagdata.cli.app import _stderr_lines_of
+
+    lines = _stderr_lines_of(lambda: os.write(2, b"native line one\n\nline two\n"))
+    assert lines == ["native line one", "line two"]
+    os.write(2, b"after\n")  # fd 2 is back where it was
+    assert capfd.readouterr().err == "after\n"

@@ -24,6 +24,7 @@ import torch
 from hydra.utils import instantiate
 
 from bagdata.build.plan import ShardTask
+from bagdata.cli.app import start_warp
 from bagdata.build.worker import ShardResult, worker_threads
 
 logger = logging.getLogger(__name__)
@@ -99,6 +100,7 @@ def _process_main(worker: dict, library, tasks: mp.Queue, results: mp.Queue, war
         import warp
 
         warp.config.log_level = warp_level
+    start_warp(report=False)  # Warp's native driver notice (CPU-only machines) captured: the parent logs the device
     worker_threads()
     builder = make_worker(worker, library)
     try:
@@ -191,6 +193,7 @@ def run_ray(worker: dict, tasks: list[ShardTask], num_workers: int, address: str
     @ray.remote(num_cpus=1)
     class _Actor:
         def __init__(self, worker: dict, library) -> None:
+            start_warp(report=False)
             worker_threads()
             self.worker = make_worker(worker, library)
 
