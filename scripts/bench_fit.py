@@ -169,7 +169,9 @@ def main(argv=None) -> None:
         views = np.ones((4, args.resolution, args.resolution, 4), dtype=np.float32)
         views[..., 3] = target
         t0 = time.perf_counter()
-        hull = instantiate(cfg.recon) if cfg.recon._target_.endswith("VisualHull") else VisualHull()
+        hull = instantiate(cfg.recon)
+        if not isinstance(hull, VisualHull):  # recon=... names another back-end: the configured hull's defaults
+            hull = VisualHull()
         mesh = hull.reconstruct(views)
         iou = silhouette_iou(mesh.vertices, mesh.faces, target)
         print(f"visual hull: {len(mesh.faces)} faces in {time.perf_counter() - t0:.1f} s; "
