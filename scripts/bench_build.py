@@ -256,6 +256,16 @@ def _goals(rows: dict, e2e_samples: int) -> None:
     print(f"goal bytes   <= {GOAL_MB:g} MB/sample: {mb:.3f}  {mark(mb <= GOAL_MB)}")
 
 
+def _quiet_warp() -> None:
+    """Warp's start-up and module-load lines and its native driver notice kept off this process's output (the
+    table), as in every command; a baseline checkout without ``start_warp`` only raises the log threshold."""
+    from bagdata.cli import app
+
+    app.quiet_warp()
+    if hasattr(app, "start_warp"):
+        app.start_warp(report=False)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--resolutions", type=int, nargs="+", default=[320, 512])
@@ -271,6 +281,7 @@ def main(argv=None) -> None:
     ap.add_argument("--json", type=Path, default=None, help=argparse.SUPPRESS)  # internal: figures to this file
     ap.add_argument("--keep", type=Path, default=None, help=argparse.SUPPRESS)  # internal: keep the job's shards
     args = ap.parse_args(argv)
+    _quiet_warp()
     if args.json is not None:  # a measuring subprocess
         result = measure(args, args.repo, args.keep)
         args.json.write_text(json.dumps(result))
