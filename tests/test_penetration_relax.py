@@ -3,6 +3,8 @@ oracles, the resolver with it on a dented shell, and inner layers pressed under 
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import trimesh
@@ -100,7 +102,7 @@ def test_relax_rejects_bad_input():
 
 def make_resolver(**kw):
     """A resolver with the taut pass and the inner-layer press off unless ``kw`` turns them on."""
-    kw = {"relax_iterations": 0, "inner_yield": 0.0, **kw}
+    kw = {"relax": {"iterations": 0}, "inner_yield": {"depth": 0.0}, **kw}
     return PenetrationResolver(ProxyBuilder(target_edge=0.03, min_vertices=100), XPBDSolver(), **kw)
 
 
@@ -112,7 +114,7 @@ def test_resolver_pulls_a_grown_layer_taut(sphere_body):
     dent = v[:, 1] > 0.27
     v[dent] *= (R - 0.012) / np.linalg.norm(v[dent], axis=1)[:, None]
     slack = make_resolver().resolve(sphere_body, [LayerInput("dented", v, shell.faces)]).layers[0]
-    taut = make_resolver(relax_iterations=80, relax_from=0.0, relax_push_every=4).resolve(
+    taut = make_resolver(relax={"iterations": 80, "min_area_change": 0.0, "push_every": 4}).resolve(
         sphere_body, [LayerInput("dented", v, shell.faces)]).layers[0]
     for rep in (slack, taut):
         assert rep.converged and rep.surface_after.area_inside_fraction == 0 and rep.surface_after.intersecting_pairs == 0
@@ -121,23 +123,26 @@ def test_resolver_pulls_a_grown_layer_taut(sphere_body):
 
 
 def test_resolver_rejects_bad_relax_and_yield_settings():
-    for kw, name in (({"relax_iterations": -1}, "relax_iterations"), ({"relax_push_every": 0}, "relax_push_every"),
-                     ({"inner_yield": -0.001}, "inner_yield"), ({"inner_yield_share": 0.0}, "inner_yield_share"),
-                     ({"inner_yield_share": 1.5}, "inner_yield_share")):
-        with pytest.raises(ValueError, match=name):
+    for kw, name in (({"relax": {"iterations": -1}}, "relax.iterations"),
+                     ({"relax": {"push_every": 0}}, "relax.push_every"),
+                     ({"inner_yield": {"depth": -0.001}}, "inner_yield.depth"),
+                     ({"inner_yield": {"share": 0.0}}, "inner_yield.share"),
+                     ({"inner_yield": {"share": 1.5}}, "inner_yield.share"),
+                     ({"relax": {"iteration": 80}}, "relax: unknown keys")):
+        with pytest.raises(ValueError, match=re.escape(name)):
             make_resolver(**kw)
 
 
 def test_inner_layer_pressed_under_the_outer(sphere_body):
-    """Tights 8 mm off a sphere under a suit 4 mm off it: with ``inner_yield`` the tights are pressed
+    """Tights 8 mm off a sphere under a suit 4 mm off it: with ``inner_yield.depth`` the tights are pressed
     down under the suit, as far as their share of the area bound lets them (a shell's area goes with r^2), so
     the suit grows less; both clear the body, the tights stay under the suit."""
     inner = trimesh.creation.icosphere(subdivisions=4, radius=R + 0.008)
     outer = trimesh.creation.icosphere(subdivisions=4, radius=R + 0.004)
     layers = [LayerInput("tights", inner.vertices, inner.faces), LayerInput("suit", outer.vertices, outer.faces)]
     stiff = make_resolver().resolve(sphere_body, layers)
-    soft = make_resolver(inner_yield=0.001, inner_yield_share=0.5).resolve(sphere_body, layers)
-    bound = 0.02 * 0.5  # max_area_change x inner_yield_share
+    soft = make_resolver(inner_yield={"depth": 0.001, "share": 0.5}).resolve(sphere_body, layers)
+    bound = 0.02 * 0.5  # max_area_change x inner_yield.share
     drop = (R + 0.008) * (np.sqrt(1 - bound) - 1)  # metres the shell may sink for that area (< 0)
     assert stiff.layers[0].yielded == 0
     assert soft.layers[0].yielded == pytest.approx(-drop, rel=0.15)

@@ -68,7 +68,7 @@ def sphere_body():
 
 def smooth_resolver():
     return PenetrationResolver(ProxyBuilder(target_edge=0.03, min_vertices=100), XPBDSolver(),
-                               project_fields=("gaussian", "smooth"), drive_smooth=0.01, drive_couple=0.008)
+                               projection={"fields": ("gaussian", "smooth")}, drive={"smooth": 0.01, "couple": 0.008})
 
 
 def test_smooth_resolver_clears_shrunk_shell_and_leaves_outside_shell(sphere_body):
@@ -83,8 +83,8 @@ def test_smooth_resolver_clears_shrunk_shell_and_leaves_outside_shell(sphere_bod
 
 
 def test_project_fields_are_checked():
-    with pytest.raises(ValueError, match="project_fields"):
-        PenetrationResolver(ProxyBuilder(), XPBDSolver(), project_fields=("rigid",))
+    with pytest.raises(ValueError, match="projection.fields"):
+        PenetrationResolver(ProxyBuilder(), XPBDSolver(), projection={"fields": ("rigid",)})
 
 
 def test_smooth_displacement_is_zero_beyond_its_cutoff_and_the_full_field_within():

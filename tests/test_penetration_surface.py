@@ -191,8 +191,9 @@ def test_sheet_over_a_nose_moves_forward_off_the_face():
     assert (winding_numbers(sv, hv, head.faces) < 0.5).all()  # every vertex outside
     assert (winding_numbers(dense(sv), hv, head.faces) > 0.5).any()  # the bump pokes through a face
     resolver = PenetrationResolver(ProxyBuilder(target_edge=0.03, min_vertices=100), XPBDSolver(),
-                                   project_fields=("outward", "gaussian", "smooth"), outward_radius=0.03,
-                                   relax_iterations=0)  # the outward field alone (no pulling taut after)
+                                   projection={"fields": ("outward", "gaussian", "smooth")},
+                                   outward={"radius": 0.03},
+                                   relax={"iterations": 0})  # the outward field alone (no pulling taut after)
     out = resolver.resolve(body, [LayerInput("fringe", sv, sf)])
     x, rep = out.vertices[0], out.layers[0]
     assert rep.surface_before.intersecting_pairs > 0
@@ -301,7 +302,7 @@ def test_probe_caches_match_a_fresh_probe_and_the_uncached_vertex_figures(sphere
         fresh = resolver.probe(v, f, sphere_body, layers)
         np.testing.assert_allclose(probe.face_demand(y), fresh.face_demand(y), atol=1e-9)
         # (a ray from an inner vertex of this symmetric pair of spheres may meet an edge: either face counts)
-        np.testing.assert_allclose(probe.vertex_need(y), resolver._need(y, f, sphere_body, layers), atol=1e-7)
+        np.testing.assert_allclose(probe.vertex_need(y), resolver.need(y, f, sphere_body, layers), atol=1e-7)
         np.testing.assert_allclose(probe.vertex_sdf(y), sphere_body.query(y).sdf, atol=1e-9)
     need = probe.vertex_need(v)
     assert (need[v[:, 0] > 0.27] > 0.003).all() and (need[v[:, 1] > 0.25] > 0.002).all()
@@ -313,22 +314,25 @@ def test_lift_is_not_searched_where_the_pushes_off_the_layer_below_disagree(sphe
     gate skips (off centre by 2 mm, a step can be taken) finds nothing to keep. (A cap under a cap,
     pushed one way, is lifted: see test_outer_layer_rises_instead_of_inflating.)"""
     from bagtrain.penetration import PenetrationResolver, ProxyBuilder, XPBDSolver
-
-    class Counting(PenetrationResolver):
-        calls = 0
-
-        def _need(self, *args, **kwargs):
-            Counting.calls += 1
-            return super()._need(*args, **kwargs)
+    from bagtrain.penetration.lift_press import lift_layer
+    from bagtrain.penetration.settings import LiftSettings
 
     inner = trimesh.creation.icosphere(subdivisions=3, radius=R + 0.006)
     outer = trimesh.creation.icosphere(subdivisions=3, radius=R + 0.003)
     below = [(np.asarray(inner.vertices), np.asarray(inner.faces))]
     v, f = np.asarray(outer.vertices) + [0.002, 0.0, 0.0], np.asarray(outer.faces)  # off centre: some pull one way
+    resolver = PenetrationResolver(ProxyBuilder(), XPBDSolver())
     for coherence, searched in ((0.3, False), (0.0, True)):
-        Counting.calls = 0
-        moved, lift = Counting(ProxyBuilder(), XPBDSolver(), lift_coherence=coherence)._lift(v, f, sphere_body, below)
+        calls = []
+
+        def need(x):
+            calls.append(x)
+            return resolver.need(x, f, sphere_body, below)
+
+        moved, lift = lift_layer(v, f, sphere_body, LiftSettings(coherence=coherence), need)
         assert lift == 0.0 and np.array_equal(moved, v)
-        assert (Counting.calls > 1) == searched
-    with pytest.raises(ValueError, match="lift_coherence"):
-        PenetrationResolver(ProxyBuilder(), XPBDSolver(), lift_coherence=1.5)
+        assert (len(calls) > 1) == searched
+    with pytest.raises(ValueError, match=r"lift\.coherence"):
+        PenetrationResolver(ProxyBuilder(), XPBDSolver(), lift={"coherence": 1.5})
+    with pytest.raises(ValueError, match="lift must be a LiftSettings"):
+        PenetrationResolver(ProxyBuilder(), XPBDSolver(), lift=0.05)
