@@ -140,6 +140,7 @@ def train(kind: str, shards: list[str], out_dir: Path, steps: int, start: Path, 
 
 
 def generate(folder: Path, test: list[str], out: Path, args) -> Path:
+    """``bag-generate``'s library on the first ``table2_samples`` test samples (cached in ``out``)."""
     from bagtrain.cli.generate import generate_predictions, load_pipeline
 
     if out.is_dir() and (out / "done.json").is_file():
@@ -147,7 +148,8 @@ def generate(folder: Path, test: list[str], out: Path, args) -> Path:
     if out.exists():
         shutil.rmtree(out)
     generate_predictions(load_pipeline(folder), test, out, num_inference_steps=args.inference_steps,
-                         guidance_scale=args.guidance_scale, seed=args.seed, batch_size=8, progress=True)
+                         guidance_scale=args.guidance_scale, seed=args.seed, batch_size=8,
+                         max_samples=args.table2_samples, progress=True)
     (out / "done.json").write_text(json.dumps({"pipeline": str(folder)}))
     return out
 
@@ -168,7 +170,11 @@ def references(test: list[str], init: Path, work: Path, args) -> dict[str, Path]
     pipe = load_pipeline(init)
     opts = ReaderOptions(batch_size=8, resolution=args.resolution, cond_resolution=args.resolution,
                          split_by_node=False, partial=True)
+    done = 0
     for batch in make_loader(test, opts):
+        if args.table2_samples is not None and done >= args.table2_samples:
+            break
+        done += len(batch.keys)
         with torch.no_grad():
             z = encode_target(pipe.vae, batch.rgb, pipe.scalings, torch.Generator().manual_seed(args.seed))
             rec = decode_latents(pipe.vae, z, pipe.scalings)
@@ -304,17 +310,18 @@ def main() -> None:
     p.add_argument("--unet-channels", type=int, nargs="+", default=[32, 64])
     p.add_argument("--unet-layers", type=int, default=1)
     p.add_argument("--cn-embedding-channels", type=int, nargs="+", default=[16, 32, 96])
-    p.add_argument("--vae-steps", type=int, default=450)
-    p.add_argument("--clip-steps", type=int, default=400)
-    p.add_argument("--stage1-steps", type=int, default=1500)
-    p.add_argument("--stage2-steps", type=int, default=600)
-    p.add_argument("--cn-steps", type=int, default=600)
+    p.add_argument("--vae-steps", type=int, default=250)
+    p.add_argument("--clip-steps", type=int, default=250)
+    p.add_argument("--stage1-steps", type=int, default=800)
+    p.add_argument("--stage2-steps", type=int, default=300)
+    p.add_argument("--cn-steps", type=int, default=500)
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--inference-steps", type=int, default=20)
     p.add_argument("--guidance-scale", type=float, default=2.0)
-    p.add_argument("--table1-samples", type=int, default=8)
-    p.add_argument("--ablation-samples", type=int, default=5)
+    p.add_argument("--table2-samples", type=int, default=64, help="first N wearable test samples (Table 2)")
+    p.add_argument("--table1-samples", type=int, default=6)
+    p.add_argument("--ablation-samples", type=int, default=4)
     p.add_argument("--grid-resolution", type=int, default=64, help="visual hull voxels per axis")
     p.add_argument("--max-faces", type=int, default=8000, help="visual hull faces at most (decimated)")
     p.add_argument("--figure", type=Path, default=REPO / "docs" / "images" / "paper_protocol_fig7.png")
@@ -356,7 +363,7 @@ def main() -> None:
     preds = {row: stage(f"generate {slug}", generate, folders[row], test, work / "predictions" / slug, args)
              for row, slug in ROWS.items()}
     refs = stage("references", references, test, init, work, args)
-    t2 = stage("table 2", evaluate, test, {**preds, **refs}, work / "table2", False, None)
+    t2 = stage("table 2", evaluate, test, {**preds, **refs}, work / "table2", False, args.table2_samples)
     meshes = {"oracle views": stage("dress oracle", dress, "oracle", None, data["wearables"], work, args)}
     for row, slug in ROWS.items():
         meshes[row] = stage(f"dress {slug}", dress, slug, preds[row], data["wearables"], work, args)
@@ -364,7 +371,8 @@ def main() -> None:
     abl = stage("ablation", ablation, {"oracle views": None, "w body": preds["w body"]}, test, work, args)
     stage("figure 7", figure7, test, preds, args.figure, args)
 
-    lines = [f"# The paper's protocol at CPU scale ({args.resolution}^2 per view; {len(test)} wearable test samples)",
+    lines = [f"# The paper's protocol at CPU scale ({args.resolution}^2 per view; the first {args.table2_samples} of "
+             f"{len(test)} wearable test shards' samples)",
              "", "## Table 2 (generated views against the ground truth)", ""]
     lines += _fmt(t2, ["psnr_front", "psnr_all", "ssim_front", "ssim_all", "lpips_front", "lpips_all", "iou_front",
                        "iou_all"])
@@ -383,10 +391,11 @@ def main() -> None:
     lines += ["", "## Commands that reproduce every row", "", "```bash"]
     for row, slug in ROWS.items():
         lines.append(f"bag-generate pipeline={folders[row]} shards={d} out_dir={gen / slug} num_inference_steps="
-                     f"{args.inference_steps} guidance_scale={args.guidance_scale} seed={args.seed} batch_size=8")
+                     f"{args.inference_steps} guidance_scale={args.guidance_scale} seed={args.seed} batch_size=8 "
+                     f"max_samples={args.table2_samples}")
     preds_cli = "{" + ", ".join(f"{slug}: {gen / slug}" for slug in ROWS.values()) + "}"
     lines.append(f"bag-eval shards={d} 'predictions={preds_cli}' evaluator.alignment=null "
-                 f"evaluator.ground_truth_alignment=false out_dir={gen / 'table2'}")
+                 f"evaluator.ground_truth_alignment=false max_samples={args.table2_samples} out_dir={gen / 'table2'}")
     hull = " ".join([f"max_samples={args.table1_samples}", *dress_overrides(args)])
     lines.append(f"bag-dress views=oracle shards={d} out_dir={gen / 'dress_oracle'} {hull}")
     for slug in ROWS.values():
