@@ -32,6 +32,7 @@ overwrite: false                # batch mode: redo every sample (else a rerun sk
 write_all: false                # batch mode: also every sample's full outputs in out_dir/<key>/
 window_tolerance: 0.05          # metres the image's mask may lie off the body's front silhouette
 min_front_overlap: 0.4          # the share of the image's mask on that silhouette below which the run stops
+min_front_overlap: 0.4          # the share of the image's mask on that silhouette below which the run stops
 samples_per_m2: 20000           # surface samples for the inside-the-body figures
 color:                          # colours from the views for meshes that come without (recon=hunyuan3d_mv, external)
   depth_tolerance: 0.02

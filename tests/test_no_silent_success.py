@@ -245,3 +245,94 @@ def test_unwrap_rebuilds_the_workers_exception_from_torchs_wrapper():
     plain = unwrap_worker_error(caught.value)
     assert type(plain) is OSError and str(plain) == "disk gone: /x/y.tar\nsecond line"
     assert unwrap_worker_error(ValueError("a plain error")) is None
+
+
+# ------------------------------------------------------------------------------------------------
+# matting sanity: a matte that found no background, a mask mostly off the body
+# ------------------------------------------------------------------------------------------------
+def _dress_files(tmp_path, image: Path) -> list[str]:
+    from tiny_shards import tiny_sample
+
+    tile = tmp_path / "tile.png"
+    tile.write_bytes(_encoded(tiny_sample(0, 32).rgb, "PNG"))
+    return ["views=files", f"views.path={tile}", f"image={image}", "body.seed=0", f"out_dir={tmp_path / 'out'}"]
+
+
+def test_a_photo_without_a_plain_background_is_refused(tmp_path, monkeypatch, capsys):
+    import numpy as np
+
+    from bagtrain.cli import dress
+
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[:64, :64] / 64.0
+    photo = np.stack([xx, yy, 0.5 + 0.5 * np.sin(9 * xx * yy)], -1) * 200 + rng.integers(0, 50, (64, 64, 3))
+    image = tmp_path / "photo.jpg"
+    image.write_bytes(_encoded(np.clip(photo, 0, 255).astype(np.uint8), "JPEG"))
+    code, lines = run_main(monkeypatch, capsys, dress.main, *_dress_files(tmp_path, image))
+    assert code == 1
+    assert lines[-1].startswith(f"error: image {image}: the background was not found: the matte covers ")
+    assert "mask=FILE" in lines[-1] and "matting=external" in lines[-1]
+    assert not (tmp_path / "out" / "asset.glb").exists()
+
+
+def test_the_matte_checks_coverage_and_the_four_edges():
+    import numpy as np
+
+    from bagtrain.dress.matting import BackgroundMatting
+
+    m = BackgroundMatting(max_coverage=0.6)
+    white = np.ones((40, 40, 3), np.float32)
+    frame = white.copy()
+    frame[:, :4] = frame[:, -4:] = frame[:4] = frame[-4:] = 0.0  # a dark frame: 36 % covered, all round
+    with pytest.raises(ValueError, match="touches all four edges"):
+        m.matte(frame, (1.0, 1.0, 1.0), "framed")
+    shirt = white.copy()
+    shirt[5:35, 8:32] = (0.8, 0.1, 0.1)  # 45 % covered, no edge touched: a wearable
+    assert (m.matte(shirt, (1.0, 1.0, 1.0), "shirt") > 0.5).mean() == pytest.approx(0.45)
+    with pytest.raises(ValueError, match=r"covers 45% of the window \(matting.max_coverage=0.4\)"):
+        BackgroundMatting(max_coverage=0.4).matte(shirt, (1.0, 1.0, 1.0), "shirt")
+
+
+def test_a_mask_mostly_off_the_body_is_refused(tmp_path, monkeypatch, capsys):
+    import numpy as np
+
+    from bagtrain.cli import dress
+
+    rgba = np.zeros((64, 64, 4), np.uint8)
+    rgba[8:56, 32:62] = (40, 90, 200, 255)  # the right half of the window: a sliver of it on the body
+    image = tmp_path / "off.png"
+    image.write_bytes(_encoded(rgba, "PNG"))
+    code, lines = run_main(monkeypatch, capsys, dress.main, *_dress_files(tmp_path, image))
+    assert code == 1
+    assert lines[-1].startswith(f"error: image {image}: only ") and "of its mask (alpha) lies on the body's front " \
+        "silhouette (min_front_overlap=0.4)" in lines[-1] and "mask=FILE or matting=external" in lines[-1]
+
+
+# ------------------------------------------------------------------------------------------------
+# body.params JSON with a value of the wrong type
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("body, message", [
+    ({"model": "anny", "shape": None, "arm_lambda": 0.5}, "shape must be a list of {n} numbers ({labels}), got null"),
+    ({"model": "anny", "shape": ["tall"], "arm_lambda": 0.5}, 'shape must be a list of {n} numbers ({labels}), got ["tall"]'),
+    ({"model": "anny", "shape": "0.5", "arm_lambda": 0.5}, 'shape must be a list of {n} numbers ({labels}), got "0.5"'),
+    ({"body_model": "anny", "shape": None, "arm_lambda": 0.5}, "shape must be a list of {n} numbers ({labels}), got null"),
+    ({"model": "anny", "shape": [0.5], "arm_lambda": None}, "arm_lambda must be a number in [0, 1]"),
+    ({"model": None, "shape": [0.5], "arm_lambda": 0.5}, "model must be the body model's name (a string), got null"),
+])
+def test_body_params_with_a_value_of_the_wrong_type_name_it(tmp_path, monkeypatch, capsys, body, message):
+    import json
+
+    from hydra.utils import instantiate
+
+    from bagtrain.cli import dress
+    from conftest import compose
+
+    model = instantiate(compose("dress").body.model)
+    labels = ", ".join(list(model.shape_labels[:4]) + (["..."] if model.num_shape > 4 else []))
+    path = tmp_path / "body.json"
+    path.write_text(json.dumps(body))
+    args = _dress_files(tmp_path, tmp_path / "tile.png")
+    code, lines = run_main(monkeypatch, capsys, dress.main, *[a for a in args if a != "body.seed=0"],
+                           f"body.params={path}")
+    assert code == 1
+    assert lines[-1].startswith(f"error: body file {path}: " + message.format(n=model.num_shape, labels=labels))

@@ -49,7 +49,8 @@ def build_dresser(cfg: DictConfig, body_model=None) -> Dresser:
                    fitter=instantiate(cfg.fitter), surface=instantiate(cfg.surface),
                    resolver=instantiate(cfg.penetration.resolver), rigger=instantiate(cfg.rigging),
                    shape_sampler=instantiate(cfg.body.shape_sampler), pose_sampler=instantiate(cfg.body.pose_sampler),
-                   window_tolerance=cfg.window_tolerance, color=OmegaConf.to_container(cfg.color),
+                   window_tolerance=cfg.window_tolerance, min_front_overlap=cfg.min_front_overlap,
+                   color=OmegaConf.to_container(cfg.color),
                    samples_per_m2=cfg.samples_per_m2, category=cfg.category)
 
 

@@ -163,6 +163,27 @@ def _smplx_params(data: dict, model: BodyModel, where: str) -> BodyParams:
     return BodyParams(model=model.name, shape=tuple(float(x) for x in shape), arm_lambda=lam)
 
 
+def _json_params(data: dict, model_key: str, model: BodyModel, where: str) -> BodyParams:
+    """``{model_key: str, "shape": [numbers], "arm_lambda": number}`` -> :class:`BodyParams`; a ValueError
+    naming ``where`` and the key whose value has another type (``null`` included)."""
+    def shown(v) -> str:
+        return json.dumps(v) if len(json.dumps(v)) <= 40 else json.dumps(v)[:37] + "..."
+
+    def number(v) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    name, shape, lam = data.get(model_key), data.get("shape"), data.get("arm_lambda")
+    if not isinstance(name, str):
+        raise ValueError(f"{where}: {model_key} must be the body model's name (a string), got {shown(name)}")
+    if not isinstance(shape, list) or not all(number(x) for x in shape):
+        labels = list(model.shape_labels[:4]) + (["..."] if model.num_shape > 4 else [])
+        raise ValueError(f"{where}: shape must be a list of {model.num_shape} numbers ({', '.join(labels)}), "
+                         f"got {shown(shape)}")
+    if not number(lam):
+        raise ValueError(f"{where}: arm_lambda must be a number in [0, 1] (0 = T-pose, 1 = A-pose), got {shown(lam)}")
+    return BodyParams(model=name, shape=tuple(float(x) for x in shape), arm_lambda=float(lam))
+
+
 def read_body_params(path: str | Path, model: BodyModel) -> BodyParams:
     """A body file -> :class:`BodyParams` of ``model`` (see the module docstring for the layouts).
 
@@ -189,10 +210,9 @@ def read_body_params(path: str | Path, model: BodyModel) -> BodyParams:
         raise ValueError(f"{where}: expected a JSON object, got {type(data).__name__}")
     try:
         if "model" in data and "shape" in data:
-            params = BodyParams.from_dict(data)
+            params = _json_params(data, "model", model, where)
         elif "body_model" in data and "shape" in data:  # a shard's meta.json
-            params = BodyParams(model=str(data["body_model"]), shape=tuple(float(x) for x in data["shape"]),
-                                arm_lambda=float(data["arm_lambda"]))
+            params = _json_params(data, "body_model", model, where)
         elif "betas" in data and model.name == "smplx":
             params = _smplx_params(data, model, where)
         else:

@@ -8,7 +8,9 @@
   ``(1, 3, H, W)`` RGB on [0, 1] and returning ``(1, 1, H, W)`` alpha on [0, 1]; the same clean-up.
 
 Views that carry a real alpha (oracle tiles, RGBA files) keep it (``keep_given_alpha``). An empty
-matte stops the run with an error naming the view.
+matte stops the run with an error naming the view, and so does a matte that found no background
+(:func:`check_background_found`: it covers more than ``max_coverage`` of the window, or it touches
+all four edges of the image - a photo without a plain background is matted whole).
 """
 
 from __future__ import annotations
@@ -65,20 +67,40 @@ def clean_mask(alpha: np.ndarray, open_px: int, min_island: float, max_hole: flo
     return np.where(mask, inside, np.where(edge, np.minimum(alpha, 0.5), 0.0)).astype(np.float32)
 
 
+def check_background_found(alpha: np.ndarray, name: str, max_coverage: float) -> np.ndarray:
+    """``alpha (H, W)`` on [0, 1] if its mask (> 0.5) covers at most ``max_coverage`` of the image and
+    leaves at least one image edge free; else a ValueError naming ``name``: the background was not
+    found (a wearable in the rig's front window fills a fraction of it and never reaches all four edges)."""
+    mask = alpha > 0.5
+    share = float(mask.mean())
+    all_round = bool(mask[0].any() and mask[-1].any() and mask[:, 0].any() and mask[:, -1].any())
+    if share > max_coverage or all_round:
+        why = (f"covers {share:.0%} of the window (matting.max_coverage={max_coverage:g})" if share > max_coverage
+               else "touches all four edges of the image")
+        raise ValueError(f"{name}: the background was not found: the matte {why}; pass mask=FILE (the wearable's "
+                         f"mask) or matting=external matting.folder=DIR (a matting network), or give an image on a "
+                         f"plain background")
+    return alpha
+
+
 class Matting:
     """Base: :meth:`raw_alpha` per image, the shared clean-up, :meth:`__call__` over the four views.
 
     keep_given_alpha: views with a real alpha keep it; open_px, min_island, max_hole: the clean-up
-    (:func:`clean_mask`).
+    (:func:`clean_mask`); max_coverage: the largest share of an image a matte may cover
+    (:func:`check_background_found`).
     """
 
     name = "matting"
 
     def __init__(self, keep_given_alpha: bool = True, open_px: int = 1, min_island: float = 0.02,
-                 max_hole: float = 0.002):
+                 max_hole: float = 0.002, max_coverage: float = 0.6):
         if open_px < 0 or not 0 <= min_island < 1 or not 0 <= max_hole < 1:
             raise ValueError(f"matting clean-up needs open_px >= 0 and shares in [0, 1), got {open_px}, "
                              f"{min_island}, {max_hole}")
+        if not 0 < max_coverage <= 1:
+            raise ValueError(f"matting.max_coverage must be in (0, 1], got {max_coverage}")
+        self.max_coverage = float(max_coverage)
         self.keep_given_alpha = bool(keep_given_alpha)
         self.open_px = int(open_px)
         self.min_island = float(min_island)
@@ -94,7 +116,7 @@ class Matting:
         if not (alpha > 0.5).any():
             raise ValueError(f"{name}: the matte is empty (nothing differs from the background "
                              f"{np.round(background, 3).tolist()})")
-        return alpha
+        return check_background_found(alpha, name, self.max_coverage)
 
     def __call__(self, views: Views) -> Mattes:
         t = time.perf_counter()

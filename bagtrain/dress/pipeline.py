@@ -96,13 +96,15 @@ class Dresser:
 
     body_model: the body model; matting, reconstructor, fitter, surface, resolver, rigger: the stage
     components; shape_sampler / pose_sampler: for ``body.seed``; window_tolerance: metres the image's
-    mask may lie off the body's front silhouette; color: ``{depth_tolerance, sharpness}`` for
+    mask may lie off the body's front silhouette; min_front_overlap: the share of the mask that must lie
+    on it (dilated by the tolerance), else the run stops; color: ``{depth_tolerance, sharpness}`` for
     colouring meshes that come without colours; samples_per_m2: density of the surface figures;
     category: the asset category the rig binds with.
     """
 
     def __init__(self, body_model: BodyModel, matting, reconstructor, fitter, surface, resolver, rigger=None,
-                 shape_sampler=None, pose_sampler=None, window_tolerance: float = 0.05, color: dict | None = None,
+                 shape_sampler=None, pose_sampler=None, window_tolerance: float = 0.05, min_front_overlap: float = 0.4,
+                 color: dict | None = None,
                  samples_per_m2: float = 20000.0, category: str = "other"):
         self.body_model = body_model
         self.matting = matting
@@ -114,6 +116,9 @@ class Dresser:
         self.shape_sampler = shape_sampler
         self.pose_sampler = pose_sampler
         self.window_tolerance = float(window_tolerance)
+        if not 0 <= min_front_overlap <= 1:
+            raise ValueError(f"min_front_overlap must be in [0, 1], got {min_front_overlap}")
+        self.min_front_overlap = float(min_front_overlap)
         self.color = dict(color or {"depth_tolerance": 0.02, "sharpness": 2.0})
         self.samples_per_m2 = float(samples_per_m2)
         self.category = category
@@ -154,6 +159,11 @@ class Dresser:
             else:
                 raise ValueError(f"layer {la.name}: no image given (image=FILE)")
             overlap.append(check_front_window(img, verts, faces, self.window_tolerance))
+            if overlap[-1] < self.min_front_overlap:
+                raise ValueError(f"image {img.source}: only {overlap[-1]:.1%} of its mask ({img.alpha_from}) lies "
+                                 f"on the body's front silhouette (min_front_overlap={self.min_front_overlap:g}): the "
+                                 f"background was not found or the image is not in the rig's front window; pass "
+                                 f"mask=FILE or matting=external, or place the wearable with bag-assemble")
             images.append((la.name, img, la.views))
         sdf = BodySDF.from_body(out, 0)
         return Prepared(body=body, body_out=out, sdf=sdf, layers=tuple(images), front_overlap=tuple(overlap),

@@ -8,3 +8,4 @@ keep_given_alpha: true
 open_px: 1
 min_island: 0.02
 max_hole: 0.002
+max_coverage: 0.6               # a matte over this share of the image (or touching all four edges): no background found, stop
