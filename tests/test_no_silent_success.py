@@ -336,3 +336,66 @@ def test_body_params_with_a_value_of_the_wrong_type_name_it(tmp_path, monkeypatc
                            f"body.params={path}")
     assert code == 1
     assert lines[-1].startswith(f"error: body file {path}: " + message.format(n=model.num_shape, labels=labels))
+
+
+# ------------------------------------------------------------------------------------------------
+# bag-eval with nothing scorable
+# ------------------------------------------------------------------------------------------------
+def _eval_split(root: Path, good: int, bad: int) -> tuple[Path, Path]:
+    """A test shard of ``good + bad`` samples (a disc tile, a sphere) and a predictions folder: exact
+    copies for the first ``good``, an odd-width frame and an empty mesh for the others."""
+    import json
+
+    import numpy as np
+    import trimesh
+
+    from bagdata import shards as S
+    from tiny_shards import tiny_sample
+
+    samples, preds = [], root / "preds"
+    preds.mkdir(parents=True)
+    for i in range(good + bad):
+        key, frame = f"s{i:03d}", tiny_sample(i, 32, "test").rgb
+        sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.3).apply_translation([0.0, 1.0, 0.0])
+        samples.append({"__key__": key, "rgb.png": _encoded(frame, "PNG"), "asset.ply": sphere.export(file_type="ply"),
+                        "body.ply": sphere.export(file_type="ply"),
+                        "meta.json": json.dumps({"key": key, "format_version": 2}).encode()})
+        if i < good:
+            (preds / f"{key}.png").write_bytes(_encoded(frame, "PNG"))
+            (preds / f"{key}.ply").write_bytes(sphere.export(file_type="ply"))
+        else:
+            (preds / f"{key}.png").write_bytes(_encoded(np.zeros((64, 65, 3), np.uint8), "PNG"))
+            (preds / f"{key}.ply").write_bytes(b"")
+    S.write_shard(root / "test-000000.tar", samples)
+    return root / "test-000000.tar", preds
+
+
+@pytest.mark.parametrize("good", [0, 1])
+def test_bag_eval_with_nothing_scored_fails_and_says_where_the_list_is(tmp_path, monkeypatch, capsys, good):
+    from bagdata.cli import evaluate
+
+    shard, preds = _eval_split(tmp_path / "split", good, 2)
+    out = tmp_path / "eval"
+    code, lines = run_main(monkeypatch, capsys, evaluate.main, f"shards={shard}", f"predictions={preds}",
+                           f"out_dir={out}", "lpips=alex_shift_tolerant", "evaluator.shape.num_points=500",
+                           "evaluator.alignment=null", "num_threads=1")
+    assert (out / "unscorable.csv").is_file() and (out / "metrics.csv").is_file()
+    if good:
+        assert code == 0, lines[-3:]
+        return
+    assert code == 1
+    assert lines[-1] == (f"error: no prediction could be scored: 4 prediction files of 2 samples were unscorable "
+                         f"(listed with the reason in {out / 'unscorable.csv'})")
+
+
+def test_bag_eval_with_no_prediction_at_all_fails(tmp_path, monkeypatch, capsys):
+    from bagdata.cli import evaluate
+
+    shard, preds = _eval_split(tmp_path / "split", 0, 1)
+    for f in preds.iterdir():
+        f.unlink()
+    code, lines = run_main(monkeypatch, capsys, evaluate.main, f"shards={shard}", f"predictions={preds}",
+                           f"out_dir={tmp_path / 'eval'}", "lpips=alex_shift_tolerant", "evaluator.alignment=null")
+    assert code == 1
+    assert lines[-1].startswith(f"error: no prediction could be scored: predictions={preds} holds no prediction for "
+                                f"any of the 1 test samples")

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import csv
 import logging
-from dataclasses import dataclass
+import math
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from hydra.utils import instantiate
@@ -62,7 +63,25 @@ def run(cfg: DictConfig) -> EvalOutputs:
     table_path.write_text(table)
     plots = write_histograms(records, out_dir / "plots", bins=bins)
     logger.info("wrote %s, %s and %d plots\n%s", csv_path, table_path, len(plots), table)
+    check_something_scored(records, result.unscorable, unscorable_path, predictions)
     return EvalOutputs(csv=csv_path, table=table_path, plots=tuple(plots), unscorable=unscorable_path)
+
+
+def check_something_scored(records, unscorable, unscorable_path: Path | None, predictions) -> None:
+    """A ValueError when no method's record holds a score (every prediction missing, empty or
+    unreadable): how many files were unscorable and where they are listed. The ground-truth
+    reference rows do not count."""
+    from bagdata.metrics.evaluator import GROUND_TRUTH
+
+    methods = [r for r in records if r.method != GROUND_TRUTH]
+    if any(not math.isnan(v) for r in methods for v in asdict(r).values() if isinstance(v, float)):
+        return
+    samples = len({r.key for r in methods})
+    if unscorable:
+        raise ValueError(f"no prediction could be scored: {len(unscorable)} prediction files of {samples} samples "
+                         f"were unscorable (listed with the reason in {unscorable_path})")
+    raise ValueError(f"no prediction could be scored: predictions={predictions} holds no prediction for any of the "
+                     f"{samples} test samples (<key>.png, <key>.front.png or <key>.ply / .obj / .glb / .off / .stl)")
 
 
 def write_unscorable(items, path: Path) -> Path:
