@@ -217,9 +217,21 @@ class Retargeter:
         self._source_models: dict[str, BodyModel] = {}
         self._base_world: np.ndarray | None = None
         self._face_nbrs: np.ndarray | None = None
+        self._normals: list[tuple[np.ndarray, np.ndarray]] = []  # (vertices, their normals), newest first
 
     def _frames(self, verts: np.ndarray, tris: np.ndarray, weights: np.ndarray):
-        return surface_frames(vertex_normals(verts, self._faces), verts, tris, weights)
+        return surface_frames(self._body_normals(verts), verts, tris, weights)
+
+    def _body_normals(self, verts: np.ndarray) -> np.ndarray:
+        """vertex_normals of a body mesh ``verts: (V, 3)``, kept for the last two meshes (a sample's rest
+        and posed body: every asset of an outfit, and every sample of one body, asks for the same)."""
+        for seen, normals in self._normals:
+            if seen.shape == verts.shape and np.array_equal(seen, verts):
+                return normals
+        normals = vertex_normals(verts, self._faces)
+        normals.flags.writeable = False
+        self._normals = [(np.array(verts, copy=True), normals), *self._normals[:1]]
+        return normals
 
     # -- binding ---------------------------------------------------------------------------------
     def bind(self, asset: Asset) -> Binding:

@@ -132,11 +132,17 @@ def straight_uint8(premultiplied: np.ndarray, background: np.ndarray) -> np.ndar
     ``unpremultiply(premultiplied / 255)`` with the background set gives (a lookup table of those
     very functions, applied to the edge pixels only: alpha 255 is already straight). Returns (..., 4) uint8.
     """
-    out = np.array(premultiplied, dtype=np.uint8, copy=True)
-    a = out[..., 3]
-    edge = (a > 0) & (a < 255)
-    out[edge, :3] = _STRAIGHT_U8[a[edge][:, None], out[edge, :3]]
-    out[a == 0, :3] = background
+    pre = np.ascontiguousarray(premultiplied, dtype=np.uint8)
+    if pre.shape[-1] != 4:
+        raise ValueError(f"expected (..., 4) RGBA, got {pre.shape}")
+    # each pixel as one little-endian 32-bit word: alpha is its top byte
+    word = pre.view("<u4")[..., 0]
+    empty = np.concatenate([np.asarray(background, dtype=np.uint8).reshape(3), np.zeros(1, np.uint8)]).view("<u4")[0]
+    out_word = np.where(word < (1 << 24), empty, word)  # alpha 0: the background (alpha stays 0)
+    out = out_word.astype("<u4").view(np.uint8).reshape(pre.shape)
+    flat = out.reshape(-1, 4)
+    edge = np.flatnonzero((word >= (1 << 24)) & (word < (255 << 24)))  # few: the silhouettes' pixels
+    flat[edge, :3] = _STRAIGHT_U8[flat[edge, 3:], flat[edge, :3]]
     return out
 
 
