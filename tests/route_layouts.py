@@ -98,3 +98,50 @@ def write_grounded_sam(root: Path, steer: bool = False) -> tuple[Path, Path]:
     """Both folders under ``root`` (grounding-dino-tiny/, sam-vit-base/)."""
     return (write_grounding_dino(Path(root) / "grounding-dino-tiny", steer=steer),
             write_sam(Path(root) / "sam-vit-base", steer=steer))
+
+
+def write_sdxl(root: Path, seed: int = 2) -> Path:
+    """A tiny stable-diffusion-xl-base-1.0: unet/ (text_time additions), vae/, text_encoder/, text_encoder_2/
+    (with projection), tokenizer/, tokenizer_2/, scheduler/ (Euler) and model_index.json."""
+    from diffusers import AutoencoderKL, EulerDiscreteScheduler, UNet2DConditionModel
+    from transformers import CLIPTextConfig, CLIPTextModel, CLIPTextModelWithProjection
+
+    from model_layouts import _tokenizer
+
+    root = Path(root)
+    torch.manual_seed(seed)
+    UNet2DConditionModel(block_out_channels=(32, 64), layers_per_block=2, sample_size=32, in_channels=4,
+                         out_channels=4, down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
+                         up_block_types=("CrossAttnUpBlock2D", "UpBlock2D"), attention_head_dim=(2, 4),
+                         use_linear_projection=True, addition_embed_type="text_time", addition_time_embed_dim=8,
+                         transformer_layers_per_block=(1, 2), projection_class_embeddings_input_dim=80,
+                         cross_attention_dim=64).save_pretrained(root / "unet")
+    AutoencoderKL(block_out_channels=[32, 64], in_channels=3, out_channels=3,
+                  down_block_types=["DownEncoderBlock2D"] * 2, up_block_types=["UpDecoderBlock2D"] * 2,
+                  latent_channels=4, sample_size=128).save_pretrained(root / "vae")
+    EulerDiscreteScheduler(beta_start=0.00085, beta_end=0.012, beta_schedule="scaled_linear",
+                           timestep_spacing="leading", steps_offset=1).save_pretrained(root / "scheduler")
+    text = CLIPTextConfig(bos_token_id=0, eos_token_id=2, hidden_size=32, intermediate_size=37, num_attention_heads=4,
+                          num_hidden_layers=2, pad_token_id=1, vocab_size=1000, projection_dim=32)
+    CLIPTextModel(text).save_pretrained(root / "text_encoder")
+    CLIPTextModelWithProjection(text).save_pretrained(root / "text_encoder_2")
+    _tokenizer(root / "tokenizer")
+    _tokenizer(root / "tokenizer_2")
+    _json(root / "model_index.json", {
+        "_class_name": "StableDiffusionXLPipeline", "_diffusers_version": "0.19.0.dev0",
+        "force_zeros_for_empty_prompt": True, "add_watermarker": None,
+        "scheduler": ["diffusers", "EulerDiscreteScheduler"], "text_encoder": ["transformers", "CLIPTextModel"],
+        "text_encoder_2": ["transformers", "CLIPTextModelWithProjection"],
+        "tokenizer": ["transformers", "CLIPTokenizer"], "tokenizer_2": ["transformers", "CLIPTokenizer"],
+        "unet": ["diffusers", "UNet2DConditionModel"], "vae": ["diffusers", "AutoencoderKL"]})
+    return root
+
+
+def write_t2i_adapter(folder: Path, seed: int = 3) -> Path:
+    """A tiny t2i-adapter-sketch-sdxl-1.0 (full_adapter_xl, 3 input channels): config.json + safetensors."""
+    from diffusers import T2IAdapter
+
+    torch.manual_seed(seed)
+    T2IAdapter(in_channels=3, channels=[32, 64], num_res_blocks=2, downscale_factor=4,
+               adapter_type="full_adapter_xl").save_pretrained(folder)
+    return Path(folder)

@@ -149,6 +149,7 @@ def test_bag_fit_photo_then_bag_dress(scene, tmp_path, views, one_torch_thread):
                                                       "meta.json": json.dumps(meta).encode()}])
         source = [f"views.shard={tmp_path / 'test-000000.tar'}"]
     report = run(compose("dress", ["body=smplx", *smplx, f"views={views}", *source, f"image={files['input.png']}",
-                                   f"body.params={files['body.json']}", f"out_dir={tmp_path / 'out'}", *FAST]))
+                                   f"body.params={files['body.json']}", f"out_dir={tmp_path / 'out'}",
+                                   "min_front_overlap=0.1", *FAST]))  # the steered mask is a box, mostly off the body
     assert report["body"] == body.to_dict() and report["front_window_overlap"][0] > 0.1  # the steered box is large
     assert min(report["layers"][0]["view_iou"].values()) > 0.5 and (tmp_path / "out" / "asset.glb").is_file()

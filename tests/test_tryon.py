@@ -96,7 +96,8 @@ def test_bag_dress_takes_the_try_on_result_back(made, tmp_path, views, one_torch
     cfg = compose("dress", [f"views={views}", *source, f"tryon={files['tryon.json']}",
                             f"image={tmp_path / 'result.png'}", "matting=grounded_sam", f"matting.detector={det}",
                             f"matting.segmenter={seg}", "matting.box_threshold=0", "matting.text_threshold=0",
-                            "category=top", f"out_dir={tmp_path / 'out'}", *FAST])
+                            "category=top", f"out_dir={tmp_path / 'out'}", "min_front_overlap=0.1", *FAST])
+    # (the steered tiny Grounded SAM's mask is the detector's whole box, mostly off the body: the gate is lowered)
     report = run(cfg)
     assert report["body"] == body.to_dict()  # the body the person image was made for
     seg_report = report["inputs"]["segmentation"][0]

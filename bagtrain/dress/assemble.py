@@ -175,9 +175,8 @@ def assemble(cfg: DictConfig) -> dict:
     from bagtrain.dress.outputs import BODY_COLOR
 
     garments = _garments(cfg)
-    if not garments and not cfg.tryon.write:
-        raise ValueError("garments: give at least one garment image ('garments=[{image: FILE, category: top}]' or "
-                         "layout=FILE), or tryon.write=true for the try-on person image alone")
+    if not garments:
+        log.info("no garments: writing the body's render alone (for a sketch, bag-sketch, or a try-on, tryon.write=true)")
     for g in garments:
         if "image" not in g:
             raise ValueError(f"garment {g}: needs an image")
