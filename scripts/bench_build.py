@@ -244,7 +244,8 @@ def _goals(rows: dict, e2e_samples: int) -> None:
     e = row["job"]
     steady, e2e, mb = e["steady_samples_per_s"], e["samples_per_s"], e["bytes"] / 1e6
     mark = lambda ok: "MET" if ok else "NOT MET"  # noqa: E731
-    print(f"goal steady  >= {GOAL_STEADY:g}/s at 320^2, {row['workers']} workers: {steady:.2f}/s  {mark(steady >= GOAL_STEADY)}")
+    print(f"goal steady  >= {GOAL_STEADY:g}/s at 320^2, {row['workers']} workers: {steady:.2f}/s  "
+          f"{mark(steady >= GOAL_STEADY)}")
     if e2e_samples >= GOAL_E2E_SAMPLES:
         print(f"goal end to end >= {GOAL_E2E:g}/s on {e2e_samples} samples: {e2e:.2f}/s  {mark(e2e >= GOAL_E2E)}")
     else:
@@ -323,7 +324,8 @@ def main(argv=None) -> None:
             print(f"{'ratio':>14} {res:>4} {_ratio(best['this'], best[args.baseline])}")
             c = compared[res]
             print(f"{'data':>14} {res:>4} same plan, {c['samples']} samples: RGB within 1/255 on "
-                  f"{100 * c['rgb_within_1']:.3f} % of pixels; XYZ coverage differs on {100 * c['xyz_coverage_diff']:.4f} %"
+                  f"{100 * c['rgb_within_1']:.3f} % of pixels; XYZ coverage differs on "
+                  f"{100 * c['xyz_coverage_diff']:.4f} %"
                   f" of covered pixels, largest XYZ difference {c['xyz_max_diff']:.2e}")
     print("stage columns: ms per sample on one worker; 1 worker: its samples/s; job e2e: whole bag-build run incl. "
           "start-up; job steady: samples / (worker busy seconds / workers); ratio: > 1 is better")

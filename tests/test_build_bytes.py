@@ -6,7 +6,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pytest
 from hydra.utils import instantiate
 
 from bagdata.build.job import plan_tasks, run
@@ -40,7 +39,8 @@ def test_shared_body_work_gives_the_bytes_of_a_fresh_worker(tmp_path):
     assert len({p.body_index for p in plans}) < len(plans)  # some samples share a body
     worker = instantiate(cfg.worker, library=library)
     try:
-        shared = [worker.make_sample(p, dict.fromkeys(STAGES, 0.0)) for p in plans]  # consecutive samples of a body share its work
+        # consecutive samples of a body share its work
+        shared = [worker.make_sample(p, dict.fromkeys(STAGES, 0.0)) for p in plans]
         fresh = []
         for p in plans:
             worker._shared = None  # nothing kept from the sample before

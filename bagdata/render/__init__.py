@@ -1,7 +1,8 @@
 """Rendering with the rig of :mod:`bagdata.conventions`, grouped by operation (as ``trimesh/ray/``):
 
 * :mod:`bagdata.render.renderer` - :class:`RigRenderer`, the pyrender (headless EGL) renderer of the
-  2x2 RGB, canonical-XYZ and condition views; every pyrender workaround lives there;
+  2x2 RGB, canonical-XYZ and condition views; every pyrender workaround lives there and in
+* :mod:`bagdata.render.gl_targets` - its pyrender render targets (float target, views tiled in one frame);
 * :mod:`bagdata.render.types` - its inputs, settings and outputs (frozen dataclasses built from
   ``conf/render``) and the rig's light geometry;
 * :mod:`bagdata.render.rasterize` - pure-numpy pixel helpers (exact first hits from triangle ids, alpha);

@@ -12,19 +12,22 @@ Three products per sample, all in the rig's view order ``front, left, back, righ
   ray cast (:mod:`bagdata.render.raycast`) to float precision; a coverage channel comes with it.
 * ``cond``: the front view again, optionally at a lower resolution and under jittered light.
 
-Every pyrender workaround of this stack lives in this module and nowhere else:
+Every pyrender workaround of this stack lives in this module and in its GL helpers
+(:mod:`bagdata.render.gl_targets`), nowhere else:
 
 1. numpy 2 removed ``np.infty`` (pyrender's mesh bounds use it): aliased to ``np.inf`` on import.
 2. pyrender converts orthographic depth with the perspective formula: :func:`orthographic_depth`
    inverts it.
 3. pyrender divides integer colour factors by 255: every colour passed here is cast to float.
-4. pyrender's offscreen target is 8-bit RGBA with 4x MSAA: :class:`_FloatTargetRenderer`
+4. pyrender's offscreen target is 8-bit RGBA with 4x MSAA:
+   :func:`~bagdata.render.gl_targets.float_target_renderer_class`
    replaces it by a single-sample RGBA32F target for the exact XYZ pass.
 5. PyOpenGL picks its platform from ``PYOPENGL_PLATFORM`` at first import: the renderer's
    ``platform`` argument sets it before importing pyrender and refuses a conflicting one.
 6. pyrender's EGL ``delete_context`` terminates the display every context of the process shares:
    :meth:`RigRenderer.close` destroys its own context only.
-7. pyrender draws one view per frame and reads colour and depth back after each: :func:`_tiled`
+7. pyrender draws one view per frame and reads colour and depth back after each:
+   :func:`~bagdata.render.gl_targets.tiled`
    draws the views of one call into the tiles of one frame (viewport and scissor per view, the
    rig's 2x2 order) and reads the frame back once, depth only where asked for.
 
@@ -37,8 +40,6 @@ body renders :meth:`RigRenderer.render_xyz` once for them (``bag-build``'s worke
 
 from __future__ import annotations
 
-import os
-import sys
 from typing import Sequence
 
 import numpy as np
@@ -47,6 +48,7 @@ from bagdata import conventions as C
 from bagdata.render.types import (ColorJitter, CondAugment, Lighting, RenderedSample, RenderMesh, RgbViews,
                                   lambert_shade, light_rotation)
 from bagdata.geometry import vertex_normals
+from bagdata.render.gl_targets import NoopRenderer, float_target_renderer_class, import_pyrender, tiled
 from bagdata.render.rasterize import (resize_rgba, resolve_face_ids, straight_uint8, to_uint8, unpremultiply,
                                       vertex_face_incidence)
 
@@ -63,126 +65,6 @@ def orthographic_depth(pyrender_depth: np.ndarray, znear: float, zfar: float) ->
     z_ndc = (zfar + znear - 2.0 * znear * zfar / d[hit]) / (zfar - znear)
     out[hit] = 0.5 * (z_ndc * (zfar - znear) + (zfar + znear))
     return out.astype(np.float32)
-
-
-# --------------------------------------------------------------------------------------------
-# pyrender wrapper (every workaround below)
-# --------------------------------------------------------------------------------------------
-def _import_pyrender(platform: str):
-    """Import pyrender on ``platform`` (``egl`` or ``osmesa``), with the numpy-2 shim."""
-    current = os.environ.get("PYOPENGL_PLATFORM")
-    if "OpenGL" in sys.modules and current not in (None, platform):
-        raise ValueError(f"PyOpenGL is already loaded for platform {current!r}; cannot switch to {platform!r}")
-    os.environ["PYOPENGL_PLATFORM"] = platform  # PyOpenGL reads it at import (workaround 5)
-    if not hasattr(np, "infty"):  # workaround 1: numpy 2 removed np.infty, pyrender's bounds use it
-        np.infty = np.inf
-    import pyrender
-
-    return pyrender
-
-
-def _float_target_renderer_class(pyrender):
-    """A pyrender ``Renderer`` drawing into one single-sample RGBA32F target (workaround 4)."""
-    from OpenGL import GL
-
-    class _FloatTargetRenderer(pyrender.Renderer):
-        def _configure_main_framebuffer(self):
-            if self._main_fb is not None and self._main_fb_dims != (self.viewport_width, self.viewport_height):
-                self._delete_main_framebuffer()
-            if self._main_fb is None:
-                self._main_cb, self._main_db = GL.glGenRenderbuffers(2)
-                GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self._main_cb)
-                GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, GL.GL_RGBA32F, self.viewport_width, self.viewport_height)
-                GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self._main_db)
-                GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, GL.GL_DEPTH_COMPONENT24, self.viewport_width,
-                                         self.viewport_height)
-                self._main_fb = GL.glGenFramebuffers(1)
-                GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self._main_fb)
-                GL.glFramebufferRenderbuffer(GL.GL_DRAW_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT0, GL.GL_RENDERBUFFER,
-                                             self._main_cb)
-                GL.glFramebufferRenderbuffer(GL.GL_DRAW_FRAMEBUFFER, GL.GL_DEPTH_ATTACHMENT, GL.GL_RENDERBUFFER,
-                                             self._main_db)
-                status = GL.glCheckFramebufferStatus(GL.GL_DRAW_FRAMEBUFFER)
-                if status != GL.GL_FRAMEBUFFER_COMPLETE:
-                    raise RuntimeError(f"float framebuffer incomplete (status {status:#x})")
-                # pyrender draws into _main_fb_ms: point it at the single-sample float target.
-                self._main_fb_ms, self._main_cb_ms, self._main_db_ms = self._main_fb, self._main_cb, self._main_db
-                self._main_fb_dims = (self.viewport_width, self.viewport_height)
-
-        def _delete_main_framebuffer(self):
-            if self._main_fb is not None:
-                GL.glDeleteFramebuffers(1, [self._main_fb])
-                GL.glDeleteRenderbuffers(2, [self._main_cb, self._main_db])
-            self._main_fb = self._main_cb = self._main_db = None
-            self._main_fb_ms = self._main_cb_ms = self._main_db_ms = None
-            self._main_fb_dims = (None, None)
-
-        def _read_main_framebuffer(self, scene, flags):
-            w, h = self._main_fb_dims
-            GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._main_fb)
-            color = np.frombuffer(GL.glReadPixels(0, 0, w, h, GL.GL_RGBA, GL.GL_FLOAT), dtype=np.float32)
-            return np.flip(color.reshape(h, w, 4), axis=0).copy(), None  # no depth read back: ids need none
-
-    return _FloatTargetRenderer
-
-
-def _tiled(pyrender, base):
-    """``base`` (a pyrender ``Renderer``) drawing each view into a tile of one frame (workaround 7).
-
-    Set :attr:`tile` ``(x0, y0, size)`` (GL pixels, origin bottom left) before each ``render``: the
-    viewport and the scissor box (so the clear stays inside the tile) are set to it. Nothing is
-    read back per view; :meth:`read` reads a region of the frame once all its tiles are drawn.
-    """
-    from OpenGL import GL
-
-    class _Tiled(base):
-        tile = (0, 0, 1)
-
-        def _configure_forward_pass_viewport(self, flags):
-            super()._configure_forward_pass_viewport(flags)
-            x0, y0, size = self.tile
-            GL.glViewport(x0, y0, size, size)
-            GL.glScissor(x0, y0, size, size)
-            GL.glEnable(GL.GL_SCISSOR_TEST)
-
-        def _read_main_framebuffer(self, scene, flags):
-            return None
-
-        def read(self, width: int, height: int, depth: bool):
-            """The frame's bottom-left ``width x height`` region, top row first: colour (H, W, 4)
-            (uint8, or float32 for the float target) and, if ``depth``, pyrender's depth (H, W) float32."""
-            GL.glDisable(GL.GL_SCISSOR_TEST)
-            floating = self._main_fb_ms == self._main_fb  # the float target has no multisample buffer
-            if not floating:  # resolve the multisample frame
-                GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._main_fb_ms)
-                GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, self._main_fb)
-                bits = GL.GL_COLOR_BUFFER_BIT
-                GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, bits, GL.GL_LINEAR)
-                if depth:
-                    GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, GL.GL_DEPTH_BUFFER_BIT,
-                                         GL.GL_NEAREST)
-            GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._main_fb)
-            kind, dtype = (GL.GL_FLOAT, np.float32) if floating else (GL.GL_UNSIGNED_BYTE, np.uint8)
-            color = np.frombuffer(GL.glReadPixels(0, 0, width, height, GL.GL_RGBA, kind), dtype=dtype)
-            color = color.reshape(height, width, 4)[::-1]
-            if not depth:
-                return color, None
-            d = np.frombuffer(GL.glReadPixels(0, 0, width, height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT),
-                              dtype=np.float32).reshape(height, width)[::-1]
-            # pyrender's conversion (perspective formula, 0 where nothing was drawn): see workaround 2
-            n, f = C.RIG_ZNEAR, C.RIG_ZFAR
-            out = np.zeros_like(d)
-            hit = d != 1.0
-            out[hit] = (2.0 * n * f) / (f + n - (2.0 * d[hit] - 1.0) * (f - n))
-            return color, out
-
-    _Tiled.__name__ = f"_Tiled{base.__name__}"
-    return _Tiled
-
-
-class _NoopRenderer:
-    def delete(self) -> None:
-        pass
 
 
 #: RGB shading: pyrender's metallic-roughness shader, or per-vertex Lambert through its flat shader.
@@ -219,11 +101,11 @@ class RigRenderer:
         self.cond_augment = cond_augment or CondAugment()
         self.color_jitter = color_jitter or ColorJitter(0.0, 0.0, 0.0)
         self.roughness = float(roughness)
-        self._pr = _import_pyrender(platform)
+        self._pr = import_pyrender(platform)
         frame = 2 * max(self.resolution, self.cond_resolution)  # four views in one frame (workaround 7)
         self._offscreen = self._pr.OffscreenRenderer(frame, frame)  # the GL context
-        self._lit = _tiled(self._pr, self._pr.Renderer)(frame, frame)
-        self._float = _tiled(self._pr, _float_target_renderer_class(self._pr))(frame, frame)
+        self._lit = tiled(self._pr, self._pr.Renderer)(frame, frame)
+        self._float = tiled(self._pr, float_target_renderer_class(self._pr))(frame, frame)
         self._incidence: tuple = (None, None)
         self._background = to_uint8(np.asarray(C.BACKGROUND_RGB))
 
@@ -415,7 +297,7 @@ class RigRenderer:
             platform._egl_context = platform._egl_display = None
             off._renderer = off._platform = None
         else:
-            off._renderer = _NoopRenderer()
+            off._renderer = NoopRenderer()
             off.delete()
 
     def __enter__(self) -> "RigRenderer":
