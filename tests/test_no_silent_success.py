@@ -399,3 +399,46 @@ def test_bag_eval_with_no_prediction_at_all_fails(tmp_path, monkeypatch, capsys)
     assert code == 1
     assert lines[-1].startswith(f"error: no prediction could be scored: predictions={preds} holds no prediction for "
                                 f"any of the 1 test samples")
+
+
+# ------------------------------------------------------------------------------------------------
+# an SMPL-X model file with a broken kinematic tree or faces
+# ------------------------------------------------------------------------------------------------
+def _break(arrays: dict, what: str) -> None:
+    import numpy as np
+
+    if what == "parent_out_of_range":
+        arrays["kintree_table"][0, 20] = 99
+    elif what == "parent_after_child":
+        arrays["kintree_table"][0, 4] = 7
+    elif what == "face_index":
+        arrays["f"][10, 1] = 20000
+    elif what == "float_faces":
+        arrays["f"] = arrays["f"].astype(np.float32)
+    elif what == "nan_template":
+        arrays["v_template"][3, 1] = np.nan
+
+
+@pytest.mark.parametrize("what, message", [
+    ("parent_out_of_range", "kintree_table is not a kinematic tree: joint 20 (left_wrist) has parent 99, expected "
+                            "an earlier joint (0..19)"),
+    ("parent_after_child", "kintree_table is not a kinematic tree: joint 4 (left_knee) has parent 7"),
+    ("face_index", "f (the faces) indexes vertices 0..20000; the model has 10475 (0..10474): 1 indices are out"),
+    ("float_faces", "f (the faces) holds float32 values, not integer vertex indices"),
+    ("nan_template", "v_template holds 1 non-finite values"),
+])
+def test_a_broken_smplx_model_file_is_named_with_its_array(tmp_path, monkeypatch, capsys, what, message):
+    import numpy as np
+
+    from bagdata.cli import bodies
+    from synthetic_smplx import make_synthetic_smplx
+
+    path = make_synthetic_smplx(tmp_path / "smplx")
+    with np.load(path) as z:
+        arrays = {k: z[k].copy() for k in z.files}
+    _break(arrays, what)
+    np.savez(path, **arrays)
+    code, lines = run_main(monkeypatch, capsys, bodies.main, "body=smplx", f"body.model.model_dir={tmp_path / 'smplx'}",
+                           f"out_dir={tmp_path / 'out'}", "num_bodies=1")
+    assert code == 1
+    assert lines[-1].startswith(f"error: SMPL-X model file {path}: {message}"), lines[-1]

@@ -76,7 +76,43 @@ def load_smplx_arrays(path: Path) -> dict[str, np.ndarray]:
         raise ValueError(f"{path}: shapedirs has shape {arrays['shapedirs'].shape}, expected ({n_v}, 3, K)")
     if arrays["posedirs"].shape != (n_v, 3, (NUM_JOINTS - 1) * 9):
         raise ValueError(f"{path}: posedirs has shape {arrays['posedirs'].shape}, expected ({n_v}, 3, 486)")
+    check_smplx_topology(arrays, path)
     return arrays
+
+
+def check_smplx_topology(arrays: dict[str, np.ndarray], path: Path) -> None:
+    """Raise a ValueError naming the file and the array when the kinematic tree, the faces or the
+    numbers of a SMPL-X model (arrays of the shapes :func:`load_smplx_arrays` checked) are wrong:
+
+    kintree_table: (2, 55) integer, row 0 the parents; every joint but the root has an earlier joint as
+    its parent (the order skinning walks the tree in). f: (F, 3) integer vertex indices in [0, V), F > 0.
+    v_template, shapedirs, posedirs, J_regressor, weights: finite numbers.
+    """
+    where = f"SMPL-X model file {path}"
+    tree = arrays["kintree_table"]
+    if not np.issubdtype(tree.dtype, np.integer):
+        raise ValueError(f"{where}: kintree_table holds {tree.dtype} values, not the joints' integer indices")
+    parents = tree[0].astype(np.int64)
+    bad = [j for j in range(1, NUM_JOINTS) if not 0 <= parents[j] < j]
+    if bad:
+        j = bad[0]
+        raise ValueError(f"{where}: kintree_table is not a kinematic tree: joint {j} ({JOINT_NAMES[j]}) has parent "
+                         f"{int(parents[j])}, expected an earlier joint (0..{j - 1}); {len(bad)} joints are wrong")
+    faces, n_v = arrays["f"], arrays["v_template"].shape[0]
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.shape[0] == 0:
+        raise ValueError(f"{where}: f (the faces) has shape {faces.shape}, expected (F, 3) with F > 0")
+    if not np.issubdtype(faces.dtype, np.integer):
+        raise ValueError(f"{where}: f (the faces) holds {faces.dtype} values, not integer vertex indices")
+    if faces.min() < 0 or faces.max() >= n_v:
+        out = int(np.count_nonzero((faces < 0) | (faces >= n_v)))
+        raise ValueError(f"{where}: f (the faces) indexes vertices {int(faces.min())}..{int(faces.max())}; the "
+                         f"model has {n_v} (0..{n_v - 1}): {out} indices are out of range")
+    for key in ("v_template", "shapedirs", "posedirs", "J_regressor", "weights"):
+        a = arrays[key]
+        if not np.issubdtype(a.dtype, np.number) or not np.isfinite(a).all():
+            what = f"{a.dtype} values" if not np.issubdtype(a.dtype, np.number) else \
+                f"{int(np.count_nonzero(~np.isfinite(a)))} non-finite values"
+            raise ValueError(f"{where}: {key} holds {what}")
 
 
 class SMPLXBody(BodyModel):
