@@ -8,12 +8,8 @@ defaults:
   - fit                         # recon: visual_hull | hunyuan3d_mv | external, and the Sim(3) fitter
   - views: model                # model | oracle | files
   - matting: background         # background | external | grounded_sam
-  - penetration@penetration     # conf/penetration.yaml: its resolver (penetration.resolver.*) is used
+  - penetration@penetration.resolver: default   # the penetration solver (conf/penetration/default.yaml)
   - _self_
-penetration:                    # ... not its benchmark settings
-  bench: null
-  hydra: null
-  body: null
 image: null                     # the wearable's image (RGBA, RGB + mask, or RGB on a plain background); a list: layers inner to outer
 mask: null                      # a mask for an RGB image (a list with a list of images)
 tryon: null                     # route (c): bag-assemble's tryon.json; image= is then the try-on result (its body is used)
@@ -31,7 +27,6 @@ max_samples: null               # batch mode: the first N samples only
 overwrite: false                # batch mode: redo every sample (else a rerun skips verified ones, refuses a new config)
 write_all: false                # batch mode: also every sample's full outputs in out_dir/<key>/
 window_tolerance: 0.05          # metres the image's mask may lie off the body's front silhouette
-min_front_overlap: 0.4          # the share of the image's mask on that silhouette below which the run stops
 min_front_overlap: 0.4          # the share of the image's mask on that silhouette below which the run stops
 samples_per_m2: 20000           # surface samples for the inside-the-body figures
 color:                          # colours from the views for meshes that come without (recon=hunyuan3d_mv, external)

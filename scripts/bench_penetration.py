@@ -4,7 +4,7 @@
     python scripts/bench_penetration.py bench.num_bodies=4 'bench.assets=[clothes/female_sportsuit01]'
     python scripts/bench_penetration.py assets.dir=/path/to/makehuman bench.asset=clothes/female_sportsuit01 bench.body=heavy
 
-Composes conf/penetration.yaml with ``+assets=makehuman`` (the asset folder is ``assets.dir``, as
+Composes conf/bench/penetration.yaml (the solver as ``resolver``; the MakeHuman asset folder ``assets.dir``, as
 for bag-build and scripts/bench_retarget.py), builds ``bench.num_bodies`` bodies
 (:mod:`bagdata.body.bench_bodies`: thin, heavy, heavy-muscular, thin-frail, then sampled with
 ``bench.seed``; the same bodies as scripts/bench_retarget.py), retargets every ``bench.assets``
@@ -67,7 +67,7 @@ def _row(rep) -> str:
 
 def main(overrides: list[str]) -> None:
     logging.basicConfig(level=logging.WARNING)
-    cfg = compose_config("penetration", ["+assets=makehuman", *overrides])
+    cfg = compose_config("bench/penetration", overrides)
     bench = cfg.bench
     if bench.cold_compile:  # measure a first run: compile into a fresh, empty kernel cache
         import tempfile

@@ -7,7 +7,7 @@ milliseconds per asset per body to retarget (with and without the signed-distanc
     python scripts/bench_retarget.py bench.num_bodies=20 'bench.assets=[clothes/female_sportsuit01]'
     python scripts/bench_retarget.py assets.dir=/path/to/makehuman assets.retargeter.clearance=0
 
-Hydra overrides of conf/penetration.yaml with ``+assets=makehuman``, as scripts/bench_penetration.py:
+Hydra overrides of conf/bench/penetration.yaml, as scripts/bench_penetration.py:
 the same bodies for the same ``bench.num_bodies`` and ``bench.seed`` (:mod:`bagdata.body.bench_bodies`), the
 asset folder ``assets.dir``, the assets ``bench.assets`` (``all``: every clothes and hair item),
 ``bench.builtin=true`` adds the built-in procedural garments.
@@ -30,7 +30,7 @@ from bagdata.cli.app import compose_config
 
 def main(overrides: list[str]) -> None:
     logging.basicConfig(level=logging.WARNING)
-    cfg = compose_config("penetration", ["+assets=makehuman", *overrides])
+    cfg = compose_config("bench/penetration", overrides)
     builtin_cfg = compose_config("assets/builtin")
     bench = cfg.bench
     model = instantiate(cfg.body.model)

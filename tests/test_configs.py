@@ -11,8 +11,9 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from conftest import CONF, compose
 from synthetic_smplx import make_synthetic_smplx
 
-PRIMARY = sorted(p.stem for p in CONF.glob("*.yaml"))
-GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir())
+#: Primary configs: the commands' (conf/*.yaml) and the benchmarks' (conf/bench/*.yaml, composed as bench/NAME).
+PRIMARY = sorted([p.stem for p in CONF.glob("*.yaml")] + [f"bench/{p.stem}" for p in (CONF / "bench").glob("*.yaml")])
+GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir() and p.name != "bench")
 
 
 def _group_options(group: str) -> list[str]:
@@ -26,7 +27,7 @@ def _primaries_using(group: str) -> list[tuple[str, str]]:
         defaults = OmegaConf.load(CONF / f"{name}.yaml").get("defaults", [])
         for entry in defaults:
             key = next(iter(entry)) if isinstance(entry, (dict, DictConfig)) else str(entry)
-            key = key.removeprefix("override ").strip("/")
+            key = key.removeprefix("override ").strip("/")  # /body (a bench config's absolute group): body
             if key.split("@")[0] == group:
                 users.append((name, key))
     return users

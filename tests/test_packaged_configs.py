@@ -15,7 +15,7 @@ from bagdata.assets.library import load_makehuman_entries, makehuman_entries
 from bagdata.cli.app import compose_config
 from conftest import CONF, REPO, compose
 
-PRIMARY = sorted(p.stem for p in CONF.glob("*.yaml"))
+from test_configs import PRIMARY  # noqa: E402 - the commands' and the benchmarks' primary configs
 
 
 @pytest.mark.parametrize("name", PRIMARY)

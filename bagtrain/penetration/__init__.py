@@ -1,6 +1,6 @@
 """Asset-body and asset-asset penetration removal: single-layer proxy, XPBD solve, layered outfits.
 
-Public API: :class:`PenetrationResolver` (built from ``conf/penetration.yaml``, module
+Public API: :class:`PenetrationResolver` (built from ``conf/penetration/default.yaml``, module
 :mod:`~bagtrain.penetration.resolver`), :class:`LayerInput`, :class:`OutfitResult` with its
 :class:`LayerReport` / :class:`LayerPairReport`; the parts :class:`ProxyBuilder` and
 :class:`XPBDSolver`. What the solver is judged by - the area of a surface inside the body, an inner

@@ -74,7 +74,7 @@ def compile_kernels(device: str = "cpu") -> float:
 
 
 class PenetrationResolver:
-    """Removes asset-body and asset-asset penetration for outfits (built from conf/penetration.yaml).
+    """Removes asset-body and asset-asset penetration for outfits (built from conf/penetration/default.yaml).
 
     proxy: a :class:`ProxyBuilder`; solver: an :class:`XPBDSolver`.
     visual_margin: metres the final projection keeps the visual mesh off the body and the inner layers.

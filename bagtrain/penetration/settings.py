@@ -1,5 +1,5 @@
 """The settings groups of :class:`~bagtrain.penetration.resolver.PenetrationResolver` (lengths in
-metres), each a frozen dataclass that ``conf/penetration.yaml`` builds by ``_target_`` under
+metres), each a frozen dataclass that ``conf/penetration/default.yaml`` builds by ``_target_`` under
 ``resolver.<group>``; the resolver also takes a plain mapping of the same keys.
 
 Groups: ``drive`` (the proxy solve and how it drives the visual mesh), ``projection`` (the final
