@@ -16,7 +16,7 @@ tryon:                           # route (c): the person image a virtual try-on 
   write: false                   # true: also tryon_person.png + tryon.json (garments may then be empty)
   width: 768                     # pixels (Kolors' virtual try-on works at 768 x 1024, 3:4 portrait)
   height: 1024
-  fill: 0.9                      # the body's full height over the image height (centred on the body)
+  fill: 0.9                      # the body's height over the image height (its arm span over the width if wider)
   body_color: [0.72, 0.53, 0.42] # skin colour of the shaded body (RGB 0..1)
   shading: pbr                   # pbr | lambert
 out_dir: out/assemble

@@ -54,8 +54,10 @@ def test_person_image_is_the_body_in_the_stated_framing(made, anny_body):
     drawn = np.abs(person - 1.0).max(-1) > 0.15  # half the skin's contrast with white
     iou = (oracle & drawn).sum() / (oracle | drawn).sum()
     assert iou > 0.9, iou
-    height = _bbox(oracle)[1] - _bbox(oracle)[0]
-    assert abs(height - 0.9 * H) <= 2.0  # the body fills tryon.fill of the image height (rays at pixel centres)
+    r0, r1, c0, c1 = _bbox(oracle)
+    assert r1 - r0 <= 0.9 * H + 1 and c1 - c0 <= 0.9 * W + 1  # the whole body in the picture ...
+    assert min(abs(r1 - r0 - 0.9 * H), abs(c1 - c0 - 0.9 * W)) <= 2.0  # ... filling tryon.fill of one side
+    assert abs(0.5 * (r0 + r1) - H / 2) <= 1.5 and abs(0.5 * (c0 + c1) - W / 2) <= 1.5  # centred
 
 
 def test_a_try_on_result_comes_back_where_the_framing_says(made, tmp_path):

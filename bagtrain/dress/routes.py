@@ -72,7 +72,8 @@ ROUTES = (
           "bag-assemble body.seed=3 tryon.write=true out_dir=ASSEMBLE_DIR; (try-on tool on tryon_person.png); "
           "bag-dress tryon=ASSEMBLE_DIR/tryon.json image=RESULT.png matting=grounded_sam matting.detector=DINO_DIR "
           "matting.segmenter=SAM_DIR category=top views=...",
-          ("tryon_person.png: 768 x 1024, the body's front view, body height 90 % of the image, centred",
+          ("tryon_person.png: 768 x 1024, the body's front view, centred, its height (or arm span, if wider) 90 % "
+           "of the image's",
            "the try-on result: that size or the same aspect, the same framing (tryon.json)"),
           ("bag-dress's outputs on the body of tryon.json",),
           ("a virtual try-on tool, e.g. Kwai-Kolors/Kolors-Virtual-Try-On", *SEGMENTERS),

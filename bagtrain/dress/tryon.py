@@ -3,8 +3,8 @@
 Out (``bag-assemble tryon.write=true``): ``tryon_person.png``, the body seen from the front (the
 rig's orthographic front view, shaded, skin-coloured, on white) framed as a portrait of
 ``tryon.width x tryon.height`` pixels (768 x 1024 by default, the 3:4 size of Kolors' virtual
-try-on) with the body's full height filling ``tryon.fill`` of the image height, centred on the
-body; and ``tryon.json``, the :class:`Framing`: that image's size, the world rectangle it shows
+try-on) with the body's full height filling ``tryon.fill`` of the image height (its arm span
+``tryon.fill`` of the width where that is the wider), centred on the body; and ``tryon.json``, the :class:`Framing`: that image's size, the world rectangle it shows
 (metres, the front view's x to the right, y up) and the body file it was made for.
 
 Back (``bag-dress tryon=.../tryon.json image=RESULT.png``): the try-on result (the same size, or
@@ -24,6 +24,8 @@ import numpy as np
 
 from bagtrain.dress.front_window import finish_rgba, resample, window_affine, window_world_grid
 from bagtrain.dress.inputs import InputImage, border_color, read_image_file
+from bagtrain.dress.matting import Matting
+from bagtrain.dress.views import ViewSource
 
 log = logging.getLogger(__name__)
 
@@ -68,13 +70,14 @@ class Framing:
 
 
 def person_framing(body_vertices: np.ndarray, width: int, height: int, fill: float, body: str) -> Framing:
-    """The portrait around a posed body ``(V, 3)`` (metres, world): its height fills ``fill`` of the
-    image height, centred on the body's extent in x and y."""
+    """The portrait around a posed body ``(V, 3)`` (metres, world), centred on the body's extent in x
+    and y: its height fills ``fill`` of the image height, or its arm span ``fill`` of the width where
+    the span would not fit (so the whole body, hands included, is in the picture)."""
     if not 0 < fill <= 1:
         raise ValueError(f"tryon.fill must lie in (0, 1], got {fill}")
     v = np.asarray(body_vertices, dtype=np.float64)
     lo, hi = v[:, :2].min(0), v[:, :2].max(0)
-    span_y = (hi[1] - lo[1]) / fill
+    span_y = max((hi[1] - lo[1]) / fill, (hi[0] - lo[0]) / fill * height / width)
     span_x = span_y * width / height
     cx, cy = 0.5 * (lo + hi)
     return Framing(int(width), int(height), cx - span_x / 2, cx + span_x / 2, cy - span_y / 2, cy + span_y / 2, body)
@@ -129,7 +132,8 @@ def render_person(body_vertices: np.ndarray, body_faces: np.ndarray, framing: Fr
     return person[..., :3] + (1.0 - person[..., 3:]) * np.asarray(C.BACKGROUND_RGB, np.float32)
 
 
-def tryon_input(framing: Framing, image: str, mask: str | None, matting, resolution: int) -> InputImage:
+def tryon_input(framing: Framing, image: str, mask: str | None, matting: Matting | None,
+                resolution: int) -> InputImage:
     """The try-on result ``image`` (a file) as bag-dress's input in the front window at ``resolution``.
 
     The garment's alpha comes from ``mask`` (a file of the image's size, > 50 % = garment) or from
@@ -146,9 +150,9 @@ def tryon_input(framing: Framing, image: str, mask: str | None, matting, resolut
                              f"{rgb.shape[1]} x {rgb.shape[0]}")
         alpha = m[..., :3].mean(-1) * m[..., 3]
         how = "mask"
-    elif getattr(matting, "name", None) == "grounded_sam":
+    elif matting is not None and matting.segments_by_prompt:
         alpha = matting.matte(rgb, border_color(rgb), f"try-on image {image}")
-        how = "grounded_sam"
+        how = matting.name
     else:
         raise ValueError(f"try-on image {image}: segment the garment with matting=grounded_sam (and its "
                          "prompt) or give mask=FILE; background matting would cut out the whole person")
@@ -169,7 +173,7 @@ def body_file(framing: Framing, framing_path: str | Path) -> str:
     return str(p if p.is_absolute() else Path(framing_path).expanduser().parent / p)
 
 
-def tryon_layers(cfg, views, matting):
+def tryon_layers(cfg, views: ViewSource, matting: Matting):
     """bag-dress's layer and body file for ``tryon=FILE image=RESULT`` (``mask=`` optional): the result
     segmented into the front window at the framing's own scale (256..1024 px), the framing's body."""
     from bagdata import conventions as C
@@ -180,7 +184,7 @@ def tryon_layers(cfg, views, matting):
     if cfg.image is None or not isinstance(cfg.image, str):
         raise ValueError("tryon: give the try-on result as one image=FILE")
     framing = Framing.read(cfg.tryon)
-    if cfg.mask is None and hasattr(matting, "check"):
+    if cfg.mask is None:
         matting.check()
     res = int(np.clip(round(2 * C.RIG_HALF_EXTENT / framing.metres_per_pixel), 256, 1024))
     image = tryon_input(framing, cfg.image, cfg.mask, matting, res)
