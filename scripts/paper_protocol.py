@@ -313,15 +313,16 @@ def main() -> None:
     p.add_argument("--vae-steps", type=int, default=250)
     p.add_argument("--clip-steps", type=int, default=250)
     p.add_argument("--stage1-steps", type=int, default=400)
-    p.add_argument("--stage2-steps", type=int, default=150)
-    p.add_argument("--cn-steps", type=int, default=250)
+    p.add_argument("--stage2-steps", type=int, default=100)
+    p.add_argument("--cn-steps", type=int, default=250, help="the ControlNet over stage 1 (w body)")
+    p.add_argument("--cn2-steps", type=int, default=100, help="the ControlNet over stage 2")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--inference-steps", type=int, default=15)
     p.add_argument("--guidance-scale", type=float, default=2.0)
     p.add_argument("--table2-samples", type=int, default=64, help="first N wearable test samples (Table 2)")
-    p.add_argument("--table1-samples", type=int, default=6)
-    p.add_argument("--ablation-samples", type=int, default=4)
+    p.add_argument("--table1-samples", type=int, default=5)
+    p.add_argument("--ablation-samples", type=int, default=3)
     p.add_argument("--grid-resolution", type=int, default=64, help="visual hull voxels per axis")
     p.add_argument("--max-faces", type=int, default=8000, help="visual hull faces at most (decimated)")
     p.add_argument("--figure", type=Path, default=REPO / "docs" / "images" / "paper_protocol_fig7.png")
@@ -353,13 +354,13 @@ def main() -> None:
     s1 = stage("stage1", train, "mv", objects, work / "stage1", args.stage1_steps, init, args)
     w = stage("w_body", train, "cn", wear_train, work / "cn_stage1", args.cn_steps, s1, args)
     s2 = stage("stage2", train, "mv", wear_train, work / "stage2", args.stage2_steps, s1, args)
-    s2cn = stage("stage2_cn", train, "cn", wear_train, work / "cn_stage2", args.cn_steps, s2, args)
+    s2cn = stage("stage2_cn", train, "cn", wear_train, work / "cn_stage2", args.cn2_steps, s2, args)
     folders = dict(zip(ROWS, (s1, w, s2, s2cn)))
     steps = {"w/o body": f"stage 1 {args.stage1_steps} (objects)",
              "w body": f"stage 1 {args.stage1_steps} + ControlNet {args.cn_steps} (wearables)",
              "stage 2 (fine-tuned on wearables)": f"stage 1 {args.stage1_steps} + stage 2 {args.stage2_steps}",
              "stage 2 + ControlNet": f"stage 1 {args.stage1_steps} + stage 2 {args.stage2_steps} + ControlNet "
-                                     f"{args.cn_steps}"}
+                                     f"{args.cn2_steps}"}
     preds = {row: stage(f"generate {slug}", generate, folders[row], test, work / "predictions" / slug, args)
              for row, slug in ROWS.items()}
     refs = stage("references", references, test, init, work, args)
