@@ -39,7 +39,7 @@ from bagtrain.dress.views import OracleViews, PredictionViews, iter_oracle_sampl
 
 log = logging.getLogger(__name__)
 #: Top-level ``dress`` keys that do not shape batch mode's predictions (where and how much runs, what is reported).
-BATCH_RUN_KEYS = ("out_dir", "verbose", "overwrite", "max_samples", "write_all")
+BATCH_RUN_KEYS = ("out_dir", "verbose", "overwrite", "max_samples", "write_all", "hydra")
 
 
 def build_dresser(cfg: DictConfig, body_model=None) -> Dresser:

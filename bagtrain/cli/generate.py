@@ -46,7 +46,7 @@ BODY_SOURCES = ("xyz", "params")
 SCHEDULERS = ("euler_ancestral", "euler", "ddpm")
 #: Top-level ``generate`` keys that do not shape the frames (where and how much runs; images do not depend on
 #: the batch size, see sample_seed).
-RUN_KEYS = ("out_dir", "verbose", "overwrite", "max_samples", "batch_size", "num_threads")
+RUN_KEYS = ("out_dir", "verbose", "overwrite", "max_samples", "batch_size", "num_threads", "hydra")
 
 
 def pipeline_class_name(folder: str | Path) -> str:
