@@ -54,3 +54,11 @@ def finish_rgba(rgba: np.ndarray) -> np.ndarray:
     out = np.clip(np.asarray(rgba, dtype=np.float32), 0.0, 1.0)
     out[out[..., 3] <= 0, :3] = C.BACKGROUND_RGB
     return out
+
+
+def save_png(image, path) -> None:
+    """Write a PIL ``image`` to ``path`` as PNG atomically (:func:`bagdata.io.atomic_path`)."""
+    from bagdata.io import atomic_path
+
+    with atomic_path(path) as tmp:
+        image.save(tmp, format="PNG")

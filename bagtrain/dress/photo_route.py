@@ -277,7 +277,8 @@ def fit_photo(cfg) -> dict:
     from hydra.utils import instantiate
     from PIL import Image
 
-    from bagtrain.dress.front_window import finish_rgba
+    from bagdata.io import write_atomic
+    from bagtrain.dress.front_window import finish_rgba, save_png
     from bagtrain.dress.inputs import border_color, read_image_file
 
     if cfg.photo is None or cfg.params is None:
@@ -314,12 +315,12 @@ def fit_photo(cfg) -> dict:
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     u8 = lambda x: np.round(np.clip(x, 0, 1) * 255).astype(np.uint8)  # noqa: E731
-    Image.fromarray(u8(rgba), "RGBA").save(out_dir / "input.png")
-    Image.fromarray(u8(mask.astype(np.float32)), "L").save(out_dir / "mask.png")
+    save_png(Image.fromarray(u8(rgba), "RGBA"), out_dir / "input.png")
+    save_png(Image.fromarray(u8(mask.astype(np.float32)), "L"), out_dir / "mask.png")
     whole = sample_photo(np.concatenate([rgb, np.ones_like(rgb[..., :1])], -1), wmap)
-    Image.fromarray(u8(whole[..., :3] + (1 - whole[..., 3:]) * np.asarray(C.BACKGROUND_RGB)), "RGB").save(
-        out_dir / "window_photo.png")
-    (out_dir / "body.json").write_text(json.dumps(wmap.body.to_dict()))
+    save_png(Image.fromarray(u8(whole[..., :3] + (1 - whole[..., 3:]) * np.asarray(C.BACKGROUND_RGB)), "RGB"),
+             out_dir / "window_photo.png")
+    write_atomic(out_dir / "body.json", json.dumps(wmap.body.to_dict()))
     route = {"route": "photo", "photo": str(cfg.photo), "params": str(cfg.params), "mask": cfg.mask,
              "arm_lambda": wmap.body.arm_lambda, "arm_lambda_from": "given" if cfg.arm_lambda is not None else
              "the photo's upper arms", "similarity": {"photo_px_per_window_px": wmap.scale,
@@ -328,7 +329,7 @@ def fit_photo(cfg) -> dict:
                                                       "residual_px_on_body": wmap.residual},
              "mask_share_on_body": on_body, "resolution": int(cfg.resolution),
              "segmentation": matting.report() if matting is not None else None}
-    (out_dir / "route.json").write_text(json.dumps(route, indent=1))
+    write_atomic(out_dir / "route.json", json.dumps(route, indent=1))
     log.info("photo %s -> %s (arm_lambda %.2f, %.0f %% of the mask on the body)", cfg.photo, out_dir,
              wmap.body.arm_lambda, 100 * on_body)
     return {n: out_dir / n for n in ("input.png", "mask.png", "body.json", "window_photo.png", "route.json")}

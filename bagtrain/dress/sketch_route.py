@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
 import time
 from pathlib import Path
 
@@ -56,7 +55,8 @@ def check_sdxl_folder(folder: str | Path | None, key: str) -> Path:
         if not list((p / sub).glob("diffusion_pytorch_model*.safetensors")):
             missing.append(f"{sub}/diffusion_pytorch_model.safetensors")
     if missing:
-        raise ValueError(f"{key} {p}: missing {missing}; expected the layout of stabilityai/stable-diffusion-xl-base-1.0")
+        raise ValueError(f"{key} {p}: missing {missing}; expected the layout of "
+                         "stabilityai/stable-diffusion-xl-base-1.0")
     cls = json.loads((p / "model_index.json").read_text()).get("_class_name", "")
     if not str(cls).startswith("StableDiffusionXL"):
         raise ValueError(f"{key} {p}: model_index.json holds a {cls!r}, not an SDXL pipeline")
@@ -156,7 +156,8 @@ def sketch_to_input(cfg) -> dict:
     """``bag-sketch``: the sketch -> bag-dress's input (module docstring); returns the paths written."""
     from hydra.utils import instantiate
 
-    from bagtrain.dress.front_window import finish_rgba
+    from bagdata.io import write_atomic
+    from bagtrain.dress.front_window import finish_rgba, save_png
     from bagtrain.dress.inputs import border_color, read_image_file
 
     if cfg.assembled is None or cfg.sketch is None:
@@ -200,16 +201,16 @@ def sketch_to_input(cfg) -> dict:
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     u8 = lambda x: np.round(np.clip(x, 0, 1) * 255).astype(np.uint8)  # noqa: E731
-    Image.fromarray(u8(rgba), "RGBA").save(out_dir / "input.png")
-    Image.fromarray(u8((alpha > 0.5).astype(np.float32)), "L").save(out_dir / "mask.png")
-    Image.fromarray(u8(image), "RGB").save(out_dir / "generated.png")
-    generator.condition(ink).save(out_dir / "condition.png")
+    save_png(Image.fromarray(u8(rgba), "RGBA"), out_dir / "input.png")
+    save_png(Image.fromarray(u8((alpha > 0.5).astype(np.float32)), "L"), out_dir / "mask.png")
+    save_png(Image.fromarray(u8(image), "RGB"), out_dir / "generated.png")
+    save_png(generator.condition(ink), out_dir / "condition.png")
     if (out_dir / "body.json").resolve() != (folder / "body.json").resolve():
-        shutil.copyfile(folder / "body.json", out_dir / "body.json")
+        write_atomic(out_dir / "body.json", (folder / "body.json").read_bytes())
     route = {"route": "sketch", "sketch": str(cfg.sketch), "assembled": str(folder), "prompt": prompt,
              "mask_from": cfg.mask_from, "size": generator.size, "seconds": seconds,
              "segmentation": matting.report() if hasattr(matting, "report") else None}
-    (out_dir / "route.json").write_text(json.dumps(route, indent=1))
+    write_atomic(out_dir / "route.json", json.dumps(route, indent=1))
     log.info("sketch %s -> %r in %.1f s -> %s", cfg.sketch, prompt, seconds, out_dir)
     return {n: out_dir / n for n in ("input.png", "mask.png", "body.json", "generated.png", "condition.png",
                                      "route.json")}

@@ -4,7 +4,8 @@ Out (``bag-assemble tryon.write=true``): ``tryon_person.png``, the body seen fro
 rig's orthographic front view, shaded, skin-coloured, on white) framed as a portrait of
 ``tryon.width x tryon.height`` pixels (768 x 1024 by default, the 3:4 size of Kolors' virtual
 try-on) with the body's full height filling ``tryon.fill`` of the image height (its arm span
-``tryon.fill`` of the width where that is the wider), centred on the body; and ``tryon.json``, the :class:`Framing`: that image's size, the world rectangle it shows
+``tryon.fill`` of the width where that is the wider), centred on the body; and ``tryon.json``,
+the :class:`Framing`: that image's size, the world rectangle it shows
 (metres, the front view's x to the right, y up) and the body file it was made for.
 
 Back (``bag-dress tryon=.../tryon.json image=RESULT.png``): the try-on result (the same size, or
@@ -106,7 +107,8 @@ def check_aspect(width: int, height: int, framing: Framing) -> None:
 
 
 def framing_to_window(image: np.ndarray, framing: Framing, resolution: int) -> np.ndarray:
-    """An image ``(h, w, K)`` in the framing (its size or the same aspect) resampled into the front window ``(R, R, K)``."""
+    """An image ``(h, w, K)`` in the framing (its size or the same aspect) resampled into the front window
+    ``(R, R, K)``."""
     h, w = image.shape[:2]
     check_aspect(w, h, framing)
     x, y = window_world_grid(resolution)
@@ -117,7 +119,8 @@ def framing_to_window(image: np.ndarray, framing: Framing, resolution: int) -> n
 
 def render_person(body_vertices: np.ndarray, body_faces: np.ndarray, framing: Framing, color, shading: str
                   ) -> np.ndarray:
-    """The try-on tool's person image: the body's front view, shaded in ``color``, on white, ``(height, width, 3)`` float."""
+    """The try-on tool's person image: the body's front view, shaded in ``color``, on white,
+    ``(height, width, 3)`` float."""
     from bagdata import conventions as C
     from bagdata.render import RenderMesh, RigRenderer
 
