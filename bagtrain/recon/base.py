@@ -27,13 +27,15 @@ class ReconMesh:
 
     vertices: (V, 3) float64, metres in the world frame when ``aligned`` else the back-end's own
     frame (Y up); faces: (F, 3) int64; colors: (V, 3) float 0..1 or None; aligned: whether the
-    mesh already sits where the views see it.
+    mesh already sits where the views see it; cleanup: what :class:`~bagtrain.recon.cleanup.MeshCleanup`
+    removed from a generator's mesh (None: not cleaned).
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     colors: np.ndarray | None
     aligned: bool
+    cleanup: object = None
 
     def __post_init__(self):
         v, f = np.asarray(self.vertices), np.asarray(self.faces)

@@ -56,7 +56,8 @@ class Hunyuan3DMV(Reconstructor):
     guidance_scale, octree_resolution, num_chunks: the pipeline's sampling and meshing settings;
     seed: generator seed; output_rotation: 3x3 rotation from the model's output axes to the world
     frame (Y up), applied before the fit; pipeline: an already built pipeline object (same call
-    signature as ``hy3dgen.shapegen.Hunyuan3DDiTFlowMatchingPipeline``), used instead of loading.
+    signature as ``hy3dgen.shapegen.Hunyuan3DDiTFlowMatchingPipeline``), used instead of loading;
+    cleanup: a :class:`~bagtrain.recon.cleanup.MeshCleanup` (floaters out, decimated) or None.
     """
 
     def __init__(
@@ -74,7 +75,9 @@ class Hunyuan3DMV(Reconstructor):
         seed: int = 0,
         output_rotation=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
         pipeline=None,
+        cleanup=None,
     ):
+        self.cleanup = cleanup
         rot = np.asarray(output_rotation, dtype=np.float64)
         if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6):
             raise ValueError(f"output_rotation must be a 3x3 rotation, got {output_rotation!r}")
@@ -139,4 +142,7 @@ class Hunyuan3DMV(Reconstructor):
         if mesh is None or not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
             raise RuntimeError(f"hunyuan3d_mv: the pipeline returned no mesh ({type(mesh).__name__})")
         vertices = np.asarray(mesh.vertices, dtype=np.float64) @ self.output_rotation.T
-        return ReconMesh(vertices=vertices, faces=np.asarray(mesh.faces, dtype=np.int64), colors=None, aligned=False)
+        faces, colors, report = np.asarray(mesh.faces, dtype=np.int64), None, None
+        if self.cleanup is not None:
+            vertices, faces, colors, report = self.cleanup(vertices, faces, None)
+        return ReconMesh(vertices=vertices, faces=faces, colors=colors, aligned=False, cleanup=report)

@@ -13,3 +13,7 @@ octree_resolution: 380
 num_chunks: 20000
 seed: 0
 output_rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]  # model axes -> world (Y up)
+cleanup:                    # before the fit: floaters and tiny islands removed, decimated (counted in report.json)
+  _target_: bagtrain.recon.cleanup.MeshCleanup
+  min_component_fraction: 0.05  # components with less area than this share of the largest one's go
+  max_faces: 200000           # decimate to about this many faces (0: keep all)
