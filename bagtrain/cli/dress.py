@@ -19,7 +19,6 @@ from __future__ import annotations
 import itertools
 import logging
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -32,10 +31,11 @@ from bagdata.body.base import BodyParams
 from bagdata.cli.app import hydra_app
 from bagdata.io import atomic_path
 from bagdata.shards import resolve_shard_urls
-from bagtrain.batch_ledger import batch_content, open_batch
-from bagtrain.dress.outputs import BODY_COLOR, turntable, views_sheet, write_report, write_rigged_scene, write_scene
+from bagtrain.batch_ledger import batch_content, file_digest, open_batch
+from bagtrain.dress.outputs import (BODY_COLOR, dress_report, turntable, views_sheet, write_report, write_rigged_scene,
+                                    write_scene)
 from bagtrain.dress.pipeline import Dresser, DressResult, LayerRequest
-from bagtrain.dress.views import OracleViews, PredictionViews, iter_oracle_samples, oracle_sample
+from bagtrain.dress.views import OracleViews, PredictionViews, ViewSource, iter_oracle_samples, oracle_sample
 
 log = logging.getLogger(__name__)
 #: Top-level ``dress`` keys that do not shape batch mode's predictions (where and how much runs, what is reported).
@@ -62,7 +62,7 @@ def _as_list(x) -> list:
     return [str(v) for v in x]
 
 
-def layer_requests(cfg: DictConfig, views) -> list[LayerRequest]:
+def layer_requests(cfg: DictConfig, views: ViewSource) -> list[LayerRequest]:
     """One layer per image (inner to outer), all from the views source ``views``."""
     images, masks = _as_list(cfg.image), _as_list(cfg.mask)
     if masks and len(masks) != len(images):
@@ -71,7 +71,7 @@ def layer_requests(cfg: DictConfig, views) -> list[LayerRequest]:
         if not isinstance(views, OracleViews):
             raise ValueError("image: give the wearable's image (image=FILE), or use views=oracle")
         return [LayerRequest("asset", views)]
-    if len(images) > 1 and not hasattr(views, "pipeline"):
+    if len(images) > 1 and not views.from_image:
         raise ValueError(f"{len(images)} images need views=model (one set of views per image)")
     return [LayerRequest(f"layer{i}" if len(images) > 1 else "asset", views, img, masks[i] if masks else None)
             for i, img in enumerate(images)]
@@ -87,11 +87,6 @@ def repose_target(cfg: DictConfig, body: BodyParams) -> BodyParams | None:
     if len(shape) != len(body.shape) or not 0.0 <= lam <= 1.0:
         raise ValueError(f"repose: shape needs {len(body.shape)} values and arm_lambda in [0, 1], got {shape}, {lam}")
     return BodyParams(body.model, shape, lam)
-
-
-def _scalars(d: dict) -> dict:
-    """The plain numbers and strings of a report dict (arrays and nested figures left out)."""
-    return {k: v for k, v in d.items() if isinstance(v, (bool, int, float, str, np.integer, np.floating))}
 
 
 def write_outputs(result: DressResult, out_dir: Path, cfg: DictConfig, inputs: dict) -> dict:
@@ -133,42 +128,14 @@ def write_outputs(result: DressResult, out_dir: Path, cfg: DictConfig, inputs: d
         renderer.close()
     seconds = dict(result.seconds)
     seconds["outputs"] = time.perf_counter() - t
-    pen = result.penetration
-    report = {
-        "inputs": inputs,
-        "body": prep.body.to_dict(),
-        "front_window_overlap": list(prep.front_overlap),
-        "seconds": seconds,
-        "seconds_total": float(sum(seconds.values())),
-        "layers": [{
-            "name": la.name,
-            "image": la.image.source, "alpha_from": la.image.alpha_from,
-            "views": la.views.source, "matting": list(la.mattes.methods),
-            "reconstruction": {"vertices": len(la.mesh.vertices), "faces": len(la.mesh.faces)},
-            "fit": None if la.fit is None else {"scale": la.fit.scale, "rotation": la.fit.rotation.tolist(),
-                                                "translation": la.fit.translation.tolist(), "loss": la.fit.loss,
-                                                "yaw_init_deg": la.fit.yaw_init_deg, "seconds": la.fit.seconds},
-            "view_iou": dict(zip(("front", "left", "back", "right"), la.view_iou)),
-            "texture": None if tex is None else {
-                "resolution": int(tex.image.shape[0]), "seen_fraction": tex.seen_fraction,
-                "view_share": dict(zip(("front", "left", "back", "right"), tex.view_share)),
-                "atlas_vertices": len(tex.atlas.vertex_map), "seconds": tex.seconds},
-            "surface": {"faces": len(la.surface.faces), "dropped_inside": la.surface.dropped_inside,
-                        "dropped_caps": la.surface.dropped_caps, "dropped_islands": la.surface.dropped_islands},
-            "penetration": {"vertices": {"inside_before": rep.inside_before, "inside_after": rep.inside_after,
-                                         "max_depth_before": rep.max_depth_before, "max_depth_after": rep.max_depth_after},
-                            "surface": {"before": b, "after": a}, "report": _scalars(asdict(rep))},
-        } for la, rep, b, a, tex in zip(result.layers, pen.layers, result.surface_before, result.surface_after,
-                                         textures)],
-        "layer_pairs": [_scalars(asdict(p)) for p in pen.pairs],
-        "rig": None if result.rig is None else {
-            "joints": len(result.rig.skeleton.names), "max_influences": max(int((w > 0).sum(1).max())
-                                                                        for w in result.rig.skinning_weights),
-            "clip_keys": 0 if result.rig.clip is None else len(result.rig.clip[0])},
-        "reposed": None if result.rig is None or result.rig.reposed_body is None else result.rig.reposed_body.to_dict(),
-        "outputs": sorted(p.name for p in out_dir.iterdir() if p.is_file()) + ["report.json"],
-    }
+    outputs = sorted(p.name for p in out_dir.iterdir() if p.is_file()) + ["report.json"]
+    report = dress_report(result, textures, inputs, seconds, outputs)
     return write_report(out_dir / "report.json", report)
+
+
+def _qualified_name(obj) -> str:
+    """``module.Class`` of a built component (what its config's ``_target_`` named)."""
+    return f"{type(obj).__module__}.{type(obj).__qualname__}"
 
 
 def dress_once(cfg: DictConfig) -> dict:
@@ -188,8 +155,8 @@ def dress_once(cfg: DictConfig) -> dict:
     result = dresser(layers, repose=repose_target(cfg, prepared.body), prepared=prepared)
     inputs = {"image": _as_list(cfg.image) or None, "mask": _as_list(cfg.mask) or None,
               "body": {"params": body_params, "seed": cfg.body.seed, "model": body_model.name},
-              "views": OmegaConf.to_container(cfg.views), "recon": cfg.recon._target_, "tryon": cfg.tryon,
-              "segmentation": dresser.matting.report() if hasattr(dresser.matting, "report") else None}
+              "views": OmegaConf.to_container(cfg.views), "recon": _qualified_name(dresser.reconstructor),
+              "tryon": cfg.tryon, "segmentation": dresser.matting.report()}
     report = write_outputs(result, Path(cfg.out_dir), cfg, inputs)
     log.info("wrote %s in %.1f s", cfg.out_dir, report["seconds_total"])
     return report
@@ -209,7 +176,6 @@ def dress_batch(cfg: DictConfig) -> dict:
     preds.mkdir(parents=True, exist_ok=True)
     body_model = instantiate(cfg.body.model)
     dresser = build_dresser(cfg, body_model)
-    dresser.rigger = None  # evaluation scores the solved asset; rigging is not needed
     ledger = open_batch(out_dir, batch_content(OmegaConf.to_container(cfg, resolve=True), BATCH_RUN_KEYS),
                         bool(cfg.overwrite), "bag-dress")
     rows, failures, skipped = [], [], 0
@@ -219,7 +185,9 @@ def dress_batch(cfg: DictConfig) -> dict:
         key = files.get("__key__", "?")
         pred = preds / f"{key}.ply"
         required = (pred, out_dir / key / "report.json") if cfg.write_all else (pred,)
-        if ledger.is_done(key, required):
+        frame = views.dir / f"{key}.png" if isinstance(views, PredictionViews) else None
+        inputs = {"frame_sha256": file_digest(frame) if frame.is_file() else None} if frame is not None else None
+        if ledger.is_done(key, required, inputs):  # a regenerated frame is dressed again
             skipped += 1
             rows.append(dict(ledger.row(key) or {"key": key}, skipped=True))
             continue
@@ -228,7 +196,7 @@ def dress_batch(cfg: DictConfig) -> dict:
             sample = oracle_sample(files, url)
             source = views.for_sample(sample) if isinstance(views, PredictionViews) else OracleViews.from_sample(sample)
             source.check()
-            result = dresser([LayerRequest("asset", source)])
+            result = dresser([LayerRequest("asset", source)], rig=False)  # bag-eval scores the solved asset
             la = result.layers[0]
             mesh = trimesh.Trimesh(result.vertices[0], la.surface.faces, process=False,
                                    vertex_colors=None if la.surface.colors is None else
@@ -244,7 +212,7 @@ def dress_batch(cfg: DictConfig) -> dict:
                          "surface_before": result.surface_before[0], "surface_after": result.surface_after[0],
                          "inside_before": rep.inside_before, "inside_after": rep.inside_after})
             written = [pred] + (sorted(p for p in (out_dir / key).iterdir() if p.is_file()) if cfg.write_all else [])
-            ledger.record(key, written, rows[-1])
+            ledger.record(key, written, rows[-1], inputs)
         except Exception as err:  # noqa: BLE001 - a failing sample is logged, skipped and listed
             log.warning("sample %s failed: %s: %s", key, type(err).__name__, err)
             failures.append({"key": key, "shard": url, "reason": f"{type(err).__name__}: {err}"})

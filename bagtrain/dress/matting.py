@@ -84,7 +84,8 @@ def check_background_found(alpha: np.ndarray, name: str, max_coverage: float) ->
 
 
 class Matting:
-    """Base: :meth:`raw_alpha` per image, the shared clean-up, :meth:`__call__` over the four views.
+    """Base: :meth:`raw_alpha` per image, the shared clean-up, :meth:`__call__` over the four views;
+    :meth:`check` (cheap, before heavy work) and :meth:`report` (what the run's report records) for every one.
 
     keep_given_alpha: views with a real alpha keep it; open_px, min_island, max_hole: the clean-up
     (:func:`clean_mask`); max_coverage: the largest share of an image a matte may cover
@@ -92,6 +93,8 @@ class Matting:
     """
 
     name = "matting"
+    #: Whether the matte is the region a text prompt names (a garment on a person), not what differs from a background.
+    segments_by_prompt = False
 
     def __init__(self, keep_given_alpha: bool = True, open_px: int = 1, min_island: float = 0.02,
                  max_hole: float = 0.002, max_coverage: float = 0.6):
@@ -105,6 +108,13 @@ class Matting:
         self.open_px = int(open_px)
         self.min_island = float(min_island)
         self.max_hole = float(max_hole)
+
+    def check(self) -> None:
+        """Raise ValueError naming the input (a model folder or file) if this matting cannot run; none by default."""
+
+    def report(self) -> list[dict] | None:
+        """What the matting found per image, for the run's report (None: nothing beyond the mattes' methods)."""
+        return None
 
     def raw_alpha(self, rgb: np.ndarray, background: np.ndarray) -> np.ndarray:
         raise NotImplementedError

@@ -8,20 +8,26 @@
 * ``preview.png``: a turntable of the dressed body at ``azimuths`` angles, lit, through the
   project's renderer (:class:`bagdata.render.RigRenderer`: the body turned about the rig's vertical
   axis in front of the front camera);
-* ``report.json``: inputs, stage seconds and figures (:func:`write_report`).
+* ``report.json``: inputs, stage seconds and figures, laid out by :func:`dress_report` (:func:`write_report`).
 """
 
 from __future__ import annotations
 
 import json
 import math
+from dataclasses import asdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import trimesh
 from PIL import Image
 
 from bagdata import conventions as C
+
+if TYPE_CHECKING:
+    from bagtrain.dress.pipeline import DressResult
+    from bagtrain.dress.texture_bake import BakedTexture
 
 #: Colour of the body in scenes and previews (a light grey).
 BODY_COLOR = (0.78, 0.76, 0.74)
@@ -117,6 +123,63 @@ def turntable(renderer, meshes, azimuths: int = 8, columns: int = 8) -> Image.Im
     for k, fr in enumerate(frames):
         sheet[(k // cols) * r:(k // cols + 1) * r, (k % cols) * r:(k % cols + 1) * r] = fr
     return Image.fromarray(sheet)
+
+
+def _scalars(d: dict) -> dict:
+    """The plain numbers and strings of a report dict (arrays and nested figures left out)."""
+    return {k: v for k, v in d.items() if isinstance(v, (bool, int, float, str, np.integer, np.floating))}
+
+
+def _per_view(values) -> dict:
+    return dict(zip(C.VIEW_NAMES, values))
+
+
+def dress_report(result: DressResult, textures: list[BakedTexture | None], inputs: dict, seconds: dict,
+                 outputs: list[str]) -> dict:
+    """The layout of a run's ``report.json``: ``inputs``, the body, the front-window overlap, ``seconds`` per
+    stage and their total, per layer (image, views, matting, reconstruction, fit, per-view IoU, texture,
+    wearable surface, penetration before/after), the layer pairs, the rig, the re-posed body and ``outputs``
+    (the files written, ``report.json`` included)."""
+    prep, pen, rig = result.prepared, result.penetration, result.rig
+    layers = []
+    for la, rep, before, after, tex in zip(result.layers, pen.layers, result.surface_before, result.surface_after,
+                                           textures):
+        fit = la.fit
+        layers.append({
+            "name": la.name,
+            "image": la.image.source, "alpha_from": la.image.alpha_from,
+            "views": la.views.source, "matting": list(la.mattes.methods),
+            "reconstruction": {"vertices": len(la.mesh.vertices), "faces": len(la.mesh.faces)},
+            "fit": None if fit is None else {"scale": fit.scale, "rotation": fit.rotation.tolist(),
+                                             "translation": fit.translation.tolist(), "loss": fit.loss,
+                                             "yaw_init_deg": fit.yaw_init_deg, "seconds": fit.seconds},
+            "view_iou": _per_view(la.view_iou),
+            "texture": None if tex is None else {
+                "resolution": int(tex.image.shape[0]), "seen_fraction": tex.seen_fraction,
+                "view_share": _per_view(tex.view_share), "atlas_vertices": len(tex.atlas.vertex_map),
+                "seconds": tex.seconds},
+            "surface": {"faces": len(la.surface.faces), "dropped_inside": la.surface.dropped_inside,
+                        "dropped_caps": la.surface.dropped_caps, "dropped_islands": la.surface.dropped_islands},
+            "penetration": {"vertices": {"inside_before": rep.inside_before, "inside_after": rep.inside_after,
+                                         "max_depth_before": rep.max_depth_before,
+                                         "max_depth_after": rep.max_depth_after},
+                            "surface": {"before": before, "after": after}, "report": _scalars(asdict(rep))},
+        })
+    return {
+        "inputs": inputs,
+        "body": prep.body.to_dict(),
+        "front_window_overlap": list(prep.front_overlap),
+        "seconds": seconds,
+        "seconds_total": float(sum(seconds.values())),
+        "layers": layers,
+        "layer_pairs": [_scalars(asdict(p)) for p in pen.pairs],
+        "rig": None if rig is None else {
+            "joints": len(rig.skeleton.names),
+            "max_influences": max(int((w > 0).sum(1).max()) for w in rig.skinning_weights),
+            "clip_keys": 0 if rig.clip is None else len(rig.clip[0])},
+        "reposed": None if rig is None or rig.reposed_body is None else rig.reposed_body.to_dict(),
+        "outputs": list(outputs),
+    }
 
 
 def write_report(path: Path, report: dict) -> dict:

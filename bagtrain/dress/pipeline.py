@@ -1,9 +1,10 @@
 """The dressing pipeline: image + body -> a body-aligned, penetration-free, rigged wearable.
 
 Stages, each a component from the config (``conf/dress.yaml``) with a frozen result and its
-seconds: views -> matting -> reconstruction (+ Sim(3) fit when the mesh is not aligned) -> one
-wearable surface -> penetration (all layers, inner to outer) -> rigging (+ re-pose). Every input
-is checked before the first heavy stage (:meth:`Dresser.prepare`).
+seconds: views (a :class:`~bagtrain.dress.views.ViewSource`) -> matting (a
+:class:`~bagtrain.dress.matting.Matting`) -> reconstruction (a :class:`~bagtrain.recon.base.Reconstructor`,
++ Sim(3) fit when the mesh is not aligned) -> one wearable surface -> penetration (all layers, inner to
+outer) -> rigging (+ re-pose). Every input is checked before the first heavy stage (:meth:`Dresser.prepare`).
 """
 
 from __future__ import annotations
@@ -11,18 +12,23 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from bagdata.body.base import BodyModel, BodyParams
-from bagtrain.fit.targets import silhouette_iou
-from bagtrain.recon.base import ReconMesh, align_to_views
+from bagdata.body.base import BodyModel, BodyOutput, BodyParams
 from bagdata.sdf import BodySDF
 from bagtrain.dress.inputs import InputImage, check_front_window, choose_body, load_image
-from bagtrain.dress.matting import Mattes
-from bagtrain.dress.rigging import RigResult
-from bagtrain.dress.wearable_surface import SurfaceResult
-from bagtrain.dress.views import OracleViews, Views
+from bagtrain.dress.matting import Mattes, Matting
+from bagtrain.dress.rigging import Rigger, RigResult
+from bagtrain.dress.views import OracleViews, Views, ViewSource
+from bagtrain.dress.wearable_surface import SurfaceResult, WearableSurface
+from bagtrain.fit.sim3 import Sim3Fitter, Sim3Result
+from bagtrain.fit.targets import silhouette_iou
+from bagtrain.recon.base import ReconMesh, Reconstructor, align_to_views
+
+if TYPE_CHECKING:  # the solver (Warp) loads when the first run needs it
+    from bagtrain.penetration import OutfitResult, PenetrationResolver
 
 log = logging.getLogger(__name__)
 
@@ -32,9 +38,23 @@ class LayerRequest:
     """One layer to dress: its name, its image (None: the oracle sample's) and its views source."""
 
     name: str
-    views: object
+    views: ViewSource
     image: str | InputImage | None = None
     mask: str | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.views, ViewSource):
+            raise ValueError(f"layer {self.name}: its views must come from a ViewSource (views=model, oracle, files "
+                             f"or predictions), got {type(self.views).__name__}")
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedLayer:
+    """One checked layer: its name, its image and the source of its views."""
+
+    name: str
+    image: InputImage
+    views: ViewSource
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,9 +62,9 @@ class Prepared:
     """Checked inputs: the body, its posed output and SDF, and per layer the image and views source."""
 
     body: BodyParams
-    body_out: object
+    body_out: BodyOutput
     sdf: BodySDF
-    layers: tuple[tuple[str, InputImage, object], ...]
+    layers: tuple[PreparedLayer, ...]
     front_overlap: tuple[float, ...]
     seconds: float
 
@@ -59,7 +79,7 @@ class LayerResult:
     views: Views
     mattes: Mattes
     mesh: ReconMesh
-    fit: object
+    fit: Sim3Result | None
     view_iou: tuple[float, ...]
     surface: SurfaceResult
     seconds: dict
@@ -74,7 +94,7 @@ class DressResult:
     prepared: Prepared
     layers: tuple[LayerResult, ...]
     vertices: tuple[np.ndarray, ...]
-    penetration: object
+    penetration: OutfitResult
     surface_before: tuple[dict, ...]
     surface_after: tuple[dict, ...]
     rig: RigResult | None
@@ -95,17 +115,22 @@ class Dresser:
     """Runs the stages (see the module docstring).
 
     body_model: the body model; matting, reconstructor, fitter, surface, resolver, rigger: the stage
-    components; shape_sampler / pose_sampler: for ``body.seed``; window_tolerance: metres the image's
-    mask may lie off the body's front silhouette; min_front_overlap: the share of the mask that must lie
-    on it (dilated by the tolerance), else the run stops; color: ``{depth_tolerance, sharpness}`` for
-    colouring meshes that come without colours; samples_per_m2: density of the surface figures;
+    components (rigger None: no rig, as ``rig=False`` for one call); shape_sampler / pose_sampler: for
+    ``body.seed``; window_tolerance: metres the image's mask may lie off the body's front silhouette;
+    min_front_overlap: the share of the mask that must lie on it (dilated by the tolerance), else the run
+    stops; color: ``{depth_tolerance, sharpness}`` for colouring meshes that come without colours;
+    samples_per_m2: density of the surface figures;
     category: the asset category the rig binds with.
     """
 
-    def __init__(self, body_model: BodyModel, matting, reconstructor, fitter, surface, resolver, rigger=None,
+    def __init__(self, body_model: BodyModel, matting: Matting, reconstructor: Reconstructor, fitter: Sim3Fitter,
+                 surface: WearableSurface, resolver: PenetrationResolver, rigger: Rigger | None = None,
                  shape_sampler=None, pose_sampler=None, window_tolerance: float = 0.05, min_front_overlap: float = 0.4,
                  color: dict | None = None,
                  samples_per_m2: float = 20000.0, category: str = "other"):
+        for key, stage, base in (("matting", matting, Matting), ("recon", reconstructor, Reconstructor)):
+            if not isinstance(stage, base):
+                raise ValueError(f"{key}: {type(stage).__name__} is not a {base.__name__} (conf/{key}/*.yaml)")
         self.body_model = body_model
         self.matting = matting
         self.reconstructor = reconstructor
@@ -138,8 +163,7 @@ class Dresser:
             la.views.check()
             if isinstance(la.views, OracleViews):
                 oracle = oracle or la.views.sample()
-        if hasattr(self.matting, "check"):
-            self.matting.check()
+        self.matting.check()
         body = choose_body(self.body_model, body_params, body_seed, self.shape_sampler, self.pose_sampler,
                            fallback=None if oracle is None else oracle.body)
         import torch
@@ -164,16 +188,17 @@ class Dresser:
                                  f"on the body's front silhouette (min_front_overlap={self.min_front_overlap:g}): the "
                                  f"background was not found or the image is not in the rig's front window; pass "
                                  f"mask=FILE or matting=external, or place the wearable with bag-assemble")
-            images.append((la.name, img, la.views))
+            images.append(PreparedLayer(la.name, img, la.views))
         sdf = BodySDF.from_body(out, 0)
         return Prepared(body=body, body_out=out, sdf=sdf, layers=tuple(images), front_overlap=tuple(overlap),
                         seconds=time.perf_counter() - t)
 
     # -- stages ----------------------------------------------------------------------------------
-    def layer(self, name: str, image: InputImage, source, prepared: Prepared) -> LayerResult:
+    def layer(self, layer: PreparedLayer, prepared: Prepared) -> LayerResult:
         """Views -> matting -> reconstruction -> fit -> colours -> wearable surface for one layer."""
         sec = {}
-        views = source.generate(image, prepared.body, self.body_model)
+        name, image = layer.name, layer.image
+        views = layer.views.generate(image, prepared.body, self.body_model)
         sec["views"] = views.seconds
         log.info("%s: views from %s (%d px) in %.1f s", name, views.source, views.resolution, views.seconds)
         mattes = self.matting(views)
@@ -208,12 +233,13 @@ class Dresser:
                            view_iou=tuple(float(x) for x in iou), surface=surf, seconds=sec)
 
     def __call__(self, layers: list[LayerRequest], body_params: str | None = None, body_seed: int | None = None,
-                 repose: BodyParams | None = None, prepared: Prepared | None = None) -> DressResult:
+                 repose: BodyParams | None = None, prepared: Prepared | None = None, rig: bool = True) -> DressResult:
+        """Every stage for ``layers`` (inner to outer); ``rig=False``: no rigging (the solved asset alone)."""
         from bagtrain.penetration import LayerInput
 
         prepared = prepared or self.prepare(layers, body_params, body_seed)
         seconds = {"prepare": prepared.seconds}
-        done = [self.layer(name, img, src, prepared) for name, img, src in prepared.layers]
+        done = [self.layer(la, prepared) for la in prepared.layers]
         for la in done:
             for k, v in la.seconds.items():
                 seconds[k] = seconds.get(k, 0.0) + v
@@ -229,13 +255,13 @@ class Dresser:
             log.info("%s: penetration solved, surface inside %.2f%% -> %.2f%% (deepest %.1f -> %.1f mm) in %.1f s",
                      la.name, 100 * b["area_inside_fraction"], 100 * a["area_inside_fraction"], 1000 * b["max_depth"],
                      1000 * a["max_depth"], seconds["penetration"])
-        rig = None
-        if self.rigger is not None:
-            rig = self.rigger(self.body_model, prepared.body,
-                              [(la.name, v, la.surface.faces) for la, v in zip(done, pen.vertices)],
-                              self.category, repose)
-            seconds["rigging"] = rig.seconds
+        rigged = None
+        if rig and self.rigger is not None:
+            rigged = self.rigger(self.body_model, prepared.body,
+                                 [(la.name, v, la.surface.faces) for la, v in zip(done, pen.vertices)],
+                                 self.category, repose)
+            seconds["rigging"] = rigged.seconds
             log.info("rigging: skinning weights for %d layers%s in %.1f s", len(done),
-                     ", re-posed" if repose is not None else "", rig.seconds)
+                     ", re-posed" if repose is not None else "", rigged.seconds)
         return DressResult(prepared=prepared, layers=tuple(done), vertices=tuple(pen.vertices), penetration=pen,
-                           surface_before=before, surface_after=after, rig=rig, seconds=seconds)
+                           surface_before=before, surface_after=after, rig=rigged, seconds=seconds)

@@ -212,6 +212,7 @@ class GroundedSamMatting(Matting):
     """
 
     name = "grounded_sam"
+    segments_by_prompt = True
 
     def __init__(self, *, detector: str | None, segmenter: str | None, prompt: str | None, category_prompts: dict,
                  box_threshold: float = 0.3, text_threshold: float = 0.25, box_pad: float = 0.05, device: str = "cpu",

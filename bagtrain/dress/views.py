@@ -66,7 +66,13 @@ def check_views(views: np.ndarray, where: str) -> np.ndarray:
 
 
 class ViewSource:
-    """A views stage: :meth:`check` (cheap, before heavy work) and :meth:`generate`."""
+    """A views stage: :meth:`check` (cheap, before heavy work) and :meth:`generate`.
+
+    from_image: the views are generated from the layer's image, so each image of a run gets its own set
+    (several images: several layers); other sources hand over one fixed set.
+    """
+
+    from_image = False
 
     def check(self) -> None:
         """Raise ValueError naming the input if it cannot work."""
@@ -222,6 +228,8 @@ class ModelViews(ViewSource):
     num_inference_steps, guidance_scale, controlnet_conditioning_scale: sampling settings; seed:
     the generator's seed; device / dtype: where the pipeline runs.
     """
+
+    from_image = True
 
     def __init__(self, model: str | None = None, num_inference_steps: int = 28, guidance_scale: float = 4.0,
                  controlnet_conditioning_scale: float = 1.0, seed: int = 0, device: str = "cpu",
