@@ -4,8 +4,9 @@
 that only say where and how the job runs) and its digest, as ``bag-build``'s ``build.json`` does
 (:mod:`bagdata.shards.record`). ``out_dir/done.jsonl`` gets one line per finished sample, appended after its
 files are in place: the key, the digest and every output file's size and SHA-256 (and the sample's summary
-row). A sample *verifies* when its line names this run's digest and every file it lists (and every file the
-command requires) is there with that size and hash; a rerun skips verified samples and redoes the rest. A rerun
+row, and what it was made from where that is a file of its own, e.g. a frame's SHA-256). A sample *verifies*
+when its line names this run's digest and every file it lists (and every file the command requires) is there
+with that size and hash, and its inputs are the same; a rerun skips verified samples and redoes the rest. A rerun
 whose content config differs is refused, naming the keys; ``overwrite=true`` deletes the files the old ledger
 lists and starts over.
 """
@@ -61,22 +62,24 @@ class BatchLedger:
     digest: str
     verified: dict
 
-    def is_done(self, key: str, required: tuple[Path, ...] = ()) -> bool:
-        """Whether sample ``key`` verified and its entry lists every ``required`` file."""
+    def is_done(self, key: str, required: tuple[Path, ...] = (), inputs: dict | None = None) -> bool:
+        """Whether sample ``key`` verified, its entry lists every ``required`` file and was made from the same
+        per-sample ``inputs`` (e.g. the SHA-256 of the frame it was dressed from; None: not compared)."""
         entry = self.verified.get(key)
         if entry is None:
             return False
         listed = set(entry["files"])
-        return all(self._rel(p) in listed for p in required)
+        same_inputs = inputs is None or entry.get("inputs") == json.loads(json.dumps(inputs, default=_plain))
+        return same_inputs and all(self._rel(p) in listed for p in required)
 
     def row(self, key: str) -> dict | None:
         """The summary row recorded with a verified sample."""
         entry = self.verified.get(key)
         return None if entry is None else entry.get("row")
 
-    def record(self, key: str, files: list[Path], row: dict | None = None) -> None:
-        """Append ``key``'s line (call once its ``files`` are completely written)."""
-        entry = {"key": key, "digest": self.digest, "row": row,
+    def record(self, key: str, files: list[Path], row: dict | None = None, inputs: dict | None = None) -> None:
+        """Append ``key``'s line (call once its ``files`` are completely written); ``inputs``: see :meth:`is_done`."""
+        entry = {"key": key, "digest": self.digest, "row": row, "inputs": inputs,
                  "files": {self._rel(p): [Path(p).stat().st_size, file_digest(Path(p))] for p in files}}
         line = (json.dumps(entry, sort_keys=True, default=_plain) + "\n").encode()
         fd = os.open(self.out_dir / LEDGER_NAME, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
