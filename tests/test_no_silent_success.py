@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -10,6 +12,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from conftest import REPO
 from tiny_shards import write_tiny_shards
 
 
@@ -45,12 +48,12 @@ def test_a_diverging_run_stops_and_saves_nothing_non_finite(tmp_path, monkeypatc
     main = {"train_mv": train_mv.main, "train_cn": train_cn.main}[command]
     code, err = run_main(monkeypatch, capsys, main, *_tiny_training(
         tmp_path / "run", train_shards, "train.lr=1e6", "train.max_steps=12", "train.checkpoint_every=1",
-        "train.checkpoint_limit=20", "train.max_bad_steps=2"))
+        "train.checkpoint_limit=20"))
     assert code == 1, err[-5:]
     line = err[-1]
     assert line.startswith("error: training diverged at step ") and "loss nan" in line, line
-    assert "train.max_bad_steps=2" in line and "train.lr" in line
-    assert sum("step skipped (" in ln for ln in err) == 2  # two warnings, then the stop
+    assert "more than train.max_bad_steps=3" in line and "train.lr" in line  # conf/bag_train/default.yaml's 3
+    assert sum("step skipped (" in ln for ln in err) == 3  # three warnings, then the stop
     saved = list((tmp_path / "run").rglob("*.safetensors"))
     for path in saved:
         assert all(torch.isfinite(t).all() for t in load_file(path).values()), path
@@ -125,11 +128,16 @@ def foreign_plugins(monkeypatch):
 
 
 def _shard_with_member(path: Path, member: str, replace) -> Path:
-    """A one-sample test shard (tiny_shards, 32 px) whose ``member`` is ``replace(its RGBA array)`` bytes."""
+    """A one-sample test shard (tiny_shards, 32 px, on the mean anny body) whose ``member`` is
+    ``replace(its RGBA array)`` bytes."""
+    import dataclasses
+
     from bagdata import shards as S
     from tiny_shards import tiny_sample
 
     sample = tiny_sample(0, 32, "test")
+    anny = ("gender", "age", "muscle", "weight", "height", "proportions")  # the default body's, at its mean
+    sample = dataclasses.replace(sample, meta=dataclasses.replace(sample.meta, shape_labels=anny, shape=(0.5,) * 6))
     files = {"__key__": sample.meta.key, **S.encode_sample(sample)}
     files[member] = replace(sample.rgb if member == "rgb.png" else sample.cond)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -217,14 +225,16 @@ def test_a_worker_error_is_the_same_one_line_as_without_workers(tmp_path, monkey
     urls = write_tiny_shards(tmp_path / "shards", 5, per_shard=5)
     shard = tmp_path / "shards" / "train-000000.tar"
     shard.write_bytes(shard.read_bytes()[: int(shard.stat().st_size * 0.55)])
-    last = {}
-    for workers in (0, 4):
-        code, lines = run_main(monkeypatch, capsys, train_mv.main, *_tiny_training(
-            tmp_path / f"run{workers}", urls, "train.max_steps=4", "data.shuffle=0", f"data.num_workers={workers}"))
-        assert code == 1
-        last[workers] = lines[-1]
-    assert last[0].startswith(f"error: shard {shard} is truncated or corrupt after ") and len(last[0]) < 300
-    assert last[4] == last[0]
+    args = _tiny_training(tmp_path / "run", urls, "train.max_steps=4", "data.shuffle=0")
+    code, lines = run_main(monkeypatch, capsys, train_mv.main, *args)
+    assert code == 1
+    assert lines[-1].startswith(f"error: shard {shard} is truncated or corrupt after ") and len(lines[-1]) < 300
+    # as a user runs it, with 4 workers: the same line, and the last one (no progress bar drawn after it)
+    proc = subprocess.run([sys.executable, "-m", "bagtrain.cli.train_mv", *args, "data.num_workers=4"], cwd=REPO,
+                          env={**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 1
+    assert proc.stderr.rstrip("\n").splitlines()[-1] == lines[-1]
 
 
 def test_unwrap_rebuilds_the_workers_exception_from_torchs_wrapper():

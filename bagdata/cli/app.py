@@ -236,7 +236,13 @@ class _TaskError(Exception):
 
 
 def _fail(line: str, err: BaseException | None) -> None:
-    """Print the traceback of ``err`` (when given), then the one error line, and exit with status 1."""
+    """Print the traceback of ``err`` (when given), then the one error line, and exit with status 1.
+
+    Progress bars left open by the failed command are closed first, so none is redrawn after the line."""
+    from tqdm import tqdm
+
+    for bar in list(getattr(tqdm, "_instances", ())):
+        bar.close()
     if err is not None:
         traceback.print_exception(err)
     sys.stderr.write(line + "\n")

@@ -56,8 +56,8 @@ class BadStepGuard:
         what = f"loss {loss:g}" if bad_loss else f"loss {loss:g} with a gradient norm of {grad_norm:g}"
         if self.skipped > self.max_bad_steps:
             raise NonFiniteTraining(
-                f"training diverged at step {step}: {what}, the {self.skipped}th non-finite step of this run "
-                f"(train.max_bad_steps={self.max_bad_steps}); nothing was saved from these weights; {ADVICE} "
+                f"training diverged at step {step}: {what}; {self.skipped} non-finite steps in this run, more than "
+                f"train.max_bad_steps={self.max_bad_steps}; nothing was saved from these weights; {ADVICE} "
                 f"(train.lr is {self.lr:g})")
         log.warning("step %d: %s is not finite; step skipped (%d of at most train.max_bad_steps=%d)", step, what,
                     self.skipped, self.max_bad_steps)
