@@ -180,7 +180,7 @@ def sketch_to_input(cfg) -> dict:
     generator = instantiate(cfg.generator)
     generator.check()
     matting = instantiate(cfg.matting) if cfg.mask_from == "matting" else None
-    if matting is not None and hasattr(matting, "check"):
+    if matting is not None:
         matting.check()
     phrases = cfg.matting.get("category_prompts") or {}  # the segmentation's phrase of the category, if it has one
     prompt = cfg.prompt if cfg.prompt is not None else cfg.prompt_template.format(
@@ -209,7 +209,7 @@ def sketch_to_input(cfg) -> dict:
         write_atomic(out_dir / "body.json", (folder / "body.json").read_bytes())
     route = {"route": "sketch", "sketch": str(cfg.sketch), "assembled": str(folder), "prompt": prompt,
              "mask_from": cfg.mask_from, "size": generator.size, "seconds": seconds,
-             "segmentation": matting.report() if hasattr(matting, "report") else None}
+             "segmentation": None if matting is None else matting.report()}
     write_atomic(out_dir / "route.json", json.dumps(route, indent=1))
     log.info("sketch %s -> %r in %.1f s -> %s", cfg.sketch, prompt, seconds, out_dir)
     return {n: out_dir / n for n in ("input.png", "mask.png", "body.json", "generated.png", "condition.png",
