@@ -8,8 +8,8 @@ on its own body shape and on ``--shapes`` other sampled shapes, with two weight 
     python scripts/repose_figures.py --runs out/dress out/dress_2 [--shapes 2 --seed 0]
 
 Each run's dressed.glb gives the layers as dressed (skinned in the input pose) and report.json the
-body. Prints per setting, shape (the run's own, or the others) and target lambda: the share of the surface inside the target body
-(median, worst over layers x shapes), the p99 relative edge-length change, and the self-intersecting
+body. Prints per setting, shape (the run's own, or the others) and target lambda: the share of the
+surface inside the target body (median, worst over layers x shapes), the p99 relative edge-length change, and the self-intersecting
 triangle pairs the re-pose added (median, worst).
 """
 
@@ -93,12 +93,14 @@ def main() -> None:
                          100 * (1 - binding.matched.mean()))
     print(f"{len(args.runs)} runs x layers x {1 + args.shapes} shapes; inside: % of the surface inside the target "
           f"body; edge: p99 |l'/l - 1| %; new pairs: self-intersecting triangle pairs added")
-    print(f"{'setting':12s}{'shape':>7s}{'lambda':>8s}{'inside med':>12s}{'inside max':>12s}{'edge med':>10s}{'edge max':>10s}"
+    print(f"{'setting':12s}{'shape':>7s}{'lambda':>8s}{'inside med':>12s}{'inside max':>12s}{'edge med':>10s}"
+          f"{'edge max':>10s}"
           f"{'pairs med':>11s}{'pairs max':>11s}")
     for (setting, shape, lam), r in sorted(rows.items()):
         a = np.asarray(r, np.float64)
         print(f"{setting:12s}{shape:>7s}{lam:8.1f}{100 * np.median(a[:, 0]):12.3f}{100 * a[:, 0].max():12.3f}"
-              f"{100 * np.median(a[:, 1]):10.2f}{100 * a[:, 1].max():10.2f}{np.median(a[:, 2]):11.0f}{a[:, 2].max():11.0f}")
+              f"{100 * np.median(a[:, 1]):10.2f}{100 * a[:, 1].max():10.2f}{np.median(a[:, 2]):11.0f}"
+              f"{a[:, 2].max():11.0f}")
 
 
 if __name__ == "__main__":

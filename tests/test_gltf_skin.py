@@ -8,8 +8,14 @@ import numpy as np
 import pytest
 
 from bagtrain.dress.gltf_read import quaternion_matrix, read_glb, skinned_positions
-from bagtrain.dress.gltf_skin import (Skeleton, SkinnedMesh, joint_groups, matrix_quaternion, reduce_influences,
-                                      rigged_glb)
+from bagtrain.dress.gltf_skin import (
+    Skeleton,
+    SkinnedMesh,
+    joint_groups,
+    matrix_quaternion,
+    reduce_influences,
+    rigged_glb,
+)
 
 
 def _rot_z(deg: float, about=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -141,11 +147,11 @@ def anny_rig(anny_body, tmp_path_factory):
     """A shirt-like band (the T-posed anny torso and arms between 1.0 and 1.5 m, 1.5 cm out) rigged by
     the configured Rigger, written as dressed.glb and read back."""
     import torch
+    from conftest import compose
     from hydra.utils import instantiate
 
     from bagdata.body.base import BodyParams
     from bagtrain.dress.outputs import write_rigged_scene
-    from conftest import compose
 
     body = BodyParams("anny", tuple(float(x) for x in anny_body.default_shape()), 0.0)
     with torch.no_grad():
@@ -165,7 +171,7 @@ def anny_rig(anny_body, tmp_path_factory):
 
 
 def test_anny_glb_shows_the_input_pose_and_names_anny_bones(anny_rig):
-    anny_body, body, band, _, rig, glb, out = anny_rig
+    anny_body, _, band, _, rig, glb, out = anny_rig
     skin = glb.gltf["skins"][0]
     assert [glb.gltf["nodes"][j]["name"] for j in skin["joints"]] == list(anny_body.joint_names)
     for name in ("body", "shirt"):

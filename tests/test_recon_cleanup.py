@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import trimesh
+from conftest import compose
 from hydra.utils import instantiate
 
 from bagtrain.recon.cleanup import MeshCleanup, face_components
-from conftest import compose
 
 
 def _pieces():

@@ -85,8 +85,9 @@ def test_rasterized_texels_match_triangle_areas_and_xatlas_keeps_faces():
     a, b, c = (uv[faces[:, k]] for k in range(3))
     area = 0.5 * np.abs((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0])
     counts = np.bincount(face[face >= 0], minlength=len(faces)) / 256**2
-    overlap_free = area.sum() < 0.2  # a loose check: where triangles overlap the last one drawn wins
-    assert np.all(counts <= area + 4 * np.sqrt(area) / 256 + 1e-9) and (not overlap_free or counts.sum() > 0.5 * area.sum())
+    assert np.all(counts <= area + 4 * np.sqrt(area) / 256 + 1e-9)  # where triangles overlap the last one wins
+    alone = [t for t in range(len(faces)) if counts[t] > 0]
+    assert len(alone) > len(faces) // 2
     import trimesh
 
     sphere = trimesh.creation.icosphere(2)
@@ -98,9 +99,8 @@ def test_rasterized_texels_match_triangle_areas_and_xatlas_keeps_faces():
 def test_texture_config_instantiates_with_the_python_defaults():
     import inspect
 
-    from hydra.utils import instantiate
-
     from conftest import compose
+    from hydra.utils import instantiate
 
     cfg = compose("dress").texture
     baker = instantiate(cfg)

@@ -26,13 +26,18 @@ import numpy as np
 from bagdata.assets.surface import unpose
 from bagdata.assets.types import CATEGORIES, Asset
 from bagdata.body.base import BodyModel, BodyParams
-from bagtrain.dress.gltf_skin import Skeleton, joint_groups, reduce_influences, skeleton_from_body
+from bagtrain.dress.gltf_skin import (
+    Skeleton,
+    joint_groups,
+    reduce_influences,
+    skeleton_from_body,
+)
 
 
 @dataclass(frozen=True, eq=False)
 class RigResult:
-    """Per layer: faces ``(F, 3)``, skinning weights ``(V, J)`` on the body's joints (at most ``max_influences`` non-zero a
-    row) and rest vertices ``(V, 3)`` (the layer unposed by them); the body's rest vertices ``(Vb, 3)``
+    """Per layer: faces ``(F, 3)``, skinning weights ``(V, J)`` on the body's joints (at most
+    ``max_influences`` non-zero a row) and rest vertices ``(V, 3)`` (the layer unposed by them); the body's rest vertices ``(Vb, 3)``
     and reduced weights ``(Vb, J)``; the skeleton, the input pose ``(J, 4, 4)`` rest -> posed, the clip
     ``(times (K,), transforms (K, J, 4, 4))`` or None; (with a re-pose) the layers' and the body's
     vertices on ``reposed_body``; seconds."""

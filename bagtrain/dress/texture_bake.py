@@ -224,6 +224,7 @@ class TextureBaker:
         out = BakedTexture(atlas=atlas, image=np.round(image * 255).astype(np.uint8),
                            seen_fraction=float(seen.mean()) if len(seen) else 0.0, view_share=share,
                            seconds=time.perf_counter() - t0)
-        log.info("texture %d^2: %d texels on the charts, %.1f%% seen (front/left/back/right %s) in %.1f s", self.resolution,
+        log.info("texture %d^2: %d texels on the charts, %.1f%% seen (front/left/back/right %s) in %.1f s",
+                 self.resolution,
                  int(covered.sum()), 100 * out.seen_fraction, np.round(share, 2).tolist(), out.seconds)
         return out

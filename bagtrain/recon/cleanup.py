@@ -75,9 +75,9 @@ class MeshCleanup:
         before = len(f)
         if self.max_faces and len(f) > self.max_faces:
             v, f, colors = _decimate(v, f, colors, self.max_faces)
-        report = CleanupReport(components=int(len(area)), components_removed=int((~keep_comp).sum()),
+        report = CleanupReport(components=len(area), components_removed=int((~keep_comp).sum()),
                                faces_removed=int((~keep).sum()), faces_before_decimation=int(before),
-                               faces_after=int(len(f)))
+                               faces_after=len(f))
         log.info("cleanup: %d of %d components removed (%d faces), %d -> %d faces", report.components_removed,
                  report.components, report.faces_removed, before, report.faces_after)
         return v, f, colors, report
