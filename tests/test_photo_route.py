@@ -153,3 +153,16 @@ def test_bag_fit_photo_then_bag_dress(scene, tmp_path, views, one_torch_thread):
                                    "min_front_overlap=0.1", *FAST]))  # the steered mask is a box, mostly off the body
     assert report["body"] == body.to_dict() and report["front_window_overlap"][0] > 0.1  # the steered box is large
     assert min(report["layers"][0]["view_iou"].values()) > 0.5 and (tmp_path / "out" / "asset.glb").is_file()
+
+
+def test_visible_vertices_against_a_hidden_square():
+    """Two squares facing the camera, the far one half behind the near one: its hidden corners are not seen."""
+    from bagtrain.dress.photo_route import visible_vertices
+
+    quad = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float)
+    near = np.c_[quad * (0.5, 0.6) + (0.5, 0.0), np.full(4, 2.0)]  # x in [0, 1], y in [-0.6, 0.6] at z = 2
+    far = np.c_[quad, np.full(4, 4.0)]  # x in [-1, 1] at z = 4
+    faces = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    seen = visible_vertices(np.concatenate([near, far]), faces)
+    # rays to the far square's corners at x = +1 pass (0.5, +-0.5) at z = 2, inside the near square
+    assert seen[:4].all() and seen[4] and seen[7] and not seen[5] and not seen[6]

@@ -22,14 +22,15 @@ What is done (:func:`photo_to_window`):
    surface point (rays of the front view hit a face; the photo's posed face, projected by ``K``,
    gives the photo position at the same barycentrics), so the photo is cropped, scaled and
    un-posed by the body's own outline; off the body the offset from a similarity fitted to all
-   those correspondences is carried on from the nearest body pixel;
+   those correspondences is carried on from the nearest body pixel, and so it is over body
+   pixels whose surface the photo does not see (hidden behind an arm, turned away);
 3. the garment's mask (``matting=grounded_sam`` on the photo, or ``mask=FILE`` from any
    segmenter) and colours are resampled the same way.
 
 Out: ``input.png`` (RGBA, the garment alone in the front window), ``mask.png``, ``body.json`` (a
 BodyParams of the SMPL-X body), ``window_photo.png`` (the whole photo in the window, for a person to
 check) and ``route.json`` (arm_lambda found, the similarity, the segmentation). The photo's own
-occlusions are not undone: a garment hidden behind an arm in the photo stays hidden.
+occlusions are not undone: where an arm hides the garment in the photo, the window shows the arm.
 """
 
 from __future__ import annotations
@@ -167,6 +168,20 @@ def project_camera(points: np.ndarray, K: np.ndarray) -> np.ndarray:
     return uvw[:, :2] / uvw[:, 2:3]
 
 
+def visible_vertices(cam_vertices: np.ndarray, faces: np.ndarray, tolerance: float = 0.01) -> np.ndarray:
+    """Which vertices ``(V, 3)`` (camera frame, metres) the camera at the origin sees: the first hit of
+    the ray towards a vertex is no nearer than ``tolerance`` before it -> ``(V,)`` bool."""
+    import trimesh
+
+    v = np.asarray(cam_vertices, dtype=np.float64)
+    dist = np.linalg.norm(v, axis=1)
+    mesh = trimesh.Trimesh(v, faces, process=False)
+    locs, rays, _ = mesh.ray.intersects_location(np.zeros_like(v), v / dist[:, None], multiple_hits=False)
+    first = np.full(len(v), np.inf)
+    first[rays] = np.linalg.norm(locs, axis=1)
+    return first >= dist - tolerance
+
+
 def fit_arm_lambda(model, photo: PhotoBody, steps: int = 101) -> float:
     """The member of the rig's T-to-A family (arm_lambda on a grid of ``steps`` in [0, 1]) whose
     upper arms (shoulder -> elbow) point closest to the photo's, the root rotation left out."""
@@ -232,11 +247,16 @@ def photo_to_window(model, photo: PhotoBody, resolution: int, arm_lambda: float 
         out = model.forward_params([body])
     rig_v = out.vertices[0].numpy().astype(np.float64)
     faces = out.skin_faces.numpy()
-    uv = project_camera(photo_vertices(model, photo), photo.K)
+    cam = photo_vertices(model, photo)
+    uv = project_camera(cam, photo.K)
     hits = cast_view(rig_v, faces, 0, resolution)
-    on = hits.mask
-    if not on.any():
+    if not hits.mask.any():
         raise ValueError("the re-posed body is not in the rig's front window")
+    seen_face = visible_vertices(cam, faces)[faces].all(1)  # hidden in the photo (behind an arm): filled around
+    on = hits.mask & seen_face[np.maximum(hits.face, 0)]
+    if not on.any():
+        raise ValueError("no part of the body's front is seen in the photo (check global_orient: the body "
+                         "must face the camera)")
     dense = hits.interpolate(faces, uv)  # (R, R, 2) photo col, row of each body pixel
     seen = np.unique(faces[hits.face[on]])
     col, row, _ = C.project(rig_v[seen], 0, resolution)
