@@ -452,3 +452,15 @@ def test_a_broken_smplx_model_file_is_named_with_its_array(tmp_path, monkeypatch
                            f"out_dir={tmp_path / 'out'}", "num_bodies=1")
     assert code == 1
     assert lines[-1].startswith(f"error: SMPL-X model file {path}: {message}"), lines[-1]
+
+
+def test_an_asset_texture_of_another_format_is_refused_unopened(tmp_path, foreign_plugins):
+    import numpy as np
+
+    from bagdata.assets.texture import load_texture_image
+
+    path = tmp_path / "skin.png"
+    path.write_bytes(_encoded(np.zeros((8, 8, 3), np.uint8), "TIFF"))
+    with pytest.raises(ValueError, match=f"{path}: cannot read texture image"):
+        load_texture_image(path)
+    assert foreign_plugins == []

@@ -305,7 +305,8 @@ def thumbnail_color(path: str | Path) -> np.ndarray | None:
     from PIL import Image
 
     try:
-        img = np.asarray(Image.open(path).convert("RGBA"), dtype=np.float64) / 255.0
+        with Image.open(path, formats=["PNG"]) as im:  # PIL's PNG plugin alone
+            img = np.asarray(im.convert("RGBA"), dtype=np.float64) / 255.0
     except (OSError, ValueError):
         return None
     opaque = img[..., 3] > 0.5

@@ -37,12 +37,15 @@ def find_texture(name: str | None, folders) -> Path | None:
 
 
 def load_texture_image(path: str | Path, max_size: int = MAX_TEXTURE_SIZE) -> np.ndarray:
-    """An image file as ``(H, W, 3)`` or ``(H, W, 4)`` uint8, its longest side at most ``max_size``.
+    """An image file (PNG, JPEG or WebP: :data:`bagdata.decoders.USER_IMAGE_FORMATS`, no other PIL
+    plugin runs) as ``(H, W, 3)`` or ``(H, W, 4)`` uint8, its longest side at most ``max_size``.
     Raises ``ValueError`` naming the file if it cannot be read."""
     from PIL import Image
 
+    from bagdata.decoders import USER_IMAGE_FORMATS
+
     try:
-        with Image.open(path) as im:
+        with Image.open(path, formats=list(USER_IMAGE_FORMATS)) as im:
             return image_array(im, max_size)
     except (OSError, ValueError) as e:
         raise ValueError(f"{path}: cannot read texture image ({type(e).__name__}: {e})") from None
