@@ -1,6 +1,6 @@
 """Route (a), a photo + an SMPL-X fit: on a synthetic photo the toolkit makes itself (the synthetic
-SMPL-X body in a shirt, knees bent, arms part way to the A-pose, seen by a pinhole camera with its
-parameters), the shirt lands in the front window where the rig's own render of the re-posed body
+SMPL-X body in a shirt, knees bent, arms part way to the A-pose, turned 15 degrees from a pinhole
+camera with its parameters), the shirt lands in the front window where the rig's own render of the re-posed body
 puts it; the parameters file is read without pickles, with every bad key named."""
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from conftest import compose
 from synthetic_photo import dressed, pinhole_photo, shirt_faces
 from synthetic_smplx import make_synthetic_smplx
 
-LAMBDA, SIZE, RES = 0.6, (640, 640), 512
+LAMBDA, SIZE, RES, YAW_DEG = 0.6, (640, 640), 512, 15.0
 K = np.array([[900.0, 0.0, 318.0], [0.0, 900.0, 322.0], [0.0, 0.0, 1.0]])
 
 
@@ -34,7 +34,10 @@ def scene(tmp_path_factory):
     body_pose = pose[1:22].copy()
     body_pose[3] = (0.25, 0.0, 0.0)  # left knee bent (joint 4): not in the rig's family, dropped by the route
     body_pose[4] = (0.25, 0.0, 0.0)
-    fit = {"betas": betas, "global_orient": np.array([np.pi, 0.0, 0.0]),  # world (Y up) -> camera (y down)
+    from scipy.spatial.transform import Rotation
+
+    turn = Rotation.from_rotvec([np.pi, 0.0, 0.0]) * Rotation.from_euler("y", YAW_DEG, degrees=True)
+    fit = {"betas": betas, "global_orient": turn.as_rotvec(),  # world (Y up) -> camera (y down), turned 15 degrees
            "body_pose": body_pose.reshape(-1), "transl": np.array([0.04, 0.08, 3.4]), "K": K}
     np.savez(tmp / "fit.npz", **fit)
     from bagtrain.dress.photo_route import photo_vertices
