@@ -28,7 +28,7 @@ import warp as wp
 
 from bagdata.metrics.intersections import BodyFrames, intersecting_pairs, layer_relation
 from bagdata.sdf import BodySDF, as_faces, as_points
-from bagtrain.penetration import xpbd
+import bagtrain.penetration.xpbd as xpbd
 from bagtrain.penetration.lift_press import abs_area_change, lift_layer, press_inner
 from bagtrain.penetration.proxy import ProxyBuilder
 from bagtrain.penetration.reports import LayerPairReport, LayerReport, LayerSolve, OutfitResult, layer_report, \
