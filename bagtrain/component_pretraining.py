@@ -43,7 +43,7 @@ class ShardReading:
     seed: int = 0
 
     def options(self, batch_size: int, epoch: int = 0, partial: bool = False):
-        from bagdata.shards.reader import ReaderOptions
+        from bagdata.shards.loader import ReaderOptions
 
         return ReaderOptions(batch_size=batch_size, resolution=self.resolution, cond_resolution=self.resolution,
                              shuffle=self.shuffle, seed=self.seed + epoch, split_by_node=False, partial=partial,
@@ -82,7 +82,7 @@ def optimize(module: torch.nn.Module, loss_fn: Callable, shards: Sequence[str], 
     leaves the module frozen in eval mode. Returns the loss of every step."""
     from tqdm import tqdm
 
-    from bagdata.shards.reader import make_loader
+    from bagdata.shards.loader import make_loader
 
     if steps < 1 or batch_size < 1 or not lr > 0:
         raise ValueError(f"{what}: steps and batch_size must be >= 1 and lr > 0, got {steps}, {batch_size}, {lr}")
@@ -170,7 +170,7 @@ def calibrate_latents(vae, shards: Sequence[str], scalings, reading: ShardReadin
 
     Returns ``(scaling_factor, posterior std / means' spread)``; raises ValueError when the posterior is
     wider than half its means' spread (the targets would be mostly noise)."""
-    from bagdata.shards.reader import make_loader
+    from bagdata.shards.loader import make_loader
     from bagtrain.conditioning import target_noise_ratio
     from bagtrain.models.vae_latents import rescale_latent_space
 

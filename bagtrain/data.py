@@ -1,7 +1,7 @@
 """The trainers' only dependency on the shard format: batches from :mod:`bagdata.shards.reader`.
 
 Every process builds its own reader (node and worker splitting happen inside it); batches are
-:class:`bagdata.shards.reader.Batch` (``rgb`` / ``cond`` on [-1, 1], ``xyz`` on [0, 1]). The data position
+:class:`bagdata.shards.loader.Batch` (``rgb`` / ``cond`` on [-1, 1], ``xyz`` on [0, 1]). The data position
 is the number of batches consumed; resuming skips that many, which is exact when the order is a
 function of the seed (always, for ``num_workers <= 1``).
 
@@ -30,7 +30,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from bagdata.shards.reader import Batch, ReaderOptions, collate, make_loader
+from bagdata.shards.loader import Batch, ReaderOptions, collate, make_loader
 from bagdata.shards import resolve_shard_urls
 
 logger = logging.getLogger(__name__)
@@ -236,7 +236,7 @@ class ShardData:
 
 
 def unbatch(batch: Batch) -> list[dict]:
-    """The samples of a :class:`Batch` as the dicts :func:`bagdata.shards.reader.collate` stacks."""
+    """The samples of a :class:`Batch` as the dicts :func:`bagdata.shards.loader.collate` stacks."""
     tensors = [f.name for f in fields(batch) if f.name not in ("keys", "meta")]
     return [{**{k: getattr(batch, k)[i] for k in tensors}, "key": batch.keys[i], "meta": batch.meta[i]}
             for i in range(len(batch))]

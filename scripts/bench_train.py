@@ -45,7 +45,7 @@ def compose(name: str, overrides: list[str]):
 
 
 def make_batches(n: int, batch_size: int, view: int, seed: int = 0):
-    from bagdata.shards.reader import Batch
+    from bagdata.shards.loader import Batch
 
     g = torch.Generator().manual_seed(seed)
     out = []

@@ -158,7 +158,7 @@ def references(test: list[str], init: Path, work: Path, args) -> dict[str, Path]
     """An all-white frame and the ground truth through the shared VAE (a seeded posterior sample)."""
     from PIL import Image
 
-    from bagdata.shards.reader import ReaderOptions, make_loader
+    from bagdata.shards.loader import ReaderOptions, make_loader
     from bagtrain.cli.generate import load_pipeline
     from bagtrain.conditioning import decode_latents, encode_target
 
@@ -258,7 +258,7 @@ def figure7(test: list[str], preds: dict[str, Path], path: Path, args, n: int = 
     """condition | w/o body | w body | ground truth for ``n`` test samples, the body's silhouette outlined in red."""
     from PIL import Image, ImageDraw
 
-    from bagdata.shards.reader import ReaderOptions, make_loader
+    from bagdata.shards.loader import ReaderOptions, make_loader
 
     k = 3  # pixels per view pixel
     batch = next(iter(make_loader(test, ReaderOptions(batch_size=n, resolution=args.resolution,

@@ -220,7 +220,7 @@ def train_rows(train: list[str], val: list[str], work: Path, args) -> tuple[dict
 
 def references(test: list[str], init: Path, out: dict[str, Path], args) -> None:
     """The reference rows: an all-white frame, and the ground truth through the shared VAE."""
-    from bagdata.shards.reader import ReaderOptions, make_loader
+    from bagdata.shards.loader import ReaderOptions, make_loader
     from bagtrain.conditioning import decode_latents, encode_target
     from bagtrain.cli.generate import load_pipeline
 

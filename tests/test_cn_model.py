@@ -87,7 +87,7 @@ def test_frozen_unet_in_eval_mode_noises_the_reference_as_its_own_training(tmp_p
     import sys
 
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-    from bagdata.shards.reader import ReaderOptions, make_loader
+    from bagdata.shards.loader import ReaderOptions, make_loader
     from bagtrain.tasks.controlnet import ControlNetTask
     from bagtrain.tasks.multiview import MultiviewTask, ValidationSettings
     from tiny_shards import write_tiny_shards

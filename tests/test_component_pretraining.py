@@ -41,7 +41,7 @@ def shards(tmp_path_factory):
 
 
 def test_pretrained_folder_learns_and_has_sd_latent_statistics(shards, tmp_path, one_torch_thread):
-    from bagdata.shards.reader import make_loader
+    from bagdata.shards.loader import make_loader
     from bagtrain.cli.generate import load_pipeline
 
     cfg = compose("train_mv", ["model=tiny"])

@@ -14,7 +14,7 @@ from hydra.utils import instantiate
 from bagdata import shards as S
 from bagdata.body.base import BodyParams
 from bagdata.build.plan import SamplePlan, ShardTask
-from bagdata.shards.reader import ReaderOptions, make_loader
+from bagdata.shards.loader import ReaderOptions, make_loader
 from bagtrain.cli import train_cn, train_mv
 from bagtrain.cli.dress import run
 from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler

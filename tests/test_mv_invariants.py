@@ -23,7 +23,7 @@ from hydra.utils import instantiate
 from PIL import Image
 from safetensors.torch import load_file
 
-from bagdata.shards.reader import ReaderOptions, make_loader
+from bagdata.shards.loader import ReaderOptions, make_loader
 from bagtrain.conditioning import ZeroScalings, encode_condition
 from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
 from bagtrain.tasks.multiview import MultiviewTask, ValidationSettings

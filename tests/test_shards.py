@@ -13,7 +13,7 @@ import torch
 import webdataset as wds
 
 from bagdata import shards as S
-from bagdata.shards.reader import Batch, ReaderOptions, image_to_tensors, make_dataset, make_loader
+from bagdata.shards.loader import Batch, ReaderOptions, image_to_tensors, make_dataset, make_loader
 
 R = 8  # pixels per view
 

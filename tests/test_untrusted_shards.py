@@ -15,7 +15,8 @@ import torch
 import webdataset as wds
 
 from bagdata import shards as S
-from bagdata.shards.reader import ReaderOptions, count_samples, decode_members, iter_shard, make_loader
+from bagdata.shards.reader import count_samples, decode_members, iter_shard
+from bagdata.shards.loader import ReaderOptions, make_loader
 from tiny_shards import tiny_sample, write_tiny_shards
 
 RES = 16

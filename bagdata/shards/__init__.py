@@ -3,7 +3,8 @@
 - :mod:`~bagdata.shards.format`: the members of a sample, :class:`SampleMeta`, encoding, and
   :func:`write_shard` (atomic, byte-reproducible);
 - :mod:`~bagdata.shards.reader`: the safe reader (only the format's members, PNG-only decoders, keys
-  checked) -> :class:`~bagdata.shards.reader.Batch`; :func:`read_shard`, :func:`count_samples`;
+  checked); :func:`read_shard`, :func:`count_samples`;
+- :mod:`~bagdata.shards.loader`: the trainers' loader -> :class:`~bagdata.shards.loader.Batch` of tensors;
 - :mod:`~bagdata.shards.spec`: shard specs (folders, globs, brace ranges, ``@weight`` mixes) -> URLs;
 - :mod:`~bagdata.shards.record`: the build record (``build.json``, content digests) and shard verification.
 

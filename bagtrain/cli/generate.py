@@ -146,7 +146,7 @@ def generate_predictions(pipe, shards, out_dir: str | Path, *, num_inference_ste
     logged and its samples listed as failed (else its exception ends the run).
     Returns the keys and files written; ValueError on bad settings or an empty split.
     """
-    from bagdata.shards.reader import ReaderOptions, make_loader
+    from bagdata.shards.loader import ReaderOptions, make_loader
 
     if num_inference_steps < 1:
         raise ValueError(f"num_inference_steps must be >= 1, got {num_inference_steps}")
@@ -226,7 +226,7 @@ def generate_predictions(pipe, shards, out_dir: str | Path, *, num_inference_ste
 
 
 def _take(batch, rows):
-    """The samples ``rows`` (indices, in order) of a :class:`bagdata.shards.reader.Batch`."""
+    """The samples ``rows`` (indices, in order) of a :class:`bagdata.shards.loader.Batch`."""
     from dataclasses import fields
 
     rows = list(rows)

@@ -43,7 +43,7 @@ def images_to_tensor(images, size: int) -> torch.Tensor:
 
     images: a PIL image, a list of them, or a tensor (B, 3, H, W) already on [-1, 1].
     """
-    from bagdata.shards.reader import image_to_tensors
+    from bagdata.shards.loader import image_to_tensors
 
     if isinstance(images, torch.Tensor):
         x = images
