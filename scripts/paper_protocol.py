@@ -342,8 +342,9 @@ def main() -> None:
     def stage(name, fn, *a):
         t = time.perf_counter()
         out = fn(*a)
-        if name not in times or time.perf_counter() - t > 10:  # a cached stage keeps the time it was made in
-            times[name] = time.perf_counter() - t
+        dt = time.perf_counter() - t
+        if name not in times or dt > 0.5 * times[name]:  # a cached stage (loaded, not made) keeps the time it took
+            times[name] = dt
             times_path.write_text(json.dumps(times, indent=1))
         return out
 
