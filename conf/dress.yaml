@@ -38,6 +38,10 @@ surface:
   cap_gap: 0.03                 # caps: faces this close to the body ...
   cap_angle_deg: 60.0           # ... whose normal is this far from the body's, joined to the inside faces
   min_component_fraction: 0.01
+  remesh:                       # isotropic remesh to a face budget, openings kept as boundaries (null: keep the hull's faces)
+    _target_: bagtrain.dress.remesh.IsotropicRemesher
+    faces: 20000
+    iterations: 10
 rigging:
   _target_: bagtrain.dress.rigging.Rigger
   retargeter:                   # weight transfer as for generic assets (conf/assets/*.yaml)

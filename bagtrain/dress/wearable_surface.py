@@ -12,7 +12,10 @@ body. :class:`WearableSurface` drops
    under it faces sideways; a shoulder faces up like the skin under it and stays);
 3. leftover islands smaller than ``min_component_fraction`` of the faces kept.
 
-What remains keeps its vertex colours; unreferenced vertices are removed.
+What remains keeps its vertex colours; unreferenced vertices are removed. With ``remesh`` (an
+:class:`~bagtrain.dress.remesh.IsotropicRemesher`) the surface is then remeshed isotropically to its
+face budget, the openings kept as boundary loops; ``topology`` counts the result's non-manifold
+edges and boundary loops.
 """
 
 from __future__ import annotations
@@ -29,7 +32,8 @@ from scipy.sparse.csgraph import connected_components
 @dataclass(frozen=True, eq=False)
 class SurfaceResult:
     """The wearable surface: ``vertices (V, 3)`` metres, ``faces (F, 3)``, ``colors (V, 3)`` or None;
-    faces dropped as inside the body, as caps and as islands; seconds."""
+    faces dropped as inside the body, as caps and as islands; seconds; the face count before the
+    remesh (0: not remeshed) and the :class:`~bagtrain.dress.remesh.TopologyFigures` of the result."""
 
     vertices: np.ndarray
     faces: np.ndarray
@@ -38,6 +42,8 @@ class SurfaceResult:
     dropped_caps: int
     dropped_islands: int
     seconds: float
+    remeshed_from: int = 0
+    topology: object = None
 
 
 def face_adjacency(faces: np.ndarray) -> np.ndarray:
@@ -65,11 +71,12 @@ class WearableSurface:
 
     inside_tolerance: metres below the skin a face centroid counts as inside; cap_gap: metres from
     the body within which a face can belong to a cap; cap_angle_deg: a cap face's normal differs from
-    the body's normal by more than this; min_component_fraction: islands below this share go.
+    the body's normal by more than this; min_component_fraction: islands below this share go;
+    remesh: an :class:`~bagtrain.dress.remesh.IsotropicRemesher` or None (keep the reconstruction's faces).
     """
 
     def __init__(self, inside_tolerance: float = 0.0, cap_gap: float = 0.03, cap_angle_deg: float = 60.0,
-                 min_component_fraction: float = 0.01):
+                 min_component_fraction: float = 0.01, remesh=None):
         if inside_tolerance < 0 or cap_gap < 0 or not 0 <= cap_angle_deg <= 90 or not 0 <= min_component_fraction < 1:
             raise ValueError(f"WearableSurface: bad settings {inside_tolerance}, {cap_gap}, {cap_angle_deg}, "
                              f"{min_component_fraction}")
@@ -77,6 +84,7 @@ class WearableSurface:
         self.cap_gap = float(cap_gap)
         self.cos_cap = float(np.cos(np.radians(cap_angle_deg)))
         self.min_component_fraction = float(min_component_fraction)
+        self.remesh = remesh
 
     def __call__(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None, sdf) -> SurfaceResult:
         """vertices (V, 3) metres on the body of ``sdf`` (a :class:`bagdata.sdf.BodySDF`); faces (F, 3)."""
@@ -109,6 +117,13 @@ class WearableSurface:
         used = np.unique(kept)
         remap = np.full(len(v), -1, dtype=np.int64)
         remap[used] = np.arange(len(used))
-        return SurfaceResult(vertices=v[used], faces=remap[kept], colors=None if colors is None else colors[used],
-                             dropped_inside=int(inside.sum()), dropped_caps=int(caps.sum()),
-                             dropped_islands=int(islands.sum()), seconds=time.perf_counter() - t)
+        from bagtrain.dress.remesh import topology_figures
+
+        v, f, colors = v[used], remap[kept], None if colors is None else colors[used]
+        before = 0
+        if self.remesh is not None:
+            before = len(f)
+            v, f, colors = self.remesh(v, f, colors)
+        return SurfaceResult(vertices=v, faces=f, colors=colors, dropped_inside=int(inside.sum()),
+                             dropped_caps=int(caps.sum()), dropped_islands=int(islands.sum()),
+                             seconds=time.perf_counter() - t, remeshed_from=before, topology=topology_figures(v, f))
