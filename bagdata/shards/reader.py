@@ -33,7 +33,7 @@ from pathlib import Path
 
 import webdataset as wds
 
-from bagdata.decoders import check_member_size, decode_rgba_png  # noqa: F401 - decode_rgba_png: public here too
+from bagdata.decoders import decode_rgba_png
 from bagdata.shards.format import SAMPLE_KEYS, TEST_EXTRA_KEYS, decode_xyz
 from bagdata.shards.spec import REMOTE_RE
 
