@@ -67,7 +67,7 @@ def test_a_few_bad_steps_are_skipped_and_the_run_goes_on(monkeypatch):
     assert guard.check(1, 0.5, 3.0) and not guard.check(2, float("nan"), 1.0)
     assert not guard.check(2, 0.5, float("inf")) and guard.check(2, 0.4, 2.0) and guard.skipped == 2
     assert guard.check(3, 0.5, None)  # fp16: the gradient is the loss scaler's business
-    with pytest.raises(NonFiniteTraining, match=r"at step 3: loss inf, .*train.max_bad_steps=2"):
+    with pytest.raises(NonFiniteTraining, match=r"at step 3: loss inf; 3 non-finite steps in this run, more than train.max_bad_steps=2"):
         guard.check(3, float("inf"), 1.0)
 
 
