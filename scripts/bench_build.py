@@ -88,13 +88,13 @@ def per_stage(resolution: int, samples: int, assets: str, extra: list[str], repo
         seconds = dict.fromkeys(STAGES, 0.0)
         for p in plans[:2]:  # warm-up: bindings, GL programs
             worker.make_sample(p, dict(seconds))
-        size, t0 = 0, time.perf_counter()
+        size, t0, c0 = 0, time.perf_counter(), time.process_time()
         encoded = []
         for p in plans[2:]:
             files = worker.make_sample(p, seconds)
             size += sum(len(v) for k, v in files.items() if k != "__key__")
             encoded.append(files)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         from bagdata.shards import write_shard
 
         write_shard(Path(tmp) / "train-000000.tar", encoded)
@@ -102,7 +102,7 @@ def per_stage(resolution: int, samples: int, assets: str, extra: list[str], repo
         worker.close()
     n = len(plans) - 2
     return {"ms": {k: 1000 * v / n for k, v in seconds.items()}, "samples_per_s": n / (t1 - t0 + seconds["write"]),
-            "bytes": size / n, "gl_renderer": gl}
+            "bytes": size / n, "gl_renderer": gl, "cpu_ms": 1000 * (c1 - c0) / n}
 
 
 def end_to_end(resolution: int, samples: int, workers: int, assets: str, extra: list[str], repo: Path | None,
@@ -142,11 +142,12 @@ def _figures(row: dict) -> dict:
     s, e = row["stage"], row["job"]
     return {"body": s["ms"]["body"], "retarget": s["ms"]["retarget"], "render": s["ms"]["render"],
             "encode": s["ms"]["encode"], "write": s["ms"]["write"], "1 worker": s["samples_per_s"],
+            "cpu": s["cpu_ms"],
             "job e2e": e["samples_per_s"], "job steady": e["steady_samples_per_s"], "MB/sample": e["bytes"] / 1e6}
 
 
 #: Figures where lower is better (times, bytes); the rest are rates.
-_LOWER = ("body", "retarget", "render", "encode", "write", "MB/sample")
+_LOWER = ("body", "retarget", "render", "encode", "write", "cpu", "MB/sample")
 
 
 def _best(runs: list[dict]) -> dict:
@@ -157,7 +158,7 @@ def _best(runs: list[dict]) -> dict:
 
 def _fmt(f: dict) -> str:
     return (f"{f['body']:>6.0f}ms {f['retarget']:>6.0f}ms {f['render']:>6.0f}ms {f['encode']:>6.0f}ms "
-            f"{f['write']:>5.0f}ms  {f['1 worker']:>6.2f}/s  {f['job e2e']:>6.2f}/s {f['job steady']:>8.2f}/s "
+            f"{f['write']:>5.0f}ms  {f['1 worker']:>6.2f}/s {f['cpu']:>6.0f}ms  {f['job e2e']:>6.2f}/s {f['job steady']:>8.2f}/s "
             f"{f['MB/sample']:>9.3f}")
 
 
@@ -166,7 +167,7 @@ def _ratio(new: dict, base: dict) -> str:
     r = {k: (base[k] / new[k] if k in _LOWER else new[k] / base[k]) if new[k] and base[k] else float("nan")
          for k in new}
     return (f"{r['body']:>7.2f}x {r['retarget']:>7.2f}x {r['render']:>7.2f}x {r['encode']:>7.2f}x "
-            f"{r['write']:>6.2f}x  {r['1 worker']:>7.2f}x  {r['job e2e']:>7.2f}x {r['job steady']:>9.2f}x "
+            f"{r['write']:>6.2f}x  {r['1 worker']:>7.2f}x {r['cpu']:>7.2f}x  {r['job e2e']:>7.2f}x {r['job steady']:>9.2f}x "
             f"{r['MB/sample']:>9.2f}x")
 
 
@@ -313,7 +314,7 @@ def main(argv=None) -> None:
                 subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(sides[args.baseline])],
                                check=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     print(f"GL renderer: {runs['this'][0]['rows'][str(args.resolutions[0])]['stage']['gl_renderer']}")
-    head = (f"{'':>14} {'res':>4} {'body':>8} {'retarget':>8} {'render':>8} {'encode':>8} {'write':>7}  {'1 worker':>8}"
+    head = (f"{'':>14} {'res':>4} {'body':>8} {'retarget':>8} {'render':>8} {'encode':>8} {'write':>7}  {'1 worker':>8} {'1w cpu':>8}"
             f"  {'job e2e':>8} {'job steady':>10} {'MB/sample':>9}")
     print(head)
     for res in args.resolutions:
@@ -327,8 +328,9 @@ def main(argv=None) -> None:
                   f"{100 * c['rgb_within_1']:.3f} % of pixels; XYZ coverage differs on "
                   f"{100 * c['xyz_coverage_diff']:.4f} %"
                   f" of covered pixels, largest XYZ difference {c['xyz_max_diff']:.2e}")
-    print("stage columns: ms per sample on one worker; 1 worker: its samples/s; job e2e: whole bag-build run incl. "
-          "start-up; job steady: samples / (worker busy seconds / workers); ratio: > 1 is better")
+    print("stage columns: ms per sample on one worker; 1 worker: its samples/s; 1w cpu: its CPU time per sample "
+          "(all its threads, the renderer's too: the figure least moved by other load); job e2e: whole bag-build "
+          "run incl. start-up; job steady: samples / (worker busy seconds / workers); ratio: > 1 is better")
     rows = {str(res): {**max(runs["this"], key=lambda r: r["rows"][str(res)]["job"]["steady_samples_per_s"])["rows"][
         str(res)], "workers": args.workers} for res in args.resolutions}
     _goals(rows, e2e_n)

@@ -14,6 +14,7 @@ written before stay whole).
 from __future__ import annotations
 
 import errno
+import gc
 import logging
 import multiprocessing as mp
 import queue
@@ -103,6 +104,10 @@ def _process_main(worker: dict, library, tasks: mp.Queue, results: mp.Queue, war
     start_warp(report=False)  # Warp's native driver notice (CPU-only machines) captured: the parent logs the device
     worker_threads()
     builder = make_worker(worker, library)
+    # what start-up built (models, library, modules) lives as long as the process: keep it out of the
+    # collector's passes, which the renderer's many short-lived objects set off (~5 % of a sample)
+    gc.collect()
+    gc.freeze()
     try:
         while (task := tasks.get()) is not None:
             try:
