@@ -67,7 +67,8 @@ def test_a_few_bad_steps_are_skipped_and_the_run_goes_on(monkeypatch):
     assert guard.check(1, 0.5, 3.0) and not guard.check(2, float("nan"), 1.0)
     assert not guard.check(2, 0.5, float("inf")) and guard.check(2, 0.4, 2.0) and guard.skipped == 2
     assert guard.check(3, 0.5, None)  # fp16: the gradient is the loss scaler's business
-    with pytest.raises(NonFiniteTraining, match=r"at step 3: loss inf; 3 non-finite steps in this run, more than train.max_bad_steps=2"):
+    with pytest.raises(NonFiniteTraining, match=r"at step 3: loss inf; 3 non-finite steps in this run, more than "
+                                                r"train.max_bad_steps=2"):
         guard.check(3, float("inf"), 1.0)
 
 
@@ -321,11 +322,14 @@ def test_a_mask_mostly_off_the_body_is_refused(tmp_path, monkeypatch, capsys):
 # ------------------------------------------------------------------------------------------------
 # body.params JSON with a value of the wrong type
 # ------------------------------------------------------------------------------------------------
+SHAPE = "shape must be a list of {n} numbers ({labels}), got "
+
+
 @pytest.mark.parametrize("body, message", [
-    ({"model": "anny", "shape": None, "arm_lambda": 0.5}, "shape must be a list of {n} numbers ({labels}), got null"),
-    ({"model": "anny", "shape": ["tall"], "arm_lambda": 0.5}, 'shape must be a list of {n} numbers ({labels}), got ["tall"]'),
-    ({"model": "anny", "shape": "0.5", "arm_lambda": 0.5}, 'shape must be a list of {n} numbers ({labels}), got "0.5"'),
-    ({"body_model": "anny", "shape": None, "arm_lambda": 0.5}, "shape must be a list of {n} numbers ({labels}), got null"),
+    ({"model": "anny", "shape": None, "arm_lambda": 0.5}, SHAPE + "null"),
+    ({"model": "anny", "shape": ["tall"], "arm_lambda": 0.5}, SHAPE + '["tall"]'),
+    ({"model": "anny", "shape": "0.5", "arm_lambda": 0.5}, SHAPE + '"0.5"'),
+    ({"body_model": "anny", "shape": None, "arm_lambda": 0.5}, SHAPE + "null"),
     ({"model": "anny", "shape": [0.5], "arm_lambda": None}, "arm_lambda must be a number in [0, 1]"),
     ({"model": None, "shape": [0.5], "arm_lambda": 0.5}, "model must be the body model's name (a string), got null"),
 ])
