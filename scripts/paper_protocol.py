@@ -314,7 +314,7 @@ def main() -> None:
     p.add_argument("--clip-steps", type=int, default=250)
     p.add_argument("--stage1-steps", type=int, default=400)
     p.add_argument("--stage2-steps", type=int, default=100)
-    p.add_argument("--cn-steps", type=int, default=250, help="the ControlNet over stage 1 (w body)")
+    p.add_argument("--cn-steps", type=int, default=650, help="the ControlNet over stage 1 (w body)")
     p.add_argument("--cn2-steps", type=int, default=100, help="the ControlNet over stage 2")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--lr", type=float, default=3e-4)
