@@ -45,7 +45,8 @@ def tee_sample(tmp_path_factory):
     worker = instantiate(cfg.worker)
     try:
         body = BodyParams("anny", tuple(float(x) for x in worker.body_model.default_shape()), 0.5)
-        result = worker.run_shard(ShardTask("test", 0, (SamplePlan(0, "tee", "test", 0, body, ("builtin/tshirt",), 7),)))
+        plan = SamplePlan(0, "tee", "test", 0, body, ("builtin/tshirt",), 7)
+        result = worker.run_shard(ShardTask("test", 0, (plan,)))
     finally:
         worker.close()
     assert result.num_samples == 1, result.failures
