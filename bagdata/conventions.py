@@ -205,6 +205,12 @@ def _check_resolution(resolution: int) -> None:
 # --------------------------------------------------------------------------------------------
 # Compositing
 # --------------------------------------------------------------------------------------------
+def to_uint8(image) -> np.ndarray:
+    """A float image on [0, 1] (numpy, any shape) -> uint8 0..255, rounded to nearest (ties to even) and
+    clipped: the one float -> 8-bit rule of the toolkit's files (shards, previews, outputs)."""
+    return np.clip(np.rint(np.asarray(image) * 255.0), 0, 255).astype(np.uint8)
+
+
 def composite_on_background(rgba):
     """Straight-alpha RGBA ``(..., 4)`` -> RGB ``(..., 3)`` on :data:`BACKGROUND_RGB` (numpy or torch).
 
@@ -214,8 +220,7 @@ def composite_on_background(rgba):
     if rgba.shape[-1] != 4:
         raise ValueError(f"expected straight RGBA on the last axis (..., 4), got shape {tuple(rgba.shape)}")
     if isinstance(rgba, np.ndarray) and rgba.dtype == np.uint8:
-        rgb = composite_on_background(rgba.astype(np.float32) / 255.0)
-        return np.round(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8)
+        return to_uint8(composite_on_background(rgba.astype(np.float32) / 255.0))
     alpha = rgba[..., 3:4]
     return rgba[..., :3] * alpha + _like(BACKGROUND_RGB, rgba) * (1.0 - alpha)
 

@@ -126,6 +126,40 @@ def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
 
 
+def face_edges(faces: np.ndarray) -> np.ndarray:
+    """``(3F, 2)`` int64 directed edges of ``faces (F, 3)``: the (0, 1) edge of every face, then every (1, 2),
+    then every (2, 0) (edge ``k * F + i`` is edge ``k`` of face ``i``)."""
+    f = np.asarray(faces, dtype=np.int64)
+    return np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+
+
+def unique_edges(faces: np.ndarray) -> np.ndarray:
+    """``(E, 2)`` int64 unique undirected edges of ``faces (F, 3)``, each row ``(i, j)`` with ``i < j``, rows
+    sorted (trimesh's ``edges_unique`` up to order)."""
+    return np.unique(np.sort(face_edges(faces), axis=1), axis=0)
+
+
+def drop_unused_vertices(vertices: np.ndarray, faces: np.ndarray, *per_vertex):
+    """The vertices some face uses: ``(vertices (U, ...), faces (F, 3) re-indexed, *per_vertex[used])``.
+
+    ``per_vertex``: arrays with one row per vertex (colours, weights, normals), kept in step; ``None``
+    passes through. Vertex order is kept (the used vertices in their order).
+    """
+    f = np.asarray(faces, dtype=np.int64)
+    v = np.asarray(vertices)
+    used = np.unique(f)
+    remap = np.full(v.shape[0], -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    return (v[used], remap[f], *(None if a is None else np.asarray(a)[used] for a in per_vertex))
+
+
+def as_float64(x) -> np.ndarray:
+    """A torch tensor (any device, with or without grad) or an array as a float64 numpy array."""
+    if isinstance(x, torch.Tensor):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=np.float64)
+
+
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Unit face normals ``(F, 3)`` (counter-clockwise winding; zero for degenerate faces)."""
     a, b, c = (vertices[faces[:, i]] for i in range(3))

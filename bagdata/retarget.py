@@ -72,6 +72,7 @@ from bagdata.assets.surface import (barycentric, face_neighbourhood, inpaint_wei
                                     normalise_weights, surface_frames, unpose, vertex_normals)
 from bagdata.assets.types import Asset, AssetError
 from bagdata.body.base import BodyModel, BodyOutput, lbs
+from bagdata.geometry import as_float64
 from bagdata.sdf import BodySDF
 
 logger = logging.getLogger(__name__)
@@ -207,7 +208,7 @@ class Retargeter:
         if refine_iterations < 0:
             raise ValueError(f"refine_iterations must be >= 0, got {refine_iterations}")
         self.refine_iterations = int(refine_iterations)
-        self._weights = body_model.skinning_weights.detach().cpu().numpy().astype(np.float64)
+        self._weights = as_float64(body_model.skinning_weights)
         self._skin_faces = body_model.skin_faces.detach().cpu().numpy()
         self._faces = body_model.faces.detach().cpu().numpy()
         if body_model.num_vertices == HM08_NUM_VERTICES:  # add the helper shells' faces for their normals
@@ -299,8 +300,8 @@ class Retargeter:
                              f"{self.body.name!r}")
         with torch.no_grad():
             src = self.source_model(asset).forward_params([asset.body])
-        posed = src.vertices[0].detach().cpu().numpy().astype(np.float64)
-        rest = src.rest_vertices[0].detach().cpu().numpy().astype(np.float64)
+        posed = as_float64(src.vertices[0])
+        rest = as_float64(src.rest_vertices[0])
         x = asset.vertices
         res, tris, bary = self._closest(posed, x)
         dist = np.abs(res.sdf)
@@ -311,7 +312,7 @@ class Retargeter:
         # Weights at the posed closest points (poor matches inpainted); unpose by inverse LBS; then
         # refine: weights from the rest-pose binding, unpose again. The final binding keeps the
         # weights it was unposed with, so retargeting onto the source body gives back the asset.
-        g = src.joint_transforms[0].detach().cpu().numpy().astype(np.float64)
+        g = as_float64(src.joint_transforms[0])
         an = vertex_normals(x, asset.faces)
         w, matched = self._transfer_weights(posed, tris, bary, dist, an, asset.faces)
         for it in range(self.refine_iterations + 1):
@@ -362,13 +363,13 @@ class Retargeter:
         if bodies.rest_vertices.shape[1] != self.body.num_vertices:
             raise ValueError(f"target bodies have {bodies.rest_vertices.shape[1]} vertices, the bound model "
                              f"{self.body.name!r} has {self.body.num_vertices}")
-        rest = bodies.rest_vertices[index].detach().cpu().numpy().astype(np.float64)
+        rest = as_float64(bodies.rest_vertices[index])
         x_rest = self.place_rest(binding, rest)
         g = bodies.joint_transforms[index : index + 1].detach().cpu().to(torch.float64)
         posed = lbs(torch.from_numpy(x_rest)[None], torch.from_numpy(binding.skinning_weights), g)[0].numpy()
         q = None
         if quality:
-            body_posed = bodies.vertices[index].detach().cpu().numpy().astype(np.float64)
+            body_posed = as_float64(bodies.vertices[index])
             q = self.quality(binding, posed, body_posed, sdf)
         return RetargetedAsset(asset_id=binding.asset_id, vertices=posed, rest_vertices=x_rest, faces=binding.faces,
                                skinning_weights=binding.skinning_weights, quality=q)

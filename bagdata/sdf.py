@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from bagdata.geometry import drop_unused_vertices, face_edges
 from bagdata.warp_mesh import warp_mesh
 
 logger = logging.getLogger(__name__)
@@ -139,8 +140,7 @@ def closed_surface_report(faces: np.ndarray) -> tuple[int, int]:
     and directed edges used twice (neighbours wound inconsistently). A closed, consistently wound
     surface has ``(0, 0)``.
     """
-    f = np.asarray(faces, dtype=np.int64)
-    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    directed = face_edges(faces)
     n = int(directed.max()) + 1
     undirected = np.sort(directed, axis=1)
     _, counts = np.unique(undirected[:, 0] * n + undirected[:, 1], return_counts=True)
@@ -190,10 +190,7 @@ class BodySDF:
         faces = out.skin_faces
         faces = faces.detach().cpu().numpy() if hasattr(faces, "detach") else np.asarray(faces)
         verts = verts.detach().cpu().numpy() if hasattr(verts, "detach") else np.asarray(verts)
-        used = np.unique(faces)
-        remap = np.full(verts.shape[0], -1, dtype=np.int64)
-        remap[used] = np.arange(used.shape[0])
-        return cls(verts[used], remap[faces], **kwargs)
+        return cls(*drop_unused_vertices(verts, faces), **kwargs)
 
     @property
     def mesh_id(self) -> int:

@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 import trimesh
 
+from bagdata.geometry import unique_edges
 from bagdata.metrics.intersections import (intersecting_pairs, intersecting_pairs_near, layer_relation,
                                         self_intersections)
 from bagtrain.penetration.resolver import LayerInput, PenetrationResolver
 from bagtrain.penetration.proxy import ProxyBuilder, VisualBinding, clean_mesh, view_directions
 from bagtrain.penetration.untangle import untangle, weld_index
-from bagtrain.penetration.xpbd import XPBDSolver, bending_pairs, mesh_edges
+from bagtrain.penetration.xpbd import XPBDSolver, bending_pairs
 from bagdata.sdf import BodySDF, closed_surface_report
 
 R = 0.3
@@ -152,7 +153,7 @@ def test_bending_pairs_naive():
     for i, j in m.face_adjacency:
         a, b = set(m.faces[i]), set(m.faces[j])
         naive.add(tuple(sorted(((a - b) | (b - a)))))
-    assert pairs == naive and mesh_edges(m.faces).shape[0] == m.edges_unique.shape[0]
+    assert pairs == naive and unique_edges(m.faces).shape[0] == m.edges_unique.shape[0]
 
 
 def _naive_self_intersections(v, f):

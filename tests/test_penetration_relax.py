@@ -12,8 +12,8 @@ import trimesh
 from bagtrain.penetration.proxy import ProxyBuilder
 from bagtrain.penetration.relax import relax_stretch
 from bagtrain.penetration.resolver import LayerInput, PenetrationResolver
-from bagdata.geometry import face_areas
-from bagtrain.penetration.xpbd import XPBDSolver, mesh_edges
+from bagdata.geometry import face_areas, unique_edges
+from bagtrain.penetration.xpbd import XPBDSolver
 from bagdata.sdf import BodySDF
 
 R = 0.3
@@ -60,7 +60,7 @@ def test_bump_relaxes_towards_the_flat_rest():
     a0, a1, a2 = face_areas(v, f).sum(), face_areas(x, f).sum(), face_areas(y, f).sum()
     assert a1 > 1.03 * a0 and (a2 - a0) < 0.7 * (a1 - a0)
     assert np.abs(y[:, 2]).max() < 0.85 * 0.03
-    e = mesh_edges(f)
+    e = unique_edges(f)
 
     def stretch(p):
         return (np.linalg.norm(p[e[:, 0]] - p[e[:, 1]], axis=1) / np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)).max()

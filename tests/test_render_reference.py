@@ -136,7 +136,7 @@ def test_xyz_equals_the_reference(rendered, reference):
 
 def test_straight_uint8_equals_the_float_path():
     """The 8-bit straight-alpha path of the lit views is bit for bit the float path it replaces."""
-    from bagdata.render.rasterize import straight_uint8, to_uint8, unpremultiply
+    from bagdata.render.rasterize import straight_uint8, unpremultiply
 
     rng = np.random.default_rng(0)
     a = rng.choice([0, 1, 2, 128, 254, 255], size=(3, 40, 40)).astype(np.uint8)
@@ -144,7 +144,7 @@ def test_straight_uint8_equals_the_float_path():
     pre = np.concatenate([c, a[..., None]], axis=-1)
     naive = unpremultiply(pre.astype(np.float32) / 255.0)
     naive[naive[..., 3] == 0, :3] = C.BACKGROUND_RGB
-    assert np.array_equal(straight_uint8(pre, to_uint8(np.asarray(C.BACKGROUND_RGB))), to_uint8(naive))
+    assert np.array_equal(straight_uint8(pre, C.to_uint8(np.asarray(C.BACKGROUND_RGB))), C.to_uint8(naive))
 
 
 def test_fixed_sample_covers_every_view():

@@ -10,7 +10,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from bagdata.geometry import vertex_normals  # noqa: F401 - re-exported (retarget imports it from here)
+from bagdata.geometry import face_edges, vertex_normals  # noqa: F401 - re-exported (retarget imports it from here)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -67,7 +67,7 @@ def inpaint_weights(faces: np.ndarray, weights: np.ndarray, known: np.ndarray, r
     out = weights.copy()
     unknown = ~known
     if unknown.any() and known.any():
-        e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+        e = face_edges(faces)
         adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
         adj = ((adj + adj.T) > 0).astype(np.float64)
         lap = sp.diags(np.asarray(adj.sum(1)).ravel()) - adj

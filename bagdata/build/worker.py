@@ -27,6 +27,7 @@ from bagdata import checks
 from bagdata import conventions as C
 from bagdata import shards as S
 from bagdata.build.plan import SamplePlan, ShardTask
+from bagdata.geometry import as_float64
 from bagdata.io import write_atomic
 from bagdata.shards.record import log_path
 from bagdata.assets.texture import TextureImages, render_mesh_of, sample_texture
@@ -155,7 +156,7 @@ class BuildWorker(ShardWorker):
         self.check_quality = checks.as_bool(check_quality, "worker.check_quality")
         self.max_inside_fraction = checks.as_float(max_inside_fraction, "worker.max_inside_fraction", lo=0.0, hi=1.0)
         self.textures = TextureImages()  # asset textures, each file read once per worker
-        self.canonical = body_model.canonical_xyz().detach().cpu().numpy().astype(np.float64)
+        self.canonical = as_float64(body_model.canonical_xyz())
         self.skin_faces = body_model.skin_faces.detach().cpu().numpy()
         self._shared: _BodyShared | None = None  # what the samples of the current body share
 
@@ -179,7 +180,7 @@ class BuildWorker(ShardWorker):
             except Exception as e:  # noqa: BLE001 - any failure of one sample is logged and skipped
                 raise _SampleError("body", f"{type(e).__name__}: {e}") from e
             shared = _BodyShared((plan.body_index, plan.body), body,
-                                 body.vertices[0].detach().cpu().numpy().astype(np.float64))
+                                 as_float64(body.vertices[0]))
             self._shared = shared
         body, verts = shared.output, shared.vertices
         t1 = time.perf_counter()

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bagdata import conventions as C
 from bagdata.io import write_atomic
 from bagdata.objects.sources import ObjectCollection, ObjectEntry
 
@@ -111,7 +112,7 @@ def procedural_object(seed: int, index: int, max_parts: int, segments: int
         if p:  # later parts touch or overlap the first: offset by up to about its size
             v = v + rng.normal(size=3) * 0.2
         rgb = colorsys.hsv_to_rgb(float(rng.random()), float(rng.uniform(0.2, 1.0)), float(rng.uniform(0.35, 1.0)))
-        colors.append(np.tile(np.r_[np.round(np.asarray(rgb) * 255), 255].astype(np.uint8), (len(v), 1)))
+        colors.append(np.tile(C.to_uint8(np.r_[np.asarray(rgb, np.float64), 1.0]), (len(v), 1)))
         verts.append(v)
         faces.append(f + offset)
         kinds.append(kind)

@@ -33,7 +33,6 @@ from bagdata.objects.load import TEXTURE_MODES, ObjectSkip, load_object
 from bagdata.objects.normalize import DegenerateObject, place_object, surface_area
 from bagdata.objects.sample import ObjectMeta, encode_object_sample
 from bagdata.objects.sources import ObjectCollection, ObjectEntry
-from bagdata.render.rasterize import to_uint8
 
 
 @dataclass(frozen=True)
@@ -202,7 +201,7 @@ class ObjectWorker(ShardWorker):
                           resolution=self.renderer.resolution, cond_resolution=self.renderer.cond_resolution,
                           rig=S.rig_metadata(self.renderer.resolution))
         try:
-            files = encode_object_sample(meta, to_uint8(cond), to_uint8(C.tile(views)))
+            files = encode_object_sample(meta, C.to_uint8(cond), C.to_uint8(C.tile(views)))
         except Exception as e:  # noqa: BLE001
             raise _SampleError("encode", f"{type(e).__name__}: {e}") from e
         t3 = time.perf_counter()

@@ -107,17 +107,12 @@ def unpremultiply(rgba: np.ndarray) -> np.ndarray:
     return np.clip(out, 0.0, 1.0, out=out)
 
 
-def to_uint8(image: np.ndarray) -> np.ndarray:
-    """Float image on [0, 1] -> uint8 (rounded)."""
-    return np.clip(np.rint(np.asarray(image) * 255.0), 0, 255).astype(np.uint8)
-
-
 def _straight_uint8_table() -> np.ndarray:
-    """(256, 256) uint8: ``table[a, c]`` is what :func:`to_uint8` of :func:`unpremultiply` of the
+    """(256, 256) uint8: ``table[a, c]`` is what :func:`bagdata.conventions.to_uint8` of :func:`unpremultiply` of the
     premultiplied 8-bit pair (colour ``c``, alpha ``a``) gives, computed with those very functions."""
     a, c = np.meshgrid(np.arange(256), np.arange(256), indexing="ij")
     pre = np.stack([c, c, c, a], axis=-1).astype(np.float32) / 255.0
-    return to_uint8(unpremultiply(pre))[..., 0]
+    return C.to_uint8(unpremultiply(pre))[..., 0]
 
 
 _STRAIGHT_U8 = _straight_uint8_table()
@@ -128,7 +123,7 @@ def straight_uint8(premultiplied: np.ndarray, background: np.ndarray) -> np.ndar
     """8-bit premultiplied RGBA (what the MSAA target resolves to) -> 8-bit straight RGBA, the colour
     set to ``background`` where alpha is 0.
 
-    premultiplied: (..., 4) uint8; background: (3,) uint8. Bit for bit what ``to_uint8`` of
+    premultiplied: (..., 4) uint8; background: (3,) uint8. Bit for bit what ``C.to_uint8`` of
     ``unpremultiply(premultiplied / 255)`` with the background set gives (a lookup table of those
     very functions, applied to the edge pixels only: alpha 255 is already straight). Returns (..., 4) uint8.
     """

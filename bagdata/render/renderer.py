@@ -49,7 +49,7 @@ from bagdata.render.types import (ColorJitter, CondAugment, Lighting, RenderedSa
                                   lambert_shade, light_rotation)
 from bagdata.geometry import vertex_normals
 from bagdata.render.gl_targets import NoopRenderer, float_target_renderer_class, import_pyrender, tiled
-from bagdata.render.rasterize import (resize_rgba, resolve_face_ids, straight_uint8, to_uint8, unpremultiply,
+from bagdata.render.rasterize import (resize_rgba, resolve_face_ids, straight_uint8, unpremultiply,
                                       vertex_face_incidence)
 
 
@@ -107,7 +107,7 @@ class RigRenderer:
         self._lit = tiled(self._pr, self._pr.Renderer)(frame, frame)
         self._float = tiled(self._pr, float_target_renderer_class(self._pr))(frame, frame)
         self._incidence: tuple = (None, None)
-        self._background = to_uint8(np.asarray(C.BACKGROUND_RGB))
+        self._background = C.to_uint8(np.asarray(C.BACKGROUND_RGB))
 
     # -- public -----------------------------------------------------------------------------
     def render_sample(self, assets: Sequence[RenderMesh], body_vertices: np.ndarray, body_faces: np.ndarray,
@@ -135,11 +135,11 @@ class RigRenderer:
         if not meshes:
             raise ValueError("render_assets needs at least one mesh")
         color, _ = self._lit_views(meshes, self.lighting, self.resolution, (0, 1, 2, 3), depth=False)
-        rgb = straight_uint8(color, self._background)  # bit for bit to_uint8 of render_rgb's views
+        rgb = straight_uint8(color, self._background)  # bit for bit C.to_uint8 of render_rgb's views
         if self.cond_augment.probability == 0 and self.cond_resolution == self.resolution:
             cond = rgb[0]  # the front view as is
         else:
-            cond = to_uint8(self.render_cond(meshes, rng))
+            cond = C.to_uint8(self.render_cond(meshes, rng))
         return RenderedSample(rgb=C.tile(rgb), xyz=xyz, cond=cond, colors=colors)
 
     def render_rgb(self, meshes: Sequence[RenderMesh], lighting: Lighting | None = None,

@@ -19,7 +19,7 @@ def canonical_view(vertices: np.ndarray, faces: np.ndarray, canonical_xyz: np.nd
     hits = cast_view(vertices, faces, view, resolution)
     color = hits.interpolate(faces, canonical_xyz)
     image = np.where(hits.mask[..., None], color, np.asarray(C.BACKGROUND_RGB))
-    return (np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    return C.to_uint8(image)
 
 
 def body_sheet(panels: list[list[np.ndarray]], labels: list[str], header: str) -> Image.Image:

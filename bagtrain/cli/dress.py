@@ -27,8 +27,10 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from bagdata import conventions as C
 from bagdata.body.base import BodyParams
 from bagdata.cli.app import hydra_app
+from bagdata.geometry import as_float64
 from bagdata.io import atomic_path
 from bagdata.shards import resolve_shard_urls
 from bagtrain.batch_ledger import batch_content, file_digest, open_batch
@@ -96,7 +98,7 @@ def write_outputs(result: DressResult, out_dir: Path, cfg: DictConfig, inputs: d
     t = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
     prep = result.prepared
-    body_v = prep.body_out.vertices[0].detach().cpu().numpy().astype(np.float64)
+    body_v = as_float64(prep.body_out.vertices[0])
     body_f = prep.body_out.skin_faces.detach().cpu().numpy()
     layers = [(la.name, v, la.surface.faces, la.surface.colors) for la, v in zip(result.layers, result.vertices)]
     textures = [None] * len(layers)
@@ -200,7 +202,7 @@ def dress_batch(cfg: DictConfig) -> dict:
             la = result.layers[0]
             mesh = trimesh.Trimesh(result.vertices[0], la.surface.faces, process=False,
                                    vertex_colors=None if la.surface.colors is None else
-                                   np.round(np.clip(la.surface.colors, 0, 1) * 255).astype(np.uint8))
+                                   C.to_uint8(la.surface.colors))
             with atomic_path(pred) as tmp:
                 mesh.export(tmp, file_type="ply")
             if cfg.write_all:

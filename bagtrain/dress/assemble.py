@@ -53,6 +53,7 @@ from PIL import Image
 
 from bagdata import conventions as C
 from bagtrain.dress.inputs import border_color, choose_body, read_image_file
+from bagdata.geometry import as_float64
 
 log = logging.getLogger(__name__)
 
@@ -97,7 +98,8 @@ def garment_crop(path: str, matting) -> np.ndarray:
     """The garment image (RGBA, or RGB on a plain background) cropped to its alpha: (h, w, 4) float."""
     rgba = read_image_file(path, "garment image").astype(np.float32) / 255.0
     if rgba[..., 3].min() == 1.0:
-        rgba[..., 3] = matting.matte(rgba[..., :3], border_color(rgba[..., :3]), f"garment image {path}")
+        rgba[..., 3] = matting.matte(rgba[..., :3], border_color(rgba[..., :3]), f"garment image {path}",
+                                     window=False)
     rows, cols = np.nonzero(rgba[..., 3] > 0.5)
     if rows.size == 0:
         raise ValueError(f"garment image {path}: its alpha is empty")
@@ -141,7 +143,7 @@ def paste(canvas: np.ndarray, crop: np.ndarray, box: Box) -> None:
     c0, c1, r0, r1 = (int(round(v)) for v in (c0, c1, r0, r1))
     if c1 <= c0 or r1 <= r0:
         raise ValueError(f"garment box {box} is smaller than a pixel at {res} px")
-    img = Image.fromarray(np.round(crop * 255).astype(np.uint8), "RGBA").resize((c1 - c0, r1 - r0), Image.LANCZOS)
+    img = Image.fromarray(C.to_uint8(crop), "RGBA").resize((c1 - c0, r1 - r0), Image.LANCZOS)
     patch = np.asarray(img).astype(np.float32) / 255.0
     rr0, cc0 = max(r0, 0), max(c0, 0)
     rr1, cc1 = min(r1, res), min(c1, res)
@@ -176,7 +178,8 @@ def assemble(cfg: DictConfig) -> dict:
 
     garments = _garments(cfg)
     if not garments:
-        log.info("no garments: writing the body's render alone (for a sketch, bag-sketch, or a try-on, tryon.write=true)")
+        log.info("no garments: writing the body's render alone (for a sketch, bag-sketch, or a try-on, "
+                 "tryon.write=true)")
     for g in garments:
         if "image" not in g:
             raise ValueError(f"garment {g}: needs an image")
@@ -186,7 +189,7 @@ def assemble(cfg: DictConfig) -> dict:
     matting = instantiate(cfg.matting)
     crops = [garment_crop(str(g["image"]), matting) for g in garments]  # every image read before rendering
     out = body_model.forward_params([body])
-    verts = out.vertices[0].detach().cpu().numpy().astype(np.float64)
+    verts = as_float64(out.vertices[0])
     faces = out.skin_faces.detach().cpu().numpy()
     res = int(cfg.resolution)
     renderer = RigRenderer(res)
@@ -202,16 +205,15 @@ def assemble(cfg: DictConfig) -> dict:
         placed.append({**{k: v for k, v in g.items()}, "box": [box.x0, box.x1, box.y0, box.y1]})
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    u8 = lambda x: np.round(np.clip(x, 0, 1) * 255).astype(np.uint8)  # noqa: E731
     if garments:
         image = canvas.copy()
         image[image[..., 3] == 0, :3] = C.BACKGROUND_RGB
-        Image.fromarray(u8(image), "RGBA").save(out_dir / "input.png")
-        Image.fromarray(u8((canvas[..., 3] > 0.5).astype(np.float32)), "L").save(out_dir / "mask.png")
+        Image.fromarray(C.to_uint8(image), "RGBA").save(out_dir / "input.png")
+        Image.fromarray(C.to_uint8((canvas[..., 3] > 0.5).astype(np.float32)), "L").save(out_dir / "mask.png")
         a = canvas[..., 3:4]
         base = C.composite_on_background(front)
-        Image.fromarray(u8(canvas[..., :3] * a + base * (1 - a)), "RGB").save(out_dir / "composite.png")
-    Image.fromarray(u8(front), "RGBA").save(out_dir / "body_front.png")
+        Image.fromarray(C.to_uint8(canvas[..., :3] * a + base * (1 - a)), "RGB").save(out_dir / "composite.png")
+    Image.fromarray(C.to_uint8(front), "RGBA").save(out_dir / "body_front.png")
     (out_dir / "body.json").write_text(json.dumps(body.to_dict()))
     names = ["body_front.png", "body.json"]
     if garments:
@@ -226,7 +228,7 @@ def assemble(cfg: DictConfig) -> dict:
         t = cfg.tryon
         framing = person_framing(verts[np.unique(faces)], t.width, t.height, t.fill, "body.json")  # the skin alone
         person = render_person(verts, faces, framing, t.body_color, t.shading)
-        Image.fromarray(u8(person), "RGB").save(out_dir / "tryon_person.png")
+        Image.fromarray(C.to_uint8(person), "RGB").save(out_dir / "tryon_person.png")
         (out_dir / "tryon.json").write_text(framing.to_json())
         names += ["tryon_person.png", "tryon.json"]
     log.info("assembled %d garments on the %s body -> %s", len(garments), body_model.name, out_dir)

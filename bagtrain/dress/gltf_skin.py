@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bagdata.geometry import vertex_normals
+from bagdata.geometry import as_float64, vertex_normals
 from bagdata.io import write_atomic
 from bagtrain.dress.gltf_writer import GlbBuilder
 
@@ -79,8 +79,8 @@ class Skeleton:
 def skeleton_from_body(body_model, out, index: int = 0) -> Skeleton:
     """The skeleton of body ``index`` of a :class:`~bagdata.body.BodyOutput`: rest heads are the
     posed heads taken back through each joint's own transform."""
-    g = out.joint_transforms[index].detach().cpu().numpy().astype(np.float64)
-    heads = out.joints[index].detach().cpu().numpy().astype(np.float64)
+    g = as_float64(out.joint_transforms[index])
+    heads = as_float64(out.joints[index])
     hh = np.concatenate([heads, np.ones((len(heads), 1))], 1)
     rest = np.linalg.solve(g, hh[..., None])[:, :3, 0]
     return Skeleton(names=tuple(body_model.joint_names), parents=tuple(int(p) for p in body_model.joint_parents),
@@ -195,14 +195,6 @@ class SkinnedMesh:
     uv: np.ndarray | None = None
     texture_png: bytes | None = None
 
-
-def compact(vertices: np.ndarray, faces: np.ndarray, *per_vertex):
-    """Drop vertices no face uses: ``(vertices, faces, *per_vertex)`` re-indexed (None passes)."""
-    used = np.unique(np.asarray(faces).reshape(-1))
-    remap = np.full(len(vertices), -1)
-    remap[used] = np.arange(len(used))
-    return (np.asarray(vertices)[used], remap[faces], *(None if a is None else np.asarray(a)[used]
-                                                         for a in per_vertex))
 
 
 def rigged_glb(skeleton: Skeleton, meshes: list[SkinnedMesh], pose: np.ndarray,

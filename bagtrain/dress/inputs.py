@@ -45,7 +45,7 @@ class InputImage:
         return int(self.rgba.shape[0])
 
     def to_pil(self) -> Image.Image:
-        return Image.fromarray(np.round(np.clip(self.rgba, 0, 1) * 255).astype(np.uint8), "RGBA")
+        return Image.fromarray(C.to_uint8(self.rgba), "RGBA")
 
 
 def read_image_file(path: str | Path, what: str = "image") -> np.ndarray:

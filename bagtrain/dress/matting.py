@@ -67,15 +67,17 @@ def clean_mask(alpha: np.ndarray, open_px: int, min_island: float, max_hole: flo
     return np.where(mask, inside, np.where(edge, np.minimum(alpha, 0.5), 0.0)).astype(np.float32)
 
 
-def check_background_found(alpha: np.ndarray, name: str, max_coverage: float) -> np.ndarray:
-    """``alpha (H, W)`` on [0, 1] if its mask (> 0.5) covers at most ``max_coverage`` of the image and
+def check_background_found(alpha: np.ndarray, name: str, max_coverage: float | None) -> np.ndarray:
+    """``alpha (H, W)`` on [0, 1] if its mask (> 0.5) covers at most ``max_coverage`` of the image (None: any
+    share, for an image that is not the rig's front window, e.g. a garment photo cropped to the garment) and
     leaves at least one image edge free; else a ValueError naming ``name``: the background was not
     found (a wearable in the rig's front window fills a fraction of it and never reaches all four edges)."""
     mask = alpha > 0.5
     share = float(mask.mean())
     all_round = bool(mask[0].any() and mask[-1].any() and mask[:, 0].any() and mask[:, -1].any())
-    if share > max_coverage or all_round:
-        why = (f"covers {share:.0%} of the window (matting.max_coverage={max_coverage:g})" if share > max_coverage
+    if (max_coverage is not None and share > max_coverage) or all_round:
+        over = max_coverage is not None and share > max_coverage
+        why = (f"covers {share:.0%} of the window (matting.max_coverage={max_coverage:g})" if over
                else "touches all four edges of the image")
         raise ValueError(f"{name}: the background was not found: the matte {why}; pass mask=FILE (the wearable's "
                          f"mask) or matting=external matting.folder=DIR (a matting network), or give an image on a "
@@ -119,14 +121,17 @@ class Matting:
     def raw_alpha(self, rgb: np.ndarray, background: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def matte(self, rgb: np.ndarray, background=C.BACKGROUND_RGB, name: str = "image") -> np.ndarray:
-        """Cleaned alpha ``(H, W)`` of ``rgb (H, W, 3)`` float; ValueError naming ``name`` if empty."""
+    def matte(self, rgb: np.ndarray, background=C.BACKGROUND_RGB, name: str = "image",
+              window: bool = True) -> np.ndarray:
+        """Cleaned alpha ``(H, W)`` of ``rgb (H, W, 3)`` float; ValueError naming ``name`` if empty or if the
+        background was not found (:func:`check_background_found`; ``window=False``: ``rgb`` is not laid out in
+        the rig's front window, so no coverage bound, only a free edge)."""
         alpha = clean_mask(self.raw_alpha(rgb, np.asarray(background, dtype=np.float32)), self.open_px,
                            self.min_island, self.max_hole)
         if not (alpha > 0.5).any():
             raise ValueError(f"{name}: the matte is empty (nothing differs from the background "
                              f"{np.round(background, 3).tolist()})")
-        return check_background_found(alpha, name, self.max_coverage)
+        return check_background_found(alpha, name, self.max_coverage if window else None)
 
     def __call__(self, views: Views) -> Mattes:
         t = time.perf_counter()

@@ -37,9 +37,9 @@ def _mesh(vertices, faces, colors=None, color=None) -> trimesh.Trimesh:
     v = np.asarray(vertices, dtype=np.float64)
     vc = None
     if colors is not None:
-        vc = np.round(np.clip(np.asarray(colors), 0, 1) * 255).astype(np.uint8)
+        vc = C.to_uint8(np.asarray(colors))
     elif color is not None:
-        vc = np.tile(np.round(np.asarray(color) * 255).astype(np.uint8), (len(v), 1))
+        vc = np.tile(C.to_uint8(color), (len(v), 1))
     return trimesh.Trimesh(v, np.asarray(faces, dtype=np.int64), vertex_colors=vc, process=False)
 
 
@@ -61,11 +61,12 @@ def write_rigged_scene(path: Path, rig, colors: list[np.ndarray | None], body_fa
     ``(V, 3)`` each; ``textures``: a :class:`~bagtrain.dress.texture_bake.BakedTexture` or None per
     layer, its atlas splitting the layer's seam vertices), and with ``body_faces`` the body (``body``,
     its unused vertices dropped); the skeleton in the input pose and the rig's clip as an animation."""
-    from bagtrain.dress.gltf_skin import SkinnedMesh, compact, write_rigged_glb
+    from bagdata.geometry import drop_unused_vertices
+    from bagtrain.dress.gltf_skin import SkinnedMesh, write_rigged_glb
 
     meshes = []
     if body_faces is not None:
-        v, f, w = compact(rig.body_rest_vertices, body_faces, rig.body_weights)
+        v, f, w = drop_unused_vertices(rig.body_rest_vertices, body_faces, rig.body_weights)
         meshes.append(SkinnedMesh("body", v, f, w, base_color=BODY_COLOR))
     textures = textures or [None] * len(rig.names)
     for name, v, f, w, c, tex in zip(rig.names, rig.rest_vertices, rig.faces, rig.skinning_weights, colors, textures):
@@ -83,7 +84,7 @@ def write_rigged_scene(path: Path, rig, colors: list[np.ndarray | None], body_fa
 
 def _to_uint8(rgba: np.ndarray) -> np.ndarray:
     rgba = np.concatenate([rgba[..., :3], np.clip(rgba[..., 3:4], 0, 1)], -1)
-    return np.round(np.clip(C.composite_on_background(rgba), 0, 1) * 255).astype(np.uint8)
+    return C.to_uint8(C.composite_on_background(rgba))
 
 
 def views_sheet(image_rgba: np.ndarray, views_rgba: np.ndarray, alphas: np.ndarray, size: int = 256) -> Image.Image:
@@ -92,7 +93,7 @@ def views_sheet(image_rgba: np.ndarray, views_rgba: np.ndarray, alphas: np.ndarr
     tile = C.tile(views_rgba)
     panels.append(Image.fromarray(_to_uint8(tile)).resize((size, size), Image.BILINEAR))
     matte = C.tile(np.repeat(alphas[..., None], 3, -1))
-    panels.append(Image.fromarray(np.round(matte * 255).astype(np.uint8)).resize((size, size), Image.NEAREST))
+    panels.append(Image.fromarray(C.to_uint8(matte)).resize((size, size), Image.NEAREST))
     sheet = Image.new("RGB", (3 * size + 2 * 4, size), (255, 255, 255))
     for i, p in enumerate(panels):
         sheet.paste(p, (i * (size + 4), 0))

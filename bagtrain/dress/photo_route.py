@@ -334,11 +334,10 @@ def fit_photo(cfg) -> dict:
     on_body = float((mask & ndimage.binary_dilation(wmap.on_body, iterations=3)).sum() / mask.sum())
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    u8 = lambda x: np.round(np.clip(x, 0, 1) * 255).astype(np.uint8)  # noqa: E731
-    save_png(Image.fromarray(u8(rgba), "RGBA"), out_dir / "input.png")
-    save_png(Image.fromarray(u8(mask.astype(np.float32)), "L"), out_dir / "mask.png")
+    save_png(Image.fromarray(C.to_uint8(rgba), "RGBA"), out_dir / "input.png")
+    save_png(Image.fromarray(C.to_uint8(mask.astype(np.float32)), "L"), out_dir / "mask.png")
     whole = sample_photo(np.concatenate([rgb, np.ones_like(rgb[..., :1])], -1), wmap)
-    save_png(Image.fromarray(u8(whole[..., :3] + (1 - whole[..., 3:]) * np.asarray(C.BACKGROUND_RGB)), "RGB"),
+    save_png(Image.fromarray(C.to_uint8(whole[..., :3] + (1 - whole[..., 3:]) * np.asarray(C.BACKGROUND_RGB)), "RGB"),
              out_dir / "window_photo.png")
     write_atomic(out_dir / "body.json", json.dumps(wmap.body.to_dict()))
     route = {"route": "photo", "photo": str(cfg.photo), "params": str(cfg.params), "mask": cfg.mask,

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from bagdata.body.base import BodyModel, BodyOutput, BodyParams
+from bagdata.geometry import as_float64
 from bagdata.sdf import BodySDF
 from bagtrain.dress.inputs import InputImage, check_front_window, choose_body, load_image
 from bagtrain.dress.matting import Mattes, Matting
@@ -170,7 +171,7 @@ class Dresser:
 
         with torch.no_grad():
             out = self.body_model.forward_params([body])
-        verts = out.vertices[0].detach().cpu().numpy().astype(np.float64)
+        verts = as_float64(out.vertices[0])
         faces = out.skin_faces.detach().cpu().numpy()
         images, overlap = [], []
         for la in layers:
@@ -206,7 +207,7 @@ class Dresser:
         log.info("%s: mattes (%s) in %.1f s", name, ",".join(mattes.methods), mattes.seconds)
         t = time.perf_counter()
         out = prepared.body_out
-        body = (out.vertices[0].detach().cpu().numpy().astype(np.float64), out.skin_faces.detach().cpu().numpy())
+        body = (as_float64(out.vertices[0]), out.skin_faces.detach().cpu().numpy())
         mesh = self.reconstructor.reconstruct(mattes.rgba, body=body)
         sec["reconstruction"] = time.perf_counter() - t
         log.info("%s: reconstruction %s, %d faces in %.1f s", name, type(self.reconstructor).__name__,

@@ -26,6 +26,7 @@ import numpy as np
 from bagdata.assets.surface import unpose
 from bagdata.assets.types import CATEGORIES, Asset
 from bagdata.body.base import BodyModel, BodyParams
+from bagdata.geometry import as_float64
 from bagtrain.dress.gltf_skin import (
     Skeleton,
     joint_groups,
@@ -58,7 +59,7 @@ class RigResult:
 
 
 def _transforms(out) -> np.ndarray:
-    return out.joint_transforms.detach().cpu().numpy().astype(np.float64)
+    return as_float64(out.joint_transforms)
 
 
 class Rigger:
@@ -109,7 +110,7 @@ class Rigger:
         pose = _transforms(source)[0]
         poses = [pose[None], _transforms(family)] + ([clip[1]] if clip is not None else [])
         groups = joint_groups(np.concatenate(poses))
-        source_rest = source.rest_vertices[0].detach().cpu().numpy().astype(np.float64)
+        source_rest = as_float64(source.rest_vertices[0])
         weights, rests, moved = [], [], []
         for name, v, f in layers:
             digest = hashlib.sha1(np.ascontiguousarray(v, np.float64).tobytes()).hexdigest()[:12]
@@ -123,8 +124,8 @@ class Rigger:
             if target is not None:
                 moved.append(rt.retarget(binding, target, 0, quality=False).vertices)
         body_w = reduce_influences(body_model.skinning_weights.detach().cpu().numpy(), groups, self.max_influences)
-        body_posed = source.vertices[0].detach().cpu().numpy().astype(np.float64)
-        body_v = None if target is None else target.vertices[0].detach().cpu().numpy().astype(np.float64)
+        body_posed = as_float64(source.vertices[0])
+        body_v = None if target is None else as_float64(target.vertices[0])
         return RigResult(names=tuple(n for n, _, _ in layers), faces=tuple(np.asarray(f) for _, _, f in layers),
                          skinning_weights=tuple(weights), rest_vertices=tuple(rests),
                          body_rest_vertices=unpose(body_posed, body_w, pose), body_weights=body_w,

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bagdata import conventions as C
 from bagtrain.dress.matting import Matting
 
 log = logging.getLogger(__name__)
@@ -189,7 +190,7 @@ class GroundedSam:
         if arr.ndim != 3 or arr.shape[2] != 3:
             raise ValueError(f"grounded SAM takes an (H, W, 3) RGB image, got shape {arr.shape}")
         if arr.dtype != np.uint8:
-            arr = np.round(np.clip(arr, 0, 1) * 255).astype(np.uint8)
+            arr = C.to_uint8(arr)
         image = Image.fromarray(arr, "RGB")
         t = time.perf_counter()
         box, score, label = self.detect(image, prompt)

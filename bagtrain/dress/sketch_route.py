@@ -134,7 +134,7 @@ class SketchToImage:
 
     def condition(self, ink: np.ndarray) -> Image.Image:
         """The adapter's condition: white strokes on black at ``size`` px (1 or 3 channels, as the adapter takes)."""
-        img = Image.fromarray(np.round(np.clip(ink, 0, 1) * 255).astype(np.uint8), "L").resize(
+        img = Image.fromarray(C.to_uint8(ink), "L").resize(
             (self.size, self.size), Image.BILINEAR)
         channels = int(self.pipeline().adapter.config.in_channels)
         return img if channels == 1 else img.convert("RGB")
@@ -189,7 +189,7 @@ def sketch_to_input(cfg) -> dict:
     image = generator(ink, prompt)
     seconds = time.perf_counter() - t
     res = front.shape[0]
-    rgb = np.asarray(Image.fromarray(np.round(image * 255).astype(np.uint8)).resize((res, res), Image.LANCZOS),
+    rgb = np.asarray(Image.fromarray(C.to_uint8(image)).resize((res, res), Image.LANCZOS),
                      np.float32) / 255.0
     if matting is None:
         alpha = outline_mask(ink).astype(np.float32)
@@ -200,10 +200,9 @@ def sketch_to_input(cfg) -> dict:
     rgba = finish_rgba(np.concatenate([rgb, alpha[..., None]], -1))
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    u8 = lambda x: np.round(np.clip(x, 0, 1) * 255).astype(np.uint8)  # noqa: E731
-    save_png(Image.fromarray(u8(rgba), "RGBA"), out_dir / "input.png")
-    save_png(Image.fromarray(u8((alpha > 0.5).astype(np.float32)), "L"), out_dir / "mask.png")
-    save_png(Image.fromarray(u8(image), "RGB"), out_dir / "generated.png")
+    save_png(Image.fromarray(C.to_uint8(rgba), "RGBA"), out_dir / "input.png")
+    save_png(Image.fromarray(C.to_uint8((alpha > 0.5).astype(np.float32)), "L"), out_dir / "mask.png")
+    save_png(Image.fromarray(C.to_uint8(image), "RGB"), out_dir / "generated.png")
     save_png(generator.condition(ink), out_dir / "condition.png")
     if (out_dir / "body.json").resolve() != (folder / "body.json").resolve():
         write_atomic(out_dir / "body.json", (folder / "body.json").read_bytes())

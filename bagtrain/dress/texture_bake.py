@@ -221,7 +221,7 @@ class TextureBaker:
         image, filled = dilate(image, covered, self.padding)
         image[~filled] = image[filled].mean(0) if filled.any() else 1.0
         share = tuple(float(np.mean(best[seen] == k)) if seen.any() else 0.0 for k in range(4))
-        out = BakedTexture(atlas=atlas, image=np.round(image * 255).astype(np.uint8),
+        out = BakedTexture(atlas=atlas, image=C.to_uint8(image),
                            seen_fraction=float(seen.mean()) if len(seen) else 0.0, view_share=share,
                            seconds=time.perf_counter() - t0)
         log.info("texture %d^2: %d texels on the charts, %.1f%% seen (front/left/back/right %s) in %.1f s",

@@ -78,7 +78,7 @@ def before_after_render(path: str | Path, body_vertices: np.ndarray, body_faces:
     for k, row in enumerate(rows):
         top = band + k * (row.shape[0] + band) + band
         img[top:top + row.shape[0]] = row
-    pic = Image.fromarray((np.clip(img, 0, 1) * 255).round().astype(np.uint8))
+    pic = Image.fromarray(C.to_uint8(img))
     draw = ImageDraw.Draw(pic)
     draw.text((4, 4), title, fill=(0, 0, 0))
     for k, label in enumerate(labels):

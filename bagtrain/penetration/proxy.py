@@ -29,7 +29,7 @@ import numpy as np
 import trimesh
 import warp as wp
 
-from bagdata.geometry import vertex_normals  # noqa: F401 - also imported from here (zero where no face area)
+from bagdata.geometry import drop_unused_vertices, face_edges, vertex_normals  # noqa: F401 - also imported from here (zero where no face area)
 from bagdata.sdf import BodySDF, as_faces, as_points
 from bagdata.metrics.intersections import layer_relation
 from bagdata.warp_mesh import warp_mesh
@@ -110,7 +110,7 @@ def acvd_remesh(vertices: np.ndarray, faces: np.ndarray, num_clusters: int,
 def _edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Undirected edges of ``faces``: unique (E, 2) sorted pairs, per-edge face count, and the
     edge id of each of the 3F face edges."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    e = np.sort(face_edges(faces), axis=1)
     uniq, inv, counts = np.unique(e, axis=0, return_inverse=True, return_counts=True)
     return uniq, counts, inv.reshape(-1)
 
@@ -139,11 +139,7 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, min_component_fraction: 
     area = mesh.area_faces
     comp_area = np.bincount(labels, weights=area)
     keep = comp_area[labels] >= min_component_fraction * area.sum()
-    f = f[keep]
-    used = np.unique(f)
-    remap = np.full(v.shape[0], -1, dtype=np.int64)
-    remap[used] = np.arange(used.size)
-    return v[used], remap[f]
+    return drop_unused_vertices(v, f[keep])
 
 
 @wp.kernel

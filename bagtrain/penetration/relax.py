@@ -7,7 +7,7 @@ from typing import Callable
 
 import numpy as np
 
-from bagtrain.penetration.xpbd import mesh_edges
+from bagdata.geometry import unique_edges
 from bagdata.sdf import as_faces, as_points
 
 
@@ -37,7 +37,7 @@ def relax_stretch(rest: np.ndarray, x: np.ndarray, faces: np.ndarray, movable: n
     if iterations < 0 or not 0 < stiffness <= 1 or push_every < 1:
         raise ValueError(f"need iterations >= 0, 0 < stiffness <= 1, push_every >= 1, got {iterations}, {stiffness}, "
                          f"{push_every}")
-    e = mesh_edges(f)
+    e = unique_edges(f)
     length0 = np.linalg.norm(rest[e[:, 0]] - rest[e[:, 1]], axis=1)
     degree = np.maximum(np.bincount(e.ravel(), minlength=x.shape[0]), 1).astype(np.float64)
     scale = np.where(movable, 1.0 / degree, 0.0)[:, None]

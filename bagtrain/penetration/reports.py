@@ -11,12 +11,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from bagdata.geometry import face_areas
+from bagdata.geometry import face_areas, unique_edges
 from bagdata.metrics.intersections import layer_relation
 from bagdata.metrics.penetration import LayerSurfaceFigures, SurfaceFigures, layer_surface_figures, surface_figures
 from bagdata.sdf import BodySDF
 from bagtrain.penetration.settings import SamplingSettings
-from bagtrain.penetration.xpbd import mesh_edges
 
 if TYPE_CHECKING:
     from bagtrain.penetration.resolver import LayerInput
@@ -154,7 +153,7 @@ def layer_report(solve: LayerSolve, final: np.ndarray, body: BodySDF, inner: lis
         clear &= layer_relation(v, lv, lf, body, band, device).under < 0
     disp = np.linalg.norm(final - v, axis=1)
     a0, a1 = face_areas(v, f).sum(), face_areas(final, f).sum()
-    e = mesh_edges(f)
+    e = unique_edges(f)
     l0 = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
     l1 = np.linalg.norm(final[e[:, 0]] - final[e[:, 1]], axis=1)
     ok = l0 > 1e-9

@@ -28,6 +28,7 @@ import warp as wp
 
 from bagdata.metrics.intersections import BodyFrames, intersecting_pairs, layer_relation
 from bagdata.sdf import BodySDF, as_faces, as_points
+from bagdata.warp_mesh import warp_mesh
 import bagtrain.penetration.xpbd as xpbd
 from bagtrain.penetration.lift_press import abs_area_change, lift_layer, press_inner
 from bagtrain.penetration.proxy import ProxyBuilder
@@ -39,7 +40,7 @@ from bagtrain.penetration.settings import DriveSettings, InnerYieldSettings, Lif
 from bagtrain.penetration.smooth import smooth_field
 from bagtrain.penetration.surface_probe import OutwardField, SurfaceProbe, vertex_demand
 from bagtrain.penetration.untangle import untangle
-from bagtrain.penetration.xpbd import XPBDSolver, layer_mesh
+from bagtrain.penetration.xpbd import XPBDSolver
 
 __all__ = ["LayerInput", "LayerPairReport", "LayerReport", "OutfitResult", "PenetrationResolver", "abs_area_change",
            "compile_kernels"]
@@ -179,12 +180,12 @@ class PenetrationResolver:
             if self.inner_yield.depth > 0 and solved:  # the layers below give way where this one presses on them
                 for j, y, depth in press_inner(self, start, f, body, [s.v for s in solves], solved):
                     solved[j] = (y, solved[j][1])
-                    meshes[j] = layer_mesh(y, solved[j][1], self.solver.device)
+                    meshes[j] = warp_mesh(y, solved[j][1], self.solver.device)
                     pressed[j] = max(pressed[j], depth)
             final, solve = self._solve_layer(layer.name, v, f, start, lift, body, solved, meshes, outward, t0)
             solves.append(solve)
             solved.append((final, f))
-            meshes.append(layer_mesh(final, f, self.solver.device))
+            meshes.append(warp_mesh(final, f, self.solver.device))
         reports = []  # after every layer: a layer pressed in by a later one is reported in its final state
         for k, solve in enumerate(solves):
             if pressed[k] > 0:

@@ -8,6 +8,8 @@ from scipy.sparse import coo_matrix, diags
 from scipy.sparse.linalg import spsolve
 from scipy.spatial import cKDTree
 
+from bagdata.geometry import face_edges
+
 
 def smooth_displacement(x: np.ndarray, faces: np.ndarray, fixed: np.ndarray, target: np.ndarray,
                         radius: float, couple: float = 0.0, cutoff: float = 10.0) -> np.ndarray:
@@ -58,7 +60,7 @@ def graph_laplacian(x: np.ndarray, faces: np.ndarray, couple: float = 0.0, min_l
     """(V, V) sparse Laplacian ``D - A`` of the mesh edges of ``x (V, 3)`` metres (faces ``(F, 3)``),
     plus links between vertices closer than ``couple`` metres, weighted ``1 / max(l, min_length)^2``."""
     n = x.shape[0]
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
+    e = face_edges(faces)
     if couple > 0:
         e = np.concatenate([e, cKDTree(x).query_pairs(couple, output_type="ndarray").astype(np.int64)])
     e = np.unique(np.sort(e, axis=1), axis=0)

@@ -10,6 +10,7 @@ import numpy as np
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components
 
+from bagdata.geometry import face_edges
 from bagdata.metrics.intersections import intersecting_pairs, intersecting_pairs_near
 from bagdata.sdf import as_faces, as_points
 
@@ -25,7 +26,7 @@ def weld_index(v: np.ndarray, tol: float = 1e-6) -> np.ndarray:
 
 def ring_average(faces: np.ndarray, n: int) -> csr_matrix:
     """(n, n) sparse row-stochastic matrix averaging over each vertex's 1-ring, the vertex included."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = face_edges(faces)
     e = np.concatenate([e, e[:, ::-1], np.repeat(np.arange(n)[:, None], 2, 1)])
     ring = coo_matrix((np.ones(e.shape[0]), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
     ring.data[:] = 1.0

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from bagdata.geometry import face_edges, unique_edges
 from bagtrain.penetration.collision import (body_collision_kernel, layer_collision_kernel, layer_frames_kernel,
                                           layer_points_kernel)
 from bagdata.sdf import BodySDF, as_faces, as_points
@@ -99,7 +100,7 @@ def _self_collision_kernel(grid: wp.uint64, x: wp.array(dtype=wp.vec3), x_rest: 
 def bending_pairs(faces: np.ndarray) -> np.ndarray:
     """``(B, 2)`` opposite-vertex pairs of the two faces on each interior (2-face) edge."""
     f = np.asarray(faces, dtype=np.int64)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e = face_edges(f)
     opp = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
     key = np.sort(e, axis=1)
     order = np.lexsort((key[:, 1], key[:, 0]))
@@ -112,11 +113,6 @@ def bending_pairs(faces: np.ndarray) -> np.ndarray:
     pairs = np.stack([o[two], o[two + 1]], 1)
     return pairs[pairs[:, 0] != pairs[:, 1]]
 
-
-def mesh_edges(faces: np.ndarray) -> np.ndarray:
-    """``(E, 2)`` unique undirected edges of ``faces``."""
-    f = np.asarray(faces, dtype=np.int64)
-    return np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,7 +182,7 @@ class XPBDSolver:
 
     def solve(self, vertices, faces, body: BodySDF, layers: list[wp.Mesh] = (), extra_margin=None) -> SolveResult:
         """Solve the proxy ``vertices (P, 3), faces (G, 3)`` against ``body`` and solved ``layers``
-        (``wp.Mesh`` of open surfaces, see :func:`layer_mesh`). The input positions are the rest state.
+        (``wp.Mesh`` of open surfaces, :func:`bagdata.warp_mesh.warp_mesh`). The input positions are the rest state.
         Both directions are enforced against a layer: proxy vertices under it move out, and layer
         vertices sticking out of a proxy triangle push that triangle out.
 
@@ -204,7 +200,7 @@ class XPBDSolver:
         x_rest = wp.clone(x)
         x_prev = wp.clone(x)
         groups = []
-        for pairs, alpha in ((mesh_edges(f), self.alpha_stretch), (bending_pairs(f), self.alpha_bend)):
+        for pairs, alpha in ((unique_edges(f), self.alpha_stretch), (bending_pairs(f), self.alpha_bend)):
             if pairs.shape[0] == 0:
                 continue
             wp_pairs = wp.array(pairs.astype(np.int32), dtype=wp.vec2i, device=dev)
@@ -281,8 +277,3 @@ class XPBDSolver:
                     inside_before, inside_now, seconds)
         return SolveResult(vertices=out, iterations=it, converged=converged, inside_before=inside_before,
                            inside_after=inside_now, seconds=seconds)
-
-
-def layer_mesh(vertices: np.ndarray, faces: np.ndarray, device: str = "cpu") -> wp.Mesh:
-    """A solved layer as a ``wp.Mesh`` collider."""
-    return warp_mesh(vertices, faces, device)

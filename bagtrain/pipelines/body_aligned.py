@@ -17,6 +17,7 @@ import torch
 from bagdata import conventions as C
 from bagtrain.models.controlnet import check_control
 from bagtrain.pipelines.multiview import MultiviewPipeline, images_to_tensor
+from bagdata.geometry import as_float64
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,7 +47,7 @@ def render_body_xyz(body_model, bodies, resolution: int, renderer=None) -> torch
     try:
         out = body_model.forward_params(bodies)
         faces = body_model.skin_faces.detach().cpu().numpy()
-        canonical = body_model.canonical_xyz().detach().cpu().numpy().astype(np.float64)
+        canonical = as_float64(body_model.canonical_xyz())
         tiles = [C.tile(renderer.render_xyz(v.detach().cpu().numpy(), faces, canonical)) for v in out.vertices]
     finally:
         if own:

@@ -47,7 +47,7 @@ class ReconMesh:
             raise ValueError(f"colors must be (V, 3) like the vertices, got {np.asarray(self.colors).shape}")
 
     def to_trimesh(self) -> trimesh.Trimesh:
-        colors = None if self.colors is None else np.round(np.clip(self.colors, 0, 1) * 255).astype(np.uint8)
+        colors = None if self.colors is None else C.to_uint8(self.colors)
         return trimesh.Trimesh(self.vertices, self.faces, vertex_colors=colors, process=False)
 
 

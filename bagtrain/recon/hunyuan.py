@@ -44,7 +44,7 @@ def views_to_pil(views: np.ndarray) -> dict:
     out = {}
     for name, view in zip(C.VIEW_NAMES, views):
         rgba = np.concatenate([C.composite_on_background(view), view[..., 3:4]], -1)
-        out[name] = Image.fromarray(np.round(np.clip(rgba, 0.0, 1.0) * 255.0).astype(np.uint8), mode="RGBA")
+        out[name] = Image.fromarray(C.to_uint8(rgba), mode="RGBA")
     return out
 
 
