@@ -259,7 +259,7 @@ def _ply(meshes: list[RenderMesh], colors) -> bytes:
     for i, m in enumerate(meshes):
         vc = None
         if colors is not None:
-            vc = np.tile(np.round(np.asarray(list(colors[i]) + [1.0]) * 255).astype(np.uint8), (len(m.vertices), 1))
+            vc = np.tile(C.to_uint8(list(colors[i]) + [1.0]), (len(m.vertices), 1))
             if m.textured:
                 vc[:, :3] = sample_texture(m.texture, m.uvs)
         parts.append(trimesh.Trimesh(np.asarray(m.vertices), np.asarray(m.faces), vertex_colors=vc, process=False))

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bagdata import conventions as C
 from bagdata.io import write_atomic
 from bagdata.objects.procedural import ply_bytes
 from bagdata.objects.sources import ObjectCollection, ObjectEntry, SkippedInput, object_id
@@ -30,7 +31,7 @@ def asset_mesh_bytes(asset) -> tuple[bytes, str]:
     v = np.asarray(asset.vertices, np.float64)
     f = np.asarray(asset.faces, np.int64)
     if asset.texture is None:
-        rgba = np.r_[np.round(np.clip(np.asarray(asset.color, np.float64), 0, 1) * 255), 255].astype(np.uint8)
+        rgba = C.to_uint8(np.r_[np.asarray(asset.color, np.float64), 1.0])
         return ply_bytes(v, f, np.tile(rgba, (len(v), 1))), ".ply"
     import trimesh
     from PIL import Image

@@ -17,6 +17,7 @@ from diffusers import DDPMScheduler, DiffusionPipeline, EulerAncestralDiscreteSc
 from diffusers.utils import BaseOutput
 from PIL import Image
 
+from bagdata import conventions as C
 from bagdata.io import write_atomic
 from bagtrain.conditioning import ZeroScalings, clip_pixels, decode_latents, encode_condition, \
     null_condition_image, processor_geometry
@@ -181,7 +182,7 @@ class MultiviewPipeline(DiffusionPipeline):
         self.maybe_free_model_hooks()
         if output_type == "pt":
             return MultiviewPipelineOutput(images=images.cpu())
-        arr = (images.permute(0, 2, 3, 1).cpu().numpy() * 255.0).round().astype(np.uint8)
+        arr = C.to_uint8(images.permute(0, 2, 3, 1).cpu().numpy())
         return MultiviewPipelineOutput(images=arr if output_type == "np" else [Image.fromarray(a) for a in arr])
 
     def __call__(self, image, num_inference_steps: int = 28, guidance_scale: float = 4.0,

@@ -6,6 +6,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from bagdata import conventions as C
+
 
 def image_grid(columns: list[torch.Tensor], height: int | None = None, pad: int = 2) -> np.ndarray:
     """columns: tensors (B, 3, h_i, w_i) on [0, 1], same B -> uint8 grid (H_total, W_total, 3).
@@ -27,4 +29,4 @@ def image_grid(columns: list[torch.Tensor], height: int | None = None, pad: int 
         cells = [torch.nn.functional.pad(r[i], (pad, pad, pad, pad), value=1.0) for r in rows]
         blocks.append(torch.cat(cells, dim=2))
     grid = torch.cat(blocks, dim=1)
-    return (grid.permute(1, 2, 0).numpy() * 255.0).round().astype(np.uint8)
+    return C.to_uint8(grid.permute(1, 2, 0).numpy())
