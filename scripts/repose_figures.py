@@ -22,24 +22,24 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
 from bagdata.assets.types import Asset
 from bagdata.body.base import BodyParams
+from bagdata.cli.app import compose_config
+from bagdata.geometry import unique_edges
 from bagdata.metrics.intersections import intersecting_pairs
 from bagdata.metrics.penetration import surface_figures
 from bagdata.sdf import BodySDF
 from bagtrain.dress.gltf_read import read_glb, skinned_positions
 
-REPO = Path(__file__).resolve().parents[1]
 LAMBDAS = (0.0, 0.5, 1.0)
 log = logging.getLogger("repose_figures")
 
 
 def edge_change_p99(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> float:
     """p99 of ``|l' / l - 1|`` over the unique edges of ``faces``."""
-    e = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), 1), axis=0)
+    e = unique_edges(faces)
     lb = np.linalg.norm(before[e[:, 0]] - before[e[:, 1]], axis=1)
     la = np.linalg.norm(after[e[:, 0]] - after[e[:, 1]], axis=1)
     ok = lb > 1e-9
@@ -60,8 +60,7 @@ def main() -> None:
     ap.add_argument("--samples-per-m2", type=float, default=20000.0)
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
-        cfg = compose("dress")
+    cfg = compose_config("dress")
     body_model = instantiate(cfg.body.model)
     shapes = instantiate(cfg.body.shape_sampler)(body_model, args.shapes, torch.Generator().manual_seed(args.seed))
     settings = {"closest": {"match_distance": 10.0, "match_angle_deg": 180.0}, "configured": {}}
