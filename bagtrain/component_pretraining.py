@@ -214,3 +214,23 @@ def pretrain_multiview_folder(components, scalings, shards: Sequence[str], folde
              "std / means' spread %.3f) -> %s", vae.steps, encoder.steps, time.perf_counter() - t0, factor, ratio,
              folder)
     return Path(folder)
+
+
+def tiny_model_overrides(vae_channels: Sequence[int], unet_channels: Sequence[int], unet_layers: int,
+                         resolution: int) -> list[str]:
+    """Hydra overrides of ``model=tiny`` (conf/model/tiny.yaml) for a model built from scratch with these widths:
+    the VAE's and the UNet's ``block_out_channels`` (one down and one up block per entry), the UNet's
+    ``layers_per_block``, and the sample sizes of ``resolution``-pixel views in the 2x2 frame."""
+    if not vae_channels or not unet_channels:
+        raise ValueError(f"vae_channels and unet_channels must not be empty, got {vae_channels}, {unet_channels}")
+    vae, unet = ",".join(map(str, vae_channels)), ",".join(map(str, unet_channels))
+    n, m = len(vae_channels), len(unet_channels)
+    return ["model=tiny", f"model.vae.block_out_channels=[{vae}]",
+            f"model.vae.down_block_types=[{','.join(['DownEncoderBlock2D'] * n)}]",
+            f"model.vae.up_block_types=[{','.join(['UpDecoderBlock2D'] * n)}]",
+            f"model.vae.norm_num_groups={min(vae_channels)}", f"model.vae.sample_size={2 * resolution}",
+            f"model.unet.block_out_channels=[{unet}]",
+            f"model.unet.down_block_types=[{','.join(['CrossAttnDownBlock2D'] * m)}]",
+            f"model.unet.up_block_types=[{','.join(['CrossAttnUpBlock2D'] * m)}]",
+            f"model.unet.layers_per_block={unet_layers}",
+            f"model.unet.sample_size={2 * resolution // 2 ** (n - 1)}", f"model.image_size={resolution}"]

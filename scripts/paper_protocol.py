@@ -80,17 +80,9 @@ def _tars(folder: Path, split: str) -> list[str]:
 
 def model_overrides(args) -> list[str]:
     """The tiny model with this script's widths (as scripts/toy_table2.py's)."""
-    vae, unet = ",".join(map(str, args.vae_channels)), ",".join(map(str, args.unet_channels))
-    n, m = len(args.vae_channels), len(args.unet_channels)
-    return ["model=tiny", f"model.vae.block_out_channels=[{vae}]",
-            f"model.vae.down_block_types=[{','.join(['DownEncoderBlock2D'] * n)}]",
-            f"model.vae.up_block_types=[{','.join(['UpDecoderBlock2D'] * n)}]",
-            f"model.vae.norm_num_groups={min(args.vae_channels)}", f"model.vae.sample_size={2 * args.resolution}",
-            f"model.unet.block_out_channels=[{unet}]",
-            f"model.unet.down_block_types=[{','.join(['CrossAttnDownBlock2D'] * m)}]",
-            f"model.unet.up_block_types=[{','.join(['CrossAttnUpBlock2D'] * m)}]",
-            f"model.unet.layers_per_block={args.unet_layers}",
-            f"model.unet.sample_size={2 * args.resolution // 2 ** (n - 1)}", f"model.image_size={args.resolution}"]
+    from bagtrain.component_pretraining import tiny_model_overrides
+
+    return tiny_model_overrides(args.vae_channels, args.unet_channels, args.unet_layers, args.resolution)
 
 
 def pretrain(train: list[str], work: Path, args) -> Path:

@@ -81,19 +81,9 @@ def split_shards(data: Path, val_shards: int) -> tuple[list[str], list[str], lis
 
 def model_overrides(args) -> list[str]:
     """The tiny model with this script's widths (VAE factor 2^(blocks-1))."""
-    vae = ",".join(str(c) for c in args.vae_channels)
-    n = len(args.vae_channels)
-    unet = ",".join(str(c) for c in args.unet_channels)
-    m = len(args.unet_channels)
-    return ["model=tiny", f"model.vae.block_out_channels=[{vae}]",
-            f"model.vae.down_block_types=[{','.join(['DownEncoderBlock2D'] * n)}]",
-            f"model.vae.up_block_types=[{','.join(['UpDecoderBlock2D'] * n)}]",
-            f"model.vae.norm_num_groups={min(args.vae_channels)}", f"model.vae.sample_size={2 * args.resolution}",
-            f"model.unet.block_out_channels=[{unet}]",
-            f"model.unet.down_block_types=[{','.join(['CrossAttnDownBlock2D'] * m)}]",
-            f"model.unet.up_block_types=[{','.join(['CrossAttnUpBlock2D'] * m)}]",
-            f"model.unet.layers_per_block={args.unet_layers}",
-            f"model.unet.sample_size={2 * args.resolution // 2 ** (n - 1)}", f"model.image_size={args.resolution}"]
+    from bagtrain.component_pretraining import tiny_model_overrides
+
+    return tiny_model_overrides(args.vae_channels, args.unet_channels, args.unet_layers, args.resolution)
 
 
 def pretrain_components(train: list[str], work: Path, args) -> Path:

@@ -163,3 +163,24 @@ def write_zero123plus(root: Path, seed: int = 3, ramp=RAMP) -> Path:
 
 
 WRITERS = {"sd2": write_sd2, "sd2_unclip": write_sd2_unclip, "zero123plus": write_zero123plus}
+
+
+def save_tiny_pipelines(root: Path, res: int) -> None:
+    """A tiny body-aligned pipeline in ``root/cn`` and a tiny multiview pipeline in ``root/mv`` (``res`` px
+    views, Euler-ancestral, a ControlNet whose output layers are seeded so that it steers), as a trained
+    ``bag-train-cn`` / ``bag-train-mv`` would save them."""
+    from bagtrain.conditioning import ZeroScalings
+    from bagtrain.models.controlnet import ControlNetSettings, build_controlnet
+    from bagtrain.pipelines.body_aligned import BodyAlignedMultiviewPipeline
+    from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
+
+    c = instantiate(compose("train_cn", ["model=tiny"]).model).load(ZeroScalings())
+    cn = build_controlnet(c.unet, 8, ControlNetSettings())
+    with torch.no_grad():  # as after training: the ControlNet steers
+        for p in list(cn.controlnet_down_blocks.parameters()) + list(cn.controlnet_mid_block.parameters()):
+            p.normal_(0, 0.05, generator=torch.Generator().manual_seed(0))
+    sched = make_scheduler("euler_ancestral", ZeroScalings())
+    BodyAlignedMultiviewPipeline(c.vae, c.unet, cn, c.image_encoder, c.feature_extractor, c.global_condition, sched,
+                                 frame_size=2 * res, cond_size=res).save_pretrained(root / "cn")
+    MultiviewPipeline(c.vae, c.unet, c.image_encoder, c.feature_extractor, c.global_condition, sched,
+                      frame_size=2 * res, cond_size=res).save_pretrained(root / "mv")

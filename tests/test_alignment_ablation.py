@@ -8,16 +8,14 @@ import numpy as np
 import pytest
 from hydra.utils import instantiate
 
-from bagdata.body.base import BodyParams
-from bagdata.build.plan import SamplePlan, ShardTask
 from bagdata.metrics.shape import ShapeMetrics
 from bagtrain.cli.dress import build_dresser
 from bagtrain.dress.alignment_ablation import ALIGNMENT_STEPS, alignment_steps, undo_fit
 from bagtrain.dress.views import OracleViews
 from bagtrain.recon.unit_cube import UnitCubeReconstruction, to_unit_cube
 from conftest import compose
+from route_shards import write_tee_shard
 
-RES = 64
 
 
 def test_undo_fit_and_unit_cube_are_exact():
@@ -39,18 +37,7 @@ def test_undo_fit_and_unit_cube_are_exact():
 
 @pytest.fixture(scope="module")
 def tee_sample(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ablation_shard")
-    cfg = compose("build", [f"out_dir={out}", f"render.resolution={RES}", "render.color_jitter.hue=0",
-                            "render.color_jitter.saturation=0", "render.color_jitter.value=0"])
-    worker = instantiate(cfg.worker)
-    try:
-        body = BodyParams("anny", tuple(float(x) for x in worker.body_model.default_shape()), 0.5)
-        plan = SamplePlan(0, "tee", "test", 0, body, ("builtin/tshirt",), 7)
-        result = worker.run_shard(ShardTask("test", 0, (plan,)))
-    finally:
-        worker.close()
-    assert result.num_samples == 1, result.failures
-    return OracleViews(shard=str(out / "test-000000.tar"))
+    return OracleViews(shard=str(write_tee_shard(tmp_path_factory.mktemp("ablation_shard"))[0]))
 
 
 def test_the_fit_places_the_unit_cube_hull_and_the_solve_clears_it(tee_sample):

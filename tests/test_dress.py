@@ -10,16 +10,14 @@ import shutil
 import numpy as np
 import pytest
 import trimesh
-from hydra.utils import instantiate
 from PIL import Image
 
 from bagdata import shards as S
-from bagdata.body.base import BodyParams
-from bagdata.build.plan import SamplePlan, ShardTask
 from bagtrain.cli.dress import run
 from bagtrain.dress.gltf_read import read_glb, skinned_positions
 from conftest import compose
 from oracles import brute_force_closest, winding_numbers
+from route_shards import write_tee_shard
 
 RES = 64
 #: Quick settings for CPU tests: a coarser hull and small pictures; everything else as configured.
@@ -29,17 +27,7 @@ FAST = ["recon.grid_resolution=128", "preview.resolution=64", "preview.azimuths=
 @pytest.fixture(scope="module")
 def test_shard(tmp_path_factory):
     """test-000000.tar with one sample: a t-shirt on a mean anny body, arms half way to the A-pose."""
-    out = tmp_path_factory.mktemp("dress_shard")
-    cfg = compose("build", [f"out_dir={out}", f"render.resolution={RES}", "render.color_jitter.hue=0",
-                            "render.color_jitter.saturation=0", "render.color_jitter.value=0"])
-    worker = instantiate(cfg.worker)
-    try:
-        body = BodyParams("anny", tuple(float(x) for x in worker.body_model.default_shape()), 0.5)
-        result = worker.run_shard(ShardTask("test", 0, (SamplePlan(0, "tee", "test", 0, body, ("builtin/tshirt",), 7),)))
-    finally:
-        worker.close()
-    assert result.num_samples == 1, result.failures
-    return out / "test-000000.tar"
+    return write_tee_shard(tmp_path_factory.mktemp("dress_shard"))[0]
 
 
 @pytest.fixture(scope="module")

@@ -82,7 +82,7 @@ def test_predictions_route_writes_meshes_that_bag_eval_scores(shards, frames, tm
     aligned, shifted = frames
     a = _dress(shards, aligned, tmp_path / "aligned")
     s = _dress(shards, shifted, tmp_path / "shifted")
-    o = _dress(shards, None, tmp_path / "oracle", views="oracle")
+    _dress(shards, None, tmp_path / "oracle", views="oracle")  # the oracle route: the upper bound
     assert [r["key"] for r in a["samples"]] == ["tee"]
     assert [f["key"] for f in a["failures"]] == ["legs"] and "no prediction legs.png" in a["failures"][0]["reason"]
     assert a["samples"][0]["views"] == f"predictions:{aligned / 'tee.png'}"

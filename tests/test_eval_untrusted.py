@@ -131,5 +131,5 @@ def test_a_key_with_a_path_is_refused(tmp_path, key):
         info = tarfile.TarInfo(f"{key}.rgb.png")
         info.size = len(data)
         tar.addfile(info, io.BytesIO(data))
-    with pytest.raises(ValueError, match=rf"test-000000.tar holds a bad sample .*not a plain name"):
+    with pytest.raises(ValueError, match=r"test-000000.tar holds a bad sample .*not a plain name"):
         list(read_test_split(str(tmp_path / "test-000000.tar")))

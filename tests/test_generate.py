@@ -8,18 +8,13 @@ import json
 
 import numpy as np
 import pytest
-import torch
 import trimesh
-from hydra.utils import instantiate
 from PIL import Image
 
 from bagdata import shards as S
-from bagtrain.conditioning import ZeroScalings
 from bagtrain.cli.generate import generate_predictions, load_pipeline, pipeline_class_name, run, sample_seed
-from bagtrain.models.controlnet import ControlNetSettings, build_controlnet
-from bagtrain.pipelines.body_aligned import BodyAlignedMultiviewPipeline
-from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
 from conftest import compose
+from model_layouts import save_tiny_pipelines
 from tiny_shards import tiny_sample
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -31,16 +26,7 @@ N = 5
 def folders(tmp_path_factory):
     """A saved body-aligned and a saved multiview pipeline (tiny, 32 px views) and two test shards (3 + 2)."""
     root = tmp_path_factory.mktemp("generate")
-    c = instantiate(compose("train_cn", ["model=tiny"]).model).load(ZeroScalings())
-    cn = build_controlnet(c.unet, 8, ControlNetSettings())
-    with torch.no_grad():  # as after training: the ControlNet steers
-        for p in list(cn.controlnet_down_blocks.parameters()) + list(cn.controlnet_mid_block.parameters()):
-            p.normal_(0, 0.05, generator=torch.Generator().manual_seed(0))
-    sched = make_scheduler("euler_ancestral", ZeroScalings())
-    BodyAlignedMultiviewPipeline(c.vae, c.unet, cn, c.image_encoder, c.feature_extractor, c.global_condition, sched,
-                                 frame_size=2 * RES, cond_size=RES).save_pretrained(root / "cn")
-    MultiviewPipeline(c.vae, c.unet, c.image_encoder, c.feature_extractor, c.global_condition, sched,
-                      frame_size=2 * RES, cond_size=RES).save_pretrained(root / "mv")
+    save_tiny_pipelines(root, RES)
     ply = trimesh.creation.icosphere(subdivisions=2, radius=0.3).export(file_type="ply")
     data = root / "data"
     data.mkdir()

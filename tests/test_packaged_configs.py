@@ -6,14 +6,13 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
 
 from bagdata.assets.library import load_makehuman_entries, makehuman_entries
 from bagdata.cli.app import compose_config
-from conftest import CONF, REPO, compose
+from conftest import REPO, compose
 
 from test_configs import PRIMARY  # noqa: E402 - the commands' and the benchmarks' primary configs
 

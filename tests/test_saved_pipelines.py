@@ -14,17 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
-from hydra.utils import instantiate
 from PIL import Image
 
 from bagdata import shards as S
 from bagtrain.cli.generate import generate_predictions, load_pipeline
-from bagtrain.conditioning import ZeroScalings
-from bagtrain.models.controlnet import ControlNetSettings, build_controlnet
-from bagtrain.pipelines.body_aligned import BodyAlignedMultiviewPipeline
-from bagtrain.pipelines.multiview import MultiviewPipeline, make_scheduler
-from conftest import compose
+from model_layouts import save_tiny_pipelines
 from tiny_shards import tiny_sample
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -32,23 +26,9 @@ SAVED = Path(__file__).parent / "data" / "pipelines_6dffe36"
 RES = 16  # per view, as 6dffe36 saved them
 
 
-def _save_tiny_pipelines(root: Path) -> None:
-    """The tiny pipelines exactly as the script that wrote ``SAVED`` made them at 6dffe36."""
-    c = instantiate(compose("train_cn", ["model=tiny"]).model).load(ZeroScalings())
-    cn = build_controlnet(c.unet, 8, ControlNetSettings())
-    with torch.no_grad():
-        for p in list(cn.controlnet_down_blocks.parameters()) + list(cn.controlnet_mid_block.parameters()):
-            p.normal_(0, 0.05, generator=torch.Generator().manual_seed(0))
-    sched = make_scheduler("euler_ancestral", ZeroScalings())
-    BodyAlignedMultiviewPipeline(c.vae, c.unet, cn, c.image_encoder, c.feature_extractor, c.global_condition, sched,
-                                 frame_size=2 * RES, cond_size=RES).save_pretrained(root / "cn")
-    MultiviewPipeline(c.vae, c.unet, c.image_encoder, c.feature_extractor, c.global_condition, sched,
-                      frame_size=2 * RES, cond_size=RES).save_pretrained(root / "mv")
-
-
 @pytest.mark.parametrize("name", ["cn", "mv"])
 def test_a_pipeline_saved_before_the_move_generates_the_same_images(name, tmp_path):
-    _save_tiny_pipelines(tmp_path)
+    save_tiny_pipelines(tmp_path, RES)  # the tiny pipelines exactly as the script that wrote SAVED made them
     stored = sorted((SAVED / name).rglob("*.json"))
     assert stored and (SAVED / name / "model_index.json") in stored
     for src in stored:  # the old folder's JSON files over the new ones

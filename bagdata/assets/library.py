@@ -85,10 +85,10 @@ def load_makehuman_folder(folder: str | Path, base_dm: np.ndarray | None = None,
     folder = resolve_path(folder)
     if not folder.is_dir():
         logger.warning("%s %s does not exist: no assets from it", "MakeHuman asset folder", folder)
-        return AssetLibrary([], [SkippedAsset(path=str(folder), reason=f"MakeHuman asset folder does not exist "
-                                              f"(the library is the folder base/ of the public "
-                                              f"makehumancommunity/makehuman-assets repository: pass it as "
-                                              f"assets.dir=PATH/base)")])
+        return AssetLibrary([], [SkippedAsset(path=str(folder), reason="MakeHuman asset folder does not exist "
+                                              "(the library is the folder base/ of the public "
+                                              "makehumancommunity/makehuman-assets repository: pass it as "
+                                              "assets.dir=PATH/base)")])
     base = read_base_mesh() if base_dm is None else base_dm
     assets: list[Asset] = []
     skipped: list[SkippedAsset] = []
