@@ -184,6 +184,24 @@ def _json_params(data: dict, model_key: str, model: BodyModel, where: str) -> Bo
     return BodyParams(model=name, shape=tuple(float(x) for x in shape), arm_lambda=float(lam))
 
 
+def read_npz_or_json(path: Path, where: str) -> dict:
+    """The arrays of a numeric ``.npz`` (``allow_pickle=False``: nothing is unpickled) or, for any other
+    suffix, the object of a JSON file; a ValueError naming ``where`` otherwise."""
+    if path.suffix == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return {k: z[k] for k in z.files}
+        except ValueError as err:
+            raise ValueError(f"{where}: not a numeric .npz (pickled objects are not read: {err})") from err
+    try:
+        data = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{where}: not JSON ({err})") from err
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
 def read_body_params(path: str | Path, model: BodyModel) -> BodyParams:
     """A body file -> :class:`BodyParams` of ``model`` (see the module docstring for the layouts).
 
@@ -193,21 +211,11 @@ def read_body_params(path: str | Path, model: BodyModel) -> BodyParams:
     if not p.is_file():
         raise ValueError(f"body file {p}: no such file")
     where = f"body file {p}"
+    data = read_npz_or_json(p, where)
     if p.suffix == ".npz":
-        try:
-            with np.load(p, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except ValueError as err:
-            raise ValueError(f"{where}: not a numeric .npz ({err})") from err
         if model.name != "smplx":
             raise ValueError(f"{where}: an .npz body file is an SMPL-X parameters file; choose body=smplx")
         return _check_params(_smplx_params(data, model, where), model, where)
-    try:
-        data = json.loads(p.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ValueError(f"{where}: not JSON ({err})") from err
-    if not isinstance(data, dict):
-        raise ValueError(f"{where}: expected a JSON object, got {type(data).__name__}")
     try:
         if "model" in data and "shape" in data:
             params = _json_params(data, "model", model, where)

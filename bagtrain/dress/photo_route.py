@@ -45,6 +45,7 @@ from scipy import ndimage
 
 from bagdata import conventions as C
 from bagdata.body.base import BodyParams
+from bagtrain.dress.inputs import read_npz_or_json
 
 log = logging.getLogger(__name__)
 
@@ -85,21 +86,9 @@ def read_photo_body(path: str | Path, image_size: tuple[int, int]) -> PhotoBody:
     where = f"params {p}"
     if not p.is_file():
         raise ValueError(f"{where}: no such file")
-    if p.suffix == ".npz":
-        try:
-            with np.load(p, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except ValueError as err:
-            raise ValueError(f"{where}: not a numeric .npz (pickled objects are not read: {err})") from err
-    elif p.suffix == ".json":
-        try:
-            data = json.loads(p.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise ValueError(f"{where}: not JSON ({err})") from err
-        if not isinstance(data, dict):
-            raise ValueError(f"{where}: expected a JSON object")
-    else:
+    if p.suffix not in (".npz", ".json"):
         raise ValueError(f"{where}: give the parameters as .npz or .json (pickles such as .pkl are never read)")
+    data = read_npz_or_json(p, where)
     betas = _vector(data, ("betas",), None, where)
     orient = _vector(data, ("global_orient",), 3, where)
     pose = _vector(data, ("body_pose",), 3 * NUM_BODY_JOINTS, where)
