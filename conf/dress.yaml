@@ -32,15 +32,22 @@ samples_per_m2: 20000           # surface samples for the inside-the-body figure
 color:                          # colours from the views for meshes that come without (recon=hunyuan3d_mv, external)
   depth_tolerance: 0.02
   sharpness: 2.0
+outputs:
+  faces: 20000                  # the wearable surface's face budget per layer (surface.remesh.faces; surface.remesh.faces=N also works)
 surface:
   _target_: bagtrain.dress.wearable_surface.WearableSurface
   inside_tolerance: 0.0         # metres below the skin a face counts as inside
   cap_gap: 0.03                 # caps: faces this close to the body ...
   cap_angle_deg: 60.0           # ... whose normal is this far from the body's, joined to the inside faces
   min_component_fraction: 0.01
+  holes:                        # boundary loops no bone of the body crosses are holes (a tight hull dipped under the skin): filled before the remesh and the solve (null: keep every loop)
+    _target_: bagtrain.dress.openings.HoleFiller
+    fill: true                  # false: tell openings from holes and report them only
+    max_perimeter: null         # metres: holes with a longer loop stay open (null: no limit)
+    tip_depth: 0.02             # metres under the skin a bone chain's continued end stops (head top, below the ankles)
   remesh:                       # isotropic remesh to a face budget, openings kept as boundaries (null: keep the hull's faces)
     _target_: bagtrain.dress.remesh.IsotropicRemesher
-    faces: 20000
+    faces: ${outputs.faces}
     iterations: 10
 rigging:
   _target_: bagtrain.dress.rigging.Rigger

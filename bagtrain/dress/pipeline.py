@@ -21,6 +21,7 @@ from bagdata.geometry import as_float64
 from bagdata.sdf import BodySDF
 from bagtrain.dress.inputs import InputImage, check_front_window, choose_body, load_image
 from bagtrain.dress.matting import Mattes, Matting
+from bagtrain.dress.openings import PosedSkeleton
 from bagtrain.dress.rigging import Rigger, RigResult
 from bagtrain.dress.views import OracleViews, Views, ViewSource
 from bagtrain.dress.wearable_surface import SurfaceResult, WearableSurface
@@ -226,7 +227,9 @@ class Dresser:
 
             colors = vertex_colors(trimesh.Trimesh(mesh.vertices, mesh.faces, process=False), mattes.rgba,
                                     self.color["depth_tolerance"], self.color["sharpness"])
-        surf = self.surface(mesh.vertices, mesh.faces, colors, prepared.sdf)
+        skeleton = PosedSkeleton(as_float64(out.joints[0]), tuple(self.body_model.joint_parents),
+                                 tuple(self.body_model.joint_names))
+        surf = self.surface(mesh.vertices, mesh.faces, colors, prepared.sdf, skeleton)
         sec["surface"] = surf.seconds
         log.info("%s: wearable surface %d faces (dropped %d inside, %d caps, %d islands) in %.1f s", name,
                  len(surf.faces), surf.dropped_inside, surf.dropped_caps, surf.dropped_islands, surf.seconds)

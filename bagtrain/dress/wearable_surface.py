@@ -12,7 +12,10 @@ body. :class:`WearableSurface` drops
    under it faces sideways; a shoulder faces up like the skin under it and stays);
 3. leftover islands smaller than ``min_component_fraction`` of the faces kept.
 
-What remains keeps its vertex colours; unreferenced vertices are removed. With ``remesh`` (an
+What remains keeps its vertex colours; unreferenced vertices are removed. With ``holes`` (a
+:class:`~bagtrain.dress.openings.HoleFiller`) each boundary loop is then told an opening (a bone of the
+body's skeleton crosses it) or a hole (where a tight hull dipped under the skin), and the holes are
+filled, so that the penetration solve lifts the patch out of the body. With ``remesh`` (an
 :class:`~bagtrain.dress.remesh.IsotropicRemesher`) the surface is then remeshed isotropically to its
 face budget, the openings kept as boundary loops; ``topology`` counts the result's non-manifold
 edges and boundary loops.
@@ -33,7 +36,8 @@ from scipy.sparse.csgraph import connected_components
 class SurfaceResult:
     """The wearable surface: ``vertices (V, 3)`` metres, ``faces (F, 3)``, ``colors (V, 3)`` or None;
     faces dropped as inside the body, as caps and as islands; seconds; the face count before the
-    remesh (0: not remeshed) and the :class:`~bagtrain.dress.remesh.TopologyFigures` of the result."""
+    remesh (0: not remeshed), the :class:`~bagtrain.dress.remesh.TopologyFigures` of the result and the
+    :class:`~bagtrain.dress.openings.OpeningsReport` of the hole fill (None: no ``holes`` stage)."""
 
     vertices: np.ndarray
     faces: np.ndarray
@@ -44,6 +48,7 @@ class SurfaceResult:
     seconds: float
     remeshed_from: int = 0
     topology: object = None
+    openings: object = None
 
 
 def face_adjacency(faces: np.ndarray) -> np.ndarray:
@@ -72,11 +77,12 @@ class WearableSurface:
     inside_tolerance: metres below the skin a face centroid counts as inside; cap_gap: metres from
     the body within which a face can belong to a cap; cap_angle_deg: a cap face's normal differs from
     the body's normal by more than this; min_component_fraction: islands below this share go;
-    remesh: an :class:`~bagtrain.dress.remesh.IsotropicRemesher` or None (keep the reconstruction's faces).
+    remesh: an :class:`~bagtrain.dress.remesh.IsotropicRemesher` or None (keep the reconstruction's faces);
+    holes: a :class:`~bagtrain.dress.openings.HoleFiller` or None (keep every boundary loop).
     """
 
     def __init__(self, inside_tolerance: float = 0.0, cap_gap: float = 0.03, cap_angle_deg: float = 60.0,
-                 min_component_fraction: float = 0.01, remesh=None):
+                 min_component_fraction: float = 0.01, remesh=None, holes=None):
         if inside_tolerance < 0 or cap_gap < 0 or not 0 <= cap_angle_deg <= 90 or not 0 <= min_component_fraction < 1:
             raise ValueError(f"WearableSurface: bad settings {inside_tolerance}, {cap_gap}, {cap_angle_deg}, "
                              f"{min_component_fraction}")
@@ -85,9 +91,15 @@ class WearableSurface:
         self.cos_cap = float(np.cos(np.radians(cap_angle_deg)))
         self.min_component_fraction = float(min_component_fraction)
         self.remesh = remesh
+        self.holes = holes
 
-    def __call__(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None, sdf) -> SurfaceResult:
-        """vertices (V, 3) metres on the body of ``sdf`` (a :class:`bagdata.sdf.BodySDF`); faces (F, 3)."""
+    def __call__(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None, sdf,
+                 skeleton=None) -> SurfaceResult:
+        """vertices (V, 3) metres on the body of ``sdf`` (a :class:`bagdata.sdf.BodySDF`); faces (F, 3); skeleton:
+        the body's :class:`~bagtrain.dress.openings.PosedSkeleton` (needed with ``holes``)."""
+        if self.holes is not None and skeleton is None:
+            raise ValueError("surface.holes tells openings from holes by the body's bones: pass the posed skeleton "
+                             "(or set surface.holes=null)")
         t = time.perf_counter()
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
@@ -120,10 +132,14 @@ class WearableSurface:
         from bagtrain.dress.remesh import topology_figures
 
         v, f, colors = v[used], remap[kept], None if colors is None else colors[used]
+        openings = None
+        if self.holes is not None:
+            v, f, colors, openings = self.holes(v, f, colors, skeleton, sdf)
         before = 0
         if self.remesh is not None:
             before = len(f)
             v, f, colors = self.remesh(v, f, colors)
         return SurfaceResult(vertices=v, faces=f, colors=colors, dropped_inside=int(inside.sum()),
                              dropped_caps=int(caps.sum()), dropped_islands=int(islands.sum()),
-                             seconds=time.perf_counter() - t, remeshed_from=before, topology=topology_figures(v, f))
+                             seconds=time.perf_counter() - t, remeshed_from=before, topology=topology_figures(v, f),
+                             openings=openings)

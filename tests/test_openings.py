@@ -1,0 +1,182 @@
+"""Openings and holes of the wearable surface (bagtrain.dress.openings), against analytic shapes: a sleeve (an
+open tube) round a capsule limb with its bone on the axis - its two ends are openings, a hole punched in its side
+is not and is filled; a loop no bone crosses is a hole; a planar loop's patch tiles the polygon exactly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from bagdata.geometry import face_areas, face_edges, face_normals
+from bagdata.sdf import BodySDF
+from bagtrain.dress.openings import (HoleFiller, PosedSkeleton, bone_segments, boundary_cycles, disk_patch,
+                                     segments_cross, simple_cycles)
+from bagtrain.dress.remesh import topology_figures
+from bagtrain.dress.wearable_surface import WearableSurface
+
+RADIUS, LIMB = 0.06, 0.04  # sleeve and limb radii, metres; the sleeve runs z in [0, 0.4], the limb z in [-0.1, 0.5]
+
+
+def _sleeve(rings=41, sides=48, hole=False, caps=False):
+    """An open tube of radius RADIUS along z (its faces wound outwards), with a hole of 8 x 8 quads in its side,
+    or closed by flat caps (the hull a reconstruction gives)."""
+    z = np.linspace(0.0, 0.4, rings)
+    a = np.linspace(0, 2 * np.pi, sides, endpoint=False)
+    v = np.stack([RADIUS * np.cos(a)[None].repeat(rings, 0), RADIUS * np.sin(a)[None].repeat(rings, 0),
+                  z[:, None].repeat(sides, 1)], -1).reshape(-1, 3)
+    f, punched = [], []
+    for r in range(rings - 1):
+        for s in range(sides):
+            i, j = r * sides + s, r * sides + (s + 1) % sides
+            quad = [[i, j, j + sides], [i, j + sides, i + sides]]
+            (punched if hole and 16 <= r < 24 and 10 <= s < 18 else f).extend(quad)
+    if caps:  # polar grids on 4 rings, wound outwards (-z at the bottom, +z at the top)
+        for end, z0 in ((0, 0.0), (rings - 1, 0.4)):
+            ring = end * sides + np.arange(sides)
+            for k, r in enumerate((0.045, 0.03, 0.015)):
+                inner = len(v) + np.arange(sides)
+                v = np.concatenate([v, np.stack([r * np.cos(a), r * np.sin(a), np.full(sides, z0)], 1)])
+                for s in range(sides):
+                    quad = [[ring[s], inner[s], inner[(s + 1) % sides]], [ring[s], inner[(s + 1) % sides],
+                                                                           ring[(s + 1) % sides]]]
+                    f += [q[::-1] for q in quad] if end else quad
+                ring = inner
+            v = np.concatenate([v, [[0.0, 0.0, z0]]])
+            fan = [[ring[s], len(v) - 1, ring[(s + 1) % sides]] for s in range(sides)]
+            f += [q[::-1] for q in fan] if end else fan
+    return v, np.asarray(f), np.asarray(punched).reshape(-1, 3)
+
+
+def _limb():
+    """The capsule limb's SDF and its skeleton: a bone along the axis from below the sleeve to above it, a
+    shoulder joint off the axis as the root."""
+    mesh = trimesh.creation.capsule(height=0.6, radius=LIMB, count=[24, 24])
+    mesh.apply_translation([0, 0, 0.2 - mesh.bounds[:, 2].mean()])
+    sdf = BodySDF(mesh.vertices, mesh.faces, sign="winding")  # the pseudo-normal sign ties on the axis
+    joints = np.array([[0.0, 0.0, -0.05], [0.0, 0.0, 0.2], [0.0, 0.0, 0.45]])
+    return sdf, PosedSkeleton(joints, (-1, 0, 1), ("upperarm", "lowerarm", "wrist"))
+
+
+def _manifold(f):
+    """Edges in more than two faces, and directed edges used twice (neighbours wound against each other)."""
+    e = face_edges(f)
+    _, count = np.unique(np.sort(e, 1), axis=0, return_counts=True)
+    _, dcount = np.unique(e, axis=0, return_counts=True)
+    return int((count > 2).sum()), int((dcount > 1).sum())
+
+
+def test_planar_patch_tiles_the_polygon_counter_clockwise():
+    for n in (3, 5, 12, 80):
+        a = np.linspace(0, 2 * np.pi, n, endpoint=False) + 0.3 * np.sin(3 * np.linspace(0, 2 * np.pi, n, endpoint=False))
+        p = np.stack([0.1 * np.cos(a), 0.07 * np.sin(a), np.full(n, 0.5)], 1)  # a convex, unevenly sampled ellipse
+        inner, f, _ = disk_patch(p)
+        v = np.concatenate([p, inner])
+        polygon = 0.5 * abs(np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(p[:, 1], np.roll(p[:, 0], -1)))
+        assert face_areas(v, f).sum() == pytest.approx(polygon, rel=1e-9)  # no fold-over (Tutte), no gap
+        assert (face_normals(v, f)[:, 2] > 0.999).all() and np.allclose(inner[:, 2], 0.5)
+        assert [c.tolist() for c in boundary_cycles(f)] == [list(range(n))]
+        assert _manifold(f) == (0, 0)
+
+
+def test_sleeve_openings_and_a_filled_hole():
+    sdf, skeleton = _limb()
+    v, f, punched = _sleeve(hole=True)
+    colors = np.clip(v * 4 + 0.5, 0, 1)
+    assert topology_figures(v, f).boundary_loops == 3
+    nv, nf, nc, rep = HoleFiller()(v, f, colors, skeleton, sdf)
+    assert (rep.loops, rep.openings, rep.holes, rep.holes_filled, rep.holes_kept) == (3, 2, 1, 1, 0)
+    assert set(rep.opening_bones) <= {"upperarm", "lowerarm", "wrist+"}
+    after = topology_figures(nv, nf)
+    assert after.boundary_loops == 2 and after.non_manifold_edges == 0 and _manifold(nf) == (0, 0)
+    np.testing.assert_array_equal(nv[:len(v)], v)
+    np.testing.assert_array_equal(nf[:len(f)], f)
+    hole_area = face_areas(v, punched).sum()  # 60 degrees of the tube, 0.08 m high
+    chord_area = 2 * RADIUS * np.sin(np.pi / 6) * 0.08  # the flat rectangle on its four corners
+    assert chord_area < rep.patch_area < hole_area and rep.patch_area == pytest.approx(hole_area, rel=0.05)
+    assert face_areas(nv, nf[len(f):]).sum() == pytest.approx(rep.patch_area)
+    new = nv[len(v):]
+    lo, hi = v[np.unique(punched)].min(0), v[np.unique(punched)].max(0)
+    assert ((new >= lo - 1e-9) & (new <= hi + 1e-9)).all()  # inside the hole's box, on the chord side
+    assert np.all(np.hypot(new[:, 0], new[:, 1]) <= RADIUS + 1e-9)
+    n_out = face_normals(nv, nf[len(f):])
+    centre = nv[nf[len(f):]].mean(1)
+    assert (np.einsum("ij,ij->i", n_out[:, :2], centre[:, :2]) > 0).all()  # wound outwards like the tube
+    np.testing.assert_allclose(nc[len(v):], np.clip(new * 4 + 0.5, 0, 1), atol=0.02)  # a linear field, harmonic
+
+
+def test_a_loop_no_bone_crosses_is_a_hole():
+    sdf, skeleton = _limb()
+    v, f, _ = _sleeve()
+    short = PosedSkeleton(np.array([[0.0, 0.0, -0.05], [0.0, 0.0, 0.1], [0.0, 0.0, 0.2]]), (-1, 0, 1),
+                          ("upperarm", "lowerarm", "elbow"))  # the chain ends mid-sleeve, its tip well under the skin
+    nv, nf, _, rep = HoleFiller(tip_depth=0.3)(v, f, None, short, sdf)
+    assert (rep.openings, rep.holes, rep.holes_filled) == (1, 1, 1) and rep.opening_bones == ("upperarm",)
+    assert topology_figures(nv, nf).boundary_loops == 1 and _manifold(nf) == (0, 0)
+    # the same loop with the chain continued past its end (tip_depth 0.01): both ends are openings again
+    _, _, _, rep = HoleFiller(tip_depth=0.01)(v, f, None, short, sdf)
+    assert (rep.openings, rep.holes) == (2, 0)
+    # classify only, or a size limit: the hole is reported and kept
+    for filler in (HoleFiller(fill=False, tip_depth=0.3), HoleFiller(max_perimeter=0.3, tip_depth=0.3)):
+        kv, kf, _, rep = filler(v, f, None, short, sdf)
+        assert (rep.holes, rep.holes_filled, rep.holes_kept) == (1, 0, 1) and kv is v and kf is f
+
+
+def test_a_closed_hull_becomes_an_open_sleeve_untouched_by_the_fill():
+    sdf, skeleton = _limb()
+    v, f, _ = _sleeve(caps=True)
+    colors = np.full((len(v), 3), 0.25)
+    plain = WearableSurface()(v, f, colors, sdf)
+    filled = WearableSurface(holes=HoleFiller())(v, f, colors, sdf, skeleton)
+    assert plain.topology.boundary_loops == 2 and filled.openings.openings == 2 and filled.openings.holes == 0
+    for a, b in ((plain.vertices, filled.vertices), (plain.faces, filled.faces), (plain.colors, filled.colors)):
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+    with pytest.raises(ValueError, match="skeleton"):
+        WearableSurface(holes=HoleFiller())(v, f, colors, sdf)
+
+
+def test_chain_ends_are_continued_to_under_the_skin():
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
+    sdf = BodySDF(sphere.vertices, sphere.faces, sign="winding")
+    skeleton = PosedSkeleton(np.array([[0.0, -0.08, 0.0], [0.0, 0.0, 0.0], [0.02, 0.03, 0.06]]), (-1, 0, 1),
+                             ("neck", "head", "eye"))  # the eye turns 63 degrees off the neck-head line
+    bones = bone_segments(skeleton, sdf, tip_depth=0.02)
+    assert bones.names[:2] == ("neck", "head")
+    tip = bones.tails[bones.names.index("head+")]
+    assert tip[0] == pytest.approx(0) and tip[2] == pytest.approx(0) and 0.0775 <= tip[1] <= 0.0801
+    straight = PosedSkeleton(np.array([[0.0, -0.08, 0.0], [0.0, 0.0, 0.0], [0.0, 0.03, 0.01], [0, 0.05, 0.01]]),
+                             (-1, 0, 1, 2), ("neck", "head", "crown", "top"))
+    assert "head+" not in bone_segments(straight, sdf, tip_depth=0.02).names  # the chain goes on
+
+
+def test_segments_cross_against_a_ray_cast():
+    rng = np.random.default_rng(0)
+    tri = rng.uniform(-1, 1, (30, 3, 3))
+    heads, tails = rng.uniform(-1, 1, (200, 3)), rng.uniform(-1, 1, (200, 3))
+    got = segments_cross(heads, tails, tri, chunk=7)
+    mesh = trimesh.Trimesh(tri.reshape(-1, 3), np.arange(90).reshape(30, 3), process=False)
+    d = tails - heads
+    loc, ray, _ = mesh.ray.intersects_location(heads, d / np.linalg.norm(d, axis=1, keepdims=True))
+    want = np.zeros(200, bool)
+    reach = np.linalg.norm(loc - heads[ray], axis=1) <= np.linalg.norm(d[ray], axis=1)
+    want[ray[reach]] = True
+    assert want.sum() > 10 and (got == want).all()
+
+
+def test_loops_through_one_vertex_twice():
+    bowtie = np.array([[0, 1, 2], [0, 3, 4]])  # two triangles sharing vertex 0: two loops, one edge component
+    assert sorted(c.tolist() for c in boundary_cycles(bowtie)) == [[0, 1, 2], [0, 3, 4]]
+    assert topology_figures(np.zeros((5, 3)), bowtie).boundary_loops == 1
+    assert [c.tolist() for c in simple_cycles(np.array([0, 1, 2, 0, 3, 4, 5, 3, 6]))] == [[0, 1, 2], [3, 4, 5],
+                                                                                      [0, 3, 6]]
+
+
+def test_openings_config_composes():
+    from conftest import compose
+    from hydra.utils import instantiate
+
+    surface = instantiate(compose("dress").surface)
+    assert isinstance(surface.holes, HoleFiller) and surface.holes.fill and surface.remesh.faces == 20000
+    assert instantiate(compose("dress", ["outputs.faces=5000"]).surface).remesh.faces == 5000
+    assert instantiate(compose("dress", ["surface.remesh.faces=3000"]).surface).remesh.faces == 3000
+    assert instantiate(compose("dress", ["surface.holes=null"]).surface).holes is None
