@@ -212,6 +212,19 @@ def evaluate(test: list[str], preds: dict[str, Path], out: Path, shape: bool, ma
     return summaries
 
 
+def common_means(metrics_csv: Path, methods: list[str], keys: list[str]) -> tuple[int, dict[str, dict[str, float]]]:
+    """Each method's mean of ``keys`` over the samples that every one of ``methods`` scored (a fair comparison when
+    some samples failed for some rows): (number of such samples, method -> key -> mean)."""
+    import csv
+
+    rows = [r for r in csv.DictReader(metrics_csv.open()) if r["method"] in methods and r["cd_cm"] not in ("", "nan")]
+    scored = {m: {r["key"] for r in rows if r["method"] == m} for m in methods}
+    common = set.intersection(*scored.values()) if scored else set()
+    means = {m: {k: float(np.mean([float(r[k]) for r in rows if r["method"] == m and r["key"] in common]))
+                 if common else float("nan") for k in keys} for m in methods}
+    return len(common), means
+
+
 def ablation(rows: dict[str, Path | None], test: list[str], work: Path, args) -> dict:
     """Fig. 8's three steps for each views source (None: the oracle's), over the first ``ablation_samples``."""
     import itertools
@@ -373,6 +386,12 @@ def main() -> None:
     lines += ["", "Optimiser steps (batch %d): " % args.batch_size + "; ".join(f"{k}: {v}" for k, v in steps.items()),
               "", f"## Table 1 (views -> bag-dress -> bag-eval; first {args.table1_samples} test samples)", ""]
     lines += _fmt(t1, ["cd_cm", "nc_pct", "p2s_cm", "inside_pct", "max_depth_cm"])
+    shape_keys = ["cd_cm", "nc_pct", "p2s_cm"]
+    n_common, common = common_means(work / "table1" / "metrics.csv", ["oracle views", *ROWS], shape_keys)
+    lines += ["", f"The same, on the {n_common} samples every row scored (the others failed for some row: "
+              "`dress/<row>/batch.json`):", "", "| Method | " + " | ".join(shape_keys) + " |",
+              "|---" * (len(shape_keys) + 1) + "|"]
+    lines += [f"| {m} | " + " | ".join(f"{v[k]:.3f}" for k in shape_keys) + " |" for m, v in common.items()]
     lines += ["", f"## Alignment ablation (Fig. 8; median CD, mean view IoU and surface inside; first "
               f"{args.ablation_samples} samples)", "", "| Views | Step | CD (cm) | view IoU | inside (%) | n |",
               "|---|---|---|---|---|---|"]
