@@ -338,6 +338,9 @@ def main() -> None:
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     torch.set_num_threads(args.threads)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    from bagdata.cli.app import quiet_warp
+
+    quiet_warp()  # Warp's module-load lines stay out of the printed report
     work = args.work.resolve()
     work.mkdir(parents=True, exist_ok=True)
     times_path = work / "seconds.json"
