@@ -31,7 +31,10 @@ than ``match_distance`` or with normals more than ``match_angle_deg`` apart: ski
 hair, a brim) the weights are **inpainted**: the matched vertices' weights are held fixed and the
 others minimise the Dirichlet energy of the asset's graph Laplacian (Abdrashitov et al. 2023,
 "Robust skin weights transfer via weight inpainting"), so a hem gets the smooth blend of both
-legs instead of the weights of whichever thigh happens to be nearest.
+legs instead of the weights of whichever thigh happens to be nearest. Where the match is close but
+jumps between body parts from one vertex to the next (a T-pose armpit: the arm's skin for one vertex,
+the torso's for its neighbour), ``seam`` (:class:`~bagdata.assets.surface.SeamInpainting`) inpaints a
+band around the jump the same way, so a re-pose bends the band instead of tearing one edge.
 
 Retargeting onto a target body: the local offsets are rebuilt on the target's rest mesh
 (``BodyOutput.rest_vertices``), then the pose comes through LBS with the target's
@@ -68,8 +71,8 @@ import torch
 
 from bagdata.assets.makehuman import (HELPER_SHELLS, HM08_NUM_VERTICES, HM08_TO_WORLD, hm08_helper_faces, mhclo_scale,
                                       read_base_mesh)
-from bagdata.assets.surface import (barycentric, face_neighbourhood, inpaint_weights, normal_projection,
-                                    normalise_weights, surface_frames, unpose, vertex_normals)
+from bagdata.assets.surface import (SeamInpainting, barycentric, face_neighbourhood, inpaint_weights,
+                                    normal_projection, normalise_weights, surface_frames, unpose, vertex_normals)
 from bagdata.assets.types import Asset, AssetError
 from bagdata.body.base import BodyModel, BodyOutput, lbs
 from bagdata.geometry import as_float64
@@ -184,13 +187,15 @@ class Retargeter:
     max_fix_depth: metres; deeper source penetrations are left as they are (shoe soles in feet).
     refine_iterations: rounds of re-transferring weights from the rest-pose binding and unposing
         again (generic assets posed away from the bind pose; 0 keeps the posed-surface weights).
+    seam: generic assets: weights re-inpainted in a band around the edges where neighbours took
+        different body parts' weights (:class:`~bagdata.assets.surface.SeamInpainting`; None: none).
 
     Defaults: ``conf/assets/*.yaml`` (``retargeter:``).
     """
 
     def __init__(self, body_model: BodyModel, match_distance: float, match_angle_deg: float,
                  max_source_distance: float, mhclo_offsets: str, clearance: float, max_fix_depth: float,
-                 refine_iterations: int) -> None:
+                 refine_iterations: int, seam: SeamInpainting | None = None) -> None:
         if mhclo_offsets not in MHCLO_OFFSET_MODES:
             raise ValueError(f"mhclo_offsets must be one of {MHCLO_OFFSET_MODES}, got {mhclo_offsets!r}")
         if not match_distance > 0 or not max_source_distance > 0:
@@ -208,6 +213,7 @@ class Retargeter:
         if refine_iterations < 0:
             raise ValueError(f"refine_iterations must be >= 0, got {refine_iterations}")
         self.refine_iterations = int(refine_iterations)
+        self.seam = seam
         self._weights = as_float64(body_model.skinning_weights)
         self._skin_faces = body_model.skin_faces.detach().cpu().numpy()
         self._faces = body_model.faces.detach().cpu().numpy()
@@ -314,13 +320,14 @@ class Retargeter:
         # weights it was unposed with, so retargeting onto the source body gives back the asset.
         g = as_float64(src.joint_transforms[0])
         an = vertex_normals(x, asset.faces)
-        w, matched = self._transfer_weights(posed, tris, bary, dist, an, asset.faces)
+        w, matched = self._transfer_weights(posed, tris, bary, dist, an, asset.faces, x)
         for it in range(self.refine_iterations + 1):
             x_rest = unpose(x, w, g)
             rres, rtris, rbary = self._closest(rest, x_rest, project=True)
             if it < self.refine_iterations:
                 an_rest = vertex_normals(x_rest, asset.faces)
-                w, matched = self._transfer_weights(rest, rtris, rbary, np.abs(rres.sdf), an_rest, asset.faces)
+                w, matched = self._transfer_weights(rest, rtris, rbary, np.abs(rres.sdf), an_rest, asset.faces,
+                                                    x_rest)
         anchor = np.einsum("nk,nkc->nc", rbary, rest[rtris])
         frames, ok = self._frames(rest, rtris, rbary)
         local = np.einsum("nji,nj->ni", frames, x_rest - anchor)
@@ -338,8 +345,9 @@ class Retargeter:
             self._source_models[key] = _load_source_model(asset, path, self.body)
         return self._source_models[key]
 
-    def _transfer_weights(self, body_verts, tris, bary, dist, asset_normals, asset_faces):
-        """Body weights at the closest points; rows with a poor match inpainted. Returns (w, matched)."""
+    def _transfer_weights(self, body_verts, tris, bary, dist, asset_normals, asset_faces, asset_points):
+        """Body weights at the closest points; rows with a poor match inpainted, then (``seam``) the band
+        around the seams. Returns (w, matched)."""
         w0 = np.einsum("nk,nkj->nj", bary, self._weights[tris])
         body_n = vertex_normals(body_verts, self._skin_faces)
         bn = np.einsum("nk,nkc->nc", bary, body_n[tris])
@@ -347,7 +355,11 @@ class Retargeter:
         matched = (dist <= self.match_distance) & ((cos >= self.cos_match) | (dist < 0.25 * self.match_distance))
         if not matched.any():
             matched = dist <= np.quantile(dist, 0.1)
-        return inpaint_weights(asset_faces, w0, matched), matched
+        w = inpaint_weights(asset_faces, w0, matched)
+        if self.seam is not None:
+            w, band = self.seam(asset_points, asset_faces, w)
+            matched = matched & ~band
+        return w, matched
 
     # -- retargeting -----------------------------------------------------------------------------
     def retarget(self, binding: Binding, bodies: BodyOutput, index: int = 0, quality: bool = True,

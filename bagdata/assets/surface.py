@@ -1,16 +1,20 @@
 """Pure surface math for binding assets to a body mesh (numpy, float64; metres, world frame).
 
 Local frames, barycentrics, vertex normals, the normal (Phong) projection, harmonic weight
-inpainting and inverse LBS, used by :mod:`bagdata.retarget`.
+inpainting (of poor matches, and across the seams of a transfer) and inverse LBS, used by
+:mod:`bagdata.retarget`.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
-from bagdata.geometry import face_edges, vertex_normals  # noqa: F401 - re-exported (retarget imports it from here)
+from bagdata.geometry import face_edges, unique_edges, vertex_normals  # noqa: F401 - vertex_normals re-exported
 
 
 # ------------------------------------------------------------------------------------------------
@@ -79,6 +83,54 @@ def inpaint_weights(faces: np.ndarray, weights: np.ndarray, known: np.ndarray, r
         sol = spla.splu(a.tocsc()).solve(np.ascontiguousarray(rhs))
         out[np.ix_(u, cols)] = sol
     return normalise_weights(out)
+
+
+@dataclass(frozen=True)
+class SeamInpainting:
+    """Transferred weights re-inpainted across the transfer's seams.
+
+    Where two neighbouring vertices took the weights of different body parts (half the L1 distance of
+    their rows above ``jump``, in 0..1) the closest-surface match is ambiguous: in an open crease such
+    as a T-pose armpit the closest skin point jumps from the arm to the torso between neighbours, and
+    a re-pose tears the two apart. Every vertex within ``width`` metres (along the mesh's edges) of such
+    an edge is inpainted harmonically from the vertices outside that band (:func:`inpaint_weights`),
+    so the jump becomes a ramp about ``2 * width`` wide. Defaults: ``conf/dress.yaml``
+    (``rigging.retargeter.seam``).
+    """
+
+    jump: float
+    width: float
+
+    def __post_init__(self):
+        if not 0.0 < self.jump <= 1.0 or not self.width >= 0.0:
+            raise ValueError(f"seam: jump must be in (0, 1] and width >= 0, got {self.jump}, {self.width}")
+
+    def band(self, points: np.ndarray, faces: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """(N,) bool: the vertices within ``width`` of a seam edge. points: (N, 3) metres; faces: (F, 3);
+        weights: (N, J), rows summing to 1."""
+        e = unique_edges(faces)
+        seam = 0.5 * np.abs(weights[e[:, 0]] - weights[e[:, 1]]).sum(1) > self.jump
+        band = np.zeros(len(points), dtype=bool)
+        sources = np.unique(e[seam])
+        if sources.size == 0 or self.width == 0.0:
+            band[sources] = True
+            return band
+        n = len(points)
+        length = np.maximum(np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1), 1e-12)
+        graph = sp.coo_matrix((length, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+        dist = csgraph.dijkstra(graph, directed=False, indices=sources, limit=self.width, min_only=True)
+        return np.isfinite(dist)
+
+    def __call__(self, points: np.ndarray, faces: np.ndarray, weights: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """``(weights (N, J), band (N,) bool)``: the band's rows inpainted from the others' (all kept
+        where the band would take every vertex)."""
+        band = self.band(points, faces, weights)
+        if band.all():
+            return weights, np.zeros_like(band)
+        if not band.any():
+            return weights, band
+        return inpaint_weights(faces, weights, ~band), band
 
 
 def normal_projection(points: np.ndarray, verts: np.ndarray, normals: np.ndarray, faces: np.ndarray,
