@@ -25,6 +25,11 @@ where float16 has a spacing of 4.9e-4 near 1.
 Shards are named ``{split}-{index:06d}.tar`` and written whole by :func:`write_shard` under a
 temporary name, then renamed atomically, so a shard either exists complete or not at all. Every
 byte is a function of the samples (fixed tar and zip timestamps), so a rerun writes identical files.
+
+Encoding speed (issue #26): PNGs and ``xyz.npz`` are deflated by ISA-L (``isal``) at its level 1, several
+times faster than zlib's level 1 at about the same size; PNG rows are all "Up"-filtered. Stock zlib
+and PIL read both (the decoded pixels and arrays are what they encode). The deflate bytes are those of
+the ISA-L build in use, which picks its code path by the CPU: reruns on one machine are byte-identical.
 """
 
 from __future__ import annotations
@@ -32,14 +37,16 @@ from __future__ import annotations
 import io
 import json
 import re
+import struct
 import tarfile
 import zipfile
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
-from PIL import Image
+from isal import isal_zlib
 
 from bagdata import conventions as C
 from bagdata.io import atomic_path
@@ -180,25 +187,50 @@ def list_shards(out_dir: str | Path, split: str) -> list[Path]:
     return out
 
 
+#: ISA-L's deflate level of every member (its fastest level with Huffman and match coding).
+DEFLATE_LEVEL = 1
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_FILTER_UP = 2
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
 def encode_png(image: np.ndarray) -> bytes:
-    """PNG bytes of an ``(H, W, 4)`` uint8 RGBA image."""
+    """PNG bytes of an ``(H, W, 4)`` uint8 RGBA image (8 bits, no interlace, one IDAT chunk).
+
+    Every row is "Up"-filtered (each byte minus the one above it, mod 256) and the filtered rows are
+    deflated by ISA-L at :data:`DEFLATE_LEVEL`: any PNG reader decodes the image as given.
+    """
     if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 4:
         raise ValueError(f"expected (H, W, 4) uint8 RGBA, got {image.dtype} {image.shape}")
-    buf = io.BytesIO()
-    Image.fromarray(image, "RGBA").save(buf, format="PNG", compress_level=1)
-    return buf.getvalue()
+    h, w, _ = image.shape
+    rows = np.ascontiguousarray(image).reshape(h, 4 * w)
+    raw = np.empty((h, 4 * w + 1), dtype=np.uint8)
+    raw[:, 0] = _PNG_FILTER_UP
+    raw[0, 1:] = rows[0]  # the row above the first counts as zeros
+    np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])  # uint8 arithmetic wraps mod 256, as the filter does
+    header = struct.pack(">IIBBBBB", w, h, 8, 6, 0, 0, 0)  # 8-bit RGBA, deflate, adaptive filtering, no interlace
+    return b"".join((_PNG_SIGNATURE, _png_chunk(b"IHDR", header),
+                     _png_chunk(b"IDAT", isal_zlib.compress(raw, DEFLATE_LEVEL)), _png_chunk(b"IEND", b"")))
 
 
 def quantize_xyz(xyz: np.ndarray) -> np.ndarray:
     """Format-2 storage of an xyz tile: ``(2H, 2W, 4)`` float on [0, 1] -> uint16 ``round(value * 65535)``."""
     if xyz.ndim != 3 or xyz.shape[2] != 4:
         raise ValueError(f"xyz must be (2H, 2W, 4), got {xyz.shape}")
-    x = np.asarray(xyz, dtype=np.float64)
+    x = np.asarray(xyz)
+    if x.dtype not in (np.float32, np.float64):
+        x = x.astype(np.float64)
     if not np.isfinite(x).all():
         raise ValueError("xyz holds non-finite values")
-    if x.min() < 0.0 or x.max() > 1.0:
-        raise ValueError(f"xyz values must lie in [0, 1], got {x.min()}..{x.max()}")
-    return np.rint(x * _XYZ_SCALE).astype(np.uint16)
+    lo, hi = x.min(), x.max()
+    if lo < 0.0 or hi > 1.0:
+        raise ValueError(f"xyz values must lie in [0, 1], got {lo}..{hi}")
+    scaled = x.astype(np.float64)  # exact: a float32 times 65535 needs 40 of float64's 53 bits
+    scaled *= _XYZ_SCALE
+    return np.rint(scaled, out=scaled).astype(np.uint16)
 
 
 def encode_xyz(xyz: np.ndarray) -> bytes:
@@ -206,12 +238,24 @@ def encode_xyz(xyz: np.ndarray) -> bytes:
     arr = np.ascontiguousarray(quantize_xyz(xyz))
     npy = io.BytesIO()
     np.lib.format.write_array(npy, arr, allow_pickle=False)
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        info = zipfile.ZipInfo("xyz.npy", date_time=_ZIP_EPOCH)
-        info.compress_type = zipfile.ZIP_DEFLATED
-        zf.writestr(info, npy.getvalue(), compresslevel=1)
-    return buf.getvalue()
+    data = npy.getvalue()
+    return zip_one_deflated("xyz.npy", data, isal_zlib.compress(data, DEFLATE_LEVEL, wbits=-15))
+
+
+def zip_one_deflated(name: str, data: bytes, deflated: bytes) -> bytes:
+    """A zip archive of one member ``name`` whose raw deflate stream (of ``data``) is ``deflated``: the bytes
+    :mod:`zipfile` writes for it (``ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))``, ``ZIP_DEFLATED``,
+    unix mode 0600, no extra fields), with the compressor chosen by the caller."""
+    fname = name.encode("ascii")
+    crc = zlib.crc32(data)
+    year, month, day = _ZIP_EPOCH[:3]
+    dos_date, dos_time = (year - 1980) << 9 | month << 5 | day, 0
+    fields = (zipfile.ZIP_DEFLATED, dos_time, dos_date, crc, len(deflated), len(data), len(fname), 0)
+    local = struct.pack("<4s2B4HL2L2H", b"PK\x03\x04", 20, 0, 0, *fields) + fname
+    central = struct.pack("<4s4B4HL2L5H2L", b"PK\x01\x02", 20, 3, 20, 0, 0, *fields, 0, 0, 0, 0o600 << 16,
+                          0) + fname
+    end = struct.pack("<4s4H2LH", b"PK\x05\x06", 0, 0, 1, 1, len(central), len(local) + len(deflated), 0)
+    return local + deflated + central + end
 
 
 def encode_sample(sample: Sample, xyz_npz: bytes | None = None) -> dict[str, bytes]:
