@@ -5,8 +5,10 @@ one frame that is read back once."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
+from typing import Iterator
 
 import numpy as np
 
@@ -24,6 +26,29 @@ def import_pyrender(platform: str):
     import pyrender
 
     return pyrender
+
+
+@contextlib.contextmanager
+def rasteriser_threads(threads: int | None) -> Iterator[None]:
+    """Within the block, GL contexts opened by this process get ``threads`` rasteriser threads of llvmpipe
+    (Mesa's CPU GL; ``LP_NUM_THREADS``, read when the process's first context opens the EGL display:
+    open the renderer inside the block). threads: 0 rasterises in the calling thread itself; None
+    leaves llvmpipe's default (one thread per core) or the caller's own setting. The environment is
+    restored after the block. GPU drivers ignore it; the pixels do not depend on it."""
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 0):
+        raise ValueError(f"gl_threads must be an integer >= 0 or null, got {threads!r}")
+    if threads is None:
+        yield
+        return
+    before = os.environ.get("LP_NUM_THREADS")
+    os.environ["LP_NUM_THREADS"] = str(threads)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("LP_NUM_THREADS", None)
+        else:
+            os.environ["LP_NUM_THREADS"] = before
 
 
 def float_target_renderer_class(pyrender):
@@ -75,13 +100,17 @@ def tiled(pyrender, base):
     """``base`` (a pyrender ``Renderer``) drawing each view into a tile of one frame (workaround 7).
 
     Set :attr:`tile` ``(x0, y0, size)`` (GL pixels, origin bottom left) before each ``render``: the
-    viewport and the scissor box (so the clear stays inside the tile) are set to it. Nothing is
-    read back per view; :meth:`read` reads a region of the frame once all its tiles are drawn.
+    viewport and the scissor box are set to it; set :attr:`clear_frame` for the first tile of a frame
+    (the whole frame is cleared then, once). Nothing is flushed or read back per view; :meth:`read`
+    reads a region of the frame once all its tiles are drawn.
     """
     from OpenGL import GL
 
+    from pyrender.constants import ProgramFlags, RenderFlags
+
     class _Tiled(base):
         tile = (0, 0, 1)
+        clear_frame = True
 
         def _configure_forward_pass_viewport(self, flags):
             super()._configure_forward_pass_viewport(flags)
@@ -89,6 +118,40 @@ def tiled(pyrender, base):
             GL.glViewport(x0, y0, size, size)
             GL.glScissor(x0, y0, size, size)
             GL.glEnable(GL.GL_SCISSOR_TEST)
+
+        def _forward_pass(self, scene, flags, seg_node_map=None):
+            """pyrender's forward pass for one tile, less its per-view clear and flush: the whole frame is
+            cleared once, before its first tile (``clear_frame``; a scissored clear costs llvmpipe a
+            full-tile draw), and nothing is flushed before :meth:`read`. Same draws, same pixels."""
+            if flags & RenderFlags.SEG:
+                raise ValueError("tiled renderers draw no segmentation passes")
+            self._configure_forward_pass_viewport(flags)
+            if self.clear_frame:
+                GL.glDisable(GL.GL_SCISSOR_TEST)
+                GL.glClearColor(*scene.bg_color)
+                GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
+                GL.glEnable(GL.GL_SCISSOR_TEST)
+            GL.glEnable(GL.GL_MULTISAMPLE)
+            V, P = self._get_camera_matrices(scene)
+            cam_pos = scene.get_pose(scene.main_camera_node)[:3, 3]
+            lit = not flags & (RenderFlags.DEPTH_ONLY | RenderFlags.FLAT)
+            program = None
+            for node in self._sorted_mesh_nodes(scene):
+                if not node.mesh.is_visible:
+                    continue
+                pose = scene.get_pose(node)
+                for primitive in node.mesh.primitives:
+                    program = self._get_primitive_program(primitive, flags, ProgramFlags.USE_MATERIAL)
+                    program._bind()
+                    program.set_uniform("V", V)
+                    program.set_uniform("P", P)
+                    program.set_uniform("cam_pos", cam_pos)
+                    if lit:
+                        self._bind_lighting(scene, program, node, flags)
+                    self._bind_and_draw_primitive(primitive=primitive, pose=pose, program=program, flags=flags)
+                    self._reset_active_textures()
+            if program is not None:
+                program._unbind()
 
         def _read_main_framebuffer(self, scene, flags):
             return None

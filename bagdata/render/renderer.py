@@ -372,6 +372,7 @@ class RigRenderer:
             for k, ((scene, cam, lights), v) in enumerate(zip(scenes, views)):
                 row, col = divmod(k, 2)
                 renderer.tile = (col * res, side - (row + 1) * res, res)
+                renderer.clear_frame = k == 0
                 self._place(scene, cam, lights, v)
                 renderer.render(scene, flags | self._pr.RenderFlags.OFFSCREEN)
             color, d = renderer.read(side, side, depth)
