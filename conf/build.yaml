@@ -19,6 +19,9 @@ test_fraction: 0.1        # share held out for the test split: of bodies (by_bod
                           # (by_asset), of bodies and assets (both)
 seed: 0
 num_workers: null         # local worker processes; null: the machine's cores
+gl_threads: 0             # llvmpipe (CPU GL) rasteriser threads in each worker (LP_NUM_THREADS; GPUs ignore it; same
+                          # pixels): 0 rasterises in the worker's own thread, right with a worker per core;
+                          # null: llvmpipe's default, one per core (for num_workers=1 on several cores)
 distributor: local        # local | ray
 overwrite: false          # true: an out_dir holding another config's build is deleted and rebuilt (else refused)
 max_failure_fraction: 0.25  # the job fails (non-zero exit, manifest complete: false) when more of its samples fail

@@ -1,4 +1,5 @@
-"""bag-build's bytes: two runs of one config (in process, and on two spawned workers) write
+"""bag-build's bytes: two runs of one config (in process, and on two spawned workers with two llvmpipe
+rasteriser threads each instead of none: ``gl_threads`` is not part of the data) write
 byte-identical shards, and the worker's per-body sharing (XYZ tile, ``xyz.npz``, signed distance,
 body PLY made once for the samples of one body) gives the bytes of a worker that shares nothing."""
 
@@ -24,7 +25,7 @@ def _shards(out: Path) -> dict[str, bytes]:
 def test_two_runs_write_byte_identical_shards(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     run(compose("build", [f"out_dir={a}", "num_workers=1", *OVERRIDES]))
-    run(compose("build", [f"out_dir={b}", "num_workers=2", *OVERRIDES]))
+    run(compose("build", [f"out_dir={b}", "num_workers=2", "gl_threads=2", *OVERRIDES]))
     first, second = _shards(a), _shards(b)
     assert len(first) == 4 and {n.split("-")[0] for n in first} == {"train", "test"}
     assert first.keys() == second.keys()

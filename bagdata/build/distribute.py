@@ -27,6 +27,7 @@ from hydra.utils import instantiate
 from bagdata.build.plan import ShardTask
 from bagdata.cli.app import start_warp
 from bagdata.build.worker import ShardResult, worker_threads
+from bagdata.render.gl_targets import rasteriser_threads
 
 logger = logging.getLogger(__name__)
 
@@ -61,12 +62,15 @@ def make_worker(worker: dict, library=None):
 
 
 def run_inprocess(worker: dict, tasks: list[ShardTask], progress: Callable[[int], None],
-                  library=None) -> Iterator[ShardResult]:
+                  library=None, gl_threads: int | None = 0) -> Iterator[ShardResult]:
     """Build the shards one after the other in this process (torch on one thread meanwhile, as in
-    every worker, so the bytes written do not depend on the backend or the number of workers)."""
+    every worker, so the bytes written do not depend on the backend or the number of workers).
+    gl_threads: llvmpipe's rasteriser threads (:func:`~bagdata.render.gl_targets.rasteriser_threads`) of the
+    worker's renderer (where this process has opened no GL context before)."""
     threads = torch.get_num_threads()
     worker_threads()
-    builder = make_worker(worker, library)
+    with rasteriser_threads(gl_threads):
+        builder = make_worker(worker, library)
     try:
         for task in tasks:
             try:
@@ -90,10 +94,12 @@ def warp_log_level() -> int | None:
     return getattr(warp.config, "log_level", None)
 
 
-def _process_main(worker: dict, library, tasks: mp.Queue, results: mp.Queue, warp_level: int | None = None) -> None:
+def _process_main(worker: dict, library, tasks: mp.Queue, results: mp.Queue, warp_level: int | None = None,
+                  gl_threads: int | None = 0) -> None:
     """Body of a local worker process: build shards from ``tasks`` until a ``None`` arrives. ``warp_level``:
     the parent's Warp log threshold, so a spawned worker prints Warp's start-up and module-load lines
-    only where its parent would (a console command keeps them off stdout)."""
+    only where its parent would (a console command keeps them off stdout). ``gl_threads``: llvmpipe's
+    rasteriser threads in this process, set before its renderer opens the GL context."""
     import logging as _logging
 
     _logging.basicConfig(level=_logging.WARNING)
@@ -103,7 +109,8 @@ def _process_main(worker: dict, library, tasks: mp.Queue, results: mp.Queue, war
         warp.config.log_level = warp_level
     start_warp(report=False)  # Warp's native driver notice (CPU-only machines) captured: the parent logs the device
     worker_threads()
-    builder = make_worker(worker, library)
+    with rasteriser_threads(gl_threads):
+        builder = make_worker(worker, library)
     # what start-up built (models, library, modules) lives as long as the process: keep it out of the
     # collector's passes, which the renderer's many short-lived objects set off (~5 % of a sample)
     gc.collect()
@@ -125,9 +132,10 @@ def _process_main(worker: dict, library, tasks: mp.Queue, results: mp.Queue, war
 
 
 def run_local(worker: dict, tasks: list[ShardTask], num_workers: int, progress: Callable[[int], None],
-              library=None) -> Iterator[ShardResult | tuple[str, str]]:
+              library=None, gl_threads: int | None = 0) -> Iterator[ShardResult | tuple[str, str]]:
     """Build the shards on ``num_workers`` spawned processes (in process when 1). ``library``: the
-    asset library, handed to the workers (pickled) so they need not build it again.
+    asset library, handed to the workers (pickled) so they need not build it again. ``gl_threads``:
+    llvmpipe's rasteriser threads in each worker (``bag-build``'s ``gl_threads``).
 
     Yields a :class:`ShardResult` per finished shard, or ``(shard name, reason)`` for a shard whose
     writing failed. Raises ``RuntimeError`` if every worker died with shards left.
@@ -135,7 +143,7 @@ def run_local(worker: dict, tasks: list[ShardTask], num_workers: int, progress: 
     if num_workers < 1:
         raise ValueError(f"num_workers must be >= 1, got {num_workers}")
     if num_workers == 1 or len(tasks) <= 1:
-        yield from run_inprocess(worker, tasks, progress, library)
+        yield from run_inprocess(worker, tasks, progress, library, gl_threads)
         return
     ctx = mp.get_context("spawn")
     task_q, result_q = ctx.Queue(), ctx.Queue()
@@ -145,8 +153,8 @@ def run_local(worker: dict, tasks: list[ShardTask], num_workers: int, progress: 
     for _ in range(n):
         task_q.put(None)
     level = warp_log_level()
-    procs = [ctx.Process(target=_process_main, args=(worker, library, task_q, result_q, level), daemon=True)
-             for _ in range(n)]
+    procs = [ctx.Process(target=_process_main, args=(worker, library, task_q, result_q, level, gl_threads),
+                         daemon=True) for _ in range(n)]
     for p in procs:
         p.start()
     left = len(tasks)
@@ -178,8 +186,9 @@ def run_local(worker: dict, tasks: list[ShardTask], num_workers: int, progress: 
 
 
 def run_ray(worker: dict, tasks: list[ShardTask], num_workers: int, address: str | None, num_cpus: int | None,
-            progress: Callable[[int], None], library=None) -> Iterator[ShardResult]:
-    """Build the shards on Ray actors (one worker each), joining ``address`` or a local instance.
+            progress: Callable[[int], None], library=None, gl_threads: int | None = 0) -> Iterator[ShardResult]:
+    """Build the shards on Ray actors (one worker each, ``gl_threads`` rasteriser threads in each),
+    joining ``address`` or a local instance.
 
     Needs the optional ``ray`` extra (``pip install 'bag-toolkit[ray]'``).
     """
@@ -197,10 +206,11 @@ def run_ray(worker: dict, tasks: list[ShardTask], num_workers: int, address: str
 
     @ray.remote(num_cpus=1)
     class _Actor:
-        def __init__(self, worker: dict, library) -> None:
+        def __init__(self, worker: dict, library, gl_threads: int | None) -> None:
             start_warp(report=False)
             worker_threads()
-            self.worker = make_worker(worker, library)
+            with rasteriser_threads(gl_threads):
+                self.worker = make_worker(worker, library)
 
         def run(self, task: ShardTask) -> ShardResult:
             return self.worker.run_shard(task)
@@ -208,7 +218,7 @@ def run_ray(worker: dict, tasks: list[ShardTask], num_workers: int, address: str
     try:
         n = max(1, min(num_workers, len(tasks)))
         lib_ref = ray.put(library)
-        pool = ActorPool([_Actor.remote(worker, lib_ref) for _ in range(n)])
+        pool = ActorPool([_Actor.remote(worker, lib_ref, gl_threads) for _ in range(n)])
         sizes = {t.name: len(t.samples) for t in tasks}
         for result in pool.map_unordered(lambda actor, task: actor.run.remote(task), tasks):
             progress(sizes[result.name])

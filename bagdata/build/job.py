@@ -80,6 +80,7 @@ def check_config(cfg: DictConfig) -> None:
     checks.as_float(cfg.test_fraction, "test_fraction", lo=0.0, hi=1.0, hi_open=True)
     checks.as_int(cfg.seed, "seed", lo=0)
     checks.as_int(cfg.num_workers, "num_workers", lo=1, none_ok=True)
+    checks.as_int(cfg.gl_threads, "gl_threads", lo=0, none_ok=True)
     checks.one_of(cfg.distributor, "distributor", DISTRIBUTORS)
     count = checks.as_int(cfg.job.count, "job.count", lo=1)
     checks.as_int(cfg.job.index, "job.index", lo=0, hi=count - 1)
@@ -196,6 +197,7 @@ def run(cfg: DictConfig) -> BuildSummary:
             remove_shard(out_dir, t.name)
         pending.append(t)
     workers = int(cfg.num_workers) if cfg.num_workers is not None else default_workers()
+    gl_threads = None if cfg.gl_threads is None else int(cfg.gl_threads)
     logger.info("%d shards planned, %d for job %d/%d, %d to build on %d %s workers", len(tasks), len(mine),
                 cfg.job.index, cfg.job.count, len(pending), workers, cfg.distributor)
     total = sum(len(t.samples) for t in mine)
@@ -204,9 +206,10 @@ def run(cfg: DictConfig) -> BuildSummary:
     with tqdm(total=total, initial=done, desc="bag-build", unit="sample", dynamic_ncols=True) as bar, \
             _stop_on_full_disk(out_dir, mine, digest):
         if cfg.distributor == "ray":
-            stream = run_ray(worker, pending, workers, cfg.ray.address, cfg.ray.num_cpus, bar.update, library)
+            stream = run_ray(worker, pending, workers, cfg.ray.address, cfg.ray.num_cpus, bar.update, library,
+                             gl_threads)
         else:
-            stream = run_local(worker, pending, workers, bar.update, library)
+            stream = run_local(worker, pending, workers, bar.update, library, gl_threads)
         for result in stream:
             if isinstance(result, ShardResult):
                 built += not result.skipped

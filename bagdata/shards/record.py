@@ -22,8 +22,8 @@ from bagdata.shards.reader import count_samples
 #: Keys of the ``bag-build`` config (dotted below the top level) that do not shape the shards' bytes
 #: (where and how the job runs, what it reports). Every other key - including any a new task adds -
 #: is part of the digest.
-RUN_KEYS = ("out_dir", "num_workers", "distributor", "job", "preview", "ray", "hydra", "verbose", "overwrite",
-            "max_failure_fraction", "worker.out_dir")
+RUN_KEYS = ("out_dir", "num_workers", "gl_threads", "distributor", "job", "preview", "ray", "hydra", "verbose",
+            "overwrite", "max_failure_fraction", "worker.out_dir")
 #: The build record in ``out_dir``.
 RECORD_NAME = "build.json"
 
