@@ -10,8 +10,15 @@ import trimesh
 
 from bagdata.geometry import face_areas, face_edges, face_normals
 from bagdata.sdf import BodySDF
-from bagtrain.dress.openings import (HoleFiller, PosedSkeleton, bone_segments, boundary_cycles, disk_patch,
-                                     segments_cross, simple_cycles)
+from bagtrain.dress.openings import (
+    HoleFiller,
+    PosedSkeleton,
+    bone_segments,
+    boundary_cycles,
+    disk_patch,
+    segments_cross,
+    simple_cycles,
+)
 from bagtrain.dress.remesh import topology_figures
 from bagtrain.dress.wearable_surface import WearableSurface
 
@@ -68,7 +75,8 @@ def _manifold(f):
 
 def test_planar_patch_tiles_the_polygon_counter_clockwise():
     for n in (3, 5, 12, 80):
-        a = np.linspace(0, 2 * np.pi, n, endpoint=False) + 0.3 * np.sin(3 * np.linspace(0, 2 * np.pi, n, endpoint=False))
+        t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        a = t + 0.3 * np.sin(3 * t)
         p = np.stack([0.1 * np.cos(a), 0.07 * np.sin(a), np.full(n, 0.5)], 1)  # a convex, unevenly sampled ellipse
         inner, f, _ = disk_patch(p)
         v = np.concatenate([p, inner])
@@ -106,7 +114,7 @@ def test_sleeve_openings_and_a_filled_hole():
 
 
 def test_a_loop_no_bone_crosses_is_a_hole():
-    sdf, skeleton = _limb()
+    sdf, _ = _limb()
     v, f, _ = _sleeve()
     short = PosedSkeleton(np.array([[0.0, 0.0, -0.05], [0.0, 0.0, 0.1], [0.0, 0.0, 0.2]]), (-1, 0, 1),
                           ("upperarm", "lowerarm", "elbow"))  # the chain ends mid-sleeve, its tip well under the skin

@@ -198,10 +198,10 @@ def disk_patch(points: np.ndarray, values: np.ndarray | None = None
     length = float(seg.sum())
     angle = 2 * np.pi * np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / max(length, 1e-20)
     radius, h = length / (2 * np.pi), length / n
-    rings_n = max(1, int(round(radius / (h * np.sqrt(3) / 2))))
+    rings_n = max(1, round(radius / (h * np.sqrt(3) / 2)))
     rings, angles, count = [np.arange(n)], [angle], n
     for k in range(1, rings_n):
-        m = int(round(2 * np.pi * radius * (1 - k / rings_n) / h))
+        m = round(2 * np.pi * radius * (1 - k / rings_n) / h)
         if m < 6:
             break
         rings.append(count + np.arange(m))
