@@ -60,7 +60,11 @@ rigging:
     mhclo_offsets: makehuman
     clearance: 0.0              # keep the solved layer where it is
     max_fix_depth: 0.03
-    refine_iterations: 2
+    refine_iterations: 0        # weights from the input pose's closest skin (a rest-pose re-transfer meets the closed armpit of anny's rest)
+    seam:                       # weights re-inpainted round the jumps between body parts (a T-pose armpit; null: none)
+      _target_: bagdata.assets.surface.SeamInpainting
+      jump: 0.2                 # half the L1 distance of two neighbours' weight rows that makes their edge a seam
+      width: 0.05               # metres along the mesh round each seam that are inpainted
   max_influences: 4             # joints a vertex keeps (glTF JOINTS_0/WEIGHTS_0); the re-pose uses the same
   clip_to_lambda: 1.0           # the GLB's animation: the input arm pose -> this one (null: no clip)
   clip_seconds: 1.0

@@ -1,0 +1,143 @@
+"""Re-posing quality of dressed layers (issue #27): each layer bound by a retargeter on the body it was
+dressed on, moved onto other arm poses and body shapes, and measured there.
+
+Per layer and target body (a shape and an arm pose lambda, :class:`ReposeFigure`):
+
+* the share of the layer's surface inside the target body (area-weighted surface samples,
+  :func:`bagdata.metrics.penetration.surface_figures`);
+* the p99 of the relative edge-length change ``|l' / l - 1|`` from the dressed layer (:func:`edge_change_p99`;
+  on another shape it includes the shape change itself);
+* the self-intersecting triangle pairs the re-pose added (:func:`bagdata.metrics.intersections.intersecting_pairs`).
+
+The layers come from bag-dress outputs: one run's ``dressed.glb`` and ``report.json``
+(:func:`layers_of_run`), or a batch's ``predictions/<key>.ply`` with each sample's body from its shard
+(:func:`layers_of_batch`, the demo test split as ``bag-dress views=oracle shards=... split=test`` dressed it).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bagdata.assets.types import Asset
+from bagdata.body.base import BodyModel, BodyParams
+from bagdata.geometry import unique_edges
+from bagdata.metrics.intersections import intersecting_pairs
+from bagdata.metrics.penetration import surface_figures
+from bagdata.sdf import BodySDF
+
+
+@dataclass(frozen=True, eq=False)
+class DressedLayer:
+    """One dressed layer: ``name`` (run/layer or batch/key), the categories of what it dresses, its
+    vertices ``(V, 3)`` metres world frame as dressed on ``body``, faces ``(F, 3)``."""
+
+    name: str
+    categories: tuple[str, ...]
+    vertices: np.ndarray
+    faces: np.ndarray
+    body: BodyParams
+
+
+@dataclass(frozen=True)
+class ReposeFigure:
+    """One layer on one target: ``shape`` 0 the layer's own body shape, k > 0 the k-th other one;
+    ``arm_lambda`` the target pose; ``inside`` the share of the surface inside the target body (0..1);
+    ``edge_p99`` the p99 of ``|l'/l - 1|``; ``added_pairs`` self-intersecting pairs added."""
+
+    layer: str
+    categories: tuple[str, ...]
+    shape: int
+    arm_lambda: float
+    inside: float
+    edge_p99: float
+    added_pairs: int
+
+
+def edge_change_p99(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> float:
+    """p99 of ``|l' / l - 1|`` over the unique edges of ``faces (F, 3)``; before, after: ``(V, 3)``."""
+    e = unique_edges(faces)
+    lb = np.linalg.norm(before[e[:, 0]] - before[e[:, 1]], axis=1)
+    la = np.linalg.norm(after[e[:, 0]] - after[e[:, 1]], axis=1)
+    ok = lb > 1e-9
+    return float(np.quantile(np.abs(la[ok] / lb[ok] - 1), 0.99))
+
+
+def welded(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh with the vertices a UV atlas split along its seams joined again (equal positions)."""
+    v, inverse = np.unique(vertices, axis=0, return_inverse=True)
+    return v, inverse.reshape(-1)[faces]
+
+
+def layers_of_run(run: Path) -> list[DressedLayer]:
+    """The layers of one ``bag-dress`` out_dir: skinned in the input pose from ``dressed.glb``, welded."""
+    from bagtrain.dress.gltf_read import read_glb, skinned_positions
+
+    run = Path(run)
+    report = json.loads((run / "report.json").read_text())
+    body = BodyParams.from_dict(report["body"])
+    glb = read_glb(run / "dressed.glb")
+    out = []
+    for la in report["layers"]:
+        v, f = welded(*skinned_positions(glb, la["name"]))
+        out.append(DressedLayer(f"{run.name}/{la['name']}", tuple(la.get("categories", ())), v, f, body))
+    return out
+
+
+def layers_of_batch(batch: Path) -> list[DressedLayer]:
+    """The samples a ``bag-dress`` batch dressed (``batch.json``): ``predictions/<key>.ply`` on the body of
+    the sample's ``meta.json`` in its shard; ValueError naming the file when one is missing."""
+    import trimesh
+
+    from bagdata.shards import read_shard
+
+    batch = Path(batch)
+    rows = json.loads((batch / "batch.json").read_text())["samples"]
+    metas = {}
+    for shard in sorted({r["shard"] for r in rows}):
+        for files in read_shard(shard):
+            metas[(shard, files["__key__"])] = json.loads(files["meta.json"])
+    out = []
+    for r in rows:
+        ply = batch / "predictions" / f"{r['key']}.ply"
+        meta = metas.get((r["shard"], r["key"]))
+        if not ply.is_file() or meta is None:
+            raise ValueError(f"{batch}: sample {r['key']} has no {ply.name} or no meta.json in {r['shard']}")
+        mesh = trimesh.load(ply, process=False)
+        body = BodyParams(str(meta["body_model"]), tuple(float(x) for x in meta["shape"]), float(meta["arm_lambda"]))
+        out.append(DressedLayer(f"{batch.name}/{r['key']}", tuple(r["categories"]),
+                                np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), body))
+    return out
+
+
+def target_bodies(body_model: BodyModel, layer: DressedLayer, shapes: list[tuple[float, ...]],
+                  lambdas: tuple[float, ...]):
+    """``{(k, lambda): (BodyOutput, BodySDF)}`` for the layer's own shape (k = 0) and ``shapes`` (k >= 1)."""
+    targets = [layer.body.shape] + list(shapes)
+    keys = [(k, float(lam)) for k in range(len(targets)) for lam in lambdas]
+    with torch.no_grad():
+        outs = body_model.forward_params([BodyParams(layer.body.model, targets[k], lam) for k, lam in keys])
+    return {key: (outs, i, BodySDF.from_body(outs, i)) for i, key in enumerate(keys)}
+
+
+def repose_figures(retargeter, layer: DressedLayer, targets: dict, category: str = "other",
+                   samples_per_m2: float = 20000.0) -> tuple[list[ReposeFigure], float]:
+    """The layer bound by ``retargeter`` (a :class:`bagdata.retarget.Retargeter`) and moved onto every
+    body of ``targets`` (:func:`target_bodies`). Returns the figures and the share of inpainted vertices."""
+    asset = Asset(id=layer.name, category=category, z_depth=0, vertices=layer.vertices, faces=layer.faces,
+                  color=np.full(3, 0.7), source=layer.name, body=layer.body)
+    binding = retargeter.bind(asset)
+    before = len(intersecting_pairs(layer.vertices, layer.faces))
+    figures = []
+    for (k, lam), (outs, i, sdf) in targets.items():
+        moved = retargeter.retarget(binding, outs, i, quality=False).vertices
+        fig = surface_figures(sdf, moved, layer.faces, samples_per_m2=samples_per_m2)
+        figures.append(ReposeFigure(layer=layer.name, categories=layer.categories, shape=k, arm_lambda=lam,
+                                    inside=fig.area_inside_fraction,
+                                    edge_p99=edge_change_p99(layer.vertices, moved, layer.faces),
+                                    added_pairs=len(intersecting_pairs(moved, layer.faces)) - before))
+    return figures, float(1.0 - binding.matched.mean())
