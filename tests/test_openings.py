@@ -16,7 +16,7 @@ from bagtrain.dress.openings import (
     bone_segments,
     boundary_cycles,
     disk_patch,
-    segments_cross,
+    segment_crossings,
     simple_cycles,
 )
 from bagtrain.dress.remesh import topology_figures
@@ -157,18 +157,29 @@ def test_chain_ends_are_continued_to_under_the_skin():
     assert "head+" not in bone_segments(straight, sdf, tip_depth=0.02).names  # the chain goes on
 
 
-def test_segments_cross_against_a_ray_cast():
+def test_segment_crossings_against_a_ray_cast():
     rng = np.random.default_rng(0)
     tri = rng.uniform(-1, 1, (30, 3, 3))
     heads, tails = rng.uniform(-1, 1, (200, 3)), rng.uniform(-1, 1, (200, 3))
-    got = segments_cross(heads, tails, tri, chunk=7)
+    seg, at = segment_crossings(heads, tails, tri, chunk=7)
     mesh = trimesh.Trimesh(tri.reshape(-1, 3), np.arange(90).reshape(30, 3), process=False)
     d = tails - heads
-    loc, ray, _ = mesh.ray.intersects_location(heads, d / np.linalg.norm(d, axis=1, keepdims=True))
-    want = np.zeros(200, bool)
+    loc, ray, _ = mesh.ray.intersects_location(heads, d / np.linalg.norm(d, axis=1, keepdims=True),
+                                               multiple_hits=True)
     reach = np.linalg.norm(loc - heads[ray], axis=1) <= np.linalg.norm(d[ray], axis=1)
-    want[ray[reach]] = True
-    assert want.sum() > 10 and (got == want).all()
+    assert reach.sum() > 10 and len(seg) == reach.sum()
+    want = sorted(zip(ray[reach].tolist(), np.round(loc[reach], 6).tolist()))
+    assert want == sorted(zip(seg.tolist(), np.round(at, 6).tolist()))
+
+
+def test_a_bone_under_the_skin_makes_no_opening():
+    sdf, _ = _limb()
+    v, f, _ = _sleeve()
+    skin = PosedSkeleton(np.array([[0.0, 0.035, -0.05], [0.0, 0.035, 0.45]]), (-1, 0), ("tendon", "end"))
+    _, _, _, rep = HoleFiller(fill=False)(v, f, None, skin, sdf)  # it crosses both ends 5 mm under the skin
+    assert (rep.openings, rep.holes) == (0, 2)
+    _, _, _, rep = HoleFiller(fill=False, crossing_depth=0.003)(v, f, None, skin, sdf)
+    assert (rep.openings, rep.holes) == (2, 0) and rep.opening_bones == ("tendon", "tendon")
 
 
 def test_loops_through_one_vertex_twice():

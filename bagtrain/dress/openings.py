@@ -9,7 +9,9 @@ opening. The test here does not depend on the garment type:
   circle filled with rings of points zipped into triangles, and the interior points placed by the
   harmonic extension of the loop (uniform Laplacian, the loop fixed) - a smooth, nearly minimal surface
   that stays inside the loop's convex hull (:func:`disk_patch`);
-- a loop is an **opening** when a bone of the posed skeleton crosses its patch (:func:`segments_cross`):
+- a loop is an **opening** when a bone of the posed skeleton crosses its patch at least ``crossing_depth``
+  under the skin (:func:`segment_crossings`; toes and finger ends, which run near the skin, cross the patch
+  of a hole round the toes shallower than that):
   a bone runs from a joint to each child, and where a chain ends or turns (the head, whose children are
   the eyes; the ankle, whose children point forward; finger and toe ends) it is continued along its
   last direction to ``tip_depth`` under the skin (:func:`bone_segments`), so a hat's rim over the skull or
@@ -227,12 +229,14 @@ def disk_patch(points: np.ndarray, values: np.ndarray | None = None
     return solved[:, :3], faces, None if values is None else solved[:, 3:]
 
 
-def segments_cross(heads: np.ndarray, tails: np.ndarray, triangles: np.ndarray, chunk: int = 4096) -> np.ndarray:
-    """Which segments ``heads (S, 3) -> tails (S, 3)`` cross any of ``triangles (T, 3, 3)``: ``(S,) bool``
-    (Moller-Trumbore: the segment's parameter and the barycentrics within [0, 1])."""
-    hits = np.zeros(len(heads), bool)
+def segment_crossings(heads: np.ndarray, tails: np.ndarray, triangles: np.ndarray, chunk: int = 4096
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Where segments ``heads (S, 3) -> tails (S, 3)`` cross ``triangles (T, 3, 3)``: ``(segment index (K,),
+    point (K, 3))``, one row per crossing (Moller-Trumbore: the segment's parameter and the barycentrics
+    within [0, 1])."""
+    found, points = [], []
     if not len(heads) or not len(triangles):
-        return hits
+        return np.zeros(0, np.int64), np.zeros((0, 3))
     lo, hi = triangles.min((0, 1)), triangles.max((0, 1))
     near = np.flatnonzero(((np.minimum(heads, tails) <= hi) & (np.maximum(heads, tails) >= lo)).all(1))
     o, d = heads[near][:, None], (tails - heads)[near][:, None]
@@ -248,9 +252,10 @@ def segments_cross(heads: np.ndarray, tails: np.ndarray, triangles: np.ndarray, 
         qvec = np.cross(tvec, e1)
         v = (d * qvec).sum(-1) * inv
         w = (e2 * qvec).sum(-1) * inv
-        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (w >= 0) & (w <= 1)
-        hits[near] |= hit.any(1)
-    return hits
+        i, k = np.nonzero(ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (w >= 0) & (w <= 1))
+        found.append(near[i])
+        points.append(o[i, 0] + w[i, k][:, None] * d[i, 0])
+    return np.concatenate(found), np.concatenate(points).reshape(-1, 3)
 
 
 def simple_cycles(loop: np.ndarray) -> list[np.ndarray]:
@@ -276,17 +281,21 @@ class HoleFiller:
 
     fill: add the holes' patches (False: classify and report only); max_perimeter: metres, holes whose
     loop is longer stay open (None: no limit); tip_depth: metres under the skin a chain's continued end
-    stops (:func:`bone_segments`). Defaults: ``conf/dress.yaml`` (``surface.holes``).
+    stops (:func:`bone_segments`); crossing_depth: metres under the skin a bone must cross a loop's patch
+    for the loop to be an opening. Defaults: ``conf/dress.yaml`` (``surface.holes``).
     """
 
-    def __init__(self, fill: bool = True, max_perimeter: float | None = None, tip_depth: float = 0.02):
+    def __init__(self, fill: bool = True, max_perimeter: float | None = None, tip_depth: float = 0.02,
+                 crossing_depth: float = 0.01):
         if max_perimeter is not None and not max_perimeter > 0:
             raise ValueError(f"surface.holes.max_perimeter must be positive or null, got {max_perimeter}")
-        if not tip_depth >= 0:
-            raise ValueError(f"surface.holes.tip_depth must be >= 0 metres, got {tip_depth}")
+        if not tip_depth >= 0 or not crossing_depth >= 0:
+            raise ValueError(f"surface.holes.tip_depth and crossing_depth must be >= 0 metres, got {tip_depth}, "
+                             f"{crossing_depth}")
         self.fill = bool(fill)
         self.max_perimeter = None if max_perimeter is None else float(max_perimeter)
         self.tip_depth = float(tip_depth)
+        self.crossing_depth = float(crossing_depth)
 
     def __call__(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None, skeleton: PosedSkeleton,
                  sdf) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, OpeningsReport]:
@@ -303,9 +312,10 @@ class HoleFiller:
         for loop in cycles:
             ring = loop[::-1]  # the patch runs against the surface's own boundary half-edges
             inner, pf, _ = disk_patch(v[ring])
-            crossed = segments_cross(bones.heads, bones.tails, np.concatenate([v[ring], inner])[pf])
-            if crossed.any():
-                openings.append(bones.names[int(np.flatnonzero(crossed)[0])])
+            bone, at = segment_crossings(bones.heads, bones.tails, np.concatenate([v[ring], inner])[pf])
+            deep = sdf.query(at).sdf <= -self.crossing_depth if len(at) else np.zeros(0, bool)
+            if deep.any():
+                openings.append(bones.names[int(bone[deep][0])])
                 continue
             holes += 1
             perimeter = float(np.linalg.norm(np.roll(v[loop], -1, 0) - v[loop], axis=1).sum())
