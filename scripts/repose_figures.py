@@ -12,12 +12,15 @@ weights (no match test, nothing inpainted, no seams):
 (``shards=... split=test``: predictions/<key>.ply, each sample's body from its shard). Prints, per
 setting, shape (the layer's own, or the others) and target lambda, over all layers and over those
 dressing a top: the share of the surface inside the target body (median, worst over layers x shapes),
-the p99 relative edge-length change and the self-intersecting triangle pairs the re-pose added.
+the share the re-pose added to the layer's own as dressed, the p99 relative edge-length change and the
+self-intersecting triangle pairs the re-pose added (``--json``: every figure).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import logging
 from pathlib import Path
 
@@ -27,6 +30,7 @@ from hydra.utils import instantiate
 from tqdm import tqdm
 
 from bagdata.cli.app import compose_config
+from bagdata.io import atomic_path
 from bagtrain.dress.repose_quality import layers_of_batch, layers_of_run, repose_figures, target_bodies
 
 LAMBDAS = (0.0, 0.5, 1.0)
@@ -34,16 +38,19 @@ log = logging.getLogger("repose_figures")
 
 
 def table(figures, title: str) -> list[str]:
-    """Markdown rows: setting, shape, lambda, inside med / max (%), p99 edge change med / max (%), pairs."""
+    """Markdown rows: setting, shape, lambda, inside and inside added med / max (%), p99 edge change med / max
+    (%), pairs added med / max."""
     groups: dict[tuple[str, str, float], list] = {}
     for setting, f in figures:
         groups.setdefault((setting, "own" if f.shape == 0 else "other", f.arm_lambda), []).append(f)
     lines = [f"{title} ({len({f.layer for _, f in figures})} layers)",
-             "| weights | shape | lambda | inside med / max (%) | p99 edge change med / max (%) | added pairs med / max |",
-             "|---|---|---|---|---|---|"]
+             "| weights | shape | lambda | inside med / max (%) | inside added med / max (%) | "
+             "p99 edge change med / max (%) | added pairs med / max |",
+             "|---|---|---|---|---|---|---|"]
     for (setting, shape, lam), fs in sorted(groups.items()):
-        a = np.array([(f.inside, f.edge_p99, f.added_pairs) for f in fs], np.float64)
+        a = np.array([(f.inside, f.edge_p99, f.added_pairs, f.inside - f.inside_input) for f in fs], np.float64)
         lines.append(f"| {setting} | {shape} | {lam:g} | {100 * np.median(a[:, 0]):.3f} / {100 * a[:, 0].max():.3f} | "
+                     f"{100 * np.median(a[:, 3]):.3f} / {100 * a[:, 3].max():.3f} | "
                      f"{100 * np.median(a[:, 1]):.1f} / {100 * a[:, 1].max():.1f} | "
                      f"{np.median(a[:, 2]):.0f} / {a[:, 2].max():.0f} |")
     return lines
@@ -58,6 +65,7 @@ def main() -> None:
     ap.add_argument("--shapes", type=int, default=2, help="other body shapes to re-pose onto")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--samples-per-m2", type=float, default=20000.0)
+    ap.add_argument("--json", type=Path, default=None, help="also every figure, one object per layer and target")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if not args.runs and not args.batch:
@@ -84,6 +92,10 @@ def main() -> None:
             log.info("%s %s: %d vertices, %.1f%% inpainted, lambda=1 own shape: p99 edge %.1f%%, inside %.3f%%",
                      layer.name, setting, len(layer.vertices), 100 * inpainted,
                      *[100 * x for f in figs if f.shape == 0 and f.arm_lambda == 1.0 for x in (f.edge_p99, f.inside)])
+    if args.json is not None:
+        rows = [{"setting": s, **dataclasses.asdict(f)} for s, f in figures]
+        with atomic_path(args.json) as tmp:
+            Path(tmp).write_text(json.dumps(rows, indent=1))
     inputs = sorted({la.body.arm_lambda for la in layers})
     print(f"{len(layers)} layers x {1 + args.shapes} shapes; input lambda {inputs[0]:.2f}..{inputs[-1]:.2f}; inside: % "
           f"of the surface inside the target body; edge: p99 |l'/l - 1| %; pairs: self-intersecting pairs added")

@@ -4,7 +4,8 @@ dressed on, moved onto other arm poses and body shapes, and measured there.
 Per layer and target body (a shape and an arm pose lambda, :class:`ReposeFigure`):
 
 * the share of the layer's surface inside the target body (area-weighted surface samples,
-  :func:`bagdata.metrics.penetration.surface_figures`);
+  :func:`bagdata.metrics.penetration.surface_figures`), and the same share as dressed, on the input body
+  (what the re-pose added is the difference);
 * the p99 of the relative edge-length change ``|l' / l - 1|`` from the dressed layer (:func:`edge_change_p99`;
   on another shape it includes the shape change itself);
 * the self-intersecting triangle pairs the re-pose added (:func:`bagdata.metrics.intersections.intersecting_pairs`).
@@ -46,14 +47,16 @@ class DressedLayer:
 @dataclass(frozen=True)
 class ReposeFigure:
     """One layer on one target: ``shape`` 0 the layer's own body shape, k > 0 the k-th other one;
-    ``arm_lambda`` the target pose; ``inside`` the share of the surface inside the target body (0..1);
-    ``edge_p99`` the p99 of ``|l'/l - 1|``; ``added_pairs`` self-intersecting pairs added."""
+    ``arm_lambda`` the target pose; ``inside`` the share of the surface inside the target body (0..1),
+    ``inside_input`` the share inside the input body as dressed; ``edge_p99`` the p99 of ``|l'/l - 1|``;
+    ``added_pairs`` self-intersecting pairs added."""
 
     layer: str
     categories: tuple[str, ...]
     shape: int
     arm_lambda: float
     inside: float
+    inside_input: float
     edge_p99: float
     added_pairs: int
 
@@ -132,12 +135,16 @@ def repose_figures(retargeter, layer: DressedLayer, targets: dict, category: str
                   color=np.full(3, 0.7), source=layer.name, body=layer.body)
     binding = retargeter.bind(asset)
     before = len(intersecting_pairs(layer.vertices, layer.faces))
+    with torch.no_grad():
+        source = retargeter.body.forward_params([layer.body])
+    inside_input = surface_figures(BodySDF.from_body(source, 0), layer.vertices, layer.faces,
+                                   samples_per_m2=samples_per_m2).area_inside_fraction
     figures = []
     for (k, lam), (outs, i, sdf) in targets.items():
         moved = retargeter.retarget(binding, outs, i, quality=False).vertices
         fig = surface_figures(sdf, moved, layer.faces, samples_per_m2=samples_per_m2)
         figures.append(ReposeFigure(layer=layer.name, categories=layer.categories, shape=k, arm_lambda=lam,
-                                    inside=fig.area_inside_fraction,
+                                    inside=fig.area_inside_fraction, inside_input=inside_input,
                                     edge_p99=edge_change_p99(layer.vertices, moved, layer.faces),
                                     added_pairs=len(intersecting_pairs(moved, layer.faces)) - before))
     return figures, float(1.0 - binding.matched.mean())
