@@ -1,7 +1,7 @@
 """pyrender's render targets as :class:`~bagdata.render.renderer.RigRenderer` needs them (workarounds 1,
-4, 5 and 7 of :mod:`bagdata.render.renderer`): the import on a chosen PyOpenGL platform, a
-single-sample float target for the exact XYZ pass, and renderers drawing each view into a tile of
-one frame that is read back once."""
+4, 5, 7 and 8 of :mod:`bagdata.render.renderer`): the import on a chosen PyOpenGL platform, a
+single-sample float target for the exact XYZ pass, renderers drawing each view into a tile of
+one frame that is cleared once and read back once, and llvmpipe's rasteriser threads."""
 
 from __future__ import annotations
 

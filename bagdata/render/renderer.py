@@ -29,7 +29,10 @@ Every pyrender workaround of this stack lives in this module and in its GL helpe
 7. pyrender draws one view per frame and reads colour and depth back after each:
    :func:`~bagdata.render.gl_targets.tiled`
    draws the views of one call into the tiles of one frame (viewport and scissor per view, the
-   rig's 2x2 order) and reads the frame back once, depth only where asked for.
+   rig's 2x2 order), clears the frame once (a scissored clear per view costs llvmpipe a full-tile
+   draw), flushes nothing per view and reads the frame back once, depth only where asked for.
+8. llvmpipe starts one rasteriser thread per core in every GL context: ``bag-build`` opens its
+   workers' renderers under :func:`~bagdata.render.gl_targets.rasteriser_threads` (``gl_threads``).
 
 Speed (issue #26): the views of a call share one frame and one read back; the lit views are
 turned straight in 8 bits (:func:`~bagdata.render.rasterize.straight_uint8`, bit for bit what the
