@@ -9,7 +9,8 @@ every stage a small component with a frozen result and its seconds:
    ground truth (oracle) or files from another generator;
 3. matting (:mod:`~bagtrain.dress.matting`): per-view alpha for views on white;
 4. reconstruction (:mod:`bagtrain.recon`) and the Sim(3) fit (:mod:`bagtrain.fit`);
-5. one wearable surface (:mod:`~bagtrain.dress.wearable_surface`): the caps that cut through the body dropped;
+5. one wearable surface (:mod:`~bagtrain.dress.wearable_surface`): the caps that cut through the body dropped,
+   the holes that are no openings filled (:mod:`~bagtrain.dress.openings`), remeshed to a face budget;
 6. penetration (:mod:`bagtrain.penetration`): all layers against the body, inner to outer;
 7. rigging (:mod:`~bagtrain.dress.rigging`): skinning weights from the body, re-posing;
 8. outputs (:mod:`~bagtrain.dress.outputs`): GLB scenes, pictures, ``report.json``.

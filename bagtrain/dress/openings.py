@@ -10,14 +10,12 @@ opening. The test here does not depend on the garment type:
   harmonic extension of the loop (uniform Laplacian, the loop fixed) - a smooth, nearly minimal surface
   that stays inside the loop's convex hull (:func:`disk_patch`);
 - a loop is an **opening** when a bone of the posed skeleton crosses its patch at least ``crossing_depth``
-  under the skin (:func:`segment_crossings`; toes and finger ends, which run near the skin, cross the patch
-  of a hole round the toes shallower than that):
-  a bone runs from a joint to each child, and where a chain ends or turns (the head, whose children are
-  the eyes; the ankle, whose children point forward; finger and toe ends) it is continued along its
-  last direction to ``tip_depth`` under the skin (:func:`bone_segments`), so a hat's rim over the skull or
-  a shoe's collar below the ankle joint is crossed too, and a hole's patch that lies less deep than that
-  under the skin is crossed by no tip. A skirt's hem is crossed by both legs,
-  a trouser waist by the spine;
+  under the skin (:func:`segment_crossings`). A bone runs from a joint to each child; where a chain ends
+  or turns (the head, whose children are the eyes; the ankle, whose toes point forward) its last bone is
+  continued to ``tip_depth`` under the skin (:func:`bone_segments`), so a hat's rim over the skull or a
+  shoe's collar below the ankle joint is crossed too. A skirt's hem is crossed by both legs, a trouser
+  waist by the spine; toes and finger ends, which run near the skin, cross the patch of a hole round a
+  sock's toes shallower than ``crossing_depth`` and make no opening;
 - the others lie on the skin, crossed by no bone: **holes**. :class:`HoleFiller` adds each hole's patch
   (vertices, faces wound so that every boundary edge is shared by one face on each side, colours
   interpolated like the positions), before the remesh and the penetration solve, which lifts the patch
@@ -68,8 +66,8 @@ class BoneSegments:
 
 @dataclass(frozen=True)
 class OpeningsReport:
-    """Boundary loops of the wearable surface before the fill; openings (a bone crosses the loop's patch;
-    ``opening_bones``: the first such bone of each); holes (no bone crosses), those filled and those kept
+    """Boundary loops of the wearable surface before the fill; openings (a bone crosses the loop's patch deep
+    enough; ``opening_bones``: the first such bone of each); holes (no bone does), those filled and those kept
     open (longer than ``max_perimeter``, or all with ``fill=False``); the patches' faces and area (m^2); seconds."""
 
     loops: int
