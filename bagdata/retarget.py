@@ -69,10 +69,25 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from bagdata.assets.makehuman import (HELPER_SHELLS, HM08_NUM_VERTICES, HM08_TO_WORLD, hm08_helper_faces, mhclo_scale,
-                                      read_base_mesh)
-from bagdata.assets.surface import (SeamInpainting, barycentric, face_neighbourhood, inpaint_weights,
-                                    normal_projection, normalise_weights, surface_frames, unpose, vertex_normals)
+from bagdata.assets.makehuman import (
+    HELPER_SHELLS,
+    HM08_NUM_VERTICES,
+    HM08_TO_WORLD,
+    hm08_helper_faces,
+    mhclo_scale,
+    read_base_mesh,
+)
+from bagdata.assets.surface import (
+    SeamInpainting,
+    barycentric,
+    face_neighbourhood,
+    inpaint_weights,
+    normal_projection,
+    normalise_weights,
+    surface_frames,
+    unpose,
+    vertex_normals,
+)
 from bagdata.assets.types import Asset, AssetError
 from bagdata.body.base import BodyModel, BodyOutput, lbs
 from bagdata.geometry import as_float64

@@ -31,7 +31,12 @@ from tqdm import tqdm
 
 from bagdata.cli.app import compose_config
 from bagdata.io import atomic_path
-from bagtrain.dress.repose_quality import layers_of_batch, layers_of_run, repose_figures, target_bodies
+from bagtrain.dress.repose_quality import (
+    layers_of_batch,
+    layers_of_run,
+    repose_figures,
+    target_bodies,
+)
 
 LAMBDAS = (0.0, 0.5, 1.0)
 log = logging.getLogger("repose_figures")
@@ -44,8 +49,8 @@ def table(figures, title: str) -> list[str]:
     for setting, f in figures:
         groups.setdefault((setting, "own" if f.shape == 0 else "other", f.arm_lambda), []).append(f)
     lines = [f"{title} ({len({f.layer for _, f in figures})} layers)",
-             "| weights | shape | lambda | inside med / max (%) | inside added med / max (%) | "
-             "p99 edge change med / max (%) | added pairs med / max |",
+             ("| weights | shape | lambda | inside med / max (%) | inside added med / max (%) | "
+              "p99 edge change med / max (%) | added pairs med / max |"),
              "|---|---|---|---|---|---|---|"]
     for (setting, shape, lam), fs in sorted(groups.items()):
         a = np.array([(f.inside, f.edge_p99, f.added_pairs, f.inside - f.inside_input) for f in fs], np.float64)
@@ -81,7 +86,8 @@ def main() -> None:
         settings["closest"] = compose_config("dress", ["rigging.retargeter.match_distance=10.0",
                                                        "rigging.retargeter.match_angle_deg=180.0",
                                                        "rigging.retargeter.seam=null"]).rigging.retargeter
-    layers = [la for run in args.runs for la in layers_of_run(run)] + [la for b in args.batch for la in layers_of_batch(b)]
+    layers = [la for run in args.runs for la in layers_of_run(run)]
+    layers += [la for b in args.batch for la in layers_of_batch(b)]
     figures = []
     for layer in tqdm(layers, desc="repose", unit="layer"):
         targets = target_bodies(body_model, layer, shapes, LAMBDAS)

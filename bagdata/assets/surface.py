@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
+from scipy.sparse import csgraph
 
 from bagdata.geometry import face_edges, unique_edges, vertex_normals  # noqa: F401 - vertex_normals re-exported
 

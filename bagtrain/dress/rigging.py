@@ -2,8 +2,9 @@
 GLB skin, and re-posing.
 
 Each layer becomes a generic :class:`bagdata.assets.types.Asset` on the body it was made for and is
-bound by the retargeter (:class:`bagdata.retarget.Retargeter`): closest-surface weight transfer
-(poor matches inpainted), unposed by inverse LBS, local offsets on the rest mesh. The same binding
+bound by the retargeter (:class:`bagdata.retarget.Retargeter`): closest-surface weight transfer in the
+input pose (poor matches, and a band round the seams where neighbours took different body parts,
+inpainted), unposed by inverse LBS, local offsets on the rest mesh. The same binding
 then moves the layer with the body into any other arm pose or shape (``repose``), as the paper
 shows its results re-posed to the A-pose.
 
