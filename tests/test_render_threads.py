@@ -39,9 +39,8 @@ def test_the_environment_is_set_inside_the_block_only(monkeypatch):
 
 @pytest.mark.parametrize("bad", [-1, 1.5, "2", True])
 def test_bad_thread_counts_are_refused(bad):
-    with pytest.raises(ValueError, match="gl_threads"):
-        with rasteriser_threads(bad):
-            pass
+    with pytest.raises(ValueError, match="gl_threads"), rasteriser_threads(bad):
+        pass
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads through /proc")

@@ -8,7 +8,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -105,7 +105,6 @@ def tiled(pyrender, base):
     reads a region of the frame once all its tiles are drawn.
     """
     from OpenGL import GL
-
     from pyrender.constants import ProgramFlags, RenderFlags
 
     class _Tiled(base):
