@@ -113,6 +113,22 @@ def test_sleeve_openings_and_a_filled_hole():
     np.testing.assert_allclose(nc[len(v):], np.clip(new * 4 + 0.5, 0, 1), atol=0.02)  # a linear field, harmonic
 
 
+def test_the_dressers_second_try_leaves_the_holes_open():
+    """WearableSurface(fill_holes=False) - what the dresser redoes a layer with when the solve cannot lift its
+    filled patches out of the body - tells and reports the hole but keeps it: the surface of no filler at all."""
+    sdf, skeleton = _limb()
+    v, f, _ = _sleeve(hole=True)
+    surface = WearableSurface(holes=HoleFiller())
+    kept = surface(v, f, None, sdf, skeleton, fill_holes=False)
+    rep = kept.openings
+    assert (rep.loops, rep.openings, rep.holes, rep.holes_filled, rep.holes_kept) == (3, 2, 1, 0, 1)
+    assert rep.patch_faces == 0 and kept.topology.boundary_loops == 3
+    plain = WearableSurface()(v, f, None, sdf)
+    np.testing.assert_array_equal(kept.vertices, plain.vertices)
+    np.testing.assert_array_equal(kept.faces, plain.faces)
+    assert surface(v, f, None, sdf, skeleton).topology.boundary_loops == 2  # the filler's own choice: filled
+
+
 def test_a_loop_no_bone_crosses_is_a_hole():
     sdf, _ = _limb()
     v, f, _ = _sleeve()

@@ -296,9 +296,11 @@ class HoleFiller:
         self.crossing_depth = float(crossing_depth)
 
     def __call__(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None, skeleton: PosedSkeleton,
-                 sdf) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, OpeningsReport]:
+                 sdf, fill: bool | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, OpeningsReport]:
         """``vertices (V, 3)``, ``faces (F, 3)``, ``colors (V, 3)`` or None of the wearable surface on the body of
-        ``sdf`` -> the same with the holes' patches appended (the inputs themselves when none is filled)."""
+        ``sdf`` -> the same with the holes' patches appended (the inputs themselves when none is filled); ``fill``:
+        this call's choice (None: the filler's ``fill``; False: classify and report only)."""
+        fill = self.fill if fill is None else bool(fill)
         t = time.perf_counter()
         v = np.asarray(vertices, np.float64)
         f = np.asarray(faces, np.int64)
@@ -317,7 +319,7 @@ class HoleFiller:
                 continue
             holes += 1
             perimeter = float(np.linalg.norm(np.roll(v[loop], -1, 0) - v[loop], axis=1).sum())
-            if not self.fill or (self.max_perimeter is not None and perimeter > self.max_perimeter):
+            if not fill or (self.max_perimeter is not None and perimeter > self.max_perimeter):
                 kept += 1
                 continue
             filled += 1

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -19,7 +19,12 @@ import numpy as np
 from bagdata.body.base import BodyModel, BodyOutput, BodyParams
 from bagdata.geometry import as_float64
 from bagdata.sdf import BodySDF
-from bagtrain.dress.inputs import InputImage, check_front_window, choose_body, load_image
+from bagtrain.dress.inputs import (
+    InputImage,
+    check_front_window,
+    choose_body,
+    load_image,
+)
 from bagtrain.dress.matting import Mattes, Matting
 from bagtrain.dress.openings import PosedSkeleton
 from bagtrain.dress.rigging import Rigger, RigResult
@@ -85,6 +90,8 @@ class LayerResult:
     view_iou: tuple[float, ...]
     surface: SurfaceResult
     seconds: dict
+    colors: np.ndarray | None = None  # (V, 3) of ``mesh``: what the wearable surface was made from
+    holes_reopened: bool = False  # the filled holes could not be cleared: the surface was redone with them open
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,13 +241,32 @@ class Dresser:
         log.info("%s: wearable surface %d faces (dropped %d inside, %d caps, %d islands) in %.1f s", name,
                  len(surf.faces), surf.dropped_inside, surf.dropped_caps, surf.dropped_islands, surf.seconds)
         return LayerResult(name=name, image=image, views=views, mattes=mattes, mesh=mesh, fit=fit,
-                           view_iou=tuple(float(x) for x in iou), surface=surf, seconds=sec)
+                           view_iou=tuple(float(x) for x in iou), surface=surf, seconds=sec, colors=colors)
+
+    def reopened(self, la: LayerResult, prepared: Prepared) -> LayerResult:
+        """``la`` with its wearable surface redone leaving the holes open (their patches could not be cleared)."""
+        out = prepared.body_out
+        skeleton = PosedSkeleton(as_float64(out.joints[0]), tuple(self.body_model.joint_parents),
+                                 tuple(self.body_model.joint_names))
+        surf = self.surface(la.mesh.vertices, la.mesh.faces, la.colors, prepared.sdf, skeleton, fill_holes=False)
+        return replace(la, surface=surf, seconds={**la.seconds, "surface": la.seconds["surface"] + surf.seconds},
+                       holes_reopened=True)
+
+    def solve(self, done: list[LayerResult], prepared: Prepared):
+        """The penetration solve of the layers' surfaces: (OutfitResult, surface figures before, after)."""
+        from bagtrain.penetration import LayerInput
+
+        before = tuple(surface_inside(prepared.sdf, la.surface.vertices, la.surface.faces, self.samples_per_m2)
+                       for la in done)
+        pen = self.resolver.resolve(prepared.sdf, [LayerInput(la.name, la.surface.vertices, la.surface.faces)
+                                                   for la in done])
+        after = tuple(surface_inside(prepared.sdf, v, la.surface.faces, self.samples_per_m2)
+                      for v, la in zip(pen.vertices, done))
+        return pen, before, after
 
     def __call__(self, layers: list[LayerRequest], body_params: str | None = None, body_seed: int | None = None,
                  repose: BodyParams | None = None, prepared: Prepared | None = None, rig: bool = True) -> DressResult:
         """Every stage for ``layers`` (inner to outer); ``rig=False``: no rigging (the solved asset alone)."""
-        from bagtrain.penetration import LayerInput
-
         prepared = prepared or self.prepare(layers, body_params, body_seed)
         seconds = {"prepare": prepared.seconds}
         done = [self.layer(la, prepared) for la in prepared.layers]
@@ -248,12 +274,16 @@ class Dresser:
             for k, v in la.seconds.items():
                 seconds[k] = seconds.get(k, 0.0) + v
         t = time.perf_counter()
-        before = tuple(surface_inside(prepared.sdf, la.surface.vertices, la.surface.faces, self.samples_per_m2)
-                       for la in done)
-        pen = self.resolver.resolve(prepared.sdf, [LayerInput(la.name, la.surface.vertices, la.surface.faces)
-                                                   for la in done])
-        after = tuple(surface_inside(prepared.sdf, v, la.surface.faces, self.samples_per_m2)
-                      for v, la in zip(pen.vertices, done))
+        pen, before, after = self.solve(done, prepared)
+        stuck = [k for k, (la, a) in enumerate(zip(done, after))
+                 if a["area_inside_fraction"] > 0 and la.surface.openings is not None
+                 and la.surface.openings.holes_filled > 0]
+        if stuck:  # a filled hole the solve cannot lift out of the body: no worse than without the fill
+            log.warning("%s: the solve left %s of the surface inside the body with its holes filled; redone with "
+                        "the holes open", ", ".join(done[k].name for k in stuck),
+                        ", ".join(f"{100 * after[k]['area_inside_fraction']:.2f}%" for k in stuck))
+            done = [self.reopened(la, prepared) if k in stuck else la for k, la in enumerate(done)]
+            pen, before, after = self.solve(done, prepared)
         seconds["penetration"] = time.perf_counter() - t
         for la, b, a in zip(done, before, after):
             log.info("%s: penetration solved, surface inside %.2f%% -> %.2f%% (deepest %.1f -> %.1f mm) in %.1f s",

@@ -94,9 +94,10 @@ class WearableSurface:
         self.holes = holes
 
     def __call__(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None, sdf,
-                 skeleton=None) -> SurfaceResult:
+                 skeleton=None, fill_holes: bool = True) -> SurfaceResult:
         """vertices (V, 3) metres on the body of ``sdf`` (a :class:`bagdata.sdf.BodySDF`); faces (F, 3); skeleton:
-        the body's :class:`~bagtrain.dress.openings.PosedSkeleton` (needed with ``holes``)."""
+        the body's :class:`~bagtrain.dress.openings.PosedSkeleton` (needed with ``holes``); fill_holes=False: the
+        holes are told and reported but left open (the dresser's second try when a filled layer stays inside)."""
         if self.holes is not None and skeleton is None:
             raise ValueError("surface.holes tells openings from holes by the body's bones: pass the posed skeleton "
                              "(or set surface.holes=null)")
@@ -134,7 +135,7 @@ class WearableSurface:
         v, f, colors = v[used], remap[kept], None if colors is None else colors[used]
         openings = None
         if self.holes is not None:
-            v, f, colors, openings = self.holes(v, f, colors, skeleton, sdf)
+            v, f, colors, openings = self.holes(v, f, colors, skeleton, sdf, fill=None if fill_holes else False)
         before = 0
         if self.remesh is not None:
             before = len(f)
