@@ -139,6 +139,30 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
     return np.unique(np.sort(face_edges(faces), axis=1), axis=0)
 
 
+def harmonic_extension(faces: np.ndarray, values: np.ndarray, known: np.ndarray,
+                       regularisation: float = 0.0) -> np.ndarray:
+    """Per-vertex ``values (N, C)`` float extended from the ``known (N,)`` bool rows over the mesh graph of
+    ``faces (F, 3)``: the other rows minimise the uniform graph-Laplacian Dirichlet energy with the known
+    rows fixed, plus ``regularisation`` times the squared distance to their given rows (which keeps a
+    component without known vertices well posed). Returns (N, C) float64, the known rows as given."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    n = len(values)
+    out = np.array(values, dtype=np.float64)
+    u, k = np.flatnonzero(~known), np.flatnonzero(known)
+    if not len(u) or not len(k):
+        return out
+    e = face_edges(faces)
+    adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    adj = ((adj + adj.T) > 0).astype(np.float64)
+    lap = sp.diags(np.asarray(adj.sum(1)).ravel()) - adj
+    a = lap[u][:, u] + regularisation * sp.identity(len(u))
+    rhs = -(lap[u][:, k] @ out[k]) + regularisation * out[u]
+    out[u] = spla.splu(a.tocsc()).solve(np.ascontiguousarray(rhs))
+    return out
+
+
 def drop_unused_vertices(vertices: np.ndarray, faces: np.ndarray, *per_vertex):
     """The vertices some face uses: ``(vertices (U, ...), faces (F, 3) re-indexed, *per_vertex[used])``.
 

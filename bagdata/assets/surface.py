@@ -11,10 +11,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from scipy.sparse import csgraph
 
-from bagdata.geometry import face_edges, unique_edges, vertex_normals  # noqa: F401 - vertex_normals re-exported
+from bagdata.geometry import (  # noqa: F401 - vertex_normals re-exported
+    face_edges,
+    harmonic_extension,
+    unique_edges,
+    vertex_normals,
+)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -67,21 +71,10 @@ def inpaint_weights(faces: np.ndarray, weights: np.ndarray, known: np.ndarray, r
     pull (``regularisation``) towards the initial rows keeps components without known vertices
     well posed. Returns (N, J) non-negative rows summing to 1.
     """
-    n = weights.shape[0]
     out = weights.copy()
-    unknown = ~known
-    if unknown.any() and known.any():
-        e = face_edges(faces)
-        adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-        adj = ((adj + adj.T) > 0).astype(np.float64)
-        lap = sp.diags(np.asarray(adj.sum(1)).ravel()) - adj
-        u = np.flatnonzero(unknown)
-        k = np.flatnonzero(known)
+    if (~known).any() and known.any():
         cols = np.flatnonzero(np.abs(weights).sum(0) > 0)
-        a = lap[u][:, u] + regularisation * sp.identity(len(u))
-        rhs = -(lap[u][:, k] @ weights[k][:, cols]) + regularisation * weights[u][:, cols]
-        sol = spla.splu(a.tocsc()).solve(np.ascontiguousarray(rhs))
-        out[np.ix_(u, cols)] = sol
+        out[:, cols] = harmonic_extension(faces, weights[:, cols], known, regularisation)
     return normalise_weights(out)
 
 

@@ -52,13 +52,16 @@ def is_disk_full(err: BaseException) -> bool:
     return False
 
 
-def make_worker(worker: dict, library=None):
+def make_worker(worker: dict, library=None, gl_threads: int | None = 0):
     """Build the worker config node ``worker`` in this process. ``library``: the asset library the job
     planned from, given for the node's ``library`` argument instead of building it again (ignored for
-    a worker whose node has no ``library``, e.g. ``bag-build task=objects``'s)."""
-    if library is not None and "library" in worker:
-        return instantiate(worker, library=library)
-    return instantiate(worker)
+    a worker whose node has no ``library``, e.g. ``bag-build task=objects``'s). ``gl_threads``: llvmpipe's
+    rasteriser threads of the worker's renderer (:func:`~bagdata.render.gl_targets.rasteriser_threads`;
+    in a process that has opened no GL context before)."""
+    with rasteriser_threads(gl_threads):
+        if library is not None and "library" in worker:
+            return instantiate(worker, library=library)
+        return instantiate(worker)
 
 
 def run_inprocess(worker: dict, tasks: list[ShardTask], progress: Callable[[int], None],
@@ -69,8 +72,7 @@ def run_inprocess(worker: dict, tasks: list[ShardTask], progress: Callable[[int]
     worker's renderer (where this process has opened no GL context before)."""
     threads = torch.get_num_threads()
     worker_threads()
-    with rasteriser_threads(gl_threads):
-        builder = make_worker(worker, library)
+    builder = make_worker(worker, library, gl_threads)
     try:
         for task in tasks:
             try:
@@ -109,8 +111,7 @@ def _process_main(worker: dict, library, tasks: mp.Queue, results: mp.Queue, war
         warp.config.log_level = warp_level
     start_warp(report=False)  # Warp's native driver notice (CPU-only machines) captured: the parent logs the device
     worker_threads()
-    with rasteriser_threads(gl_threads):
-        builder = make_worker(worker, library)
+    builder = make_worker(worker, library, gl_threads)
     # what start-up built (models, library, modules) lives as long as the process: keep it out of the
     # collector's passes, which the renderer's many short-lived objects set off (~5 % of a sample)
     gc.collect()
@@ -209,8 +210,7 @@ def run_ray(worker: dict, tasks: list[ShardTask], num_workers: int, address: str
         def __init__(self, worker: dict, library, gl_threads: int | None) -> None:
             start_warp(report=False)
             worker_threads()
-            with rasteriser_threads(gl_threads):
-                self.worker = make_worker(worker, library)
+            self.worker = make_worker(worker, library, gl_threads)
 
         def run(self, task: ShardTask) -> ShardResult:
             return self.worker.run_shard(task)

@@ -30,10 +30,8 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.linalg import spsolve
 
-from bagdata.geometry import face_areas, face_edges
+from bagdata.geometry import face_areas, face_edges, harmonic_extension
 
 log = logging.getLogger(__name__)
 
@@ -213,17 +211,10 @@ def disk_patch(points: np.ndarray, values: np.ndarray | None = None
     last = rings[-1]
     tris += [[last[i], last[(i + 1) % len(last)], count] for i in range(len(last))]
     faces = np.asarray(tris, np.int64)
-    total = count + 1
-    e = np.unique(np.sort(face_edges(faces), 1), axis=0)
-    adj = coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-                     shape=(total, total)).tocsr()
-    inner = np.arange(n, total)
-    deg = np.asarray(adj.sum(1)).ravel()
-    lap = (coo_matrix((deg[inner], (np.arange(len(inner)), np.arange(len(inner)))), shape=(len(inner),) * 2)
-           - adj[inner][:, inner]).tocsc()
-    rhs_of = adj[inner][:, :n]
-    known = pts if values is None else np.concatenate([pts, np.asarray(values, np.float64)], 1)
-    solved = np.asarray(spsolve(lap, rhs_of @ known)).reshape(len(inner), -1)
+    loop_values = pts if values is None else np.concatenate([pts, np.asarray(values, np.float64)], 1)
+    all_values = np.zeros((count + 1, loop_values.shape[1]))
+    all_values[:n] = loop_values
+    solved = harmonic_extension(faces, all_values, np.arange(count + 1) < n)[n:]
     return solved[:, :3], faces, None if values is None else solved[:, 3:]
 
 

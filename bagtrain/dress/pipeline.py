@@ -234,21 +234,22 @@ class Dresser:
 
             colors = vertex_colors(trimesh.Trimesh(mesh.vertices, mesh.faces, process=False), mattes.rgba,
                                     self.color["depth_tolerance"], self.color["sharpness"])
-        skeleton = PosedSkeleton(as_float64(out.joints[0]), tuple(self.body_model.joint_parents),
-                                 tuple(self.body_model.joint_names))
-        surf = self.surface(mesh.vertices, mesh.faces, colors, prepared.sdf, skeleton)
+        surf = self.surface(mesh.vertices, mesh.faces, colors, prepared.sdf, self.skeleton(prepared))
         sec["surface"] = surf.seconds
         log.info("%s: wearable surface %d faces (dropped %d inside, %d caps, %d islands) in %.1f s", name,
                  len(surf.faces), surf.dropped_inside, surf.dropped_caps, surf.dropped_islands, surf.seconds)
         return LayerResult(name=name, image=image, views=views, mattes=mattes, mesh=mesh, fit=fit,
                            view_iou=tuple(float(x) for x in iou), surface=surf, seconds=sec, colors=colors)
 
+    def skeleton(self, prepared: Prepared) -> PosedSkeleton:
+        """The posed skeleton of the prepared body (the wearable surface tells its openings by the bones)."""
+        return PosedSkeleton(as_float64(prepared.body_out.joints[0]), tuple(self.body_model.joint_parents),
+                             tuple(self.body_model.joint_names))
+
     def reopened(self, la: LayerResult, prepared: Prepared) -> LayerResult:
         """``la`` with its wearable surface redone leaving the holes open (their patches could not be cleared)."""
-        out = prepared.body_out
-        skeleton = PosedSkeleton(as_float64(out.joints[0]), tuple(self.body_model.joint_parents),
-                                 tuple(self.body_model.joint_names))
-        surf = self.surface(la.mesh.vertices, la.mesh.faces, la.colors, prepared.sdf, skeleton, fill_holes=False)
+        surf = self.surface(la.mesh.vertices, la.mesh.faces, la.colors, prepared.sdf, self.skeleton(prepared),
+                            fill_holes=False)
         return replace(la, surface=surf, seconds={**la.seconds, "surface": la.seconds["surface"] + surf.seconds},
                        holes_reopened=True)
 
