@@ -309,3 +309,29 @@ def test_inside_figures_match_independent_oracles(sphere_body):
         assert depth == pytest.approx(dist.max() if inside.any() else 0.0, abs=1e-5), before_after
         if before_after == "before":
             assert inside.mean() > 0.05 and depth > 0.01
+
+
+def test_solve_towards_given_rest_lengths():
+    """A sheet stretched 30 % along x, far from the body, solved with its unstretched copy as the rest state:
+    without the early stop it runs until nothing moves and its edges come back to their rest lengths (the
+    oracle: the rest copy's own lengths); the penetration solve's early stop leaves it as it was."""
+    big = trimesh.creation.icosphere(subdivisions=3, radius=0.2)
+    body = BodySDF(big.vertices, big.faces)
+    a, b, f = _grid(15, 0.1)
+    rest = np.c_[a, b, np.full(a.shape, 1.0)]  # 0.8 m above the body's surface
+    start = rest * [1.3, 1.0, 1.0]
+    e = unique_edges(f)
+
+    def edge_change(x):
+        return np.abs(np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1)
+                      / np.linalg.norm(rest[e[:, 0]] - rest[e[:, 1]], axis=1) - 1)
+
+    assert np.quantile(edge_change(start), 0.99) > 0.29
+    solved = XPBDSolver(stop_when_clear=False, max_iterations=3000, tolerance=1e-7,
+                        self_radius=0.0).solve(start, f, body, rest_vertices=rest)
+    assert solved.converged and solved.iterations > 20
+    assert np.quantile(edge_change(solved.vertices), 0.99) < 0.01
+    early = XPBDSolver(self_radius=0.0).solve(start, f, body, rest_vertices=rest)
+    assert early.iterations == 20 and np.quantile(edge_change(early.vertices), 0.99) > 0.1
+    with pytest.raises(ValueError, match="rest_vertices"):
+        XPBDSolver().solve(start, f, body, rest_vertices=rest[:-1])

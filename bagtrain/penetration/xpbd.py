@@ -19,8 +19,11 @@ Each iteration is one XPBD substep with its multipliers reset (Macklin et al. 20
    proxy) pushes that triangle out (vertex-triangle projection), so a coarse proxy cannot let the
    finer layer below poke through between its vertices.
 
-No gravity, zero velocity between iterations; it stops when the largest per-iteration motion is
-below ``tolerance`` and no vertex is inside. The final positions are the new rest state
+No gravity, zero velocity between iterations; at every ``check_every``-th iteration it stops when no
+vertex is inside and either the largest per-iteration motion is below ``tolerance`` or (``stop_when_clear``,
+the penetration solve) ``min_iterations`` have run: a penetration solve clears the proxy and stops before
+the constraints spread the pushes over the whole layer; a re-pose solve (``stop_when_clear=False``,
+:mod:`bagtrain.dress.pose_correctives`) runs until nothing moves. The final positions are the new rest state
 (:attr:`SolveResult.vertices`; rest lengths are recomputed from them by the next solve).
 """
 
@@ -145,6 +148,8 @@ class XPBDSolver:
         through the layer above, while no constraint can hold a vertex inside for long.
     max_iterations, tolerance: stop after this many iterations, or when no vertex moves more than
         ``tolerance`` metres in an iteration and nothing is inside; check_every: convergence check period.
+    stop_when_clear, min_iterations: also stop at a check where nothing is inside once ``min_iterations``
+        have run (see the module docstring).
     device: Warp device.
     """
 
@@ -152,8 +157,8 @@ class XPBDSolver:
                  bend_compliance: float = 1e-6, dt: float = 1.0 / 60.0, omega: float = 1.0,
                  friction_static: float = 0.5, friction_kinetic: float = 0.3, self_radius: float = 0.004,
                  layer_band: float = 0.03, max_push: float = 0.001,
-                 max_iterations: int = 400,
-                 tolerance: float = 1e-6, check_every: int = 10, device: str = "cpu") -> None:
+                 max_iterations: int = 400, tolerance: float = 1e-6, check_every: int = 10,
+                 stop_when_clear: bool = True, min_iterations: int = 20, device: str = "cpu") -> None:
         if thickness < 0 or layer_margin < 0 or self_radius < 0:
             raise ValueError(f"margins must be >= 0: thickness={thickness}, layer_margin={layer_margin}, "
                              f"self_radius={self_radius}")
@@ -163,8 +168,9 @@ class XPBDSolver:
             raise ValueError(f"omega must lie in (0, 2), got {omega}")
         if stretch_compliance < 0 or bend_compliance < 0 or dt <= 0:
             raise ValueError(f"compliance must be >= 0 and dt > 0, got {stretch_compliance}, {bend_compliance}, {dt}")
-        if max_iterations < 1 or check_every < 1 or tolerance <= 0:
-            raise ValueError(f"bad iteration settings {max_iterations}, {check_every}, {tolerance}")
+        if max_iterations < 1 or check_every < 1 or tolerance <= 0 or min_iterations < 0:
+            raise ValueError(f"bad iteration settings max_iterations={max_iterations}, check_every={check_every}, "
+                             f"tolerance={tolerance}, min_iterations={min_iterations}")
         self.thickness = thickness
         self.layer_margin = layer_margin
         self.alpha_stretch = stretch_compliance / dt**2
@@ -178,11 +184,16 @@ class XPBDSolver:
         self.max_iterations = max_iterations
         self.tolerance = tolerance
         self.check_every = check_every
+        self.stop_when_clear = bool(stop_when_clear)
+        self.min_iterations = int(min_iterations)
         self.device = device
 
-    def solve(self, vertices, faces, body: BodySDF, layers: list[wp.Mesh] = (), extra_margin=None) -> SolveResult:
+    def solve(self, vertices, faces, body: BodySDF, layers: list[wp.Mesh] = (), extra_margin=None,
+              rest_vertices=None) -> SolveResult:
         """Solve the proxy ``vertices (P, 3), faces (G, 3)`` against ``body`` and solved ``layers``
-        (``wp.Mesh`` of open surfaces, :func:`bagdata.warp_mesh.warp_mesh`). The input positions are the rest state.
+        (``wp.Mesh`` of open surfaces, :func:`bagdata.warp_mesh.warp_mesh`). The input positions are the rest
+        state, or ``rest_vertices (P, 3)`` where given (the edge, bending and self-collision rest distances
+        come from it; the solve starts from ``vertices``).
         Both directions are enforced against a layer: proxy vertices under it move out, and layer
         vertices sticking out of a proxy triangle push that triangle out.
 
@@ -193,11 +204,14 @@ class XPBDSolver:
         extra_np = np.zeros(x0.shape[0]) if extra_margin is None else np.asarray(extra_margin, dtype=np.float64)
         if extra_np.shape != (x0.shape[0],) or not np.isfinite(extra_np).all() or (extra_np < 0).any():
             raise ValueError(f"extra_margin must be ({x0.shape[0]},) finite and >= 0, got shape {extra_np.shape}")
+        rest_np = x0 if rest_vertices is None else as_points(rest_vertices, "rest vertices")
+        if rest_np.shape != x0.shape:
+            raise ValueError(f"rest_vertices must be {x0.shape} like the vertices, got {rest_np.shape}")
         dev = self.device
         t0 = time.perf_counter()
         n = x0.shape[0]
         x = wp.array(x0.astype(np.float32), dtype=wp.vec3, device=dev)
-        x_rest = wp.clone(x)
+        x_rest = wp.array(rest_np.astype(np.float32), dtype=wp.vec3, device=dev)
         x_prev = wp.clone(x)
         groups = []
         for pairs, alpha in ((unique_edges(f), self.alpha_stretch), (bending_pairs(f), self.alpha_bend)):
@@ -205,7 +219,7 @@ class XPBDSolver:
                 continue
             wp_pairs = wp.array(pairs.astype(np.int32), dtype=wp.vec2i, device=dev)
             rest = wp.empty(pairs.shape[0], dtype=float, device=dev)
-            wp.launch(_rest_length_kernel, dim=pairs.shape[0], inputs=[x, wp_pairs], outputs=[rest], device=dev)
+            wp.launch(_rest_length_kernel, dim=pairs.shape[0], inputs=[x_rest, wp_pairs], outputs=[rest], device=dev)
             groups.append((wp_pairs, rest, alpha))
         dx = wp.zeros(n, dtype=wp.vec3, device=dev)
         count = wp.zeros(n, dtype=float, device=dev)
@@ -261,11 +275,12 @@ class XPBDSolver:
                 inside_before = int(inside.numpy()[0])
             if it % self.check_every == 0 or it == self.max_iterations:
                 inside_now = int(inside.numpy()[1])
-                cur = x.numpy()
+                cur = x.numpy().copy()  # on the CPU device numpy() is a view of x
                 moved = float(np.abs(cur - check).max()) / self.check_every
                 check = cur
                 logger.debug("xpbd iteration %d: %d inside, largest motion %.3g m", it, inside_now, moved)
-                if inside_now == 0 and moved < self.tolerance:
+                settled = moved < self.tolerance or (self.stop_when_clear and it >= self.min_iterations)
+                if inside_now == 0 and settled:
                     converged = True
                     break
         x32 = x.numpy()

@@ -74,4 +74,6 @@ solver:
   max_iterations: 400
   tolerance: 1.0e-6
   check_every: 10
+  stop_when_clear: true    # stop at a check where nothing is inside once min_iterations have run
+  min_iterations: 20
   device: cpu
