@@ -39,6 +39,7 @@ surface:
   inside_tolerance: 0.0         # metres below the skin a face counts as inside
   cap_gap: 0.03                 # caps: faces this close to the body ...
   cap_angle_deg: 60.0           # ... whose normal is this far from the body's, joined to the inside faces
+  cap_axis_deg: 20.0            # farther than cap_gap a cap goes on where the face also lies across its nearest bone (normal this close to the bone's direction: a skirt's bottom between the legs); null: caps end at cap_gap
   min_component_fraction: 0.01
   holes:                        # boundary loops no bone of the body crosses are holes (a tight hull dipped under the skin): filled before the remesh and the solve (null: keep every loop)
     _target_: bagtrain.dress.openings.HoleFiller

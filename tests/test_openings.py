@@ -16,8 +16,10 @@ from bagtrain.dress.openings import (
     bone_segments,
     boundary_cycles,
     disk_patch,
+    nearest_bone,
     segment_crossings,
     simple_cycles,
+    skeleton_bones,
 )
 from bagtrain.dress.remesh import topology_figures
 from bagtrain.dress.wearable_surface import WearableSurface
@@ -123,7 +125,7 @@ def test_the_dressers_second_try_leaves_the_holes_open():
     rep = kept.openings
     assert (rep.loops, rep.openings, rep.holes, rep.holes_filled, rep.holes_kept) == (3, 2, 1, 0, 1)
     assert rep.patch_faces == 0 and kept.topology.boundary_loops == 3
-    plain = WearableSurface()(v, f, None, sdf)
+    plain = WearableSurface()(v, f, None, sdf, skeleton)
     np.testing.assert_array_equal(kept.vertices, plain.vertices)
     np.testing.assert_array_equal(kept.faces, plain.faces)
     assert surface(v, f, None, sdf, skeleton).topology.boundary_loops == 2  # the filler's own choice: filled
@@ -150,7 +152,7 @@ def test_a_closed_hull_becomes_an_open_sleeve_untouched_by_the_fill():
     sdf, skeleton = _limb()
     v, f, _ = _sleeve(caps=True)
     colors = np.full((len(v), 3), 0.25)
-    plain = WearableSurface()(v, f, colors, sdf)
+    plain = WearableSurface()(v, f, colors, sdf, skeleton)
     filled = WearableSurface(holes=HoleFiller())(v, f, colors, sdf, skeleton)
     assert plain.topology.boundary_loops == 2 and filled.openings.openings == 2 and filled.openings.holes == 0
     for a, b in ((plain.vertices, filled.vertices), (plain.faces, filled.faces), (plain.colors, filled.colors)):
@@ -215,3 +217,133 @@ def test_openings_config_composes():
     assert instantiate(compose("dress", ["outputs.faces=5000"]).surface).remesh.faces == 5000
     assert instantiate(compose("dress", ["surface.remesh.faces=3000"]).surface).remesh.faces == 3000
     assert instantiate(compose("dress", ["surface.holes=null"]).surface).holes is None
+    assert surface.cos_axis == pytest.approx(np.cos(np.radians(20.0)))  # the Python default equals the YAML
+    assert WearableSurface().cos_axis == surface.cos_axis
+    assert instantiate(compose("dress", ["surface.cap_axis_deg=null"]).surface).cos_axis is None
+
+
+HEM, WAIST, LEG_X, LEG_R = 0.24, 0.15, 0.11, 0.055  # skirt radii at y = 0 and y = 0.45; the legs' x and radius
+
+
+def _legs_and_hips():
+    """Two capsule legs along y (x = +-LEG_X, y in [-0.5, 0.35]) under a capsule torso (radius 0.13, y in
+    [0.35, 0.9]): the body's SDF and a skeleton with a spine and two leg chains hanging from the pelvis."""
+    parts = []
+    for x, r, lo, hi in ((-LEG_X, LEG_R, -0.5, 0.35), (LEG_X, LEG_R, -0.5, 0.35), (0.0, 0.13, 0.35, 0.9)):
+        m = trimesh.creation.capsule(height=hi - lo, radius=r, count=[32, 32])
+        m.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))  # its z axis -> y
+        m.apply_translation([x, (lo + hi) / 2 - m.bounds[:, 1].mean(), 0])
+        parts.append(m)
+    body = trimesh.util.concatenate(parts)
+    sdf = BodySDF(body.vertices, body.faces, sign="winding")  # overlapping parts: the winding number's sign
+    joints = np.array([[0, 0.5, 0], [0, 0.9, 0], [-LEG_X, 0.35, 0], [-LEG_X, -0.1, 0], [-LEG_X, -0.45, 0],
+                       [LEG_X, 0.35, 0], [LEG_X, -0.1, 0], [LEG_X, -0.45, 0]], float)
+    names = ("pelvis", "spine", "hip.R", "knee.R", "ankle.R", "hip.L", "knee.L", "ankle.L")
+    return sdf, PosedSkeleton(joints, (-1, 0, 0, 2, 3, 0, 5, 6), names)
+
+
+def _skirt_hull(sides=96, step=0.01):
+    """The visual hull of a skirt: a frustum round y (radius HEM at the hem, y = 0, to WAIST at y = 0.45) closed
+    by flat caps, each a polar grid of rings ``step`` apart (faces wound outwards); and the side's face count."""
+    heights = np.arange(0.0, 0.45 + step / 2, step)
+    a = np.linspace(0, 2 * np.pi, sides, endpoint=False)
+    ring = lambda r, y: np.stack([r * np.cos(a), np.full(sides, y), -r * np.sin(a)], 1)  # noqa: E731
+    v = [ring(HEM + (WAIST - HEM) * y / 0.45, y) for y in heights]
+    index = np.arange(len(heights) * sides).reshape(len(heights), sides)
+    f = []
+    nxt = np.roll(np.arange(sides), -1)
+    for r in range(len(heights) - 1):
+        i, j = index[r], index[r][nxt]
+        f += np.stack([i, j, index[r + 1][nxt]], 1).tolist()
+        f += np.stack([i, index[r + 1][nxt], index[r + 1]], 1).tolist()
+    side = len(f)
+    count = len(heights) * sides
+    for rim, y, radius, down in ((index[0], 0.0, HEM, True), (index[-1], 0.45, WAIST, False)):
+        outer = rim
+        for r in np.arange(radius - step, step / 2, -step):
+            inner = count + np.arange(sides)
+            v.append(ring(r, y))
+            count += sides
+            quads = np.stack([outer, outer[nxt], inner[nxt], inner], 1)
+            tris = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+            f += (tris if down else tris[:, ::-1]).tolist()
+            outer = inner
+        v.append([[0.0, y, 0.0]])
+        fan = np.stack([outer, outer[nxt], np.full(sides, count)], 1)
+        f += (fan if down else fan[:, ::-1]).tolist()
+        count += 1
+    return np.concatenate(v), np.asarray(f), side
+
+
+def test_a_skirts_bottom_cap_goes_between_the_legs():
+    """The hull's bottom cap lies across the legs, 5.5 cm from both between them and up to 7.5 cm outside them:
+    farther than cap_gap, so with caps ending there (cap_axis_deg=None) its strip between the legs stays and the
+    hem reads as two loops, one round each leg (3 loops with the waist). Across the nearest bone the cap goes on
+    to the skirt's rim: 2 loops, the rims of the frustum, and every side face kept."""
+    sdf, skeleton = _legs_and_hips()
+    v, f, side = _skirt_hull()
+    n = face_normals(v, f)
+    assert (n[side:, 1] ** 2 > 0.999).all() and (np.abs(n[:side, 1]) < 0.2).all()  # caps flat, sides steep
+    before = WearableSurface(cap_axis_deg=None, holes=HoleFiller())(v, f, None, sdf, skeleton)
+    assert before.topology.boundary_loops == 3 and before.openings.holes == 0  # the grid's loops pinch at vertices
+    assert set(before.openings.opening_bones) == {"hip.L", "hip.R", "pelvis"}
+    after = WearableSurface(holes=HoleFiller())(v, f, None, sdf, skeleton)
+    assert after.topology.boundary_loops == 2 and after.openings.openings == 2 and after.openings.holes == 0
+    assert after.topology.non_manifold_edges == 0 and _manifold(after.faces) == (0, 0)
+    assert len(after.faces) == side and after.dropped_caps + after.dropped_inside == len(f) - side
+    assert after.caps_beyond_gap > 0 and before.caps_beyond_gap == 0
+    loops = sorted(boundary_cycles(after.faces), key=lambda c: after.vertices[c, 1].mean())
+    for loop, y, radius in zip(loops, (0.0, 0.45), (HEM, WAIST)):  # the hull's rims, exactly
+        p = after.vertices[loop]
+        assert len(loop) == 96 and np.allclose(p[:, 1], y) and np.allclose(np.hypot(p[:, 0], p[:, 2]), radius)
+
+
+def test_a_loose_sleeves_cap_goes_but_its_side_stays():
+    """A sleeve twice the limb's gap away (radius 0.1 round a 0.04 limb: its caps reach 6 cm from the skin) loses
+    its whole caps across the bone and keeps its tube; with caps ending at cap_gap a ring of each cap stays."""
+    sdf, skeleton = _limb()
+    v, f, _ = _sleeve(caps=True)
+    v = v * np.array([1 / 0.6, 1 / 0.6, 1.0])  # radius 0.06 -> 0.1, the same faces
+    tube = (np.abs(face_normals(v, f)[:, 2]) < 0.5).sum()
+    after = WearableSurface(holes=HoleFiller())(v, f, None, sdf, skeleton)
+    assert len(after.faces) == tube and after.topology.boundary_loops == 2 and after.openings.openings == 2
+    before = WearableSurface(cap_axis_deg=None, holes=HoleFiller())(v, f, None, sdf, skeleton)
+    assert len(before.faces) > tube and before.topology.boundary_loops == 2
+    with pytest.raises(ValueError, match="cap_axis_deg"):
+        WearableSurface()(v, f, None, sdf)
+    with pytest.raises(ValueError, match="cap_axis_deg"):
+        WearableSurface(cap_axis_deg=90)
+
+
+def test_the_cap_goes_on_only_across_the_bone():
+    """The same skirt on leg bones tilted 30 degrees forward about the hem's centres (where they cross it): the flat
+    cap's normal lies 30 degrees off the bones, so cap_axis_deg 20 leaves the strip between the legs (3 loops)
+    and 40 takes it (2)."""
+    sdf, skeleton = _legs_and_hips()
+    j = skeleton.joints.copy()
+    axis = np.array([0.0, np.cos(np.radians(30)), np.sin(np.radians(30))])
+    for k, y in ((2, 0.35), (3, -0.1), (4, -0.45), (5, 0.35), (6, -0.1), (7, -0.45)):
+        j[k] = [j[k, 0], 0, 0] + y * axis
+    tilted = PosedSkeleton(j, skeleton.parents, skeleton.names)
+    v, f, side = _skirt_hull()
+    loops = {deg: WearableSurface(cap_axis_deg=deg, holes=HoleFiller())(v, f, None, sdf, tilted).topology.boundary_loops
+             for deg in (20.0, 40.0)}
+    assert loops == {20.0: 3, 40.0: 2}
+
+
+def test_nearest_bone_against_sampled_segments():
+    rng = np.random.default_rng(3)
+    joints = rng.uniform(-0.5, 0.5, (9, 3))
+    joints[4] = joints[3]  # a zero-length bone, skipped
+    skeleton = PosedSkeleton(joints, (-1, 0, 1, 2, 3, 4, 0, 6, 7), tuple("abcdefghi"))
+    bones = skeleton_bones(skeleton)
+    assert len(bones.names) == 8 and bones.names[:3] == ("a", "b", "c")
+    points = rng.uniform(-0.6, 0.6, (200, 3))
+    index, dist = nearest_bone(points, bones, chunk=64)
+    t = np.linspace(0, 1, 2001)
+    samples = bones.heads[:, None] + t[None, :, None] * (bones.tails - bones.heads)[:, None]  # (S, T, 3)
+    brute = np.linalg.norm(points[:, None, None] - samples[None], axis=-1).min(2)  # (P, S)
+    brute[:, 3] = np.inf
+    np.testing.assert_allclose(dist, brute.min(1), atol=5e-4)
+    assert (index == brute.argmin(1)).mean() > 0.99 and not (index == 3).any()
+    assert (nearest_bone(points, skeleton_bones(PosedSkeleton(np.zeros((2, 3)), (-1, 0), ("a", "b"))))[0] == -1).all()

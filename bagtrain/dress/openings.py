@@ -79,6 +79,35 @@ class OpeningsReport:
     seconds: float
 
 
+def skeleton_bones(skeleton: PosedSkeleton) -> BoneSegments:
+    """The bones of ``skeleton``: a segment from each joint to each of its children (named by the joint)."""
+    j = np.asarray(skeleton.joints, np.float64)
+    par = np.asarray(skeleton.parents, np.int64)
+    child = np.flatnonzero(par >= 0)
+    return BoneSegments(heads=j[par[child]].reshape(-1, 3), tails=j[child].reshape(-1, 3),
+                        names=tuple(skeleton.names[par[c]] for c in child))
+
+
+def nearest_bone(points: np.ndarray, bones: BoneSegments, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:
+    """For ``points (P, 3)`` metres the nearest segment of ``bones`` (zero-length ones skipped): ``(index (P,),
+    distance (P,) metres)``; index -1 and distance inf where no bone has a length."""
+    p = np.asarray(points, np.float64)
+    d = bones.tails - bones.heads
+    length2 = (d * d).sum(1)
+    ok = np.flatnonzero(length2 > 1e-12)
+    index, dist = np.full(len(p), -1, np.int64), np.full(len(p), np.inf)
+    if not ok.size:
+        return index, dist
+    h, d, length2 = bones.heads[ok], d[ok], length2[ok]
+    for s in range(0, len(p), chunk):
+        x = p[s:s + chunk, None] - h[None]  # (P, S, 3)
+        t = np.clip((x * d[None]).sum(-1) / length2[None], 0, 1)
+        r = np.linalg.norm(x - t[..., None] * d[None], axis=-1)
+        k = r.argmin(1)
+        index[s:s + chunk], dist[s:s + chunk] = ok[k], r[np.arange(len(k)), k]
+    return index, dist
+
+
 def bone_segments(skeleton: PosedSkeleton, sdf, tip_depth: float, tip_turn_deg: float = 45.0,
                   step: float = 0.0025, reach: float = 0.6) -> BoneSegments:
     """The bones of ``skeleton``: joint -> child for every child, and where a chain ends or turns - at a joint
@@ -88,11 +117,8 @@ def bone_segments(skeleton: PosedSkeleton, sdf, tip_depth: float, tip_turn_deg: 
     leaves the body of ``sdf`` (a :class:`bagdata.sdf.BodySDF`, marched in ``step`` metres up to ``reach``)."""
     j = np.asarray(skeleton.joints, np.float64)
     par = np.asarray(skeleton.parents, np.int64)
-    heads, tails, names = [], [], []
-    for c in np.flatnonzero(par >= 0):
-        heads.append(j[par[c]])
-        tails.append(j[c])
-        names.append(skeleton.names[par[c]])
+    limbs = skeleton_bones(skeleton)
+    heads, tails, names = list(limbs.heads), list(limbs.tails), list(limbs.names)
     cos_turn = np.cos(np.radians(tip_turn_deg))
     has_kids = np.isin(np.arange(len(par)), par[par >= 0])
     ts = np.arange(step, reach + step / 2, step)

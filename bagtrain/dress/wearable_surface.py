@@ -9,7 +9,11 @@ body. :class:`WearableSurface` drops
 2. the **rest of each cap**: faces joined to (1) across edges that run *across* the body rather
    than along it - near the body (closer than ``cap_gap``) with a normal more than
    ``cap_angle_deg`` away from the body's normal there (a waist cap faces down while the torso
-   under it faces sideways; a shoulder faces up like the skin under it and stays);
+   under it faces sideways; a shoulder faces up like the skin under it and stays); farther than
+   ``cap_gap`` from the body, where the body's normal alone says little, a cap goes on through faces that
+   also lie across the bone nearest to them - their normal within ``cap_axis_deg`` of the bone's
+   direction (a loose hem's flat bottom; a skirt's bottom between the legs, 5-10 cm from both; a skirt's
+   side runs along the legs and stays);
 3. leftover islands smaller than ``min_component_fraction`` of the faces kept.
 
 What remains keeps its vertex colours; unreferenced vertices are removed. With ``holes`` (a
@@ -31,11 +35,14 @@ import trimesh
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from bagtrain.dress.openings import nearest_bone, skeleton_bones
+
 
 @dataclass(frozen=True, eq=False)
 class SurfaceResult:
     """The wearable surface: ``vertices (V, 3)`` metres, ``faces (F, 3)``, ``colors (V, 3)`` or None;
-    faces dropped as inside the body, as caps and as islands; seconds; the face count before the
+    faces dropped as inside the body, as caps (of them farther than ``cap_gap`` from the body:
+    ``caps_beyond_gap``) and as islands; seconds; the face count before the
     remesh (0: not remeshed), the :class:`~bagtrain.dress.remesh.TopologyFigures` of the result and the
     :class:`~bagtrain.dress.openings.OpeningsReport` of the hole fill (None: no ``holes`` stage)."""
 
@@ -49,6 +56,7 @@ class SurfaceResult:
     remeshed_from: int = 0
     topology: object = None
     openings: object = None
+    caps_beyond_gap: int = 0
 
 
 def face_adjacency(faces: np.ndarray) -> np.ndarray:
@@ -71,21 +79,40 @@ def grow(seed: np.ndarray, allowed: np.ndarray, pairs: np.ndarray) -> np.ndarray
     return out | (np.isin(label, hit) & ok)
 
 
+def across_bones(centroids: np.ndarray, normals: np.ndarray, skeleton, cos_axis: float) -> np.ndarray:
+    """``(F,) bool``: faces (``centroids (F, 3)`` metres, unit ``normals (F, 3)``) whose normal lies within
+    ``arccos(cos_axis)`` of the direction of the bone of ``skeleton`` (a
+    :class:`~bagtrain.dress.openings.PosedSkeleton`) nearest to them - the face lies across that limb."""
+    bones = skeleton_bones(skeleton)
+    index, _ = nearest_bone(centroids, bones)
+    out = np.zeros(len(centroids), bool)
+    ok = index >= 0
+    axis = (bones.tails - bones.heads)[index[ok]]
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    out[ok] = np.abs((normals[ok] * axis).sum(1)) > cos_axis
+    return out
+
+
 class WearableSurface:
     """Reduce a closed reconstruction to the wearable layer (see the module docstring).
 
     inside_tolerance: metres below the skin a face centroid counts as inside; cap_gap: metres from
     the body within which a face can belong to a cap; cap_angle_deg: a cap face's normal differs from
-    the body's normal by more than this; min_component_fraction: islands below this share go;
+    the body's normal by more than this; cap_axis_deg: farther than cap_gap, a cap face's normal also lies
+    within this of its nearest bone's direction (None: caps end at cap_gap); min_component_fraction: islands
+    below this share go;
     remesh: an :class:`~bagtrain.dress.remesh.IsotropicRemesher` or None (keep the reconstruction's faces);
     holes: a :class:`~bagtrain.dress.openings.HoleFiller` or None (keep every boundary loop).
     """
 
     def __init__(self, inside_tolerance: float = 0.0, cap_gap: float = 0.03, cap_angle_deg: float = 60.0,
-                 min_component_fraction: float = 0.01, remesh=None, holes=None):
+                 cap_axis_deg: float | None = 20.0, min_component_fraction: float = 0.01, remesh=None, holes=None):
         if inside_tolerance < 0 or cap_gap < 0 or not 0 <= cap_angle_deg <= 90 or not 0 <= min_component_fraction < 1:
             raise ValueError(f"WearableSurface: bad settings {inside_tolerance}, {cap_gap}, {cap_angle_deg}, "
                              f"{min_component_fraction}")
+        if cap_axis_deg is not None and not 0 <= cap_axis_deg < 90:
+            raise ValueError(f"surface.cap_axis_deg must lie in [0, 90) degrees or be null, got {cap_axis_deg}")
+        self.cos_axis = None if cap_axis_deg is None else float(np.cos(np.radians(cap_axis_deg)))
         self.inside_tolerance = float(inside_tolerance)
         self.cap_gap = float(cap_gap)
         self.cos_cap = float(np.cos(np.radians(cap_angle_deg)))
@@ -101,6 +128,9 @@ class WearableSurface:
         if self.holes is not None and skeleton is None:
             raise ValueError("surface.holes tells openings from holes by the body's bones: pass the posed skeleton "
                              "(or set surface.holes=null)")
+        if self.cos_axis is not None and skeleton is None:
+            raise ValueError("surface.cap_axis_deg follows caps along the body's bones: pass the posed skeleton "
+                             "(or set surface.cap_axis_deg=null)")
         t = time.perf_counter()
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
@@ -110,7 +140,13 @@ class WearableSurface:
         normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-20)
         q = sdf.query(centroid)
         inside = q.sdf < -self.inside_tolerance
-        across = (np.abs(q.sdf) < self.cap_gap) & (np.abs((normal * q.normal).sum(1)) < self.cos_cap)
+        sideways = np.abs((normal * q.normal).sum(1)) < self.cos_cap
+        across = (np.abs(q.sdf) < self.cap_gap) & sideways
+        beyond = np.zeros(len(f), bool)  # cap faces farther than cap_gap: across the body and across their bone
+        if self.cos_axis is not None:
+            far = np.flatnonzero((q.sdf >= self.cap_gap) & sideways)
+            beyond[far] = across_bones(centroid[far], normal[far], skeleton, self.cos_axis)
+            across |= beyond
         pairs = face_adjacency(f)
         caps = grow(inside, across, pairs) & ~inside
         keep = ~(inside | caps)
@@ -141,6 +177,7 @@ class WearableSurface:
             before = len(f)
             v, f, colors = self.remesh(v, f, colors)
         return SurfaceResult(vertices=v, faces=f, colors=colors, dropped_inside=int(inside.sum()),
-                             dropped_caps=int(caps.sum()), dropped_islands=int(islands.sum()),
+                             dropped_caps=int(caps.sum()), caps_beyond_gap=int((caps & beyond).sum()),
+                             dropped_islands=int(islands.sum()),
                              seconds=time.perf_counter() - t, remeshed_from=before, topology=topology_figures(v, f),
                              openings=openings)
