@@ -1,11 +1,13 @@
 """Re-posing quality of bag-dress outputs: each dressed layer re-posed to arm poses lambda in {0, 0.5, 1}
 on its own body shape and on ``--shapes`` other sampled shapes (bagtrain.dress.repose_quality), with
 the weight transfer of conf/dress.yaml's ``rigging.retargeter`` ("configured"), the same with
-``--before`` overrides ("before"), and with ``--closest`` every vertex taking its closest body point's
-weights (no match test, nothing inpainted, no seams):
+``--before`` overrides ("before"), with ``--correctives`` the configured transfer followed by
+``rigging.correctives``' cloth solve ("correctives"), and with ``--closest`` every vertex taking its
+closest body point's weights (no match test, nothing inpainted, no seams):
 
     python scripts/repose_figures.py --runs out/dress out/dress_2 [--shapes 2 --seed 0]
-    python scripts/repose_figures.py --batch out/dress_tpose --before rigging.retargeter.refine_iterations=2 \\
+    python scripts/repose_figures.py --runs out/dress_suit --picture docs/images/dress_suit_reposed.png --picture-only
+    python scripts/repose_figures.py --batch out/dress_tpose --correctives --before rigging.retargeter.refine_iterations=2 \\
         rigging.retargeter.seam=null
 
 ``--runs``: bag-dress out_dirs (dressed.glb and report.json); ``--batch``: bag-dress batch out_dirs
@@ -35,6 +37,7 @@ from bagtrain.dress.repose_quality import (
     layers_of_batch,
     layers_of_run,
     repose_figures,
+    stretch_picture,
     target_bodies,
 )
 
@@ -67,19 +70,38 @@ def main() -> None:
     ap.add_argument("--batch", type=Path, nargs="*", default=[], help="bag-dress batch out_dirs")
     ap.add_argument("--before", nargs="*", default=None, help="dress config overrides of the 'before' setting")
     ap.add_argument("--closest", action="store_true", help="also the closest-point transfer")
+    ap.add_argument("--correctives", action="store_true",
+                    help="also the configured transfer with rigging.correctives (skinning, then the cloth solve)")
     ap.add_argument("--shapes", type=int, default=2, help="other body shapes to re-pose onto")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--samples-per-m2", type=float, default=20000.0)
     ap.add_argument("--json", type=Path, default=None, help="also every figure, one object per layer and target")
+    ap.add_argument("--picture", type=Path, default=None,
+                    help="also a PNG of the first run re-posed to lambda 1, linear skinning above pose correctives, "
+                         "coloured by edge change (red at 30 %%); only the picture with --picture-only")
+    ap.add_argument("--picture-only", action="store_true", help="draw --picture and stop")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if not args.runs and not args.batch:
         ap.error("give --runs and/or --batch")
+    if args.picture is not None and not args.runs:
+        ap.error("--picture draws the first of --runs")
     cfg = compose_config("dress")
     body_model = instantiate(cfg.body.model)
+    if args.picture is not None:
+        riggers = {"linear skinning": instantiate(cfg.rigging, correctives=None),
+                   "pose correctives": instantiate(cfg.rigging)}
+        with atomic_path(args.picture) as tmp:
+            stretch_picture(body_model, layers_of_run(args.runs[0]), riggers).save(tmp, format="PNG")
+        log.info("wrote %s", args.picture)
+        if args.picture_only:
+            return
     shapes = instantiate(cfg.body.shape_sampler)(body_model, args.shapes, torch.Generator().manual_seed(args.seed))
     shapes = [tuple(float(x) for x in s) for s in shapes]
     settings = {"configured": cfg.rigging.retargeter}
+    if args.correctives and cfg.rigging.get("correctives") is None:
+        ap.error("--correctives: conf/dress.yaml has no rigging.correctives")
+    correctives = instantiate(cfg.rigging.correctives) if args.correctives else None
     if args.before is not None:
         settings["before"] = compose_config("dress", list(args.before)).rigging.retargeter
     if args.closest:
@@ -91,9 +113,12 @@ def main() -> None:
     figures = []
     for layer in tqdm(layers, desc="repose", unit="layer"):
         targets = target_bodies(body_model, layer, shapes, LAMBDAS)
-        for setting, node in settings.items():
+        runs = [(setting, node, None) for setting, node in settings.items()]
+        if correctives is not None:
+            runs.append(("correctives", cfg.rigging.retargeter, correctives))
+        for setting, node, solve in runs:
             figs, inpainted = repose_figures(instantiate(node)(body_model=body_model), layer, targets, cfg.category,
-                                             args.samples_per_m2)
+                                             args.samples_per_m2, correctives=solve)
             figures += [(setting, f) for f in figs]
             log.info("%s %s: %d vertices, %.1f%% inpainted, lambda=1 own shape: p99 edge %.1f%%, inside %.3f%%",
                      layer.name, setting, len(layer.vertices), 100 * inpainted,

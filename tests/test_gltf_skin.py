@@ -145,7 +145,8 @@ def test_glb_accessors_read_back():
 @pytest.fixture(scope="module")
 def anny_rig(anny_body, tmp_path_factory):
     """A shirt-like band (the T-posed anny torso and arms between 1.0 and 1.5 m, 1.5 cm out) rigged by
-    the configured Rigger, written as dressed.glb and read back."""
+    the configured Rigger without pose correctives (tests/test_pose_correctives.py has them), written as
+    dressed.glb and read back."""
     import torch
     from conftest import compose
     from hydra.utils import instantiate
@@ -164,7 +165,7 @@ def anny_rig(anny_body, tmp_path_factory):
 
     n = vertex_normals(v, faces)[used]
     band = (v[used] + 0.015 * n, inv.reshape(-1, 3))
-    rigger = instantiate(compose("dress").rigging)
+    rigger = instantiate(compose("dress", ["rigging.correctives=null"]).rigging)  # plain LBS: the skin itself
     rig = rigger(anny_body, body, [("shirt", *band)])
     path = write_rigged_scene(tmp_path_factory.mktemp("glb") / "dressed.glb", rig, [None], faces)
     return anny_body, body, band, rigger, rig, read_glb(path), out

@@ -38,3 +38,22 @@ def test_welded_joins_the_seam_copies():
     w, wf = welded(split, f2)
     assert len(w) == len(v)
     np.testing.assert_array_equal(w[wf], v[f])
+
+
+def test_vertex_stretch_and_its_colours():
+    """The same strip stretched 50 % in its right columns: the vertices on a stretched horizontal edge read 0.5,
+    those only on unchanged edges 0; the colour ramp is white at 0 and the full red from ``limit`` on."""
+    from bagtrain.dress.repose_quality import stretch_colors, vertex_stretch
+
+    v, f = _grid()
+    moved = v.copy()
+    right = v[:, 0] > 0.08 + 1e-9
+    moved[right, 0] = 0.08 + 1.5 * (v[right, 0] - 0.08)
+    s = vertex_stretch(v, moved, f)
+    assert np.allclose(s[v[:, 0] >= 0.08 - 1e-9], 0.5)  # column 8 is the left end of a stretched edge
+    assert np.allclose(s[v[:, 0] < 0.07 - 1e-9], 0.0)
+    c = stretch_colors(np.array([0.0, 0.15, 0.3, 0.9]), limit=0.3)
+    np.testing.assert_allclose(c[0], [1, 1, 1])
+    np.testing.assert_allclose(c[2], c[3])
+    np.testing.assert_allclose(c[1], (c[0] + c[2]) / 2)
+    assert c[2, 0] > 0.8 and c[2, 1] < 0.2

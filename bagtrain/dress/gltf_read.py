@@ -112,6 +112,8 @@ def animated_trs(glb: Glb, animation: int, time: float) -> dict[int, dict]:
         path = ch["target"]["path"]
         if s.get("interpolation", "LINEAR") not in ("LINEAR", "STEP"):
             raise ValueError(f"animation {animation}: interpolation {s['interpolation']} not read here")
+        if path == "weights":  # K x M scalars, key-major
+            v = v.reshape(len(t), -1)
         k = int(np.clip(np.searchsorted(t, time, side="right") - 1, 0, len(t) - 1))
         if time <= t[0] or k == len(t) - 1 or s.get("interpolation") == "STEP":
             value = v[0] if time <= t[0] else v[k]
@@ -132,7 +134,7 @@ def world_matrices(glb: Glb, animation: int | None = None, time: float = 0.0) ->
             local[i] = np.asarray(n["matrix"], np.float64).reshape(4, 4).T
             continue
         trs = node_trs(n)
-        trs.update(moved.get(i, {}))
+        trs.update({k: v for k, v in moved.get(i, {}).items() if k != "weights"})
         m = np.eye(4)
         m[:3, :3] = quaternion_matrix(trs["rotation"]) * trs["scale"][None]
         m[:3, 3] = trs["translation"]
@@ -149,14 +151,32 @@ def world_matrices(glb: Glb, animation: int | None = None, time: float = 0.0) ->
     return world
 
 
+def morph_weights(glb: Glb, node: int, animation: int | None = None, time: float = 0.0) -> np.ndarray:
+    """(M,) morph weights of node ``node``'s mesh at ``time``: the animation's ``weights`` channel, else the
+    node's ``weights``, else the mesh's, else zeros (the specification's order)."""
+    n = glb.gltf["nodes"][node]
+    mesh = glb.gltf["meshes"][n["mesh"]]
+    count = len(mesh["primitives"][0].get("targets", []))
+    w = np.asarray(n.get("weights", mesh.get("weights", [0.0] * count)), np.float64)
+    if animation is not None:
+        w = animated_trs(glb, animation, time).get(node, {}).get("weights", w)
+    if len(w) != count:
+        raise ValueError(f"node {n.get('name', node)!r}: {len(w)} morph weights for {count} targets")
+    return np.asarray(w, np.float64)
+
+
 def skinned_positions(glb: Glb, mesh_node: str, animation: int | None = None, time: float = 0.0
                       ) -> tuple[np.ndarray, np.ndarray]:
-    """The named mesh node's vertices ``(V, 3)`` as a viewer shows them (skinned when the node has a
-    skin; else its world transform applied) and its faces ``(F, 3)``."""
+    """The named mesh node's vertices ``(V, 3)`` as a viewer shows them (morph targets blended by
+    :func:`morph_weights`, then skinned when the node has a skin, else its world transform applied) and
+    its faces ``(F, 3)``."""
     i = glb.node_index(mesh_node)
     node = glb.gltf["nodes"][i]
     prim = glb.gltf["meshes"][node["mesh"]]["primitives"][0]
     pos = glb.accessor(prim["attributes"]["POSITION"]).astype(np.float64)
+    for w, target in zip(morph_weights(glb, i, animation, time), prim.get("targets", [])):
+        if "POSITION" in target and w != 0.0:
+            pos = pos + w * glb.accessor(target["POSITION"]).astype(np.float64)
     faces = glb.accessor(prim["indices"]).reshape(-1, 3).astype(np.int64)
     world = world_matrices(glb, animation, time)
     if "skin" not in node:

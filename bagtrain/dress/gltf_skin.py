@@ -184,7 +184,9 @@ class SkinnedMesh:
     """One skinned mesh: rest vertices ``(V, 3)`` metres, faces ``(F, 3)``, weights ``(V, J)`` (at
     most 4 non-zero), vertex colours ``(V, 3)`` in 0..1 or None, a base colour ``(3,)``, and
     optionally UVs ``(V, 2)`` with a PNG base-colour texture (the vertex colours then go to the
-    application attribute ``_COLOR_0``: glTF's COLOR_0 would multiply the texture)."""
+    application attribute ``_COLOR_0``: glTF's COLOR_0 would multiply the texture); ``morph_targets``
+    ``(M, V, 3)`` bind-space position deltas (pose correctives, :mod:`bagtrain.dress.pose_correctives`)
+    named ``target_names``, driven by the clip's ``morph_weights``."""
 
     name: str
     rest_vertices: np.ndarray
@@ -194,14 +196,17 @@ class SkinnedMesh:
     base_color: tuple[float, float, float] = (1.0, 1.0, 1.0)
     uv: np.ndarray | None = None
     texture_png: bytes | None = None
+    morph_targets: np.ndarray | None = None
+    target_names: tuple[str, ...] | None = None
 
 
 
 def rigged_glb(skeleton: Skeleton, meshes: list[SkinnedMesh], pose: np.ndarray,
                clip: tuple[np.ndarray, np.ndarray] | None = None, clip_name: str = "to_a_pose",
-               generator: str = "BAG toolkit bag-dress") -> bytes:
+               generator: str = "BAG toolkit bag-dress", morph_weights: np.ndarray | None = None) -> bytes:
     """GLB bytes: the skeleton posed by ``pose (J, 4, 4)`` (rest -> posed), the meshes skinned to it,
-    and optionally ``clip = (times (K,), transforms (K, J, 4, 4))`` as an animation."""
+    and optionally ``clip = (times (K,), transforms (K, J, 4, 4))`` as an animation, with
+    ``morph_weights (K, M)`` driving the M morph targets of every mesh that has them."""
     b = GlbBuilder(generator)
     t, q = skeleton.local_trs(pose)
     first = len(b.gltf["nodes"])
@@ -213,15 +218,22 @@ def rigged_glb(skeleton: Skeleton, meshes: list[SkinnedMesh], pose: np.ndarray,
     joints = [b.node(name, children=children[j], translation=t[j], rotation=q[j])
               for j, name in enumerate(skeleton.names)]
     skin = b.skin("body_skin", joints, skeleton.inverse_bind(), root)
+    morphed = []  # (node, number of targets)
     for m in meshes:
         ji, jw = top_influences(m.weights, 4)
         n = vertex_normals(m.rest_vertices, m.faces)
         n[np.linalg.norm(n, axis=1) == 0] = (0.0, 1.0, 0.0)
         tex = b.texture(m.texture_png, f"{m.name}_base_color") if m.texture_png is not None else None
         mat = b.material(m.name, (*m.base_color, 1.0), texture=tex)
+        names = None if m.target_names is None else list(m.target_names)
         mesh = b.mesh(m.name, m.rest_vertices, m.faces, material=mat, normals=n, colors=m.colors, uv=m.uv,
-                      joints=ji, weights=jw, color_attribute="COLOR_0" if tex is None else "_COLOR_0")
-        b.node(m.name, mesh=mesh, skin=skin, root=True)
+                      joints=ji, weights=jw, color_attribute="COLOR_0" if tex is None else "_COLOR_0",
+                      targets=m.morph_targets, target_names=names)
+        node = b.node(m.name, mesh=mesh, skin=skin, root=True)
+        if m.morph_targets is not None:
+            morphed.append((node, len(m.morph_targets)))
+    if morphed and (clip is None or morph_weights is None):
+        raise ValueError("meshes with morph targets need a clip and its morph_weights")
     if clip is not None:
         times, transforms = clip
         keys = [skeleton.local_trs(g) for g in transforms]
@@ -236,12 +248,17 @@ def rigged_glb(skeleton: Skeleton, meshes: list[SkinnedMesh], pose: np.ndarray,
                 channels.append((joints[j], "translation", times, kt[j]))
             if np.abs(kq[j] - kq[j, :1]).max() > 1e-9:
                 channels.append((joints[j], "rotation", times, kq[j]))
+        for node, count in morphed:
+            mw = np.asarray(morph_weights, np.float64)
+            if mw.shape != (len(times), count):
+                raise ValueError(f"morph_weights must be ({len(times)}, {count}) for the clip's keys, got {mw.shape}")
+            channels.append((node, "weights", times, mw))
         if channels:
             b.animation(clip_name, channels)
     return b.to_bytes()
 
 
 def write_rigged_glb(path: str | Path, skeleton: Skeleton, meshes: list[SkinnedMesh], pose: np.ndarray,
-                     clip: tuple[np.ndarray, np.ndarray] | None = None) -> Path:
+                     clip: tuple[np.ndarray, np.ndarray] | None = None, morph_weights: np.ndarray | None = None) -> Path:
     """:func:`rigged_glb` written atomically to ``path``."""
-    return write_atomic(path, rigged_glb(skeleton, meshes, pose, clip))
+    return write_atomic(path, rigged_glb(skeleton, meshes, pose, clip, morph_weights=morph_weights))

@@ -29,7 +29,7 @@ COMPONENTS = {"float": (5126, np.float32), "uint32": (5125, np.uint32), "uint16"
 #: glTF accessor types: name -> components per element.
 TYPES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
 INTERPOLATIONS = ("LINEAR", "STEP")
-PATHS = {"translation": "VEC3", "rotation": "VEC4", "scale": "VEC3"}
+PATHS = {"translation": "VEC3", "rotation": "VEC4", "scale": "VEC3", "weights": "SCALAR"}
 
 
 class GlbBuilder:
@@ -104,12 +104,14 @@ class GlbBuilder:
     def mesh(self, name: str, positions: np.ndarray, faces: np.ndarray, material: int | None = None,
              normals: np.ndarray | None = None, colors: np.ndarray | None = None, uv: np.ndarray | None = None,
              joints: np.ndarray | None = None, weights: np.ndarray | None = None,
-             color_attribute: str = "COLOR_0") -> int:
+             color_attribute: str = "COLOR_0", targets: np.ndarray | None = None,
+             target_names: list[str] | None = None) -> int:
         """A one-primitive triangle mesh. positions/normals ``(V, 3)``; faces ``(F, 3)`` indices;
         colors ``(V, 3|4)`` in 0..1 (unsigned bytes, as ``color_attribute``: COLOR_0, which viewers
         multiply into the base colour, or an application attribute such as ``_COLOR_0``); uv ``(V, 2)``
         (TEXCOORD_0, v down as glTF has it); joints ``(V, 4)`` skin joint indices and weights ``(V, 4)``
-        (JOINTS_0/WEIGHTS_0)."""
+        (JOINTS_0/WEIGHTS_0); targets ``(M, V, 3)`` morph-target position deltas (``mesh.weights`` all 0,
+        their names in ``extras.targetNames``)."""
         v = np.asarray(positions, np.float64)
         f = np.asarray(faces, np.int64)
         if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
@@ -140,7 +142,18 @@ class GlbBuilder:
                 "indices": self.accessor(f.reshape(-1), index_kind, "SCALAR", ELEMENT_ARRAY_BUFFER)}
         if material is not None:
             prim["material"] = int(material)
-        return self._append("meshes", {"name": str(name), "primitives": [prim]})
+        mesh = {"name": str(name), "primitives": [prim]}
+        if targets is not None:
+            t = np.asarray(targets, np.float64)
+            if t.ndim != 3 or t.shape[1:] != v.shape or len(t) == 0 or not np.isfinite(t).all():
+                raise ValueError(f"mesh {name!r}: morph targets (M, {len(v)}, 3) finite expected, got {t.shape}")
+            prim["targets"] = [{"POSITION": self.accessor(d, "float", "VEC3", ARRAY_BUFFER, bounds=True)} for d in t]
+            mesh["weights"] = [0.0] * len(t)
+            if target_names is not None:
+                if len(target_names) != len(t):
+                    raise ValueError(f"mesh {name!r}: {len(t)} morph targets but {len(target_names)} names")
+                mesh["extras"] = {"targetNames": [str(n) for n in target_names]}
+        return self._append("meshes", mesh)
 
     def texture(self, png: bytes, name: str = "texture") -> int:
         """A texture from PNG bytes (linear filtering with mipmaps, clamped at the edges)."""
@@ -172,7 +185,8 @@ class GlbBuilder:
     def animation(self, name: str, channels: list[tuple[int, str, np.ndarray, np.ndarray]],
                   interpolation: str = "LINEAR") -> int:
         """An animation: ``channels`` of ``(node, path, times (K,), values (K, 3|4))``, path one of
-        :data:`PATHS`; channels with the same times share one input accessor."""
+        :data:`PATHS` (``weights``: values ``(K, M)``, the node's mesh's M morph weights per key); channels
+        with the same times share one input accessor."""
         if interpolation not in INTERPOLATIONS:
             raise ValueError(f"animation {name!r}: interpolation {interpolation!r} not in {INTERPOLATIONS}")
         samplers, out, inputs = [], [], {}
@@ -185,8 +199,13 @@ class GlbBuilder:
             key = t.tobytes()
             if key not in inputs:
                 inputs[key] = self.accessor(t, "float", "SCALAR", bounds=True)
+            out_values = np.asarray(values, np.float64)
+            if len(out_values) != len(t):
+                raise ValueError(f"animation {name!r}: {len(t)} times but {len(out_values)} values on {path}")
+            if path == "weights":
+                out_values = out_values.reshape(-1, 1)  # K x M scalars, key-major
             samplers.append({"input": inputs[key], "interpolation": interpolation,
-                             "output": self.accessor(values, "float", PATHS[path])})
+                             "output": self.accessor(out_values, "float", PATHS[path])})
             out.append({"sampler": len(samplers) - 1, "target": {"node": int(node), "path": path}})
         return self._append("animations", {"name": str(name), "channels": out, "samplers": samplers})
 

@@ -69,17 +69,21 @@ def write_rigged_scene(path: Path, rig, colors: list[np.ndarray | None], body_fa
         v, f, w = drop_unused_vertices(rig.body_rest_vertices, body_faces, rig.body_weights)
         meshes.append(SkinnedMesh("body", v, f, w, base_color=BODY_COLOR))
     textures = textures or [None] * len(rig.names)
-    for name, v, f, w, c, tex in zip(rig.names, rig.rest_vertices, rig.faces, rig.skinning_weights, colors, textures):
+    morphs = rig.morph_targets or [None] * len(rig.names)
+    names = None if rig.morph_keys is None else tuple(f"corrective_key_{int(k)}" for k in rig.morph_keys)
+    for name, v, f, w, c, tex, m in zip(rig.names, rig.rest_vertices, rig.faces, rig.skinning_weights, colors, textures,
+                                        morphs):
         if tex is None:
-            meshes.append(SkinnedMesh(name, v, f, w, colors=c))
+            meshes.append(SkinnedMesh(name, v, f, w, colors=c, morph_targets=m, target_names=names))
             continue
         at = tex.atlas
         if not np.array_equal(at.vertex_map[at.faces], f):
             raise ValueError(f"layer {name!r}: its texture atlas was made for other faces")
         meshes.append(SkinnedMesh(name, v[at.vertex_map], at.faces, w[at.vertex_map],
                                   colors=None if c is None else np.asarray(c)[at.vertex_map], uv=at.uv,
-                                  texture_png=tex.png()))
-    return write_rigged_glb(path, rig.skeleton, meshes, rig.pose, rig.clip)
+                                  texture_png=tex.png(), morph_targets=None if m is None else m[:, at.vertex_map],
+                                  target_names=names))
+    return write_rigged_glb(path, rig.skeleton, meshes, rig.pose, rig.clip, morph_weights=rig.morph_weights)
 
 
 def _to_uint8(rgba: np.ndarray) -> np.ndarray:
@@ -182,7 +186,10 @@ def dress_report(result: DressResult, textures: list[BakedTexture | None], input
         "rig": None if rig is None else {
             "joints": len(rig.skeleton.names),
             "max_influences": max(int((w > 0).sum(1).max()) for w in rig.skinning_weights),
-            "clip_keys": 0 if rig.clip is None else len(rig.clip[0])},
+            "clip_keys": 0 if rig.clip is None else len(rig.clip[0]),
+            "corrective_keys": None if rig.morph_keys is None else [int(k) for k in rig.morph_keys],
+            "correctives": None if rig.corrective_solves is None else {
+                name: [_scalars(asdict(s)) for s in solves] for name, solves in zip(rig.names, rig.corrective_solves)}},
         "reposed": None if rig is None or rig.reposed_body is None else rig.reposed_body.to_dict(),
         "outputs": list(outputs),
     }

@@ -30,6 +30,7 @@ from bagdata.geometry import unique_edges
 from bagdata.metrics.intersections import intersecting_pairs
 from bagdata.metrics.penetration import surface_figures
 from bagdata.sdf import BodySDF
+from bagtrain.dress.pose_correctives import edge_change_p99
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,15 +60,6 @@ class ReposeFigure:
     inside_input: float
     edge_p99: float
     added_pairs: int
-
-
-def edge_change_p99(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> float:
-    """p99 of ``|l' / l - 1|`` over the unique edges of ``faces (F, 3)``; before, after: ``(V, 3)``."""
-    e = unique_edges(faces)
-    lb = np.linalg.norm(before[e[:, 0]] - before[e[:, 1]], axis=1)
-    la = np.linalg.norm(after[e[:, 0]] - after[e[:, 1]], axis=1)
-    ok = lb > 1e-9
-    return float(np.quantile(np.abs(la[ok] / lb[ok] - 1), 0.99))
 
 
 def welded(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -119,18 +111,23 @@ def layers_of_batch(batch: Path) -> list[DressedLayer]:
 
 def target_bodies(body_model: BodyModel, layer: DressedLayer, shapes: list[tuple[float, ...]],
                   lambdas: tuple[float, ...]):
-    """``{(k, lambda): (BodyOutput, BodySDF)}`` for the layer's own shape (k = 0) and ``shapes`` (k >= 1)."""
+    """``{(k, lambda): (BodyOutput, index, BodySDF)}`` for the layer's own shape (k = 0) and ``shapes``
+    (k >= 1); ``(k, None)``: shape k in the layer's input arm pose (the rest lengths of a corrective solve)."""
     targets = [layer.body.shape] + list(shapes)
     keys = [(k, float(lam)) for k in range(len(targets)) for lam in lambdas]
+    keys += [(k, None) for k in range(len(targets))]
     with torch.no_grad():
-        outs = body_model.forward_params([BodyParams(layer.body.model, targets[k], lam) for k, lam in keys])
+        outs = body_model.forward_params([BodyParams(layer.body.model, targets[k],
+                                                     layer.body.arm_lambda if lam is None else lam) for k, lam in keys])
     return {key: (outs, i, BodySDF.from_body(outs, i)) for i, key in enumerate(keys)}
 
 
 def repose_figures(retargeter, layer: DressedLayer, targets: dict, category: str = "other",
-                   samples_per_m2: float = 20000.0) -> tuple[list[ReposeFigure], float]:
+                   samples_per_m2: float = 20000.0, correctives=None) -> tuple[list[ReposeFigure], float]:
     """The layer bound by ``retargeter`` (a :class:`bagdata.retarget.Retargeter`) and moved onto every
-    body of ``targets`` (:func:`target_bodies`). Returns the figures and the share of inpainted vertices."""
+    body of ``targets`` (:func:`target_bodies`); with ``correctives`` (a
+    :class:`~bagtrain.dress.pose_correctives.PoseCorrectives`) each skinned pose solved towards the layer's
+    edge lengths on that shape in its input pose. Returns the figures and the share of inpainted vertices."""
     asset = Asset(id=layer.name, category=category, z_depth=0, vertices=layer.vertices, faces=layer.faces,
                   color=np.full(3, 0.7), source=layer.name, body=layer.body)
     binding = retargeter.bind(asset)
@@ -141,10 +138,75 @@ def repose_figures(retargeter, layer: DressedLayer, targets: dict, category: str
                                    samples_per_m2=samples_per_m2).area_inside_fraction
     figures = []
     for (k, lam), (outs, i, sdf) in targets.items():
+        if lam is None:
+            continue
         moved = retargeter.retarget(binding, outs, i, quality=False).vertices
+        if correctives is not None:
+            if k == 0:
+                rest = layer.vertices
+            else:
+                shaped, j, _ = targets[(k, None)]
+                rest = retargeter.retarget(binding, shaped, j, quality=False).vertices
+            moved = correctives.solve([moved], [rest], [layer.faces], sdf)[0][0]
         fig = surface_figures(sdf, moved, layer.faces, samples_per_m2=samples_per_m2)
         figures.append(ReposeFigure(layer=layer.name, categories=layer.categories, shape=k, arm_lambda=lam,
                                     inside=fig.area_inside_fraction, inside_input=inside_input,
                                     edge_p99=edge_change_p99(layer.vertices, moved, layer.faces),
                                     added_pairs=len(intersecting_pairs(moved, layer.faces)) - before))
     return figures, float(1.0 - binding.matched.mean())
+
+
+def vertex_stretch(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V,) the largest ``|l' / l - 1|`` over each vertex's edges (0 for a vertex on no edge); before,
+    after: ``(V, 3)``; faces ``(F, 3)``."""
+    e = unique_edges(faces)
+    lb = np.linalg.norm(before[e[:, 0]] - before[e[:, 1]], axis=1)
+    la = np.linalg.norm(after[e[:, 0]] - after[e[:, 1]], axis=1)
+    change = np.where(lb > 1e-9, np.abs(la / np.maximum(lb, 1e-12) - 1), 0.0)
+    out = np.zeros(len(before))
+    np.maximum.at(out, e[:, 0], change)
+    np.maximum.at(out, e[:, 1], change)
+    return out
+
+
+def stretch_colors(stretch: np.ndarray, limit: float = 0.3) -> np.ndarray:
+    """(V, 3) RGB in 0..1: white where ``stretch (V,)`` is 0, through orange to red at ``limit`` and above."""
+    t = np.clip(np.asarray(stretch, np.float64) / limit, 0.0, 1.0)[:, None]
+    return (1 - t) * np.array([1.0, 1.0, 1.0]) + t * np.array([0.85, 0.1, 0.05])
+
+
+def stretch_picture(body_model: BodyModel, layers: list[DressedLayer], riggers: dict, target_lambda: float = 1.0,
+                    resolution: int = 384, limit: float = 0.3):
+    """A PIL image: per rigger of ``riggers`` (``{label: Rigger}``), one row of the ``layers`` (one dressed body)
+    re-posed to ``target_lambda`` on their own shape, front and back, each vertex coloured by its largest edge
+    change (:func:`stretch_colors`, red at ``limit``), with the row's label and its p99 edge change."""
+    from PIL import Image, ImageDraw
+
+    from bagdata.render import RenderMesh, RigRenderer
+    from bagtrain.dress.outputs import BODY_COLOR, turntable
+
+    body = layers[0].body
+    target = BodyParams(body.model, body.shape, float(target_lambda))
+    faces_body = body_model.skin_faces.detach().cpu().numpy()
+    rows = []
+    renderer = RigRenderer(int(resolution), shading="lambert")
+    try:
+        for label, rigger in riggers.items():
+            rig = rigger(body_model, body, [(la.name, la.vertices, la.faces) for la in layers], repose=target)
+            meshes = [RenderMesh(rig.reposed_body_vertices, faces_body, BODY_COLOR)]
+            p99 = []
+            for la, moved in zip(layers, rig.reposed_vertices):
+                colors = stretch_colors(vertex_stretch(la.vertices, moved, la.faces), limit)
+                meshes.append(RenderMesh(moved, la.faces, (1.0, 1.0, 1.0), colors))
+                p99.append(edge_change_p99(la.vertices, moved, la.faces))
+            rows.append((f"{label}: p99 edge change {100 * max(p99):.1f} %", np.asarray(turntable(renderer, meshes, 2))))
+    finally:
+        renderer.close()
+    ink = np.argwhere(np.concatenate([r for _, r in rows]).min(-1).reshape(len(rows), *rows[0][1].shape[:2])
+                      .min(0) < 250)  # the union of what the rows show
+    (y0, x0), (y1, x1) = np.maximum(ink.min(0) - 24, 0), ink.max(0) + 8
+    out = Image.new("RGB", (int(x1 - x0), int(y1 - y0) * len(rows)), (255, 255, 255))
+    for i, (text, r) in enumerate(rows):
+        out.paste(Image.fromarray(r[y0:y1, x0:x1]), (0, i * int(y1 - y0)))
+        ImageDraw.Draw(out).text((8, i * int(y1 - y0) + 6), text, fill=(0, 0, 0))
+    return out

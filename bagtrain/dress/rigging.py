@@ -13,6 +13,11 @@ mesh's rest vertices and at most ``max_influences`` weights a vertex (reduced wi
 pose of the toolkit's arm family, :func:`~bagtrain.dress.gltf_skin.reduce_influences`), the input
 pose, and a clip of ``clip_keys`` poses from the input arm pose to ``clip_to_lambda`` over
 ``clip_seconds``. The re-pose uses the same reduced weights, so a glTF viewer and the toolkit agree.
+
+With ``correctives`` (:class:`~bagtrain.dress.pose_correctives.PoseCorrectives`) every skinned pose is
+solved as cloth towards the layer's dressed edge lengths: the re-pose directly, the clip at
+``correctives.keys`` of its keys, whose solved shapes the GLB carries as morph targets that the clip
+drives (between two corrective keys their linear blend).
 """
 
 from __future__ import annotations
@@ -28,6 +33,15 @@ from bagdata.assets.surface import unpose
 from bagdata.assets.types import CATEGORIES, Asset
 from bagdata.body.base import BodyModel, BodyParams
 from bagdata.geometry import as_float64
+from bagdata.sdf import BodySDF
+from bagtrain.dress.pose_correctives import (
+    CorrectiveSolve,
+    PoseCorrectives,
+    bind_space_deltas,
+    corrective_keys,
+    skin_points,
+    tent_weights,
+)
 from bagtrain.dress.gltf_skin import (
     Skeleton,
     joint_groups,
@@ -42,7 +56,10 @@ class RigResult:
     ``max_influences`` non-zero a row) and rest vertices ``(V, 3)`` (the layer unposed by them); the body's rest vertices ``(Vb, 3)``
     and reduced weights ``(Vb, J)``; the skeleton, the input pose ``(J, 4, 4)`` rest -> posed, the clip
     ``(times (K,), transforms (K, J, 4, 4))`` or None; (with a re-pose) the layers' and the body's
-    vertices on ``reposed_body``; seconds."""
+    vertices on ``reposed_body``; seconds; with pose correctives: per layer the morph targets ``(M, V, 3)``
+    (bind-space deltas at the clip keys ``morph_keys (M,)``; None for a layer the solve did not move), the
+    clip's morph weights ``(K, M)``, and the
+    solves (``corrective_solves[layer]``: one :class:`CorrectiveSolve` per corrective key, then the re-pose's)."""
 
     names: tuple[str, ...]
     faces: tuple[np.ndarray, ...]
@@ -57,6 +74,10 @@ class RigResult:
     reposed_vertices: tuple[np.ndarray, ...] | None
     reposed_body_vertices: np.ndarray | None
     seconds: float
+    morph_keys: np.ndarray | None = None
+    morph_targets: tuple[np.ndarray | None, ...] | None = None
+    morph_weights: np.ndarray | None = None
+    corrective_solves: tuple[tuple[CorrectiveSolve, ...], ...] | None = None
 
 
 def _transforms(out) -> np.ndarray:
@@ -68,12 +89,13 @@ class Rigger:
     (a Hydra ``_partial_``, ``conf/dress.yaml``'s ``rigging.retargeter``), called with each call's body model.
 
     max_influences: joints a vertex keeps (glTF's JOINTS_0 holds 4); clip_to_lambda: the arm pose the
-    GLB's clip ends in (None: no clip); clip_seconds, clip_keys: its length and number of key poses.
-    Defaults: ``conf/dress.yaml`` (``rigging:``).
+    GLB's clip ends in (None: no clip); clip_seconds, clip_keys: its length and number of key poses;
+    correctives: a :class:`PoseCorrectives` (None: plain linear skinning). Defaults: ``conf/dress.yaml``
+    (``rigging:``).
     """
 
     def __init__(self, retargeter, max_influences: int = 4, clip_to_lambda: float | None = 1.0,
-                 clip_seconds: float = 1.0, clip_keys: int = 11):
+                 clip_seconds: float = 1.0, clip_keys: int = 11, correctives: PoseCorrectives | None = None):
         if not 1 <= int(max_influences) <= 4:
             raise ValueError(f"rigging.max_influences must be 1..4 (glTF JOINTS_0), got {max_influences}")
         if clip_to_lambda is not None and not 0.0 <= float(clip_to_lambda) <= 1.0:
@@ -85,13 +107,32 @@ class Rigger:
         self.clip_to_lambda = None if clip_to_lambda is None else float(clip_to_lambda)
         self.clip_seconds = float(clip_seconds)
         self.clip_keys = int(clip_keys)
+        self.correctives = correctives
 
     def _clip(self, body_model: BodyModel, body: BodyParams):
+        """``(times (K,), transforms (K, J, 4, 4))`` and the key bodies (a ``BodyOutput``), or None, None."""
         if self.clip_to_lambda is None or abs(self.clip_to_lambda - body.arm_lambda) < 1e-6:
-            return None
+            return None, None
         lams = np.linspace(body.arm_lambda, self.clip_to_lambda, self.clip_keys)
         keys = body_model.forward_params([BodyParams(body.model, body.shape, float(lam)) for lam in lams])
-        return np.linspace(0.0, self.clip_seconds, self.clip_keys), _transforms(keys)
+        return (np.linspace(0.0, self.clip_seconds, self.clip_keys), _transforms(keys)), keys
+
+    def _clip_correctives(self, clip, keys_out, rests, weights, dressed, faces):
+        """Morph keys (M,), per layer morph targets (M, V, 3), morph weights (K, M) and per layer the solves:
+        the layers skinned to each corrective key (from the previous key's solved shape), then solved."""
+        keys = corrective_keys(len(clip[0]), self.correctives.keys)
+        deltas = [np.zeros_like(r) for r in rests]
+        targets, solves = [[] for _ in rests], [[] for _ in rests]
+        for k in keys:
+            g = clip[1][k]
+            starts = [skin_points(r + d, w, g) for r, d, w in zip(rests, deltas, weights)]
+            solved, figs = self.correctives.solve(starts, dressed, faces, BodySDF.from_body(keys_out, int(k)))
+            deltas = [bind_space_deltas(y, r, w, g) for y, r, w in zip(solved, rests, weights)]
+            for i, (d, fig) in enumerate(zip(deltas, figs)):
+                targets[i].append(d)
+                solves[i].append(fig)
+        targets = tuple(np.stack(t) if np.abs(np.stack(t)).max() > 1e-6 else None for t in targets)  # None: unmoved
+        return keys, targets, tent_weights(len(clip[0]), keys), solves
 
     def __call__(self, body_model: BodyModel, body: BodyParams, layers: list[tuple[str, np.ndarray, np.ndarray]],
                  category: str = "other", repose: BodyParams | None = None) -> RigResult:
@@ -105,14 +146,14 @@ class Rigger:
         with torch.no_grad():
             source = body_model.forward_params([body])
             target = body_model.forward_params([repose]) if repose is not None else None
-            clip = self._clip(body_model, body)
+            clip, keys_out = self._clip(body_model, body)
             family = body_model.forward_params([BodyParams(body.model, body.shape, float(lam))
                                                 for lam in np.linspace(0.0, 1.0, 5)])
         pose = _transforms(source)[0]
         poses = [pose[None], _transforms(family)] + ([clip[1]] if clip is not None else [])
         groups = joint_groups(np.concatenate(poses))
         source_rest = as_float64(source.rest_vertices[0])
-        weights, rests, moved = [], [], []
+        weights, rests, moved, bindings = [], [], [], []
         for name, v, f in layers:
             digest = hashlib.sha1(np.ascontiguousarray(v, np.float64).tobytes()).hexdigest()[:12]
             asset = Asset(id=f"dress/{name}-{digest}", category=category, z_depth=0, vertices=np.asarray(v, np.float64),
@@ -120,10 +161,31 @@ class Rigger:
             binding = rt.bind(asset)
             binding = dataclasses.replace(binding, skinning_weights=reduce_influences(
                 binding.skinning_weights, groups, self.max_influences))
+            bindings.append(binding)
             weights.append(binding.skinning_weights)
             rests.append(rt.place_rest(binding, source_rest))
             if target is not None:
                 moved.append(rt.retarget(binding, target, 0, quality=False).vertices)
+        morph = (None, None, None, None)
+        dressed = [np.asarray(v, np.float64) for _, v, _ in layers]
+        faces = [np.asarray(f, np.int64) for _, _, f in layers]
+        if self.correctives is not None and clip is not None:
+            morph = self._clip_correctives(clip, keys_out, rests, weights, dressed, faces)
+        own = target is not None and tuple(repose.shape) == tuple(body.shape)
+        if (morph[0] is not None and own and self.clip_to_lambda is not None
+                and abs(repose.arm_lambda - self.clip_to_lambda) < 1e-9):  # the clip's last key: its solved shape
+            moved = [skin_points(r if m is None else r + m[-1], w, clip[1][-1])
+                     for r, m, w in zip(rests, morph[1], weights)]
+        elif self.correctives is not None and target is not None:
+            if own:
+                rest_len = dressed
+            else:  # the rest lengths of the layers on the target's shape, in the input pose
+                with torch.no_grad():
+                    shaped = body_model.forward_params([BodyParams(body.model, repose.shape, body.arm_lambda)])
+                rest_len = [rt.retarget(b, shaped, 0, quality=False).vertices for b in bindings]
+            moved, figs = self.correctives.solve(moved, rest_len, faces, BodySDF.from_body(target, 0))
+            solves = morph[3] if morph[3] is not None else [[] for _ in layers]
+            morph = (*morph[:3], [s + [f] for s, f in zip(solves, figs)])
         body_w = reduce_influences(body_model.skinning_weights.detach().cpu().numpy(), groups, self.max_influences)
         body_posed = as_float64(source.vertices[0])
         body_v = None if target is None else as_float64(target.vertices[0])
@@ -132,4 +194,6 @@ class Rigger:
                          body_rest_vertices=unpose(body_posed, body_w, pose), body_weights=body_w,
                          skeleton=skeleton_from_body(body_model, source), pose=pose, clip=clip, reposed_body=repose,
                          reposed_vertices=None if target is None else tuple(moved), reposed_body_vertices=body_v,
-                         seconds=time.perf_counter() - t)
+                         seconds=time.perf_counter() - t, morph_keys=morph[0], morph_targets=morph[1],
+                         morph_weights=morph[2],
+                         corrective_solves=None if morph[3] is None else tuple(tuple(s) for s in morph[3]))
