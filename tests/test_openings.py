@@ -136,14 +136,20 @@ def test_a_loop_no_bone_crosses_is_a_hole():
     v, f, _ = _sleeve()
     short = PosedSkeleton(np.array([[0.0, 0.0, -0.05], [0.0, 0.0, 0.1], [0.0, 0.0, 0.2]]), (-1, 0, 1),
                           ("upperarm", "lowerarm", "elbow"))  # the chain ends mid-sleeve, its tip well under the skin
-    nv, nf, _, rep = HoleFiller(tip_depth=0.3)(v, f, None, short, sdf)
+    nv, nf, _, rep = HoleFiller(tip_depth=0.3, max_depth=None)(v, f, None, short, sdf)
     assert (rep.openings, rep.holes, rep.holes_filled) == (1, 1, 1) and rep.opening_bones == ("upperarm",)
     assert topology_figures(nv, nf).boundary_loops == 1 and _manifold(nf) == (0, 0)
+    # its flat patch spans the limb about 40 mm deep (the limb's radius; 38.8 mm at its inner vertices): past
+    # max_depth it is kept open
+    _, _, _, rep = HoleFiller(tip_depth=0.3, max_depth=0.037)(v, f, None, short, sdf)
+    assert (rep.holes, rep.holes_filled, rep.holes_kept) == (1, 0, 1)
+    assert HoleFiller(tip_depth=0.3, max_depth=0.041)(v, f, None, short, sdf)[3].holes_filled == 1
     # the same loop with the chain continued past its end (tip_depth 0.01): both ends are openings again
     _, _, _, rep = HoleFiller(tip_depth=0.01)(v, f, None, short, sdf)
     assert (rep.openings, rep.holes) == (2, 0)
     # classify only, or a size limit: the hole is reported and kept
-    for filler in (HoleFiller(fill=False, tip_depth=0.3), HoleFiller(max_perimeter=0.3, tip_depth=0.3)):
+    for filler in (HoleFiller(fill=False, tip_depth=0.3, max_depth=None),
+                   HoleFiller(max_perimeter=0.3, tip_depth=0.3, max_depth=None)):
         kv, kf, _, rep = filler(v, f, None, short, sdf)
         assert (rep.holes, rep.holes_filled, rep.holes_kept) == (1, 0, 1) and kv is v and kf is f
 
@@ -200,6 +206,51 @@ def test_a_bone_under_the_skin_makes_no_opening():
     assert (rep.openings, rep.holes) == (2, 0) and rep.opening_bones == ("tendon", "tendon")
 
 
+def _cap_on_a_head(rim_deg=100.0, hole_deg=25.0, shell=0.105, head=0.1):
+    """A head (sphere of radius ``head``) under a cap (a sphere of radius ``shell``, wound outwards) cut
+    open below polar angle ``rim_deg`` from +z (its rim, round the head like a cap's round the face) and
+    with a hole of half-angle ``hole_deg`` round the direction 40 degrees off +z; a neck bone well under
+    the head, so no bone crosses either loop. Returns the head's SDF, the skeleton, vertices, faces."""
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=shell)
+    c = ball.vertices[ball.faces].mean(1)
+    polar = np.degrees(np.arccos(np.clip(c[:, 2] / np.linalg.norm(c, axis=1), -1, 1)))
+    d = np.array([np.sin(np.radians(40)), 0.0, np.cos(np.radians(40))])
+    off = np.degrees(np.arccos(np.clip(c @ d / np.linalg.norm(c, axis=1), -1, 1)))
+    keep = (polar < rim_deg) & (off > hole_deg)
+    used = np.unique(ball.faces[keep])
+    remap = np.full(len(ball.vertices), -1)
+    remap[used] = np.arange(len(used))
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=head)
+    skeleton = PosedSkeleton(np.array([[0.0, 0.0, -0.3], [0.0, 0.0, -0.2]]), (-1, 0), ("spine", "neck"))
+    return BodySDF(sphere.vertices, sphere.faces), skeleton, ball.vertices[used], remap[ball.faces[keep]]
+
+
+def test_a_loop_whose_patch_runs_deep_through_the_body_stays_open():
+    """Oracle: the patch of a planar loop is the flat disk in its plane, so its deepest point under a sphere of
+    radius R centred on the loop's axis is R - |plane's distance from the centre|: the cap's rim (100 degrees)
+    gives about 0.1 - 0.105 cos(80) = 82 mm - a loop round the head, not a hole - while the side hole's
+    (25 degrees) lies about 0.1 - 0.105 cos(25) = 4.8 mm under the skin, as a hull dipped under the skin does."""
+    sdf, skeleton, v, f = _cap_on_a_head()
+    rim_depth = 0.1 - 0.105 * np.cos(np.radians(80))
+    hole_depth = 0.1 - 0.105 * np.cos(np.radians(25))
+    every = HoleFiller(max_depth=None)
+    nv, nf, _, rep = every(v, f, None, skeleton, sdf)
+    assert (rep.loops, rep.openings, rep.holes, rep.holes_filled) == (2, 0, 2, 2)  # no bone crosses either
+    patch = nv[len(v):]
+    assert -sdf.query(patch).sdf.min() == pytest.approx(rim_depth, abs=0.004)
+    nv, nf, _, rep = HoleFiller()(v, f, None, skeleton, sdf)  # the default max_depth, 25 mm
+    assert (rep.holes, rep.holes_filled, rep.holes_kept) == (2, 1, 1)
+    assert topology_figures(nv, nf).boundary_loops == 1 and _manifold(nf) == (0, 0)
+    kept = boundary_cycles(nf)[0]
+    polar = np.degrees(np.arccos(nv[kept, 2] / np.linalg.norm(nv[kept], axis=1)))
+    assert polar.min() > 90  # the loop left open is the rim
+    assert -sdf.query(nv[len(v):]).sdf.min() == pytest.approx(hole_depth, abs=0.002)  # the side hole is filled
+    for depth, filled in ((hole_depth - 0.002, 0), (hole_depth + 0.002, 1), (rim_depth + 0.005, 2)):
+        assert HoleFiller(max_depth=depth)(v, f, None, skeleton, sdf)[3].holes_filled == filled
+    with pytest.raises(ValueError, match="max_depth"):
+        HoleFiller(max_depth=-0.01)
+
+
 def test_loops_through_one_vertex_twice():
     bowtie = np.array([[0, 1, 2], [0, 3, 4]])  # two triangles sharing vertex 0: two loops, one edge component
     assert sorted(c.tolist() for c in boundary_cycles(bowtie)) == [[0, 1, 2], [0, 3, 4]]
@@ -217,6 +268,8 @@ def test_openings_config_composes():
     assert instantiate(compose("dress", ["outputs.faces=5000"]).surface).remesh.faces == 5000
     assert instantiate(compose("dress", ["surface.remesh.faces=3000"]).surface).remesh.faces == 3000
     assert instantiate(compose("dress", ["surface.holes=null"]).surface).holes is None
+    assert surface.holes.max_depth == HoleFiller().max_depth == 0.025  # the Python default equals the YAML
+    assert instantiate(compose("dress", ["surface.holes.max_depth=null"]).surface).holes.max_depth is None
     assert surface.cos_axis == pytest.approx(np.cos(np.radians(20.0)))  # the Python default equals the YAML
     assert WearableSurface().cos_axis == surface.cos_axis
     assert instantiate(compose("dress", ["surface.cap_axis_deg=null"]).surface).cos_axis is None

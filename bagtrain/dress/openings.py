@@ -20,7 +20,10 @@ opening. The test here does not depend on the garment type:
   (vertices, faces wound so that every boundary edge is shared by one face on each side, colours
   interpolated like the positions), before the remesh and the penetration solve, which lifts the patch
   out of the body. The loops walk the faces' boundary half-edges round each vertex's umbrella, so two
-  loops touching at a vertex stay two loops.
+  loops touching at a vertex stay two loops;
+- a hole whose patch reaches deeper than ``max_depth`` under the skin stays open: such a loop goes round a
+  body part that no bone happens to cross (a cap's rim round the face, under which the head bone leans
+  forward; an armhole the shoulder bone misses), and its patch could only be lifted as cloth drawn over it.
 """
 
 from __future__ import annotations
@@ -66,7 +69,8 @@ class BoneSegments:
 class OpeningsReport:
     """Boundary loops of the wearable surface before the fill; openings (a bone crosses the loop's patch deep
     enough; ``opening_bones``: the first such bone of each); holes (no bone does), those filled and those kept
-    open (longer than ``max_perimeter``, or all with ``fill=False``); the patches' faces and area (m^2); seconds."""
+    open (longer than ``max_perimeter``, reaching deeper than ``max_depth`` under the skin, or all with
+    ``fill=False``); the patches' faces and area (m^2); seconds."""
 
     loops: int
     openings: int
@@ -295,20 +299,28 @@ class HoleFiller:
     """Tell openings from holes and fill the holes (see the module docstring).
 
     fill: add the holes' patches (False: classify and report only); max_perimeter: metres, holes whose
-    loop is longer stay open (None: no limit); tip_depth: metres under the skin a chain's continued end
-    stops (:func:`bone_segments`); crossing_depth: metres under the skin a bone must cross a loop's patch
-    for the loop to be an opening. Defaults: ``conf/dress.yaml`` (``surface.holes``).
+    loop is longer stay open (None: no limit); max_depth: metres, holes whose patch reaches deeper under
+    the skin stay open (None: no limit): a hull dipped under the skin leaves patches 0-18 mm deep, while
+    a loop round a body part that no bone crosses - a cap's rim round the face (the head bone leans
+    forward under it), an armhole the shoulder bone misses - spans it 41-56 mm deep, where the penetration
+    solve could only lift it as cloth drawn over the face or the shoulder; tip_depth: metres under the
+    skin a chain's continued end stops (:func:`bone_segments`); crossing_depth: metres under the skin a
+    bone must cross a loop's patch for the loop to be an opening. Defaults: ``conf/dress.yaml``
+    (``surface.holes``).
     """
 
-    def __init__(self, fill: bool = True, max_perimeter: float | None = None, tip_depth: float = 0.02,
-                 crossing_depth: float = 0.01):
+    def __init__(self, fill: bool = True, max_perimeter: float | None = None, max_depth: float | None = 0.025,
+                 tip_depth: float = 0.02, crossing_depth: float = 0.01):
         if max_perimeter is not None and not max_perimeter > 0:
             raise ValueError(f"surface.holes.max_perimeter must be positive or null, got {max_perimeter}")
+        if max_depth is not None and not max_depth >= 0:
+            raise ValueError(f"surface.holes.max_depth must be >= 0 metres or null, got {max_depth}")
         if not tip_depth >= 0 or not crossing_depth >= 0:
             raise ValueError(f"surface.holes.tip_depth and crossing_depth must be >= 0 metres, got {tip_depth}, "
                              f"{crossing_depth}")
         self.fill = bool(fill)
         self.max_perimeter = None if max_perimeter is None else float(max_perimeter)
+        self.max_depth = None if max_depth is None else float(max_depth)
         self.tip_depth = float(tip_depth)
         self.crossing_depth = float(crossing_depth)
 
@@ -336,7 +348,8 @@ class HoleFiller:
                 continue
             holes += 1
             perimeter = float(np.linalg.norm(np.roll(v[loop], -1, 0) - v[loop], axis=1).sum())
-            if not fill or (self.max_perimeter is not None and perimeter > self.max_perimeter):
+            too_deep = self.max_depth is not None and len(inner) and sdf.query(inner).sdf.min() < -self.max_depth
+            if not fill or (self.max_perimeter is not None and perimeter > self.max_perimeter) or too_deep:
                 kept += 1
                 continue
             filled += 1
