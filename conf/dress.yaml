@@ -75,25 +75,14 @@ rigging:
   correctives:                  # pose correctives: each skinned pose solved as cloth towards the dressed edge lengths (null: plain LBS)
     _target_: bagtrain.dress.pose_correctives.PoseCorrectives
     keys: 2                     # clip keys that carry a morph target (evenly spaced, the last included); the re-pose is solved directly
-    solver:
-      _target_: bagtrain.penetration.xpbd.XPBDSolver
-      thickness: 0.002          # body-collision margin
-      layer_margin: 0.002       # margin over the layers under it
-      stretch_compliance: 0.0
-      bend_compliance: 1.0e-6
-      dt: 0.016666666666666666
-      omega: 1.0
-      friction_static: 0.0      # the fabric slides over the body
-      friction_kinetic: 0.0
-      self_radius: 0.008        # vertex-vertex self-collision (about an edge at 20k faces)
-      layer_band: 0.03
-      max_push: 0.001
-      max_iterations: 400
-      tolerance: 1.0e-6
-      check_every: 10
-      stop_when_clear: false    # run until nothing moves
-      min_iterations: 20
-      device: cpu
+    iterations: 400             # XPBD iterations a solve (no friction, no early stop when clear)
+    self_radius: 0.008          # vertex-vertex self-collision, metres (about an edge at 20k faces)
+    thickness: 0.002            # margin over the body, metres
+    layer_margin: 0.002         # margin over the layers under it
+    bend_compliance: 1.0e-6
+    omega: 1.0
+    tolerance: 1.0e-6           # stop when nothing moves more than this an iteration, metres
+    device: cpu
 texture:                        # a base-colour texture baked from the four views into a UV atlas (null: vertex colours only)
   _target_: bagtrain.dress.texture_bake.TextureBaker
   resolution: 1024              # texels per side

@@ -20,7 +20,6 @@ from bagtrain.dress.pose_correctives import (
     skin_points,
     tent_weights,
 )
-from bagtrain.penetration.xpbd import XPBDSolver
 
 
 def _rot_z(deg: float, about=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -68,7 +67,7 @@ def test_corrective_keys_and_tent_weights_by_hand():
     with pytest.raises(ValueError, match="at least 2 keys"):
         corrective_keys(1, 1)
     with pytest.raises(ValueError, match="keys must be >= 1"):
-        PoseCorrectives(XPBDSolver(), keys=0)
+        PoseCorrectives(keys=0)
 
 
 def test_bind_space_deltas_invert_skinning():
@@ -113,8 +112,7 @@ def test_bent_sleeve_is_solved_back_to_its_rest_lengths_outside_the_arm():
                       / np.linalg.norm(rest[e[:, 0]] - rest[e[:, 1]], axis=1) - 1)
 
     assert lbs > 0.3 and np.quantile(change(skinned), 0.9) > 0.08
-    corr = PoseCorrectives(XPBDSolver(friction_static=0.0, friction_kinetic=0.0, self_radius=0.0,
-                                      stop_when_clear=False, max_iterations=1500), keys=2)
+    corr = PoseCorrectives(keys=2, iterations=1500, self_radius=0.0)
     (solved,), (fig,) = corr.solve([skinned], [rest], [f], arm)
     assert edge_change_p99(rest, solved, f) < 0.3 * lbs and np.quantile(change(solved), 0.9) < 0.04
     assert fig.edge_p99 == pytest.approx(edge_change_p99(rest, solved, f))

@@ -8,8 +8,8 @@ and fold. Here each layer, once skinned to a target pose, is solved by the proje
 (:class:`bagtrain.penetration.xpbd.XPBDSolver`) with the **edge and bending lengths of the layer as
 dressed** as its rest state (on another body shape: of the layer skinned to that shape in the input
 pose), starting from the skinned positions, against the target body and the layers under it (inner
-to outer). No gravity and no friction by default (``conf/dress.yaml``: ``rigging.correctives.solver``):
-the solve only undoes what skinning stretched or squeezed.
+to outer). No gravity and no friction (``conf/dress.yaml``: ``rigging.correctives``): the solve only
+undoes what skinning stretched or squeezed.
 
 In the GLB the solved shapes travel as **morph targets** (glTF 2.0 ``mesh.targets``, applied before
 skinning): at each of ``keys`` clip keys the solved positions ``y`` give the bind-space delta
@@ -30,6 +30,7 @@ from bagdata.assets.surface import unpose
 from bagdata.geometry import unique_edges
 from bagdata.sdf import BodySDF
 from bagdata.warp_mesh import warp_mesh
+from bagtrain.penetration.xpbd import XPBDSolver
 
 logger = logging.getLogger(__name__)
 
@@ -101,15 +102,25 @@ class CorrectiveSolve:
 class PoseCorrectives:
     """Solves skinned layers towards their dressed edge lengths (see the module docstring).
 
-    solver: a :class:`~bagtrain.penetration.xpbd.XPBDSolver` (``conf/dress.yaml``: ``rigging.correctives.solver``);
-    keys: how many of the clip's keys carry a morph target (evenly spaced, the last key included).
+    keys: how many of the clip's keys carry a morph target (evenly spaced, the last key included);
+    iterations: XPBD iterations a solve (it stops earlier when nothing moves more than ``tolerance`` metres
+    an iteration); self_radius: vertex-vertex self-collision distance (metres, 0: none); thickness,
+    layer_margin: margins over the body and the layers under it (metres); bend_compliance, omega: as
+    :class:`~bagtrain.penetration.xpbd.XPBDSolver`'s; device: Warp device. The solver runs without friction
+    (the fabric slides over the body) and without the penetration solve's early stop. Defaults:
+    ``conf/dress.yaml`` (``rigging.correctives``).
     """
 
-    def __init__(self, solver, keys: int = 5):
+    def __init__(self, keys: int = 2, iterations: int = 400, self_radius: float = 0.008, thickness: float = 0.002,
+                 layer_margin: float = 0.002, bend_compliance: float = 1e-6, omega: float = 1.0,
+                 tolerance: float = 1e-6, device: str = "cpu"):
         if int(keys) < 1:
             raise ValueError(f"rigging.correctives.keys must be >= 1, got {keys}")
-        self.solver = solver
         self.keys = int(keys)
+        self.solver = XPBDSolver(thickness=thickness, layer_margin=layer_margin, bend_compliance=bend_compliance,
+                                 omega=omega, friction_static=0.0, friction_kinetic=0.0, self_radius=self_radius,
+                                 max_iterations=int(iterations), tolerance=tolerance, stop_when_clear=False,
+                                 device=device)
 
     def solve(self, starts: list[np.ndarray], rests: list[np.ndarray], faces: list[np.ndarray],
               body: BodySDF) -> tuple[list[np.ndarray], list[CorrectiveSolve]]:
