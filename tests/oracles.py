@@ -79,3 +79,34 @@ def brute_force_silhouettes(vertices: np.ndarray, faces: np.ndarray, resolution:
         inside = (((d1 >= 0) & (d2 >= 0) & (d3 >= 0)) | ((d1 <= 0) & (d2 <= 0) & (d3 <= 0))) & (area != 0)
         out[view] = inside.any(1)
     return out.reshape(4, r, r)
+
+
+def rotation_z(deg: float, about=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """(4, 4) rotation by ``deg`` degrees about the z axis through the point ``about`` (3,)."""
+    a = np.radians(deg)
+    m = np.eye(4)
+    m[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    c = np.asarray(about, np.float64)
+    m[:3, 3] = c - m[:3, :3] @ c
+    return m
+
+
+def tube(radius, length, rings, sides, caps=False):
+    """A tube along +y from 0 to ``length`` metres, ``rings`` x ``sides`` vertices: vertices (V, 3), faces (F, 3)
+    wound outward, open or closed by two fans (``caps``)."""
+    y = np.linspace(0, length, rings)
+    a = np.linspace(0, 2 * np.pi, sides, endpoint=False)
+    v = np.stack([np.repeat(np.cos(a)[None], rings, 0) * radius, np.repeat(y[:, None], sides, 1),
+                  np.repeat(np.sin(a)[None], rings, 0) * radius], -1).reshape(-1, 3)
+    f = []
+    for r in range(rings - 1):
+        for s in range(sides):
+            i, j = r * sides + s, r * sides + (s + 1) % sides
+            f += [[i, j + sides, j], [i, i + sides, j + sides]]
+    if caps:
+        lo, hi = len(v), len(v) + 1
+        v = np.concatenate([v, [[0, 0, 0], [0, length, 0]]])
+        top = (rings - 1) * sides
+        f += [[lo, s, (s + 1) % sides] for s in range(sides)]
+        f += [[hi, top + (s + 1) % sides, top + s] for s in range(sides)]
+    return v, np.asarray(f)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from oracles import rotation_z, tube
 
 from bagtrain.dress.gltf_read import quaternion_matrix, read_glb, skinned_positions
 from bagtrain.dress.gltf_skin import (
@@ -18,26 +19,8 @@ from bagtrain.dress.gltf_skin import (
 )
 
 
-def _rot_z(deg: float, about=(0.0, 0.0, 0.0)) -> np.ndarray:
-    a = np.radians(deg)
-    m = np.eye(4)
-    m[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
-    c = np.asarray(about)
-    m[:3, 3] = c - m[:3, :3] @ c
-    return m
-
-
 def _cylinder(radius=0.1, length=2.0, rings=41, sides=16):
-    y = np.linspace(0, length, rings)
-    a = np.linspace(0, 2 * np.pi, sides, endpoint=False)
-    v = np.stack([np.repeat(np.cos(a)[None], rings, 0) * radius, np.repeat(y[:, None], sides, 1),
-                  np.repeat(np.sin(a)[None], rings, 0) * radius], -1).reshape(-1, 3)
-    f = []
-    for r in range(rings - 1):
-        for s in range(sides):
-            i, j = r * sides + s, r * sides + (s + 1) % sides
-            f += [[i, j + sides, j], [i, i + sides, j + sides]]
-    return v, np.asarray(f)
+    return tube(radius, length, rings, sides)
 
 
 def test_bent_cylinder_follows_the_analytic_skin():
@@ -52,7 +35,7 @@ def test_bent_cylinder_follows_the_analytic_skin():
     rest = v + base
     shift = np.eye(4)
     shift[:3, 3] = base
-    bend = shift @ _rot_z(90.0, (0, 1.0, 0)) @ np.linalg.inv(shift)
+    bend = shift @ rotation_z(90.0, (0, 1.0, 0)) @ np.linalg.inv(shift)
     lift = np.eye(4)
     lift[:3, 3] = (0.0, 0.5, 0.0)  # the base joint translated: everything follows
     pose = np.stack([np.eye(4), bend])
@@ -70,7 +53,7 @@ def test_bent_cylinder_follows_the_analytic_skin():
     end, _ = skinned_positions(glb, "tube", animation=0, time=1.0)
     np.testing.assert_allclose(end, expect + (0, 0.5, 0), atol=1e-5)
     half, _ = skinned_positions(glb, "tube", animation=0, time=0.5)  # slerp: 45 degrees, half lifted
-    mid = shift @ _rot_z(45.0, (0, 1.0, 0)) @ np.linalg.inv(shift)
+    mid = shift @ rotation_z(45.0, (0, 1.0, 0)) @ np.linalg.inv(shift)
     np.testing.assert_allclose(half[tip], rest[tip] @ mid[:3, :3].T + mid[:3, 3] + (0, 0.25, 0), atol=1e-5)
 
 
@@ -95,7 +78,7 @@ def test_reduced_influences_keep_lbs_over_the_pose_family():
     w /= w.sum(1, keepdims=True)
     poses = []
     for _ in range(5):
-        g = [_rot_z(rng.uniform(-90, 90), rng.normal(size=3)) for _ in range(3)]
+        g = [rotation_z(rng.uniform(-90, 90), rng.normal(size=3)) for _ in range(3)]
         poses.append(np.stack([g[k] for k in groups_of]))
     poses = np.stack(poses)
     labels = joint_groups(poses)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from oracles import rotation_z, tube
 
 from bagdata.geometry import unique_edges
 from bagdata.sdf import BodySDF
@@ -20,35 +21,6 @@ from bagtrain.dress.pose_correctives import (
     skin_points,
     tent_weights,
 )
-
-
-def _rot_z(deg: float, about=(0.0, 0.0, 0.0)) -> np.ndarray:
-    a = np.radians(deg)
-    m = np.eye(4)
-    m[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
-    c = np.asarray(about)
-    m[:3, 3] = c - m[:3, :3] @ c
-    return m
-
-
-def _tube(radius, length, rings, sides, caps=False):
-    """A tube along +y from 0 to ``length``: vertices, faces (outward), open or closed by two fans."""
-    y = np.linspace(0, length, rings)
-    a = np.linspace(0, 2 * np.pi, sides, endpoint=False)
-    v = np.stack([np.repeat(np.cos(a)[None], rings, 0) * radius, np.repeat(y[:, None], sides, 1),
-                  np.repeat(np.sin(a)[None], rings, 0) * radius], -1).reshape(-1, 3)
-    f = []
-    for r in range(rings - 1):
-        for s in range(sides):
-            i, j = r * sides + s, r * sides + (s + 1) % sides
-            f += [[i, j + sides, j], [i, i + sides, j + sides]]
-    if caps:
-        lo, hi = len(v), len(v) + 1
-        v = np.concatenate([v, [[0, 0, 0], [0, length, 0]]])
-        top = (rings - 1) * sides
-        f += [[lo, s, (s + 1) % sides] for s in range(sides)]
-        f += [[hi, top + (s + 1) % sides, top + s] for s in range(sides)]
-    return v, np.asarray(f)
 
 
 def test_corrective_keys_and_tent_weights_by_hand():
@@ -75,7 +47,7 @@ def test_bind_space_deltas_invert_skinning():
     rest = rng.normal(size=(50, 3))
     w = rng.random((50, 3))
     w /= w.sum(1, keepdims=True)
-    g = np.stack([_rot_z(a, c) for a, c in ((0, (0, 0, 0)), (30, (0, 1, 0)), (-70, (1, 0, 0)))])
+    g = np.stack([rotation_z(a, c) for a, c in ((0, (0, 0, 0)), (30, (0, 1, 0)), (-70, (1, 0, 0)))])
     g[:, :3, 3] += rng.normal(size=(3, 3)) * 0.1
     posed = rng.normal(size=(50, 3))
     d = bind_space_deltas(posed, rest, w, g)
@@ -87,14 +59,14 @@ def test_bind_space_deltas_invert_skinning():
 def _bent_tube_case(angle=60.0):
     """A sleeve (radius 6 cm, 1 m) round an arm (a closed tube of radius 4 cm), both bent by LBS about an
     elbow at y = 0.5 with the same 0.2 m weight ramp, so the sleeve's outer side stretches."""
-    sleeve, sf = _tube(0.06, 1.0, 41, 24)
-    arm, af = _tube(0.04, 1.0, 41, 24, caps=True)
+    sleeve, sf = tube(0.06, 1.0, 41, 24)
+    arm, af = tube(0.04, 1.0, 41, 24, caps=True)
 
     def weights(v):
         s = np.clip((v[:, 1] - 0.4) / 0.2, 0, 1)
         return np.stack([1 - s, s], 1)
 
-    g = np.stack([np.eye(4), _rot_z(angle, (0, 0.5, 0))])
+    g = np.stack([np.eye(4), rotation_z(angle, (0, 0.5, 0))])
     return sleeve, sf, skin_points(sleeve, weights(sleeve), g), BodySDF(skin_points(arm, weights(arm), g), af)
 
 
@@ -128,13 +100,13 @@ def test_bent_sleeve_is_solved_back_to_its_rest_lengths_outside_the_arm():
 def test_glb_morph_targets_blend_as_the_specification_says():
     """Two joints, a tube with two morph targets driven by tent weights over a 3-key clip: at each key the
     viewer's positions are skin(rest + sum_m w_m target_m); between keys the weights are lerped."""
-    v, f = _tube(0.1, 2.0, 21, 12)
+    v, f = tube(0.1, 2.0, 21, 12)
     s = np.clip((v[:, 1] - 0.8) / 0.4, 0, 1)
     w = np.stack([1 - s, s], 1)
     skel = Skeleton(names=("base", "elbow"), parents=(-1, 0), rest_heads=np.array([[0, 0, 0], [0, 1.0, 0]]))
     rng = np.random.default_rng(1)
     targets = rng.normal(size=(2, len(v), 3)) * 0.01
-    clip_g = np.stack([np.stack([np.eye(4), _rot_z(a, (0, 1, 0))]) for a in (0.0, 45.0, 90.0)])
+    clip_g = np.stack([np.stack([np.eye(4), rotation_z(a, (0, 1, 0))]) for a in (0.0, 45.0, 90.0)])
     mw = tent_weights(3, np.array([1, 2]))
     glb = read_glb(rigged_glb(skel, [SkinnedMesh("tube", v, f, w, morph_targets=targets, target_names=("a", "b"))],
                               clip_g[0], clip=(np.array([0.0, 0.5, 1.0]), clip_g), morph_weights=mw))
