@@ -40,7 +40,7 @@ def test_welded_joins_the_seam_copies():
     np.testing.assert_array_equal(w[wf], v[f])
 
 
-def test_vertex_stretch_and_its_colours():
+def test_vertex_stretch_and_its_colors():
     """The same strip stretched 50 % in its right columns: the vertices on a stretched horizontal edge read 0.5,
     those only on unchanged edges 0; the colour ramp is white at 0 and the full red from ``limit`` on."""
     from bagtrain.dress.repose_quality import stretch_colors, vertex_stretch
