@@ -45,7 +45,7 @@ surface:
     _target_: bagtrain.dress.openings.HoleFiller
     fill: true                  # false: tell openings from holes and report them only
     max_perimeter: null         # metres: holes with a longer loop stay open (null: no limit)
-    max_depth: 0.025            # metres: holes whose patch reaches deeper under the skin stay open - a loop round a body part no bone crosses (a cap's rim round the face) - null: no limit
+    max_depth: 0.04             # metres: holes whose patch reaches deeper under the skin stay open - a loop round a body part no bone crosses (a cap's rim round the face) - null: no limit
     tip_depth: 0.02             # metres under the skin a bone chain's continued end stops (head top, below the ankles)
     crossing_depth: 0.01        # metres under the skin a bone must cross a loop's patch for an opening (toes near the skin do not count)
   remesh:                       # isotropic remesh to a face budget, openings kept as boundaries (null: keep the hull's faces)

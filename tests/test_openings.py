@@ -238,7 +238,7 @@ def test_a_loop_whose_patch_runs_deep_through_the_body_stays_open():
     assert (rep.loops, rep.openings, rep.holes, rep.holes_filled) == (2, 0, 2, 2)  # no bone crosses either
     patch = nv[len(v):]
     assert -sdf.query(patch).sdf.min() == pytest.approx(rim_depth, abs=0.004)
-    nv, nf, _, rep = HoleFiller()(v, f, None, skeleton, sdf)  # the default max_depth, 25 mm
+    nv, nf, _, rep = HoleFiller()(v, f, None, skeleton, sdf)  # the default max_depth, 40 mm
     assert (rep.holes, rep.holes_filled, rep.holes_kept) == (2, 1, 1)
     assert topology_figures(nv, nf).boundary_loops == 1 and _manifold(nf) == (0, 0)
     kept = boundary_cycles(nf)[0]
@@ -268,7 +268,7 @@ def test_openings_config_composes():
     assert instantiate(compose("dress", ["outputs.faces=5000"]).surface).remesh.faces == 5000
     assert instantiate(compose("dress", ["surface.remesh.faces=3000"]).surface).remesh.faces == 3000
     assert instantiate(compose("dress", ["surface.holes=null"]).surface).holes is None
-    assert surface.holes.max_depth == HoleFiller().max_depth == 0.025  # the Python default equals the YAML
+    assert surface.holes.max_depth == HoleFiller().max_depth == 0.04  # the Python default equals the YAML
     assert instantiate(compose("dress", ["surface.holes.max_depth=null"]).surface).holes.max_depth is None
     assert surface.cos_axis == pytest.approx(np.cos(np.radians(20.0)))  # the Python default equals the YAML
     assert WearableSurface().cos_axis == surface.cos_axis

@@ -309,7 +309,7 @@ class HoleFiller:
     (``surface.holes``).
     """
 
-    def __init__(self, fill: bool = True, max_perimeter: float | None = None, max_depth: float | None = 0.025,
+    def __init__(self, fill: bool = True, max_perimeter: float | None = None, max_depth: float | None = 0.04,
                  tip_depth: float = 0.02, crossing_depth: float = 0.01):
         if max_perimeter is not None and not max_perimeter > 0:
             raise ValueError(f"surface.holes.max_perimeter must be positive or null, got {max_perimeter}")
