@@ -139,6 +139,18 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
     return np.unique(np.sort(face_edges(faces), axis=1), axis=0)
 
 
+def edge_strain(before: np.ndarray, after: np.ndarray, faces: np.ndarray,
+                min_length: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """The relative length change ``|l_after / l_before - 1|`` of the unique edges of ``faces (F, 3)``;
+    before, after: ``(V, 3)`` metres. Returns the edges ``(E, 2)`` whose length before is above
+    ``min_length`` and their strain ``(E,)``."""
+    e = unique_edges(faces)
+    lb = np.linalg.norm(before[e[:, 0]] - before[e[:, 1]], axis=1)
+    la = np.linalg.norm(after[e[:, 0]] - after[e[:, 1]], axis=1)
+    ok = lb > min_length
+    return e[ok], np.abs(la[ok] / lb[ok] - 1.0)
+
+
 def harmonic_extension(faces: np.ndarray, values: np.ndarray, known: np.ndarray,
                        regularisation: float = 0.0) -> np.ndarray:
     """Per-vertex ``values (N, C)`` float extended from the ``known (N,)`` bool rows over the mesh graph of

@@ -300,9 +300,10 @@ class HoleFiller:
 
     fill: add the holes' patches (False: classify and report only); max_perimeter: metres, holes whose
     loop is longer stay open (None: no limit); max_depth: metres, holes whose patch reaches deeper under
-    the skin stay open (None: no limit): a hull dipped under the skin leaves patches 0-18 mm deep, while
+    the skin stay open (None: no limit): a hull dipped under the skin leaves patches 0-18 mm deep (up to
+    38 mm under a heavy body's suit, hence 40 mm), while
     a loop round a body part that no bone crosses - a cap's rim round the face (the head bone leans
-    forward under it), an armhole the shoulder bone misses - spans it 41-56 mm deep, where the penetration
+    forward under it), an armhole the shoulder bone misses - spans it 38-56 mm deep, where the penetration
     solve could only lift it as cloth drawn over the face or the shoulder; tip_depth: metres under the
     skin a chain's continued end stops (:func:`bone_segments`); crossing_depth: metres under the skin a
     bone must cross a loop's patch for the loop to be an opening. Defaults: ``conf/dress.yaml``

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bagdata.assets.surface import unpose
-from bagdata.geometry import unique_edges
+from bagdata.geometry import edge_strain
 from bagdata.sdf import BodySDF
 from bagdata.warp_mesh import warp_mesh
 from bagtrain.penetration.xpbd import XPBDSolver
@@ -37,11 +37,7 @@ logger = logging.getLogger(__name__)
 
 def edge_change_p99(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> float:
     """p99 of ``|l' / l - 1|`` over the unique edges of ``faces (F, 3)``; before, after: ``(V, 3)``."""
-    e = unique_edges(faces)
-    lb = np.linalg.norm(before[e[:, 0]] - before[e[:, 1]], axis=1)
-    la = np.linalg.norm(after[e[:, 0]] - after[e[:, 1]], axis=1)
-    ok = lb > 1e-9
-    return float(np.quantile(np.abs(la[ok] / lb[ok] - 1), 0.99))
+    return float(np.quantile(edge_strain(before, after, faces)[1], 0.99))
 
 
 def skin_points(rest: np.ndarray, weights: np.ndarray, transforms: np.ndarray) -> np.ndarray:

@@ -26,7 +26,7 @@ import torch
 
 from bagdata.assets.types import Asset
 from bagdata.body.base import BodyModel, BodyParams
-from bagdata.geometry import unique_edges
+from bagdata.geometry import edge_strain
 from bagdata.metrics.intersections import intersecting_pairs
 from bagdata.metrics.penetration import surface_figures
 from bagdata.sdf import BodySDF
@@ -159,10 +159,7 @@ def repose_figures(retargeter, layer: DressedLayer, targets: dict, category: str
 def vertex_stretch(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V,) the largest ``|l' / l - 1|`` over each vertex's edges (0 for a vertex on no edge); before,
     after: ``(V, 3)``; faces ``(F, 3)``."""
-    e = unique_edges(faces)
-    lb = np.linalg.norm(before[e[:, 0]] - before[e[:, 1]], axis=1)
-    la = np.linalg.norm(after[e[:, 0]] - after[e[:, 1]], axis=1)
-    change = np.where(lb > 1e-9, np.abs(la / np.maximum(lb, 1e-12) - 1), 0.0)
+    e, change = edge_strain(before, after, faces)
     out = np.zeros(len(before))
     np.maximum.at(out, e[:, 0], change)
     np.maximum.at(out, e[:, 1], change)

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from bagdata.geometry import face_areas, unique_edges
+from bagdata.geometry import edge_strain, face_areas
 from bagdata.metrics.intersections import layer_relation
 from bagdata.metrics.penetration import LayerSurfaceFigures, SurfaceFigures, layer_surface_figures, surface_figures
 from bagdata.sdf import BodySDF
@@ -153,11 +153,7 @@ def layer_report(solve: LayerSolve, final: np.ndarray, body: BodySDF, inner: lis
         clear &= layer_relation(v, lv, lf, body, band, device).under < 0
     disp = np.linalg.norm(final - v, axis=1)
     a0, a1 = face_areas(v, f).sum(), face_areas(final, f).sum()
-    e = unique_edges(f)
-    l0 = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
-    l1 = np.linalg.norm(final[e[:, 0]] - final[e[:, 1]], axis=1)
-    ok = l0 > 1e-9
-    strain = np.abs(l1[ok] / l0[ok] - 1.0)
+    strain = edge_strain(v, final, f)[1]
 
     def stat(a, q):
         return float(np.percentile(a, q)) if a.size else 0.0
