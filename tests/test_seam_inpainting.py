@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from oracles import tube
 
 from bagdata.assets.surface import SeamInpainting
 from bagdata.geometry import unique_edges
@@ -16,16 +17,8 @@ JOINT = np.array([0.0, 1.0, 0.0])  # on the axis, at ring 40
 
 def _tube():
     """A triangulated open tube along y; every vertex has 2 neighbours in its ring, 2 above, 2 below."""
-    y = np.linspace(0.0, LENGTH, RINGS)
-    a = np.linspace(0.0, 2 * np.pi, SIDES, endpoint=False)
-    v = np.stack([np.repeat(np.cos(a)[None], RINGS, 0) * RADIUS, np.repeat(y[:, None], SIDES, 1),
-                  np.repeat(np.sin(a)[None], RINGS, 0) * RADIUS], -1).reshape(-1, 3)
-    f = []
-    for r in range(RINGS - 1):
-        for s in range(SIDES):
-            i, j = r * SIDES + s, r * SIDES + (s + 1) % SIDES
-            f += [[i, j + SIDES, j], [i, i + SIDES, j + SIDES]]
-    return v, np.asarray(f), np.repeat(np.arange(RINGS), SIDES)
+    v, f = tube(RADIUS, LENGTH, RINGS, SIDES)
+    return v, f, np.repeat(np.arange(RINGS), SIDES)
 
 
 def _bend(v: np.ndarray, elbow_weight: np.ndarray, degrees: float) -> np.ndarray:
